@@ -1,0 +1,41 @@
+# Skyring — every target creates .venv and installs what it needs, so a fresh machine
+# needs only Python >= 3.11 and make.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-dev
+
+.PHONY: run test bench lint install clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/skyring sim --preset paper-4uav-ring --out out/paper-4uav-ring
+	$(BIN)/skyring sim --preset paper-4uav-chain --out out/paper-4uav-chain
+	$(BIN)/skyring sim --preset paper-2uav-moving --out out/paper-2uav-moving
+	$(BIN)/skyring sim --preset single-uav-800 --out out/single-uav-800
+	@echo "figures and CSV written under out/"
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy sim_core skyring
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/sim.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy sim_core skyring
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

@@ -1,0 +1,209 @@
+"""Offline batch simulation of a MissionSpec (DESIGN §7–§8): fixed-step RK4, no clock, no I/O.
+
+One code path serves one UAV, a fleet and a Monte Carlo batch: initial states of shape
+``(*batch, n, 3)`` (x m, y m, heading rad; inertial ENU, slot order) give state arrays
+``(7, *batch, n)``. For small unbatched fleets the per-UAV scalar loop
+(:mod:`sim_core.scalar_loop`) is faster than numpy and is selected automatically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_core.closed_loop import LoopMode, LoopOutputs, LoopParams, advance_mode, closed_loop_rates, initial_mode
+from sim_core.closed_loop import wrap_heading_state
+from sim_core.integrators import rk4_step
+from sim_core.metrics import MetricsAccumulator, RunMetrics, spacing_errors
+from sim_core.mission import MissionSpec, slot_order
+
+__all__ = ["loop_params", "initial_state", "TimeSeries", "SimResult", "simulate", "SCALAR_PATH_MAX_N"]
+
+F64 = NDArray[np.float64]
+SCALAR_PATH_MAX_N = 16
+"""Unbatched fleets up to this size use the per-UAV scalar loop (numpy overhead dominates)."""
+Backend = Literal["auto", "numpy", "scalar"]
+
+
+def loop_params(spec: MissionSpec) -> LoopParams:
+    """The closed-loop parameters of a spec (CONTROL_SPEC §12 gains come from the spec)."""
+    return LoopParams(
+        radius_m=spec.standoff_radius_m,
+        nominal_mps=spec.nominal_airspeed_mps,
+        delta_max_mps=spec.airspeed_delta_max_mps,
+        airspeed_min_mps=spec.airspeed_min_mps,
+        airspeed_max_mps=spec.airspeed_max_mps,
+        turn_rate_max_radps=spec.turn_rate_max_radps,
+        heading_gain_per_s=spec.heading_gain_per_s,
+        architecture=spec.architecture,
+        spacing_rad=spec.spacing_rad,
+        target_position_m=spec.target.position_m,
+        target_velocity_mps=spec.target.velocity_mps,
+        wind_mps=spec.wind_mps,
+        adaptive=spec.adaptive.enabled,
+        bound_mps=spec.adaptive.bound_mps,
+        gamma=spec.adaptive.gamma,
+        kappa=spec.adaptive.kappa,
+        mu_th_m2=spec.mu_th_m2,
+        capture_tolerance_rad=spec.adaptive.capture_tolerance_rad,
+        heading_capture=spec.heading_capture,
+    )
+
+
+def initial_state(spec: MissionSpec) -> F64:
+    """(n, 3) array of (x m, y m, heading rad) in slot order."""
+    return np.array(
+        [[spec.uavs[i].position_m[0], spec.uavs[i].position_m[1], spec.uavs[i].heading_rad] for i in slot_order(spec)],
+        dtype=np.float64,
+    )
+
+
+@dataclass
+class TimeSeries:
+    """Recorded samples, arrays (T, *batch, n) unless noted; angles rad, SI units."""
+
+    t_s: F64
+    x_m: F64
+    y_m: F64
+    heading_rad: F64
+    airspeed_mps: F64
+    turn_rate_radps: F64
+    range_m: F64
+    bearing_rad: F64
+    estimate_x_mps: F64
+    estimate_y_mps: F64
+    spacing_error_rad: F64
+    """(T, *batch, n-1) chain or (T, *batch, n) ring: the architecture's error signal."""
+    target_x_m: F64
+    target_y_m: F64
+    """(T,) target position."""
+
+
+@dataclass
+class SimResult:
+    """Outcome of :func:`simulate`."""
+
+    spec: MissionSpec
+    slot_ids: list[str]
+    metrics: list[RunMetrics]
+    """One per batch member (flattened batch order); a single run has one."""
+    final_state: F64
+    """(7, *batch, n) state at the end."""
+    final_outputs: LoopOutputs
+    series: TimeSeries | None = None
+    backend: str = "numpy"
+    steps: int = 0
+    extras: dict[str, float] = field(default_factory=dict)
+
+
+class _Recorder:
+    def __init__(self, every: int):
+        self.every = every
+        self.rows: dict[str, list[F64]] = {k: [] for k in TimeSeries.__dataclass_fields__}
+
+    def add(self, k: int, t: float, y: F64, out: LoopOutputs, p: LoopParams) -> None:
+        if k % self.every:
+            return
+        r = self.rows
+        r["t_s"].append(np.float64(t))
+        r["x_m"].append(y[0].copy())
+        r["y_m"].append(y[1].copy())
+        r["heading_rad"].append(y[2].copy())
+        r["airspeed_mps"].append(out.airspeed_mps)
+        r["turn_rate_radps"].append(out.turn_rate_radps)
+        r["range_m"].append(out.range_m)
+        r["bearing_rad"].append(out.bearing_rad)
+        r["estimate_x_mps"].append(out.estimate_x_mps)
+        r["estimate_y_mps"].append(out.estimate_y_mps)
+        r["spacing_error_rad"].append(spacing_errors(out.bearing_rad, architecture=p.architecture))
+        r["target_x_m"].append(np.float64(p.target_position_m[0] + p.target_velocity_mps[0] * t))
+        r["target_y_m"].append(np.float64(p.target_position_m[1] + p.target_velocity_mps[1] * t))
+
+    def series(self) -> TimeSeries:
+        return TimeSeries(**{k: np.asarray(np.stack(v)) for k, v in self.rows.items()})
+
+
+def simulate(
+    spec: MissionSpec,
+    *,
+    duration_s: float,
+    dt_s: float = 0.05,
+    initial_states: F64 | None = None,
+    record: bool = True,
+    record_every: int = 1,
+    backend: Backend = "auto",
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Run the closed loop of ``spec`` for ``duration_s`` seconds with RK4 step ``dt_s``.
+
+    ``initial_states`` (``(*batch, n, 3)``, slot order) overrides the spec's initial states,
+    e.g. for a Monte Carlo batch. ``progress`` is called with the fraction done (0..1).
+    """
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be finite and > 0, got {duration_s}")
+    if not (math.isfinite(dt_s) and 0 < dt_s <= 1.0):
+        raise ValueError(f"dt_s must be in (0, 1] s, got {dt_s}")
+    if record_every < 1:
+        raise ValueError(f"record_every must be >= 1, got {record_every}")
+    p = loop_params(spec)
+    s0 = initial_state(spec) if initial_states is None else np.asarray(initial_states, dtype=np.float64)
+    if s0.shape[-2:] != (spec.n_uavs, 3) or not np.all(np.isfinite(s0)):
+        raise ValueError(f"initial_states must be finite with shape (..., {spec.n_uavs}, 3), got {s0.shape}")
+    batch = s0.shape[:-2]
+    y = np.zeros((7,) + batch + (spec.n_uavs,))
+    y[0], y[1], y[2] = s0[..., 0], s0[..., 1], s0[..., 2]
+    use_scalar = backend == "scalar" or (backend == "auto" and not batch and spec.n_uavs <= SCALAR_PATH_MAX_N)
+    if use_scalar:
+        from sim_core.scalar_loop import scalar_rates
+
+        def rates_of(t: float, yy: F64, mode: LoopMode) -> tuple[F64, LoopOutputs]:
+            return scalar_rates(t, yy, mode, p)
+    else:
+
+        def rates_of(t: float, yy: F64, mode: LoopMode) -> tuple[F64, LoopOutputs]:
+            return closed_loop_rates(t, yy, mode, p)
+
+    mode = initial_mode(0.0, y, p)
+    acc = MetricsAccumulator(
+        batch, spec.n_uavs, radius_m=p.radius_m, architecture=p.architecture,
+        airspeed_limits_mps=(p.airspeed_min_mps, p.airspeed_max_mps), turn_rate_max_radps=p.turn_rate_max_radps,
+    )
+    rec = _Recorder(record_every) if record else None
+    n_steps = int(round(duration_s / dt_s))
+    report_every = max(1, n_steps // 200)
+    t = 0.0
+    k1, out = rates_of(t, y, mode)
+    for k in range(n_steps + 1):
+        y, mode, changed = advance_mode(y, mode, out, p)
+        if changed:
+            k1, out = rates_of(t, y, mode)
+        acc.update(t, y[0], y[1], out.range_m, out.bearing_rad, out.airspeed_mps, out.turn_rate_radps, out.airspeed_clipped)
+        if rec is not None:
+            rec.add(k, t, y, out, p)
+        if k == n_steps:
+            break
+        m = mode
+        y = rk4_step(lambda tt, yy: rates_of(tt, yy, m), t, y, dt_s, k1)
+        y = wrap_heading_state(y)
+        t = (k + 1) * dt_s
+        k1, out = rates_of(t, y, mode)
+        if progress is not None and k % report_every == 0:
+            progress(k / n_steps)
+    if progress is not None:
+        progress(1.0)
+    idx = [()] if not batch else list(np.ndindex(*batch))
+    return SimResult(
+        spec=spec,
+        slot_ids=[spec.uavs[i].id for i in slot_order(spec)],
+        metrics=[acc.result(i) for i in idx],
+        final_state=y,
+        final_outputs=out,
+        series=rec.series() if rec is not None else None,
+        backend="scalar" if use_scalar else "numpy",
+        steps=n_steps,
+    )
