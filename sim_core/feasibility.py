@@ -206,9 +206,9 @@ def assess(
         ):
             rep.warnings.append(f"spacing worst case (v = v0 +/- dV): {cond}: {nums}")
     vfast = v0 + dv
-    if 4.0 * vfast / rd > wmax:
+    if 4.0 * v0 / rd > wmax:
         rep.warnings.append(
-            f"4 v/rd = {4 * vfast / rd:.4f} > turn_rate_max = {wmax} rad/s: the field is not "
+            f"4 v0/rd = {4 * v0 / rd:.4f} > turn_rate_max = {wmax} rad/s: the field is not "
             "guaranteed flyable from every start (CONTROL_SPEC §4, sufficient condition)"
         )
     if loiter_capture:

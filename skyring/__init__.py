@@ -1,0 +1,3 @@
+"""Skyring command-line entry points (``skyring ...``)."""
+
+__version__ = "0.1.0"
