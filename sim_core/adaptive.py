@@ -14,11 +14,11 @@ from numpy.typing import ArrayLike, NDArray
 from sim_core.angles import wrap
 
 __all__ = [
-    "estimate",
     "commanded_air_velocity",
+    "error_bounds",
+    "estimate",
     "reference_model_rates",
     "update_law_rates",
-    "error_bounds",
 ]
 
 F64 = NDArray[np.float64]

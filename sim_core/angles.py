@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 TWO_PI = 2.0 * math.pi
 
-__all__ = ["TWO_PI", "wrap", "wrap2pi", "wrap_scalar", "unwrap_to"]
+__all__ = ["TWO_PI", "unwrap_to", "wrap", "wrap2pi", "wrap_scalar"]
 
 
 def wrap(angle_rad: ArrayLike) -> NDArray[np.float64]:

@@ -18,19 +18,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.adaptive import commanded_air_velocity, reference_model_rates, update_law_rates
-from sim_core.angles import TWO_PI, wrap
+from sim_core.angles import wrap
 from sim_core.guidance import MIN_RANGE_M
 from sim_core.heading import LOITER, TRACK
 from sim_core.spacing import chain_speeds, continuous_ring_bearings, ring_speeds
 
 __all__ = [
     "STATE_ROWS",
-    "LoopParams",
     "LoopMode",
     "LoopOutputs",
+    "LoopParams",
+    "advance_mode",
     "closed_loop_rates",
     "initial_mode",
-    "advance_mode",
 ]
 
 F64 = NDArray[np.float64]
@@ -95,14 +95,22 @@ class LoopOutputs:
 
 
 def _target(t: float, p: LoopParams) -> tuple[float, float]:
-    return (p.target_position_m[0] + p.target_velocity_mps[0] * t, p.target_position_m[1] + p.target_velocity_mps[1] * t)
+    return (
+        p.target_position_m[0] + p.target_velocity_mps[0] * t,
+        p.target_position_m[1] + p.target_velocity_mps[1] * t,
+    )
 
 
 def _spacing(theta: F64, r2: F64, p: LoopParams) -> F64:
     if p.architecture == "ring":
         return ring_speeds(theta, r2, radius_m=p.radius_m, nominal_mps=p.nominal_mps, delta_max_mps=p.delta_max_mps)
     return chain_speeds(
-        theta, r2, radius_m=p.radius_m, nominal_mps=p.nominal_mps, delta_max_mps=p.delta_max_mps, spacing_rad=p.spacing_rad
+        theta,
+        r2,
+        radius_m=p.radius_m,
+        nominal_mps=p.nominal_mps,
+        delta_max_mps=p.delta_max_mps,
+        spacing_rad=p.spacing_rad,
     )
 
 
@@ -213,9 +221,7 @@ def initial_mode(t: float, y: F64, p: LoopParams) -> LoopMode:
     return mode
 
 
-def advance_mode(
-    y: F64, mode: LoopMode, out: LoopOutputs, p: LoopParams
-) -> tuple[F64, LoopMode, bool]:
+def advance_mode(y: F64, mode: LoopMode, out: LoopOutputs, p: LoopParams) -> tuple[F64, LoopMode, bool]:
     """Discrete update at a step boundary, from the outputs evaluated at (t, y).
 
     Keeps bearings continuous, ends loiter phases whose heading error changed sign (§6), and
@@ -246,8 +252,14 @@ def advance_mode(
 
 
 def wrap_heading_state(y: F64) -> F64:
-    """Keep the heading row in (-pi, pi] between steps (the plant is invariant to 2 pi)."""
-    if np.any(np.abs(y[2]) > TWO_PI):
+    """Keep headings in (-pi, pi] between steps, elementwise (the plant is 2 pi-invariant).
+
+    Only entries outside the interval change, so the result for one UAV never depends on
+    the others (batch invariance).
+    """
+    psi = y[2]
+    out = (psi > math.pi) | (psi <= -math.pi)
+    if out.any():
         y = y.copy()
-        y[2] = wrap(y[2])
+        y[2] = np.where(out, wrap(psi), psi)
     return y

@@ -12,14 +12,14 @@ import math
 from dataclasses import dataclass, field
 
 __all__ = [
-    "InfeasibleMission",
     "FeasibilityReport",
+    "InfeasibleMission",
     "Limits",
     "alpha_max",
+    "assess",
     "c_star_bound",
     "gamma_condition_margin",
     "orbit_requirements",
-    "assess",
 ]
 
 
@@ -105,9 +105,7 @@ def orbit_requirements(t_mag_mps: float, *, speed_mps: float, lim: Limits) -> li
         out.append(("v - |T| >= airspeed_min", f"{v:.3f} - {t:.3f} < {lim.airspeed_min_mps:.3f} m/s"))
     turn = v * v / (lim.radius_m * (v - t))
     if turn > lim.turn_rate_max_radps + 1e-12:
-        out.append(
-            ("v^2/(rd (v - |T|)) <= turn_rate_max", f"{turn:.4f} > {lim.turn_rate_max_radps:.4f} rad/s")
-        )
+        out.append(("v^2/(rd (v - |T|)) <= turn_rate_max", f"{turn:.4f} > {lim.turn_rate_max_radps:.4f} rad/s"))
     return out
 
 

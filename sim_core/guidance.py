@@ -12,13 +12,13 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "MIN_RANGE_M",
-    "guidance_velocity",
-    "guidance_polar",
-    "phi_angle",
     "desired_heading",
     "desired_heading_rate",
     "desired_heading_rate_along_field",
     "desired_heading_rate_with_error",
+    "guidance_polar",
+    "guidance_velocity",
+    "phi_angle",
 ]
 
 F64 = NDArray[np.float64]
@@ -47,9 +47,7 @@ def guidance_velocity(
     return scale * (x * a + y * b), scale * (y * a - x * b)
 
 
-def guidance_polar(
-    r_m: ArrayLike, *, radius_m: float | ArrayLike, speed_mps: float | ArrayLike
-) -> tuple[F64, F64]:
+def guidance_polar(r_m: ArrayLike, *, radius_m: float | ArrayLike, speed_mps: float | ArrayLike) -> tuple[F64, F64]:
     """Polar form of the field (CONTROL_SPEC §3, S-6): returns (rdot m/s, r*thetadot m/s)."""
     r = np.asarray(r_m, dtype=np.float64)
     rd = np.asarray(radius_m, dtype=np.float64)
@@ -116,4 +114,5 @@ def desired_heading_rate_with_error(
     pe = np.asarray(heading_error_rad, dtype=np.float64)
     ph = phi_angle(r, radius_m=radius_m)
     u1 = np.asarray(airspeed_mps, dtype=np.float64)
-    return (u1 / r) * (np.sin(ph - pe) - np.sin(ph) * np.cos(ph - pe))
+    rate: F64 = (u1 / r) * (np.sin(ph - pe) - np.sin(ph) * np.cos(ph - pe))
+    return rate

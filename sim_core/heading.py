@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim_core.angles import wrap
 
-__all__ = ["heading_error", "heading_rate_command", "loiter_capture_command", "LOITER", "TRACK"]
+__all__ = ["LOITER", "TRACK", "heading_error", "heading_rate_command", "loiter_capture_command"]
 
 F64 = NDArray[np.float64]
 LOITER = 0
@@ -38,7 +38,8 @@ def heading_rate_command(
     Unsaturated, ``psi_e(t) = psi_e0 e^{-k t}`` exactly.
     """
     pe = heading_error(heading_rad, desired_rad)
-    return np.clip(-gain_per_s * pe + np.asarray(desired_rate_radps), -turn_rate_max_radps, turn_rate_max_radps)
+    u2: F64 = np.clip(-gain_per_s * pe + np.asarray(desired_rate_radps), -turn_rate_max_radps, turn_rate_max_radps)
+    return u2
 
 
 def loiter_capture_command(

@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import Enum
+from enum import StrEnum
 from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Integrator", "rk4_step", "euler_step", "step"]
+__all__ = ["Integrator", "euler_step", "rk4_step", "step"]
 
 F64 = NDArray[np.float64]
 Aux = TypeVar("Aux")
 RatesFn = Callable[[float, F64], tuple[F64, Aux]]
 
 
-class Integrator(str, Enum):
+class Integrator(StrEnum):
     """Names of the fixed-step schemes."""
 
     RK4 = "rk4"

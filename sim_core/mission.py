@@ -54,9 +54,7 @@ class AdaptiveSpec(_Strict):
     bound_mps: float = Field(6.0, gt=0, le=100, description="T*, box bound on each component of T")
     gamma: float = Field(0.01, gt=0, le=100, description="adaptation gain, 1/(m s)")
     kappa: float = Field(0.1, gt=0, lt=1, description="k_theta/gamma: fraction of v for phase correction")
-    mu_th_m2: float | None = Field(
-        None, gt=0, description="phase-error weight mu_th (m^2); default rd^2 (§11.3)"
-    )
+    mu_th_m2: float | None = Field(None, gt=0, description="phase-error weight mu_th (m^2); default rd^2 (§11.3)")
     capture_tolerance_rad: float = Field(
         math.radians(1.0), gt=0, lt=math.pi, description="heading capture gate (§7 step 1)"
     )
@@ -133,7 +131,7 @@ class MissionSpec(_Strict):
         return Limits(
             radius_m=self.standoff_radius_m,
             nominal_airspeed_mps=self.nominal_airspeed_mps,
-            airspeed_delta_max_mps=self.airspeed_delta_max_mps if self.n_uavs > 1 else 0.0,
+            airspeed_delta_max_mps=self.airspeed_delta_max_mps,
             airspeed_min_mps=self.airspeed_min_mps,
             airspeed_max_mps=self.airspeed_max_mps,
             turn_rate_max_radps=self.turn_rate_max_radps,

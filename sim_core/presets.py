@@ -6,7 +6,7 @@ from importlib import resources
 
 from sim_core.mission import MissionSpec
 
-__all__ = ["PRESET_DURATION_S", "preset_names", "load_preset"]
+__all__ = ["PRESET_DURATION_S", "load_preset", "preset_names"]
 
 PRESET_DURATION_S: dict[str, float] = {
     "paper-4uav-chain": 1000.0,

@@ -11,18 +11,26 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_core.closed_loop import LoopMode, LoopOutputs, LoopParams, advance_mode, closed_loop_rates, initial_mode
-from sim_core.closed_loop import wrap_heading_state
+from sim_core.closed_loop import (
+    LoopMode,
+    LoopOutputs,
+    LoopParams,
+    advance_mode,
+    closed_loop_rates,
+    initial_mode,
+    wrap_heading_state,
+)
 from sim_core.integrators import rk4_step
 from sim_core.metrics import MetricsAccumulator, RunMetrics, spacing_errors
 from sim_core.mission import MissionSpec, slot_order
 
-__all__ = ["loop_params", "initial_state", "TimeSeries", "SimResult", "simulate", "SCALAR_PATH_MAX_N"]
+__all__ = ["SCALAR_PATH_MAX_N", "SimResult", "TimeSeries", "initial_state", "loop_params", "simulate"]
 
 F64 = NDArray[np.float64]
 SCALAR_PATH_MAX_N = 16
@@ -110,7 +118,7 @@ class _Recorder:
         if k % self.every:
             return
         r = self.rows
-        r["t_s"].append(np.float64(t))
+        r["t_s"].append(np.array(t))
         r["x_m"].append(y[0].copy())
         r["y_m"].append(y[1].copy())
         r["heading_rad"].append(y[2].copy())
@@ -121,11 +129,17 @@ class _Recorder:
         r["estimate_x_mps"].append(out.estimate_x_mps)
         r["estimate_y_mps"].append(out.estimate_y_mps)
         r["spacing_error_rad"].append(spacing_errors(out.bearing_rad, architecture=p.architecture))
-        r["target_x_m"].append(np.float64(p.target_position_m[0] + p.target_velocity_mps[0] * t))
-        r["target_y_m"].append(np.float64(p.target_position_m[1] + p.target_velocity_mps[1] * t))
+        r["target_x_m"].append(np.array(p.target_position_m[0] + p.target_velocity_mps[0] * t))
+        r["target_y_m"].append(np.array(p.target_position_m[1] + p.target_velocity_mps[1] * t))
 
     def series(self) -> TimeSeries:
         return TimeSeries(**{k: np.asarray(np.stack(v)) for k, v in self.rows.items()})
+
+
+def _with_mode(
+    rates_of: Callable[[float, F64, LoopMode], tuple[F64, LoopOutputs]], mode: LoopMode, t: float, y: F64
+) -> tuple[F64, LoopOutputs]:
+    return rates_of(t, y, mode)
 
 
 def simulate(
@@ -155,7 +169,7 @@ def simulate(
     if s0.shape[-2:] != (spec.n_uavs, 3) or not np.all(np.isfinite(s0)):
         raise ValueError(f"initial_states must be finite with shape (..., {spec.n_uavs}, 3), got {s0.shape}")
     batch = s0.shape[:-2]
-    y = np.zeros((7,) + batch + (spec.n_uavs,))
+    y = np.zeros((7, *batch, spec.n_uavs))
     y[0], y[1], y[2] = s0[..., 0], s0[..., 1], s0[..., 2]
     use_scalar = backend == "scalar" or (backend == "auto" and not batch and spec.n_uavs <= SCALAR_PATH_MAX_N)
     if use_scalar:
@@ -170,11 +184,15 @@ def simulate(
 
     mode = initial_mode(0.0, y, p)
     acc = MetricsAccumulator(
-        batch, spec.n_uavs, radius_m=p.radius_m, architecture=p.architecture,
-        airspeed_limits_mps=(p.airspeed_min_mps, p.airspeed_max_mps), turn_rate_max_radps=p.turn_rate_max_radps,
+        batch,
+        spec.n_uavs,
+        radius_m=p.radius_m,
+        architecture=p.architecture,
+        airspeed_limits_mps=(p.airspeed_min_mps, p.airspeed_max_mps),
+        turn_rate_max_radps=p.turn_rate_max_radps,
     )
     rec = _Recorder(record_every) if record else None
-    n_steps = int(round(duration_s / dt_s))
+    n_steps = round(duration_s / dt_s)
     report_every = max(1, n_steps // 200)
     t = 0.0
     k1, out = rates_of(t, y, mode)
@@ -182,13 +200,14 @@ def simulate(
         y, mode, changed = advance_mode(y, mode, out, p)
         if changed:
             k1, out = rates_of(t, y, mode)
-        acc.update(t, y[0], y[1], out.range_m, out.bearing_rad, out.airspeed_mps, out.turn_rate_radps, out.airspeed_clipped)
+        acc.update(
+            t, y[0], y[1], out.range_m, out.bearing_rad, out.airspeed_mps, out.turn_rate_radps, out.airspeed_clipped
+        )
         if rec is not None:
             rec.add(k, t, y, out, p)
         if k == n_steps:
             break
-        m = mode
-        y = rk4_step(lambda tt, yy: rates_of(tt, yy, m), t, y, dt_s, k1)
+        y = rk4_step(partial(_with_mode, rates_of, mode), t, y, dt_s, k1)
         y = wrap_heading_state(y)
         t = (k + 1) * dt_s
         k1, out = rates_of(t, y, mode)

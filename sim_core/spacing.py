@@ -20,14 +20,14 @@ from numpy.typing import ArrayLike, NDArray
 from sim_core.angles import TWO_PI, wrap
 
 __all__ = [
+    "ccw_gaps",
     "chain_errors",
     "chain_speeds",
-    "ring_errors",
-    "ring_gaps",
-    "ring_gap_errors",
-    "ring_speeds",
     "continuous_ring_bearings",
-    "ccw_gaps",
+    "ring_errors",
+    "ring_gap_errors",
+    "ring_gaps",
+    "ring_speeds",
 ]
 
 F64 = NDArray[np.float64]
