@@ -139,25 +139,38 @@ def _adaptive_command(
     return nx, ny, txh, tyh, v, r, theta, rp, thp, r2
 
 
+def state_rows(p: LoopParams) -> int:
+    """Rows of the state array: 3 (x, y, heading) without adaptation, 7 with the estimator."""
+    return len(STATE_ROWS) if p.adaptive else 3
+
+
+def _cos_sin(psi: F64) -> tuple[F64, F64]:
+    """cos and sin through the half-angle tangent: one vectorised tan instead of two slow libm calls."""
+    t = np.tan(0.5 * psi)
+    t2 = t * t
+    inv = 1.0 / (1.0 + t2)
+    return (1.0 - t2) * inv, 2.0 * t * inv
+
+
 def closed_loop_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[F64, LoopOutputs]:
     """Time derivative of the state array and the commands at (t, y) (CONTROL_SPEC §2–§9)."""
     psi = y[2]
-    cpsi, spsi = np.cos(psi), np.sin(psi)
-    dy = np.zeros_like(y)
+    cpsi, spsi = _cos_sin(psi)
+    dy = np.empty_like(y)
     if not p.adaptive:
         rx, ry, r2, r, theta = _geometry(t, y[0], y[1], mode, p)
         v = _spacing(theta, r2, p)
         u1 = np.clip(v, p.airspeed_min_mps, p.airspeed_max_mps)
         clipped = u1 != v
         rd = p.radius_m
-        a, b = r2 - rd * rd, 2.0 * r * rd
-        psi_c = np.arctan2(-(ry * a - rx * b), -(rx * a + ry * b))  # direction of f (§3)
+        # direction of f (§3-§4): psi_d = theta - phi + pi, phi = 2 atan(rd/r)
+        psi_c = theta - 2.0 * np.arctan(rd / r) + math.pi
         dy[0] = u1 * cpsi + p.wind_mps[0]
         dy[1] = u1 * spsi + p.wind_mps[1]
         vx = dy[0] - p.target_velocity_mps[0]
         vy = dy[1] - p.target_velocity_mps[1]
         # exact general psi_d_dot (§4): thetadot + 2 rd rdot/(r^2 + rd^2)
-        psi_c_dot = (rx * vy - ry * vx) / r2 + 2.0 * rd * (rx * vx + ry * vy) / (r * (r2 + rd * rd))
+        psi_c_dot = ((rx * vy - ry * vx) + (rx * vx + ry * vy) * (2.0 * rd * r / (r2 + rd * rd))) / r2
         txh = tyh = np.zeros_like(r)
     else:
         nx, ny, txh, tyh, v, r, theta, rp, thp, _ = _adaptive_command(t, y, mode, p)
@@ -203,6 +216,8 @@ def closed_loop_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[
 
 def initial_mode(t: float, y: F64, p: LoopParams) -> LoopMode:
     """Mode at the start: continuous bearings (§9.2), adaptation off, loiter phase from psi_e0."""
+    if y.shape[0] != state_rows(p):
+        raise ValueError(f"state must have {state_rows(p)} rows for this mission, got {y.shape[0]}")
     tx, ty = _target(t, p)
     theta = np.arctan2(y[1] - ty, y[0] - tx)
     ref = continuous_ring_bearings(theta) if p.architecture == "ring" else theta

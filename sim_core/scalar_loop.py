@@ -98,7 +98,7 @@ def scalar_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[F64, 
     vmin, vmax, wmax, k = p.airspeed_min_mps, p.airspeed_max_mps, p.turn_rate_max_radps, p.heading_gain_per_s
     wx, wy = p.wind_mps
     vtx, vty = p.target_velocity_mps
-    dy = [[0.0] * n for _ in range(7)]
+    dy = [[0.0] * n for _ in range(len(s))]
     u1s, u2s, psics, clip = [0.0] * n, [0.0] * n, [0.0] * n, [False] * n
     loiter = p.heading_capture == "loiter"
     phase = mode.loiter_phase.tolist()

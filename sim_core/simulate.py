@@ -24,6 +24,7 @@ from sim_core.closed_loop import (
     advance_mode,
     closed_loop_rates,
     initial_mode,
+    state_rows,
     wrap_heading_state,
 )
 from sim_core.integrators import rk4_step
@@ -101,7 +102,7 @@ class SimResult:
     metrics: list[RunMetrics]
     """One per batch member (flattened batch order); a single run has one."""
     final_state: F64
-    """(7, *batch, n) state at the end."""
+    """(rows, *batch, n) state at the end: 3 rows (x, y, heading), 7 with adaptation."""
     final_outputs: LoopOutputs
     series: TimeSeries | None = None
     backend: str = "numpy"
@@ -169,7 +170,7 @@ def simulate(
     if s0.shape[-2:] != (spec.n_uavs, 3) or not np.all(np.isfinite(s0)):
         raise ValueError(f"initial_states must be finite with shape (..., {spec.n_uavs}, 3), got {s0.shape}")
     batch = s0.shape[:-2]
-    y = np.zeros((7, *batch, spec.n_uavs))
+    y = np.zeros((state_rows(p), *batch, spec.n_uavs))
     y[0], y[1], y[2] = s0[..., 0], s0[..., 1], s0[..., 2]
     use_scalar = backend == "scalar" or (backend == "auto" and not batch and spec.n_uavs <= SCALAR_PATH_MAX_N)
     if use_scalar:

@@ -54,19 +54,28 @@ def chain_speeds(
     """
     th = np.asarray(theta_rad, dtype=np.float64)
     r2 = np.asarray(r2_m2, dtype=np.float64)
-    v = np.full(np.broadcast_shapes(th.shape, r2.shape), nominal_mps, dtype=np.float64)
+    v = np.empty(np.broadcast_shapes(th.shape, r2.shape), dtype=np.float64)
+    v[..., -1] = nominal_mps
     if th.shape[-1] > 1:
         e = chain_errors(th, spacing_rad=spacing_rad)
-        v[..., :-1] += delta_max_mps * np.tanh(e) * (r2[..., :-1] + radius_m**2) / (r2[..., :-1] + r2[..., 1:])
+        head, tail = r2[..., :-1], r2[..., 1:]
+        v[..., :-1] = nominal_mps + delta_max_mps * np.tanh(e) * (head + radius_m**2) / (head + tail)
     return v
 
 
-def _ring_neighbours(theta: F64) -> tuple[F64, F64]:
-    prev = np.roll(theta, 1, axis=-1)
-    nxt = np.roll(theta, -1, axis=-1)
-    prev[..., 0] -= TWO_PI
-    nxt[..., -1] += TWO_PI
+def _cyclic(values: F64, closing_offset: float) -> tuple[F64, F64]:
+    """(previous, next) along the last axis, cyclic, the closing pair shifted by -/+ offset."""
+    prev = np.empty_like(values)
+    nxt = np.empty_like(values)
+    prev[..., 1:] = values[..., :-1]
+    prev[..., 0] = values[..., -1] - closing_offset
+    nxt[..., :-1] = values[..., 1:]
+    nxt[..., -1] = values[..., 0] + closing_offset
     return prev, nxt
+
+
+def _ring_neighbours(theta: F64) -> tuple[F64, F64]:
+    return _cyclic(theta, TWO_PI)
 
 
 def ring_errors(theta_cont_rad: ArrayLike) -> F64:
@@ -105,7 +114,8 @@ def ring_speeds(
     r2 = np.asarray(r2_m2, dtype=np.float64)
     if th.shape[-1] == 1:
         return np.full(np.broadcast_shapes(th.shape, r2.shape), nominal_mps, dtype=np.float64)
-    big_r2 = np.roll(r2, 1, axis=-1) + r2 + np.roll(r2, -1, axis=-1)
+    r2_prev, r2_next = _cyclic(np.broadcast_to(r2, th.shape), 0.0)
+    big_r2 = r2_prev + r2 + r2_next
     return nominal_mps - delta_max_mps * np.tanh(ring_errors(th)) * (r2 + radius_m**2) / big_r2
 
 

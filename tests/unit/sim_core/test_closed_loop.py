@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_core.closed_loop import closed_loop_rates, initial_mode
+from sim_core.closed_loop import closed_loop_rates, initial_mode, state_rows
 from sim_core.mission import MissionSpec
 from sim_core.montecarlo import draw_initial_states
 from sim_core.presets import load_preset, preset_names
@@ -33,12 +33,13 @@ def test_rates_agree_at_random_states(name: str) -> None:
     p = loop_params(spec)
     rng = np.random.default_rng(5)
     for _ in range(20):
-        y = np.zeros((7, spec.n_uavs))
+        y = np.zeros((state_rows(p), spec.n_uavs))
         y[0:2] = rng.uniform(-1500, 1500, (2, spec.n_uavs))
         y[2] = rng.uniform(-math.pi, math.pi, spec.n_uavs)
-        y[3:5] = rng.normal(0, 0.5, (2, spec.n_uavs))
-        y[5] = rng.uniform(200, 1500, spec.n_uavs)
-        y[6] = rng.uniform(-4, 4, spec.n_uavs)
+        if p.adaptive:
+            y[3:5] = rng.normal(0, 0.5, (2, spec.n_uavs))
+            y[5] = rng.uniform(200, 1500, spec.n_uavs)
+            y[6] = rng.uniform(-4, 4, spec.n_uavs)
         mode = initial_mode(3.0, y, p)
         mode = type(mode)(mode.theta_ref_rad, rng.random(spec.n_uavs) < 0.5, mode.loiter_phase, mode.loiter_sign)
         dv, ov = closed_loop_rates(3.0, y, mode, p)
@@ -52,7 +53,7 @@ def test_batch_equals_separate_runs(name: str) -> None:
     spec = load_preset(name)
     states = draw_initial_states(spec, 5, seed=7)
     batch = simulate(spec, duration_s=60.0, dt_s=0.05, initial_states=states, record=False)
-    assert batch.final_state.shape == (7, 5, spec.n_uavs)
+    assert batch.final_state.shape == (7 if spec.adaptive.enabled else 3, 5, spec.n_uavs)
     for b in range(5):
         one = simulate(spec, duration_s=60.0, dt_s=0.05, initial_states=states[b], record=False, backend="numpy")
         assert np.max(np.abs(batch.final_state[:, b] - one.final_state)) < 1e-12
