@@ -21,8 +21,16 @@ from functools import partial
 
 import numpy as np
 
-from sim_core.closed_loop import LoopMode, LoopOutputs, LoopParams, advance_mode, closed_loop_rates, initial_mode
-from sim_core.closed_loop import state_rows, wrap_heading_state
+from sim_core.closed_loop import (
+    LoopMode,
+    LoopOutputs,
+    LoopParams,
+    advance_mode,
+    closed_loop_rates,
+    initial_mode,
+    state_rows,
+    wrap_heading_state,
+)
 from sim_core.integrators import rk4_step
 from sim_core.mission import MissionSpec
 from sim_core.montecarlo import draw_initial_states
