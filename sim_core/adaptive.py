@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from sim_core.angles import wrap
 
 __all__ = [
+    "c_star",
     "commanded_air_velocity",
     "error_bounds",
     "estimate",
@@ -92,7 +93,25 @@ def update_law_rates(
     return -gamma * (er * c - mu_th_m2 * et * s / r), -gamma * (er * s + mu_th_m2 * et * c / r)
 
 
-def error_bounds(*, bound_mps: float, gamma: float, mu_th_m2: float) -> tuple[float, float]:
-    """Bounds from V(t) <= c* < 2 ln 2 T*/gamma (§7): (max |e_r| m, max |e_th| rad)."""
-    c = 2.0 * np.log(2.0) * bound_mps / gamma
+def c_star(*, bound_mps: float, gamma: float, lumped_unknown_mps: tuple[float, float] | None = None) -> float:
+    """c* of (S-32, corrected): (T*/gamma) sum_j |ln cosh(ph_j*) - ph_j* tanh(ph_j*)|, T_j = T* tanh(ph_j*).
+
+    Without the true T, the upper bound 2 ln 2 T*/gamma (each bracket is below ln 2, §7).
+    """
+    if lumped_unknown_mps is None:
+        return 2.0 * float(np.log(2.0)) * bound_mps / gamma
+    total = 0.0
+    for tj in lumped_unknown_mps:
+        if abs(tj) >= bound_mps:
+            raise ValueError(f"|T_j| = {abs(tj)} must be < T* = {bound_mps} (S-22)")
+        ph = float(np.arctanh(tj / bound_mps))
+        total += abs(float(np.log(np.cosh(ph))) - ph * tj / bound_mps)
+    return bound_mps / gamma * total
+
+
+def error_bounds(
+    *, bound_mps: float, gamma: float, mu_th_m2: float, lumped_unknown_mps: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """Bounds from e_r^2/2 <= V(t) <= V(0) = c* (§7): (max |e_r| m, max |e_th| rad)."""
+    c = c_star(bound_mps=bound_mps, gamma=gamma, lumped_unknown_mps=lumped_unknown_mps)
     return float(np.sqrt(2.0 * c)), float(np.sqrt(2.0 * c / mu_th_m2))
