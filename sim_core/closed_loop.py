@@ -11,6 +11,7 @@ is advanced once per integration step by :func:`advance_mode`, never inside RK4 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -36,6 +37,8 @@ __all__ = [
 F64 = NDArray[np.float64]
 STATE_ROWS = ("x_m", "y_m", "heading_rad", "phx", "phy", "rp_m", "thp_rad")
 """Rows of the state array: inertial position, heading, estimator (unconstrained ph, reference model)."""
+SpacingSpeeds = Callable[[float, NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
+"""(t s, own continuous bearing rad, own r^2 m^2) -> spacing-law speed v_i m/s, shapes (*batch, n)."""
 DIFF_STEP_S = 1e-4
 """Step of the central directional difference for psi_c_dot (CONTROL_SPEC §7 step 3)."""
 
@@ -124,11 +127,11 @@ def _geometry(t: float, xs: F64, ys: F64, mode: LoopMode, p: LoopParams) -> tupl
 
 
 def _adaptive_command(
-    t: float, y: F64, mode: LoopMode, p: LoopParams
+    t: float, y: F64, mode: LoopMode, p: LoopParams, speeds: SpacingSpeeds | None = None
 ) -> tuple[F64, F64, F64, F64, F64, F64, F64, F64, F64, F64]:
     """N (§7) at (t, y); returns N, estimates, v, geometry used by the update laws."""
     rx, ry, r2, r, theta = _geometry(t, y[0], y[1], mode, p)
-    v = _spacing(theta, r2, p)
+    v = _spacing(theta, r2, p) if speeds is None else speeds(t, theta, r2)
     on = mode.adapting
     txh = np.where(on, p.bound_mps * np.tanh(y[3]), 0.0)
     tyh = np.where(on, p.bound_mps * np.tanh(y[4]), 0.0)
@@ -152,14 +155,21 @@ def _cos_sin(psi: F64) -> tuple[F64, F64]:
     return (1.0 - t2) * inv, 2.0 * t * inv
 
 
-def closed_loop_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[F64, LoopOutputs]:
-    """Time derivative of the state array and the commands at (t, y) (CONTROL_SPEC §2–§9)."""
+def closed_loop_rates(
+    t: float, y: F64, mode: LoopMode, p: LoopParams, speeds: SpacingSpeeds | None = None
+) -> tuple[F64, LoopOutputs]:
+    """Time derivative of the state array and the commands at (t, y) (CONTROL_SPEC §2–§9).
+
+    ``speeds`` replaces the fleet-wide spacing law: an onboard controller passes a function
+    of (t, own bearing, own r^2) built from its *own* neighbour views (:mod:`sim_core.onboard`),
+    so the same laws run with local information only.
+    """
     psi = y[2]
     cpsi, spsi = _cos_sin(psi)
     dy = np.empty_like(y)
     if not p.adaptive:
         rx, ry, r2, r, theta = _geometry(t, y[0], y[1], mode, p)
-        v = _spacing(theta, r2, p)
+        v = _spacing(theta, r2, p) if speeds is None else speeds(t, theta, r2)
         u1 = np.clip(v, p.airspeed_min_mps, p.airspeed_max_mps)
         clipped = u1 != v
         rd = p.radius_m
@@ -173,7 +183,7 @@ def closed_loop_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[
         psi_c_dot = ((rx * vy - ry * vx) + (rx * vx + ry * vy) * (2.0 * rd * r / (r2 + rd * rd))) / r2
         txh = tyh = np.zeros_like(r)
     else:
-        nx, ny, txh, tyh, v, r, theta, rp, thp, _ = _adaptive_command(t, y, mode, p)
+        nx, ny, txh, tyh, v, r, theta, rp, thp, _ = _adaptive_command(t, y, mode, p, speeds)
         n_abs = np.hypot(nx, ny)
         u1 = np.clip(n_abs, p.airspeed_min_mps, p.airspeed_max_mps)
         clipped = u1 != n_abs
@@ -191,8 +201,8 @@ def closed_loop_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[
         dy[6] = np.where(on, thp_dot, 0.0)
         # psi_c_dot by central directional difference along the state derivative (§7 step 3)
         h = DIFF_STEP_S
-        nxp, nyp = _adaptive_command(t + h, y + h * dy, mode, p)[:2]
-        nxm, nym = _adaptive_command(t - h, y - h * dy, mode, p)[:2]
+        nxp, nyp = _adaptive_command(t + h, y + h * dy, mode, p, speeds)[:2]
+        nxm, nym = _adaptive_command(t - h, y - h * dy, mode, p, speeds)[:2]
         ndx, ndy = (nxp - nxm) / (2 * h), (nyp - nym) / (2 * h)
         psi_c_dot = (nx * ndy - ny * ndx) / np.maximum(n_abs * n_abs, 1e-12)
     psi_e = wrap(psi - psi_c)

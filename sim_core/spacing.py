@@ -39,6 +39,27 @@ def chain_errors(theta_rad: ArrayLike, *, spacing_rad: float) -> F64:
     return wrap(th[..., 1:] - th[..., :-1] - spacing_rad)
 
 
+def chain_speed_local(
+    theta_rad: ArrayLike,
+    r2_m2: ArrayLike,
+    theta_ahead_rad: ArrayLike,
+    r2_ahead_m2: ArrayLike,
+    *,
+    radius_m: float,
+    nominal_mps: float,
+    delta_max_mps: float,
+    spacing_rad: float,
+) -> F64:
+    """One follower's chain speed from its own and the UAV-ahead's (r^2, theta) only (§9.1, S-58).
+
+    ``v_i = v0 + dV tanh(e_i) (r_i^2 + rd^2)/(r_i^2 + r_{i+1}^2)``, ``e_i = wrap(theta_{i+1} - theta_i - theta_d)``.
+    """
+    r2 = np.asarray(r2_m2, dtype=np.float64)
+    e = wrap(np.asarray(theta_ahead_rad, dtype=np.float64) - np.asarray(theta_rad, dtype=np.float64) - spacing_rad)
+    v: F64 = nominal_mps + delta_max_mps * np.tanh(e) * (r2 + radius_m**2) / (r2 + np.asarray(r2_ahead_m2))
+    return v
+
+
 def chain_speeds(
     theta_rad: ArrayLike,
     r2_m2: ArrayLike,
@@ -48,18 +69,45 @@ def chain_speeds(
     delta_max_mps: float,
     spacing_rad: float,
 ) -> F64:
-    """Chain spacing speeds v_i (m/s), §9.1 (S-58): leader (last slot) flies v0.
-
-    ``v_i = v0 + dV tanh(e_i) (r_i^2 + rd^2)/(r_i^2 + r_{i+1}^2)``.
-    """
+    """Chain spacing speeds v_i (m/s) of a whole fleet, §9.1 (S-58): leader (last slot) flies v0."""
     th = np.asarray(theta_rad, dtype=np.float64)
     r2 = np.asarray(r2_m2, dtype=np.float64)
     v = np.empty(np.broadcast_shapes(th.shape, r2.shape), dtype=np.float64)
     v[..., -1] = nominal_mps
     if th.shape[-1] > 1:
-        e = chain_errors(th, spacing_rad=spacing_rad)
-        head, tail = r2[..., :-1], r2[..., 1:]
-        v[..., :-1] = nominal_mps + delta_max_mps * np.tanh(e) * (head + radius_m**2) / (head + tail)
+        v[..., :-1] = chain_speed_local(
+            th[..., :-1],
+            r2[..., :-1],
+            th[..., 1:],
+            r2[..., 1:],
+            radius_m=radius_m,
+            nominal_mps=nominal_mps,
+            delta_max_mps=delta_max_mps,
+            spacing_rad=spacing_rad,
+        )
+    return v
+
+
+def ring_speed_local(
+    gap_prev_rad: ArrayLike,
+    gap_next_rad: ArrayLike,
+    r2_prev_m2: ArrayLike,
+    r2_m2: ArrayLike,
+    r2_next_m2: ArrayLike,
+    *,
+    radius_m: float,
+    nominal_mps: float,
+    delta_max_mps: float,
+) -> F64:
+    """One UAV's ring speed from its two *continuous* gaps and three ranges only (§9.2, S-67).
+
+    ``e_i = (g_{i-1} - g_i)/2`` with ``g_{i-1} = theta_i - theta_{i-1}``, ``g_i = theta_{i+1} - theta_i``;
+    ``v_i = v0 - dV tanh(e_i) (r_i^2 + rd^2)/(r_{i-1}^2 + r_i^2 + r_{i+1}^2)``. Needs no knowledge of n.
+    """
+    r2 = np.asarray(r2_m2, dtype=np.float64)
+    e = 0.5 * (np.asarray(gap_prev_rad, dtype=np.float64) - np.asarray(gap_next_rad, dtype=np.float64))
+    big = np.asarray(r2_prev_m2) + r2 + np.asarray(r2_next_m2)
+    v: F64 = nominal_mps - delta_max_mps * np.tanh(e) * (r2 + radius_m**2) / big
     return v
 
 
@@ -106,17 +154,23 @@ def ring_speeds(
     nominal_mps: float,
     delta_max_mps: float,
 ) -> F64:
-    """Ring spacing speeds (m/s), §9.2 (corrects S-67): needs no knowledge of n.
-
-    ``v_i = v0 - dV tanh(e_i) (r_i^2 + rd^2)/(r_{i-1}^2 + r_i^2 + r_{i+1}^2)``.
-    """
+    """Ring spacing speeds (m/s) of a whole fleet with continuous bearings, §9.2 (corrects S-67)."""
     th = np.asarray(theta_cont_rad, dtype=np.float64)
-    r2 = np.asarray(r2_m2, dtype=np.float64)
+    r2 = np.broadcast_to(np.asarray(r2_m2, dtype=np.float64), th.shape)
     if th.shape[-1] == 1:
-        return np.full(np.broadcast_shapes(th.shape, r2.shape), nominal_mps, dtype=np.float64)
-    r2_prev, r2_next = _cyclic(np.broadcast_to(r2, th.shape), 0.0)
-    big_r2 = r2_prev + r2 + r2_next
-    return nominal_mps - delta_max_mps * np.tanh(ring_errors(th)) * (r2 + radius_m**2) / big_r2
+        return np.full(th.shape, nominal_mps, dtype=np.float64)
+    prev, nxt = _ring_neighbours(th)
+    r2_prev, r2_next = _cyclic(r2, 0.0)
+    return ring_speed_local(
+        th - prev,
+        nxt - th,
+        r2_prev,
+        r2,
+        r2_next,
+        radius_m=radius_m,
+        nominal_mps=nominal_mps,
+        delta_max_mps=delta_max_mps,
+    )
 
 
 def continuous_ring_bearings(theta_rad: ArrayLike) -> F64:
