@@ -1,0 +1,213 @@
+"""JSON codec for the wire messages (DESIGN §4, docs/wire.md "Envelope").
+
+``encode(msg) -> bytes`` writes compact UTF-8 JSON and refuses (``EncodeError``) a message
+that :func:`decode` would reject, e.g. a NaN from a diverging controller. ``decode(data,
+ExpectedType)`` returns the typed message or raises one exception type, :class:`DecodeError`
+(a ``ValueError``), whose ``reason`` says what was wrong in one line:
+
+* payload larger than ``max_bytes`` (checked before any parsing),
+* not JSON / not a JSON object (``NaN`` and ``Infinity`` are not JSON and say so),
+* missing or unsupported envelope version ``"v"`` (the version seen is reported),
+* missing, unknown or unexpected ``"kind"``,
+* missing, unknown or wrongly typed fields, out-of-range or non-finite numbers,
+* nesting too deep for the parser.
+
+Publish with encoding :data:`ENCODING` (``application/json``). The success path is one
+pass over a small envelope struct plus one typed msgspec decode (≈ 1–2 µs for a 400 B
+UavState, see ``bench/codec.py``); the diagnosis work happens only on failure.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Final, TypeVar
+
+import msgspec
+import zenoh
+
+from protocol.messages import (
+    MESSAGE_TYPES,
+    WIRE_VERSION,
+    Message,
+    dec_hook,
+    enc_hook,
+    kind_of,
+)
+
+__all__ = [
+    "DEFAULT_MAX_BYTES",
+    "ENCODING",
+    "MAX_COMMAND_BYTES",
+    "DecodeError",
+    "EncodeError",
+    "decode",
+    "encode",
+]
+
+DEFAULT_MAX_BYTES: Final = 64 * 1024
+"""Largest payload :func:`decode` accepts by default (bytes)."""
+MAX_COMMAND_BYTES: Final = 16 * 1024 * 1024
+"""Limit for decoding a ``Command``: an assign carries the whole MissionSpec (~80 B per UAV),
+which passes 64 KiB beyond roughly 700 UAVs."""
+ENCODING: Final = zenoh.Encoding.APPLICATION_JSON
+"""The Zenoh encoding of every payload of this protocol."""
+
+M = TypeVar("M", bound=Message)
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of the expected type; ``reason`` says why."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class EncodeError(ValueError):
+    """A message that violates the contract and so is not written; ``reason`` says why."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class _EnvelopeProbe(msgspec.Struct):
+    """Reads only ``v`` and ``kind``; every other field is skipped unparsed."""
+
+    v: Any = msgspec.UNSET
+    kind: Any = msgspec.UNSET
+
+
+_PROBE: Final = msgspec.json.Decoder(_EnvelopeProbe)
+_ENCODER: Final = msgspec.json.Encoder(enc_hook=enc_hook)
+_DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {
+    t: msgspec.json.Decoder(t, dec_hook=dec_hook) for t in MESSAGE_TYPES
+}
+_KIND_OF: Final[dict[type[Any], str]] = {t: kind_of(t) for t in MESSAGE_TYPES}
+_KINDS: Final = frozenset(_KIND_OF.values())
+_REASON_MAX_CHARS: Final = 300
+_TOO_DEEP: Final = "JSON nested too deeply"
+
+
+def encode(msg: Message) -> bytes:
+    """The JSON bytes of ``msg``; raises :class:`EncodeError` if ``msg`` breaks the contract.
+
+    The output is checked by decoding it with the message's own decoder, so anything
+    ``encode`` returns is accepted by :func:`decode` (≈ 1 µs extra for a UavState).
+    """
+    decoder = _DECODERS.get(type(msg))
+    if decoder is None:
+        raise TypeError(f"not a protocol message: {type(msg).__name__}")
+    try:
+        data = _ENCODER.encode(msg)
+    except (TypeError, ValueError, NotImplementedError) as e:
+        raise EncodeError(f"cannot encode {_KIND_OF[type(msg)]}: {e}") from None
+    # msgspec writes NaN/inf as null, which an optional field would accept: look for them
+    # whenever the output has a null (cheap substring test; states in flight usually have none).
+    bad = _non_finite_field(msg) if b"null" in data else None
+    if bad is None:
+        try:
+            decoder.decode(data)
+        except (msgspec.ValidationError, msgspec.DecodeError) as e:
+            bad = _non_finite_field(msg) or _short(str(e))
+    if bad is not None:
+        raise EncodeError(f"invalid {_KIND_OF[type(msg)]}: {bad}")
+    return data
+
+
+def decode(
+    data: bytes | bytearray | memoryview,
+    expected_type: type[M],
+    *,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+) -> M:
+    """Parse ``data`` as a message of ``expected_type`` or raise :class:`DecodeError`.
+
+    ``data`` is the raw payload (``sample.payload.to_bytes()``); its size is checked against
+    ``max_bytes`` before anything is parsed.
+    """
+    decoder = _DECODERS.get(expected_type)
+    if decoder is None:
+        raise TypeError(f"not a protocol message type: {expected_type!r}")
+    size = len(data) if type(data) is bytes else memoryview(data).nbytes
+    if size > max_bytes:
+        raise DecodeError(f"payload too large: {size} bytes > limit {max_bytes}")
+    try:
+        probe = _PROBE.decode(data)
+    except msgspec.ValidationError as e:
+        raise DecodeError(f"not a JSON object: {_short(str(e))}") from None
+    except msgspec.DecodeError as e:
+        raise DecodeError(_not_json_reason(data, e)) from None
+    except RecursionError:
+        raise DecodeError(_TOO_DEEP) from None
+    expected_kind = _KIND_OF[expected_type]
+    _check_envelope(probe, expected_kind)
+    try:
+        msg: M = decoder.decode(data)
+    except (msgspec.ValidationError, msgspec.DecodeError) as e:
+        raise DecodeError(f"invalid {expected_kind}: {_field_reason(str(e))}") from None
+    except RecursionError:
+        raise DecodeError(f"invalid {expected_kind}: {_TOO_DEEP}") from None
+    return msg
+
+
+def _check_envelope(probe: _EnvelopeProbe, expected_kind: str) -> None:
+    v = probe.v
+    if v is msgspec.UNSET:
+        raise DecodeError(f'missing envelope version "v" (expected {WIRE_VERSION})')
+    if type(v) is not int or v != WIRE_VERSION:
+        raise DecodeError(f'unsupported envelope version "v": {_json_text(v)} (expected {WIRE_VERSION})')
+    kind = probe.kind
+    if kind is msgspec.UNSET:
+        raise DecodeError(f'missing "kind" (expected {expected_kind!r})')
+    if kind != expected_kind:
+        if isinstance(kind, str) and kind in _KINDS:
+            raise DecodeError(f"unexpected kind {kind!r} (expected {expected_kind!r})")
+        raise DecodeError(f"unknown kind {_json_text(kind)} (expected {expected_kind!r})")
+
+
+class _NonFiniteLiteralError(Exception):
+    def __init__(self, token: str) -> None:
+        super().__init__(token)
+        self.token = token
+
+
+def _raise_non_finite(token: str) -> None:
+    raise _NonFiniteLiteralError(token)
+
+
+def _not_json_reason(data: bytes | bytearray | memoryview, error: msgspec.DecodeError) -> str:
+    """Failure path only: tell NaN/Infinity literals (Python's json.dumps default) apart."""
+    try:
+        json.loads(bytes(data), parse_constant=_raise_non_finite)
+    except _NonFiniteLiteralError as nf:
+        return f"not JSON: non-finite number {nf.token} (JSON has no NaN or Infinity)"
+    except (ValueError, RecursionError):
+        pass
+    return f"not JSON: {_short(str(error))}"
+
+
+def _field_reason(text: str) -> str:
+    if text.startswith("Number out of range"):
+        # msgspec's message for a literal beyond float64 (1e999 would be inf).
+        return "non-finite number (beyond float64 range)" + text.removeprefix("Number out of range")
+    return _short(text)
+
+
+def _non_finite_field(msg: Message) -> str | None:
+    for name in msg.__struct_fields__:
+        value = getattr(msg, name)
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{name} is {value!r}: numbers must be finite"
+    return None
+
+
+def _short(text: str) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= _REASON_MAX_CHARS else text[: _REASON_MAX_CHARS - 1] + "…"
+
+
+def _json_text(value: Any) -> str:
+    """A decoded JSON value shown as JSON (``true``, ``"2"``), shortened."""
+    return _short(msgspec.json.encode(value).decode())
