@@ -1,0 +1,242 @@
+"""The one Zenoh configuration helper every Skyring process uses (DESIGN §4, docs/wire.md).
+
+Command line (:func:`add_zenoh_arguments`)::
+
+    --mode {peer,client,router}   session mode (default: the config file's, else peer)
+    --connect ENDPOINT            endpoint to connect to, repeatable (tcp/127.0.0.1:7447)
+    --listen ENDPOINT             endpoint to listen on, repeatable (tcp/127.0.0.1:0)
+    --zenoh-config FILE           Zenoh JSON5 config file: TLS, access control, zenohd, ...
+
+Precedence: the config file is the base; ``--mode``, ``--connect`` and ``--listen`` replace
+the file's values when given. Without a file, a peer listens on ``tcp/127.0.0.1:0`` and a
+router on ``tcp/127.0.0.1:7447`` (loopback only; Zenoh's own default is every interface).
+Multicast scouting is off unless asked for (argument) or enabled by the config file.
+
+Zenoh 1.x API used: ``zenoh.Config()`` / ``zenoh.Config.from_file(path)`` then
+``Config.insert_json5(key, json5_text)`` with keys ``mode``, ``connect/endpoints``,
+``listen/endpoints``, ``scouting/multicast/enabled``; ``zenoh.open(config)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Final, Literal, TypeAlias, get_args
+
+import zenoh
+
+__all__ = [
+    "DEFAULT_ROUTER_ENDPOINT",
+    "DEFAULT_ROUTER_PORT",
+    "LOOPBACK_PEER_LISTEN",
+    "MODES",
+    "Mode",
+    "add_zenoh_arguments",
+    "build_config",
+    "config_from_args",
+    "free_loopback_port",
+    "has_match",
+    "open_router",
+    "validate_endpoint",
+]
+
+Mode: TypeAlias = Literal["peer", "client", "router"]
+MODES: Final[tuple[str, ...]] = get_args(Mode)
+DEFAULT_ROUTER_PORT: Final = 7447
+DEFAULT_ROUTER_ENDPOINT: Final = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
+"""Where the ground station's router listens by default and agents connect (DESIGN §4)."""
+LOOPBACK_PEER_LISTEN: Final = "tcp/127.0.0.1:0"
+"""A peer's default listen endpoint: loopback, port chosen by the OS, learned by gossip."""
+
+_HOST_PORT_PROTOCOLS: Final = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+_PATH_PROTOCOLS: Final = frozenset({"unixsock-stream"})
+
+
+def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:
+    """Return ``endpoint`` if it has the shape ``proto/host:port[?metadata][#config]``.
+
+    ``proto`` is one of tcp, udp, tls, quic, ws (host ``name``, ``a.b.c.d`` or ``[v6]``,
+    port 1..65535, or 0 for a listen endpoint: the OS picks) or ``unixsock-stream/PATH``.
+    Raises ValueError naming what is wrong.
+    """
+    if not isinstance(endpoint, str) or not endpoint:
+        raise ValueError(f"endpoint must be a non-empty string, got {endpoint!r}")
+    if any(c.isspace() for c in endpoint):
+        raise ValueError(f"endpoint {endpoint!r} must not contain whitespace")
+    proto, sep, rest = endpoint.partition("/")
+    if not sep or not proto:
+        raise ValueError(f"endpoint {endpoint!r} must look like proto/host:port, e.g. {DEFAULT_ROUTER_ENDPOINT}")
+    address = rest.split("#", 1)[0].split("?", 1)[0]
+    if proto in _PATH_PROTOCOLS:
+        if not address:
+            raise ValueError(f"endpoint {endpoint!r} needs a socket path after {proto}/")
+        return endpoint
+    if proto not in _HOST_PORT_PROTOCOLS:
+        known = ", ".join(sorted(_HOST_PORT_PROTOCOLS | _PATH_PROTOCOLS))
+        raise ValueError(f"endpoint {endpoint!r}: unsupported protocol {proto!r} (one of {known})")
+    host, colon, port_text = address.rpartition(":")
+    if not colon or not host:
+        raise ValueError(f"endpoint {endpoint!r} must be {proto}/host:port")
+    if host.startswith("[") != host.endswith("]") or (host.startswith("[") and len(host) < 3):
+        raise ValueError(f"endpoint {endpoint!r}: IPv6 host must be written [addr]")
+    if not host.startswith("[") and ":" in host:
+        raise ValueError(f"endpoint {endpoint!r}: IPv6 host must be written [addr]")
+    if not port_text.isdigit():
+        raise ValueError(f"endpoint {endpoint!r}: port {port_text!r} is not a number")
+    port = int(port_text)
+    low = 0 if listen else 1
+    if not low <= port <= 65535:
+        raise ValueError(f"endpoint {endpoint!r}: port {port} outside {low}..65535")
+    return endpoint
+
+
+def _validate_endpoints(endpoints: Sequence[str], *, listen: bool) -> list[str]:
+    if isinstance(endpoints, str):
+        raise ValueError(f"endpoints must be a list of strings, got the string {endpoints!r}")
+    return [validate_endpoint(e, listen=listen) for e in endpoints]
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--mode``, ``--connect``, ``--listen`` and ``--zenoh-config`` to ``parser``."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument(
+        "--mode",
+        choices=MODES,
+        default=None,
+        help="Zenoh session mode (default: the config file's, else peer)",
+    )
+    group.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        type=_argparse_endpoint(listen=False),
+        help=f"endpoint to connect to, repeatable (e.g. {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    group.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        type=_argparse_endpoint(listen=True),
+        help=f"endpoint to listen on, repeatable (peer default {LOOPBACK_PEER_LISTEN})",
+    )
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        type=Path,
+        default=None,
+        help="Zenoh JSON5 config file (TLS, access control, an external zenohd); flags override it",
+    )
+
+
+def _argparse_endpoint(*, listen: bool) -> Callable[[str], str]:
+    def parse(text: str) -> str:
+        try:
+            return validate_endpoint(text, listen=listen)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    parse.__name__ = "endpoint"  # argparse names the type in its error message
+    return parse
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """:func:`build_config` from the options added by :func:`add_zenoh_arguments`."""
+    return build_config(
+        mode=args.mode,
+        connect=args.connect,
+        listen=args.listen,
+        config_file=args.zenoh_config,
+    )
+
+
+def build_config(
+    *,
+    mode: Mode | None = None,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    multicast_scouting: bool | None = None,
+) -> zenoh.Config:
+    """A validated ``zenoh.Config``.
+
+    ``mode``: None keeps the file's mode (Zenoh default peer). ``connect`` / ``listen``:
+    replace the file's endpoints when non-empty; with neither a file nor ``listen``, peers
+    and routers listen on loopback (module docstring). ``multicast_scouting``: True or
+    False forces it; None (default) means off unless the config file enables it.
+    Raises ValueError for a bad mode or endpoint, or a config file that is missing or that
+    Zenoh cannot parse (the message names the file).
+    """
+    if mode is not None and mode not in MODES:
+        raise ValueError(f"mode {mode!r} is not one of {', '.join(MODES)}")
+    connect_eps = _validate_endpoints(connect, listen=False)
+    listen_eps = _validate_endpoints(listen, listen=True)
+    config = _load_file(Path(config_file)) if config_file is not None else zenoh.Config()
+    if mode is not None:
+        config.insert_json5("mode", json.dumps(mode))
+    elif config_file is None:
+        config.insert_json5("mode", json.dumps("peer"))
+    effective_mode = json.loads(config.get_json("mode")) or "peer"
+    if connect_eps:
+        config.insert_json5("connect/endpoints", json.dumps(connect_eps))
+    if not listen_eps and config_file is None:
+        if effective_mode == "peer":
+            listen_eps = [LOOPBACK_PEER_LISTEN]
+        elif effective_mode == "router":
+            listen_eps = [DEFAULT_ROUTER_ENDPOINT]
+    if listen_eps:
+        config.insert_json5("listen/endpoints", json.dumps(listen_eps))
+    if multicast_scouting is None:
+        from_file = json.loads(config.get_json("scouting/multicast/enabled"))
+        multicast_scouting = bool(from_file) if from_file is not None else False
+    config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    return config
+
+
+def _load_file(path: Path) -> zenoh.Config:
+    if not path.is_file():
+        raise ValueError(f"Zenoh config file {str(path)!r} does not exist or is not a file")
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as e:
+        first_line = str(e).strip().splitlines()[0] if str(e).strip() else "unreadable"
+        raise ValueError(f"Zenoh config file {str(path)!r} cannot be used: {first_line}") from None
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and ``skyring swarm``)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def open_router(port: int) -> zenoh.Session:
+    """Open a router-mode session listening on ``tcp/127.0.0.1:{port}``, scouting off.
+
+    Raises ValueError for a port outside 1..65535 and OSError if Zenoh cannot listen
+    (e.g. the port is taken). Close it with ``session.close()`` or a ``with`` block.
+    """
+    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise ValueError(f"port must be an int in 1..65535, got {port!r}")
+    endpoint = f"tcp/127.0.0.1:{port}"
+    config = build_config(mode="router", listen=[endpoint], multicast_scouting=False)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as e:
+        raise OSError(f"cannot open a Zenoh router on {endpoint}: {str(e).strip().splitlines()[0]}") from None
+
+
+def has_match(entity: zenoh.Publisher | zenoh.Querier) -> bool:
+    """Whether a subscriber (for a publisher) or queryable (for a querier) matches it now.
+
+    Use it to wait for the other side before the first put or get. zenoh-python 1.10's
+    stubs type ``matching_status`` as ``bool``, but it returns a ``MatchingStatus`` object,
+    which is always truthy; the answer is its ``.matching``.
+    """
+    status: object = entity.matching_status
+    return bool(getattr(status, "matching", status))
