@@ -13,7 +13,7 @@ ExpectedType)`` returns the typed message or raises one exception type, :class:`
 * nesting too deep for the parser.
 
 Publish with encoding :data:`ENCODING` (``application/json``). The success path is one
-pass over a small envelope struct plus one typed msgspec decode (≈ 1–2 µs for a 400 B
+pass over a small envelope struct plus one typed msgspec decode (≈ 2–3 µs for a 440 B
 UavState, see ``bench/codec.py``); the diagnosis work happens only on failure.
 """
 
