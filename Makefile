@@ -26,7 +26,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy sim_core skyring
+	$(BIN)/mypy sim_core skyring protocol uav_agent
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -35,7 +35,7 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy sim_core skyring
+	$(BIN)/mypy sim_core skyring protocol uav_agent
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

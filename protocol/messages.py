@@ -149,6 +149,8 @@ _ASSIGN_FIELDS: Final = (
     "time_scale",
     "target_id",
 )
+_ASSIGN_OPTIONAL: Final = ("gap_prev_rad", "gap_next_rad")
+"""Ring only: continuous representatives of the UAV's two gaps at assignment (CONTROL_SPEC §9.2)."""
 _CLOCK_FIELDS: Final = ("t0_ns", "time_scale")
 
 
@@ -160,7 +162,11 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
     ``spec``), ``neighbour_ids`` (the UAVs it listens to, a_ij = 1, all in ``spec.uavs``,
     no duplicates), ``spacing_rad`` (theta_d in (0, 2 pi]), ``spec`` (the validated
     :class:`~sim_core.mission.MissionSpec`), ``t0_ns`` (mission epoch, UNIX ns) and
-    ``time_scale`` (in (0, 1000], DESIGN §7), ``target_id``.
+    ``time_scale`` (in (0, 1000], DESIGN §7), ``target_id``. For a chain, ``neighbour_ids`` is
+    ``[ahead]`` (empty for the leader); for a ring ``[previous, next]`` in slot order (one id when
+    n = 2). Optional, ring only: ``gap_prev_rad``/``gap_next_rad``, the continuous gaps
+    theta_i - theta_{i-1} and theta_{i+1} - theta_i at assignment (CONTROL_SPEC §9.2); without
+    them the agent takes each gap in [0, 2 pi), right when slots are in CCW order.
 
     ``start`` may carry ``t0_ns`` and ``time_scale`` to replace the assigned clock; every op
     except ``assign`` may carry ``mission_id`` (the agent refuses if it is not its mission).
@@ -180,6 +186,8 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
     t0_ns: StampNs | None = None
     time_scale: TimeScale | None = None
     target_id: Id | None = None
+    gap_prev_rad: AngleRad | None = None
+    gap_next_rad: AngleRad | None = None
 
     def __post_init__(self) -> None:
         if self.op == "assign":
@@ -189,7 +197,9 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
             self._check_assignment()
         else:
             allowed = ("mission_id", *_CLOCK_FIELDS) if self.op == "start" else ("mission_id",)
-            extra = [n for n in _ASSIGN_FIELDS if n not in allowed and getattr(self, n) is not None]
+            extra = [
+                n for n in (*_ASSIGN_FIELDS, *_ASSIGN_OPTIONAL) if n not in allowed and getattr(self, n) is not None
+            ]
             if extra:
                 raise ValueError(f"{', '.join(extra)} only allowed with op 'assign', not {self.op!r}")
 

@@ -56,8 +56,9 @@ class LoopParams:
     heading_gain_per_s: float
     architecture: Literal["chain", "ring"]
     spacing_rad: float
-    target_position_m: tuple[float, float] = (0.0, 0.0)
-    target_velocity_mps: tuple[float, float] = (0.0, 0.0)
+    target_position_m: tuple[float | F64, float | F64] = (0.0, 0.0)
+    """Target position at mission time 0 (m); per-vehicle arrays (K,) allowed (onboard tracks)."""
+    target_velocity_mps: tuple[float | F64, float | F64] = (0.0, 0.0)
     wind_mps: tuple[float, float] = (0.0, 0.0)
     adaptive: bool = False
     bound_mps: float = 6.0
@@ -97,7 +98,7 @@ class LoopOutputs:
     airspeed_clipped: NDArray[np.bool_]
 
 
-def _target(t: float, p: LoopParams) -> tuple[float, float]:
+def _target(t: float, p: LoopParams) -> tuple[float | F64, float | F64]:
     return (
         p.target_position_m[0] + p.target_velocity_mps[0] * t,
         p.target_position_m[1] + p.target_velocity_mps[1] * t,

@@ -15,6 +15,9 @@ from skyring import __version__
 
 COMMANDS: dict[str, str] = {
     "sim": "skyring.sim_cli",
+    "agent": "skyring.agent_cli",
+    "target": "skyring.target_cli",
+    "swarm": "skyring.swarm_cli",
 }
 """Sub-command name -> module implementing it (imported lazily)."""
 

@@ -21,6 +21,7 @@ from sim_core.feasibility import InfeasibleMission
 from sim_core.mission import MissionSpec
 from sim_core.presets import PRESET_DURATION_S, load_preset, preset_names
 from sim_core.simulate import SimResult, simulate
+from skyring.report import metrics_payload
 
 DEFAULT_DURATION_S = 1000.0
 
@@ -114,34 +115,14 @@ class _Progress:
 
 def result_json(res: SimResult) -> dict[str, Any]:
     """The DESIGN §8 object for a single run, plus ``slot_order`` and per-UAV estimates."""
-    m = res.metrics[0]
     out = res.final_outputs
-
-    def r6(x: float | None) -> float | None:
-        return None if x is None else round(x, 6)
-
-    return {
-        "converged": m.converged,
-        "radius_settle_s": r6(m.radius_settle_s),
-        "spacing_settle_s": r6(m.spacing_settle_s),
-        "final_radius_error_max_m": m.final_radius_error_max_m,
-        "final_spacing_error_max_deg": m.final_spacing_error_max_deg,
-        "airspeed_range_mps": [round(v, 6) for v in m.airspeed_range_mps],
-        "turn_rate_max_abs_radps": round(m.turn_rate_max_abs_radps, 6),
-        "constraint_violations": m.constraint_violations,
-        "min_separation_m": r6(m.min_separation_m),
-        "final_gaps_deg": [round(g, 6) for g in m.final_gaps_deg],
-        "slot_order": res.slot_ids,
-        "per_uav": [
-            {
-                "id": uid,
-                "final_radius_m": round(float(out.range_m[i]), 9),
-                "final_airspeed_mps": round(float(out.airspeed_mps[i]), 9),
-                "estimate_mps": [round(float(out.estimate_x_mps[i]), 9), round(float(out.estimate_y_mps[i]), 9)],
-            }
-            for i, uid in enumerate(res.slot_ids)
-        ],
-    }
+    return metrics_payload(
+        res.metrics[0],
+        res.slot_ids,
+        final_radius_m=out.range_m.tolist(),
+        final_airspeed_mps=out.airspeed_mps.tolist(),
+        estimate_mps=list(zip(out.estimate_x_mps.tolist(), out.estimate_y_mps.tolist(), strict=True)),
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,53 @@
+"""Process plumbing shared by the long-running commands: signals, argument types, errors."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from collections.abc import Callable
+from types import FrameType
+
+__all__ = ["fail", "on_shutdown", "positive_float", "vec2"]
+
+
+def on_shutdown(stop: Callable[[], None]) -> None:
+    """Call ``stop`` on SIGINT or SIGTERM (clean shutdown, no traceback)."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def vec2(text: str) -> tuple[float, float]:
+    """argparse type for ``X,Y`` with finite numbers."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        x, y = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two numbers), got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return x, y
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(x) or x <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return x
+
+
+def fail(command: str, msg: str) -> int:
+    """One line on stderr, exit status 2 (bad input)."""
+    sys.stderr.write(f"skyring {command}: error: {msg}\n")
+    return 2

@@ -1,0 +1,1 @@
+"""Onboard side: simulated vehicles, agent hosts, target simulator, swarm orchestration."""

@@ -1,0 +1,284 @@
+"""Steps the vehicles of one agent host on their mission clocks (no I/O).
+
+Vehicles that fly the same mission are stepped together as one vectorised batch, but each
+one's spacing term is computed from *its own* neighbour samples (sim_core.onboard), so the
+result is the same as K separate onboard computers. Controller ticks sit on a fixed
+mission-time grid ``k * control_dt_s``; between ticks the commands are held and the plant
+moves along its exact arc (sim_core.kinematics). Pure logic: the host does the I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_core.angles import wrap
+from sim_core.closed_loop import LoopMode, LoopParams, initial_mode, state_rows
+from sim_core.guidance import desired_heading, desired_heading_rate
+from sim_core.heading import heading_rate_command
+from sim_core.kinematics import unicycle_hold_step
+from sim_core.onboard import LocalSpacing, Track, initial_gaps, onboard_tick
+from uav_agent.vehicle import Sample, Vehicle
+
+__all__ = ["EngineConfig", "EngineStats", "advance"]
+
+MAX_CATCH_UP_TICKS = 400
+"""A vehicle further behind than this skips ahead (counted as missed ticks) instead of spiralling."""
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Rates in mission time (DESIGN §7) and the staleness limit in wall seconds."""
+
+    control_dt_s: float = 0.05
+    publish_dt_s: float = 0.1
+    stale_wall_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("control_dt_s", "publish_dt_s", "stale_wall_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+
+
+@dataclass
+class EngineStats:
+    """Counters of one host's engine."""
+
+    ticks: int = 0
+    missed_ticks: int = 0
+    skipped_ticks: int = 0
+    batches: int = 0
+
+
+def _sample_track(samples: list[Sample | None], fallback: tuple[float, float]) -> Track:
+    k = len(samples)
+    arr = np.zeros((5, k))
+    for i, s in enumerate(samples):
+        if s is None:
+            arr[0, i], arr[1, i] = fallback
+        else:
+            arr[:, i] = (s.x_m, s.y_m, s.vx_mps, s.vy_mps, s.t_s)
+    return Track(arr[0], arr[1], arr[2], arr[3], arr[4])
+
+
+def _fresh(s: Sample | None, mono_s: float, cfg: EngineConfig) -> bool:
+    return s is not None and mono_s - s.received_mono_s <= cfg.stale_wall_s
+
+
+def _target_arrays(vs: Sequence[Vehicle], p: LoopParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each vehicle's own target track, back-projected to mission time 0 (constant velocity)."""
+    px, py, vx, vy = (np.empty(len(vs)) for _ in range(4))
+    for i, v in enumerate(vs):
+        tgt = v.target
+        if tgt is None:  # the spec's declared track is the prior until a sample arrives
+            assert v.mission is not None
+            t = v.mission.spec.target
+            px[i], py[i], vx[i], vy[i] = t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]
+        else:
+            px[i], py[i] = tgt.x_m - tgt.vx_mps * tgt.t_s, tgt.y_m - tgt.vy_mps * tgt.t_s
+            vx[i], vy[i] = tgt.vx_mps, tgt.vy_mps
+    return px, py, vx, vy
+
+
+def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineConfig) -> None:
+    """One controller tick for vehicles of one mission (CONTROL_SPEC §2–§9 via sim_core.onboard)."""
+    first = vs[0].mission
+    assert first is not None
+    px, py, tvx, tvy = _target_arrays(vs, first.params)
+    p = LoopParams(**{**first.params.__dict__, "target_position_m": (px, py), "target_velocity_mps": (tvx, tvy)})
+    k = len(vs)
+    rows = state_rows(p)
+    y = np.empty((rows, k))
+    for i, v in enumerate(vs):
+        y[0, i], y[1, i], y[2, i] = v.x_m, v.y_m, v.heading_rad
+        if rows > 3:
+            y[3:, i] = v.estimator
+    fresh_mode = initial_mode(t, y, p)
+    ref = np.array([v.theta_ref_rad for v in vs])
+    new = np.isnan(ref)
+    mode = LoopMode(
+        theta_ref_rad=np.where(new, fresh_mode.theta_ref_rad, ref),
+        adapting=np.array([v.adapting for v in vs]),
+        loiter_phase=np.where(new, fresh_mode.loiter_phase, [v.loiter_phase for v in vs]).astype(np.int8),
+        loiter_sign=np.where(new, fresh_mode.loiter_sign, [v.loiter_sign for v in vs]),
+    )
+    spacing, needs = _local_spacing(vs, p, t, mono_s, cfg, mode.theta_ref_rad)
+    y2, mode2, out = onboard_tick(t, y, mode, p, spacing, cfg.control_dt_s)
+    err = spacing.spacing_error_rad(t, out.bearing_rad, out.range_m**2)
+    for i, v in enumerate(vs):
+        v.x_m, v.y_m, v.heading_rad = float(y2[0, i]), float(y2[1, i]), float(y2[2, i])
+        if rows > 3:
+            v.estimator = [float(q) for q in y2[3:, i]]
+        v.adapting = bool(mode2.adapting[i])
+        v.loiter_phase = int(mode2.loiter_phase[i])
+        v.loiter_sign = float(mode2.loiter_sign[i])
+        v.theta_ref_rad = float(mode2.theta_ref_rad[i])
+        v.airspeed_mps = float(out.airspeed_mps[i])
+        v.turn_rate_radps = float(out.turn_rate_radps[i])
+        v.estimate_mps = (float(out.estimate_x_mps[i]), float(out.estimate_y_mps[i]))
+        v.range_m, v.bearing_rad = float(out.range_m[i]), float(out.bearing_rad[i])
+        v.degraded = bool(needs[i] and not spacing.active[i])
+        v.spacing_error_rad = float(err[i])
+        if first.spec.architecture == "ring":
+            v.gap_prev_rad, v.gap_next_rad = float(spacing.gap_prev_rad[i]), float(spacing.gap_next_rad[i])
+
+
+def _local_spacing(
+    vs: Sequence[Vehicle], p: LoopParams, t: float, mono_s: float, cfg: EngineConfig, theta: np.ndarray
+) -> tuple[LocalSpacing, np.ndarray]:
+    """Each vehicle's spacing law from its own neighbour samples; (spacing, needs-neighbours mask)."""
+    first = vs[0].mission
+    assert first is not None
+    k = len(vs)
+    fallback = (math.nan, math.nan)
+    if first.spec.architecture == "chain":
+        ahead = [v.neighbours.get(v.mission.ahead_id) if v.mission and v.mission.ahead_id else None for v in vs]
+        needs = np.array([bool(v.mission and v.mission.ahead_id) for v in vs])
+        active = np.array([_fresh(s, mono_s, cfg) for s in ahead]) & needs
+        track = _sample_track(ahead, fallback)
+        track.x_m = np.where(active, track.x_m, 0.0)
+        track.y_m = np.where(active, track.y_m, 0.0)
+        return LocalSpacing(p, "chain", active=active, ahead=track), needs
+    prev_s: list[Sample | None] = []
+    next_s: list[Sample | None] = []
+    for v in vs:
+        ids = v.mission.ring_ids if v.mission else None
+        prev_s.append(v.neighbours.get(ids[0]) if ids else None)
+        next_s.append(v.neighbours.get(ids[1]) if ids else None)
+    needs = np.array([bool(v.mission and v.mission.ring_ids) for v in vs])
+    active = np.array([_fresh(a, mono_s, cfg) and _fresh(b, mono_s, cfg) for a, b in zip(prev_s, next_s, strict=True)])
+    active &= needs
+    prev, nxt = _sample_track(prev_s, (0.0, 0.0)), _sample_track(next_s, (0.0, 0.0))
+    gp = np.array([v.gap_prev_rad for v in vs])
+    gn = np.array([v.gap_next_rad for v in vs])
+    sp = LocalSpacing(p, "ring", active=active, prev=prev, nxt=nxt, gap_prev_rad=np.zeros(k), gap_next_rad=np.zeros(k))
+    init = np.isnan(gp) | np.isnan(gn)
+    if init.any():
+        # first samples after (re)assignment: the assignment's representatives, else [0, 2 pi) (§9.2)
+        raw_p, raw_n, _, _ = sp.gaps(t, theta)
+        given_p = np.array(
+            [v.mission.gap_prev_rad if v.mission and v.mission.gap_prev_rad is not None else math.nan for v in vs]
+        )
+        given_n = np.array(
+            [v.mission.gap_next_rad if v.mission and v.mission.gap_next_rad is not None else math.nan for v in vs]
+        )
+        pick_p = np.where(np.isnan(given_p), initial_gaps(raw_p), given_p + wrap(raw_p - np.nan_to_num(given_p)))
+        pick_n = np.where(np.isnan(given_n), initial_gaps(raw_n), given_n + wrap(raw_n - np.nan_to_num(given_n)))
+        can = init & active
+        gp = np.where(can, pick_p, gp)
+        gn = np.where(can, pick_n, gn)
+    sp.gap_prev_rad = np.nan_to_num(gp)
+    sp.gap_next_rad = np.nan_to_num(gn)
+    sp.active = active & ~np.isnan(gp) & ~np.isnan(gn)
+    for i, v in enumerate(vs):
+        v.gap_prev_rad, v.gap_next_rad = float(gp[i]), float(gn[i])
+    return sp, needs
+
+
+def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
+    """Loiter (idle, assigned, hold, released) or fly home (return)."""
+    k = len(vs)
+    x = np.array([v.x_m for v in vs])
+    y = np.array([v.y_m for v in vs])
+    psi = np.array([v.heading_rad for v in vs])
+    u1 = np.array([v.cruise_mps for v in vs])
+    wmax = np.array([v.turn_rate_max_radps for v in vs])
+    u2 = wmax.copy()  # minimum-radius CCW loiter circle
+    ret = np.array([v.mode == "return" for v in vs])
+    if ret.any():
+        hx = np.array([v.home_m[0] for v in vs])
+        hy = np.array([v.home_m[1] for v in vs])
+        rd = np.array([v.home_radius_m for v in vs])
+        wx = np.array([v.wind_mps[0] for v in vs])
+        wy = np.array([v.wind_mps[1] for v in vs])
+        rx, ry = x - hx, y - hy
+        psi_d = desired_heading(rx, ry, radius_m=rd)
+        rate = desired_heading_rate(rx, ry, u1 * np.cos(psi) + wx, u1 * np.sin(psi) + wy, radius_m=rd)
+        home_u2 = np.array(
+            [
+                float(
+                    heading_rate_command(psi[i], psi_d[i], rate[i], gain_per_s=0.5, turn_rate_max_radps=float(wmax[i]))
+                )
+                for i in range(k)
+            ]
+        )
+        u2 = np.where(ret, home_u2, u2)
+    for i, v in enumerate(vs):
+        nx, ny, npsi = unicycle_hold_step(x[i], y[i], psi[i], u1[i], u2[i], dt, wind_mps=v.wind_mps)
+        v.x_m, v.y_m = float(nx), float(ny)
+        v.heading_rad = float(math.remainder(float(npsi), 2 * math.pi))
+        v.airspeed_mps, v.turn_rate_radps = float(u1[i]), float(u2[i])
+        v.degraded = False
+
+
+def _maybe_publish(v: Vehicle, cfg: EngineConfig, on_due: Callable[[Vehicle], None]) -> None:
+    if v.t_s + 1e-9 >= v.next_publish_t_s:
+        on_due(v)
+        v.next_publish_t_s = (math.floor(v.t_s / cfg.publish_dt_s + 1e-9) + 1) * cfg.publish_dt_s
+
+
+def advance(
+    vehicles: Sequence[Vehicle],
+    now_ns: int,
+    mono_s: float,
+    cfg: EngineConfig,
+    stats: EngineStats,
+    on_due: Callable[[Vehicle], None],
+) -> None:
+    """Step every vehicle up to its mission time at wall time now_ns.
+
+    ``on_due(v)`` is called whenever a vehicle's state is due for publishing (every
+    ``publish_dt_s`` of mission time, on the grid, also while catching up), with the vehicle
+    as it is at that grid time.
+    """
+    dt = cfg.control_dt_s
+    due: dict[str, int] = {}
+    for v in vehicles:
+        t_now = v.mission_time(now_ns)
+        if v.parked:
+            if v.mode == "tracking" and t_now >= 0.0:
+                v.parked = False
+                v.t_s = 0.0
+            else:
+                v.t_s = max(v.t_s, math.floor(t_now / dt) * dt)
+                continue
+        n = math.floor((t_now - v.t_s) / dt + 1e-9)
+        if n > 1:
+            stats.missed_ticks += n - 1  # these ticks could not run within their own period
+        if n > MAX_CATCH_UP_TICKS:
+            stats.skipped_ticks += n - MAX_CATCH_UP_TICKS
+            v.t_s += (n - MAX_CATCH_UP_TICKS) * dt
+            n = MAX_CATCH_UP_TICKS
+        if n > 0:
+            due[v.uav_id] = n
+    by_id = {v.uav_id: v for v in vehicles}
+    while due:
+        groups: dict[tuple[object, ...], list[Vehicle]] = defaultdict(list)
+        for uid in list(due):
+            v = by_id[uid]
+            tracking = v.mode == "tracking" and v.mission is not None and v.t_s >= 0.0
+            key: tuple[object, ...] = (
+                ("track", v.mission.mission_id, round(v.t_s / dt)) if tracking and v.mission else ("free",)
+            )
+            groups[key].append(v)
+        for key, vs in groups.items():
+            if key[0] == "track":
+                _tick_tracking(vs, vs[0].t_s, mono_s, cfg)
+            else:
+                _tick_free(vs, dt)
+            stats.batches += 1
+            for v in vs:
+                v.t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
+                stats.ticks += 1
+                due[v.uav_id] -= 1
+                if due[v.uav_id] == 0:
+                    del due[v.uav_id]
+                _maybe_publish(v, cfg, on_due)
+    for v in vehicles:
+        if v.parked:
+            _maybe_publish(v, cfg, on_due)

@@ -1,0 +1,346 @@
+"""Agent host: K simulated UAVs in one process, each with its own Zenoh keys (DESIGN §4).
+
+Per vehicle: a liveliness token ``{prefix}/alive/uav/{id}``, a command queryable
+``{prefix}/uav/{id}/cmd``, its state published on ``{prefix}/uav/{id}/state`` (congestion
+control BLOCK), and subscriptions to exactly its neighbours' state keys and its mission's
+target key — the information architecture *is* the set of subscriptions, even when a
+neighbour lives in the same process. Zenoh callbacks only decode and store (they run on
+Zenoh threads); the control loop thread applies commands, steps the vehicles
+(:mod:`uav_agent.engine`) and publishes. A bad payload is counted and logged at most once per
+second per source, never fatal. ``{prefix}/agent/{host_id}/stats`` answers with counters.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import zenoh
+
+from protocol import (
+    ENCODING,
+    MAX_COMMAND_BYTES,
+    Command,
+    CommandReply,
+    DecodeError,
+    Keys,
+    MalformedCounter,
+    TargetState,
+    UavState,
+    decode,
+    encode,
+)
+from uav_agent.engine import EngineConfig, EngineStats, advance
+from uav_agent.vehicle import Sample, Vehicle
+
+__all__ = ["AgentHost", "HostStats"]
+
+log = logging.getLogger("skyring.agent")
+REPLY_MEMORY = 64
+"""Replies remembered per vehicle, so a retried command_id is answered without acting twice."""
+
+
+@dataclass
+class HostStats:
+    """Counters of one host (reported by the stats queryable)."""
+
+    published: int = 0
+    publish_errors: int = 0
+    commands: int = 0
+    refused: int = 0
+    loop_iterations: int = 0
+    max_loop_busy_s: float = 0.0
+    engine: EngineStats = field(default_factory=EngineStats)
+
+
+class _Links:
+    """One vehicle's Zenoh entities."""
+
+    def __init__(self) -> None:
+        self.token: Any = None
+        self.queryable: Any = None
+        self.subscribers: dict[str, Any] = {}
+        self.replies: OrderedDict[str, CommandReply] = OrderedDict()
+
+
+class AgentHost:
+    """Runs vehicles on one Zenoh session until :meth:`stop` (thread-safe)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        vehicles: list[Vehicle],
+        *,
+        keys: Keys | None = None,
+        cfg: EngineConfig | None = None,
+        host_id: str = "agent",
+    ) -> None:
+        self.session = session
+        self.keys = keys or Keys()
+        self.cfg = cfg or EngineConfig()
+        self.host_id = host_id
+        self.vehicles = {v.uav_id: v for v in vehicles}
+        if len(self.vehicles) != len(vehicles):
+            raise ValueError("vehicle ids must be unique in a host")
+        self.stats = HostStats()
+        self.malformed = MalformedCounter(logger=log)
+        self._links = {uid: _Links() for uid in self.vehicles}
+        self._commands: deque[tuple[str, Any, Command]] = deque()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()  # guards neighbour/target samples written by Zenoh threads
+        self._stats_q: Any = None
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def declare(self) -> None:
+        """Declare every vehicle's token and queryable, and the stats queryable."""
+        for uid in self.vehicles:
+            links = self._links[uid]
+            links.queryable = self.session.declare_queryable(self.keys.uav_cmd(uid), self._on_query_for(uid))
+            links.token = self.session.liveliness().declare_token(self.keys.alive_uav(uid))
+        self._stats_q = self.session.declare_queryable(
+            f"{self.keys.prefix}/agent/{self.host_id}/stats", self._on_stats_query
+        )
+
+    def close(self) -> None:
+        """Withdraw tokens and undeclare everything (clean shutdown)."""
+        for links in self._links.values():
+            for sub in links.subscribers.values():
+                _undeclare(sub)
+            links.subscribers.clear()
+            for ent in (links.queryable, links.token):
+                _undeclare(ent)
+            links.queryable = links.token = None
+        _undeclare(self._stats_q)
+        self._stats_q = None
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self, *, max_wall_s: float | None = None) -> None:
+        """The control loop: commands, engine step, publish; sleeps to the next tick."""
+        deadline = None if max_wall_s is None else time.monotonic() + max_wall_s
+        vehicles = list(self.vehicles.values())
+        while not self._stop.is_set():
+            start = time.monotonic()
+            if deadline is not None and start > deadline:
+                break
+            self._apply_commands()
+            now = time.time_ns()
+            due: list[UavState] = []
+            with self._lock:
+                advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._collect, due, now))
+            for state in due:
+                self._publish(state)
+            busy = time.monotonic() - start
+            self.stats.loop_iterations += 1
+            self.stats.max_loop_busy_s = max(self.stats.max_loop_busy_s, busy)
+            self._stop.wait(self._sleep_s(vehicles))
+
+    def _sleep_s(self, vehicles: list[Vehicle]) -> float:
+        """Wall seconds until the earliest next controller tick (bounded to [0, 50 ms])."""
+        now = time.time_ns()
+        best = 0.05
+        for v in vehicles:
+            due_ns = v.t0_ns + (v.t_s + self.cfg.control_dt_s) / v.time_scale * 1e9
+            best = min(best, (due_ns - now) * 1e-9)
+        return max(0.0, best)
+
+    # -- subscriptions follow the assignment -----------------------------------------------
+    def _sync_subscriptions(self, v: Vehicle) -> None:
+        links = self._links[v.uav_id]
+        want: dict[str, str] = {}
+        if v.mission is not None:
+            for nb in v.mission.neighbour_ids:
+                want[self.keys.uav_state(nb)] = nb
+            want[self.keys.target_state(v.mission.target_id)] = "target"
+        for key in list(links.subscribers):
+            if key not in want:
+                _undeclare(links.subscribers.pop(key))
+        for key, who in want.items():
+            if key not in links.subscribers:
+                links.subscribers[key] = self.session.declare_subscriber(key, self._on_sample_for(v, key, who))
+
+    def _on_sample_for(self, v: Vehicle, key: str, who: str) -> Any:
+        def on_sample(sample: zenoh.Sample) -> None:
+            data = sample.payload.to_bytes()
+            try:
+                if who == "target":
+                    t = decode(data, TargetState)
+                    s = Sample(t.x_m, t.y_m, t.vx_mps, t.vy_mps, t.t_s, t.seq, time.monotonic())
+                else:
+                    u = decode(data, UavState)
+                    if u.uav_id != who:
+                        raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
+                    s = Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, time.monotonic())
+            except DecodeError as e:
+                self.malformed.record(f"{v.uav_id}<-{key}", e.reason)
+                return
+            with self._lock:
+                v.received[key] += 1
+                if who == "target":
+                    if v.target is None or s.t_s >= v.target.t_s:
+                        v.target = s
+                else:
+                    old = v.neighbours.get(who)
+                    if old is None or s.t_s >= old.t_s:
+                        v.neighbours[who] = s
+
+        return on_sample
+
+    # -- commands ---------------------------------------------------------------------------
+    def _on_query_for(self, uid: str) -> Any:
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload
+            if payload is None:
+                self.malformed.record(f"{uid}<-cmd", "query without payload")
+                query.reply_err(b"command query needs a JSON Command payload")
+                return
+            try:
+                cmd = decode(payload.to_bytes(), Command, max_bytes=MAX_COMMAND_BYTES)
+            except DecodeError as e:
+                self.malformed.record(f"{uid}<-cmd", e.reason)
+                query.reply_err(f"malformed command: {e.reason}".encode())
+                return
+            self._commands.append((uid, query, cmd))
+
+        return on_query
+
+    def _apply_commands(self) -> None:
+        while self._commands:
+            uid, query, cmd = self._commands.popleft()
+            v = self.vehicles[uid]
+            links = self._links[uid]
+            reply = links.replies.get(cmd.command_id)
+            if reply is None:
+                now = time.time_ns()
+                with self._lock:
+                    ok, reason = v.handle(cmd, now, dt_s=self.cfg.control_dt_s)
+                self.stats.commands += 1
+                self.stats.refused += not ok
+                if ok and cmd.op in ("assign", "release", "abort"):
+                    self._sync_subscriptions(v)
+                reply = CommandReply(
+                    command_id=cmd.command_id,
+                    uav_id=uid,
+                    ok=ok,
+                    reason=reason,
+                    stamp_ns=now,
+                    t_s=v.mission_time(now),
+                    mode=v.mode,  # type: ignore[arg-type]
+                )
+                links.replies[cmd.command_id] = reply
+                while len(links.replies) > REPLY_MEMORY:
+                    links.replies.popitem(last=False)
+                if not ok:
+                    log.info("%s refused %s: %s", uid, cmd.op, reason)
+            try:
+                query.reply(query.key_expr, encode(reply), encoding=ENCODING)
+            except zenoh.ZError as e:  # the querier went away: nothing to tell
+                log.debug("reply to %s failed: %s", uid, e)
+            del query
+
+    # -- state out --------------------------------------------------------------------------
+    def state_of(self, v: Vehicle, now_ns: int) -> UavState:
+        """The UavState message of a vehicle (DESIGN §4); takes the vehicle's next seq."""
+        vx, vy = _ground_velocity(v)
+        v.seq += 1
+        return UavState(
+            uav_id=v.uav_id,
+            seq=v.seq - 1,
+            t_s=v.t_s,
+            stamp_ns=now_ns,
+            x_m=v.x_m,
+            y_m=v.y_m,
+            z_m=v.altitude_m,
+            heading_rad=v.heading_rad,
+            airspeed_mps=0.0 if v.parked else v.airspeed_mps,
+            turn_rate_radps=0.0 if v.parked else v.turn_rate_radps,
+            vx_mps=vx,
+            vy_mps=vy,
+            mode=v.mode,  # type: ignore[arg-type]
+            mission_id=v.mission.mission_id if v.mission else None,
+            slot=v.mission.slot if v.mission else None,
+            degraded=v.degraded,
+            estimate_x_mps=v.estimate_mps[0],
+            estimate_y_mps=v.estimate_mps[1],
+            range_m=v.range_m if v.mode == "tracking" else None,
+            bearing_rad=v.bearing_rad if v.mode == "tracking" else None,
+        )
+
+    def _collect(self, out: list[UavState], now_ns: int, v: Vehicle) -> None:
+        out.append(self.state_of(v, now_ns))
+
+    def _publish(self, state: UavState) -> None:
+        try:
+            data = encode(state)
+            self.session.put(
+                self.keys.uav_state(state.uav_id),
+                data,
+                encoding=ENCODING,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+        except (ValueError, zenoh.ZError) as e:
+            self.stats.publish_errors += 1
+            log.warning("state of %s not published: %s", state.uav_id, e)
+            return
+        self.stats.published += 1
+
+    # -- diagnostics ------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """Counters as JSON-ready data (the stats queryable's reply)."""
+        with self._lock:
+            per = {
+                uid: {
+                    "mode": v.mode,
+                    "degraded": v.degraded,
+                    "received": dict(v.received),
+                    "subscriptions": sorted(self._links[uid].subscribers),
+                    "seq": v.seq,
+                    "t_s": v.t_s,
+                    "spacing_error_rad": None if v.spacing_error_rad != v.spacing_error_rad else v.spacing_error_rad,
+                }
+                for uid, v in self.vehicles.items()
+            }
+        e = self.stats.engine
+        return {
+            "host_id": self.host_id,
+            "vehicles": per,
+            "malformed": {"total": self.malformed.total, "by_source": self.malformed.counts()},
+            "published": self.stats.published,
+            "publish_errors": self.stats.publish_errors,
+            "commands": self.stats.commands,
+            "refused": self.stats.refused,
+            "ticks": e.ticks,
+            "missed_ticks": e.missed_ticks,
+            "skipped_ticks": e.skipped_ticks,
+            "loop_iterations": self.stats.loop_iterations,
+            "max_loop_busy_s": self.stats.max_loop_busy_s,
+        }
+
+    def _on_stats_query(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self.snapshot()).encode(), encoding=ENCODING)
+
+
+def _ground_velocity(v: Vehicle) -> tuple[float, float]:
+    import math
+
+    if v.parked:
+        return 0.0, 0.0
+    return (
+        v.airspeed_mps * math.cos(v.heading_rad) + v.wind_mps[0],
+        v.airspeed_mps * math.sin(v.heading_rad) + v.wind_mps[1],
+    )
+
+
+def _undeclare(entity: Any) -> None:
+    if entity is None:
+        return
+    with contextlib.suppress(zenoh.ZError):
+        entity.undeclare()
