@@ -94,6 +94,7 @@ class AgentHost:
         self._links = {uid: _Links() for uid in self.vehicles}
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
         self._lock = threading.Lock()  # guards neighbour/target samples written by Zenoh threads
         self._stats_q: Any = None
 
@@ -122,6 +123,7 @@ class AgentHost:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
 
     def run(self, *, max_wall_s: float | None = None) -> None:
         """The control loop: commands, engine step, publish; sleeps to the next tick."""
@@ -141,7 +143,8 @@ class AgentHost:
             busy = time.monotonic() - start
             self.stats.loop_iterations += 1
             self.stats.max_loop_busy_s = max(self.stats.max_loop_busy_s, busy)
-            self._stop.wait(self._sleep_s(vehicles))
+            self._wake.wait(self._sleep_s(vehicles))
+            self._wake.clear()
 
     def _sleep_s(self, vehicles: list[Vehicle]) -> float:
         """Wall seconds until the earliest next controller tick (bounded to [0, 50 ms])."""
@@ -209,6 +212,7 @@ class AgentHost:
                 query.reply_err(f"malformed command: {e.reason}".encode())
                 return
             self._commands.append((uid, query, cmd))
+            self._wake.set()
 
         return on_query
 
