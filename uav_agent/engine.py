@@ -239,6 +239,9 @@ def advance(
     dt = cfg.control_dt_s
     due: dict[str, int] = {}
     for v in vehicles:
+        # publish instants sit on the k * publish_dt_s grid of each vehicle's clock
+        v.next_publish_t_s = math.ceil(v.next_publish_t_s / cfg.publish_dt_s - 1e-9) * cfg.publish_dt_s
+        _maybe_publish(v, cfg, on_due)
         t_now = v.mission_time(now_ns)
         if v.parked:
             if v.mode == "tracking" and t_now >= 0.0:

@@ -1,0 +1,125 @@
+"""uav_agent logic without I/O: the mode machine and the engine's stepping."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from protocol import Command
+from sim_core.presets import load_preset
+from uav_agent.engine import EngineConfig, EngineStats, advance
+from uav_agent.swarm import plan_assignments
+from uav_agent.vehicle import Sample, Vehicle
+
+CFG = EngineConfig()
+
+
+def _cmd(op: str, cid: str = "c", **kw: object) -> Command:
+    return Command(op=op, command_id=cid, stamp_ns=time.time_ns(), t_s=0.0, **kw)  # type: ignore[arg-type]
+
+
+def _run(vs: list[Vehicle], t_end: float, published: list[tuple[str, float]] | None = None) -> EngineStats:
+    stats = EngineStats()
+    t0 = vs[0].t0_ns
+    scale = vs[0].time_scale
+    now = t0
+    mono = 0.0
+    step_ns = int(CFG.control_dt_s / scale * 1e9)
+    while vs[0].t_s < t_end - 1e-9:
+        now += step_ns
+        mono += step_ns * 1e-9
+        advance(vs, now, mono, CFG, stats, lambda v: published.append((v.uav_id, v.t_s)) if published is not None else None)
+    return stats
+
+
+def test_idle_loiter_is_a_minimum_radius_circle() -> None:
+    v = Vehicle("u", 100.0, 0.0, 0.0, cruise_mps=20.0, turn_rate_max_radps=0.25)
+    v.t0_ns, v.time_scale = 0, 1.0
+    xs = []
+    period = 2 * math.pi / 0.25
+    pub: list[tuple[str, float]] = []
+    while v.t_s < period - 1e-9:
+        _run([v], v.t_s + 0.05, pub)
+        xs.append((v.x_m, v.y_m))
+    pts = np.array(xs)
+    centre = np.array([100.0, 20.0 / 0.25])
+    assert np.allclose(np.hypot(*(pts - centre).T), 20.0 / 0.25, atol=1e-9)  # radius u1/omega_max
+    wt = 0.25 * v.t_s  # exact arc: angle swept = omega t
+    assert (v.x_m, v.y_m) == pytest.approx((100.0 + 80.0 * math.sin(wt), 80.0 - 80.0 * math.cos(wt)), abs=1e-6)
+    ts = [t for _, t in pub]
+    assert np.allclose(np.diff(ts), 0.1)  # 10 Hz on the mission-time grid
+
+
+def test_return_flies_onto_the_home_circle() -> None:
+    v = Vehicle("u", 0.0, 0.0, 0.0)
+    v.mode = "return"
+    v.x_m, v.y_m = 2500.0, -1500.0
+    v.t0_ns, v.time_scale = 0, 1.0
+    _run([v], 600.0)
+    assert math.hypot(v.x_m, v.y_m) == pytest.approx(v.home_radius_m, abs=1.0)
+
+
+def test_mode_machine() -> None:
+    spec = load_preset("paper-4uav-chain")
+    v = Vehicle("uav-1", 500.0, 500.0, 0.0, parked=True)
+    assert v.handle(_cmd("start"), 0, dt_s=0.05) == (False, "cannot start from mode 'idle': no mission assigned")
+    cmds = dict(plan_assignments(spec, mission_id="m1", t0_ns=0, time_scale=2.0, target_id="t"))
+    assert cmds["uav-1"].neighbour_ids == ("uav-2",)
+    assert cmds["uav-4"].neighbour_ids == ()
+    assert v.handle(cmds["uav-1"], 0, dt_s=0.05) == (True, "")
+    assert v.mode == "assigned" and v.time_scale == 2.0
+    assert v.handle(_cmd("start"), 0, dt_s=0.05) == (True, "") and v.mode == "tracking"
+    ok, why = v.handle(plan_assignments(spec, mission_id="m2", t0_ns=0, time_scale=2.0, target_id="t")[0][1], 0, dt_s=0.05)
+    assert not ok and why == "busy: tracking mission 'm1'; release it first"
+    assert v.handle(_cmd("hold"), 0, dt_s=0.05) == (True, "") and v.mode == "hold"
+    assert v.handle(_cmd("hold"), 0, dt_s=0.05) == (False, "hold needs mode 'tracking', not 'hold'")
+    assert v.handle(_cmd("resume"), 0, dt_s=0.05) == (True, "") and v.mode == "tracking"
+    assert v.handle(_cmd("abort"), 0, dt_s=0.05) == (True, "")
+    assert v.mode == "idle" and v.mission is None  # parked vehicle never flew
+    assert v.handle(_cmd("abort"), 0, dt_s=0.05) == (False, "no mission to abort")
+
+
+def test_ring_assignment_needs_both_neighbours() -> None:
+    spec = load_preset("paper-4uav-ring")
+    cmds = dict(plan_assignments(spec, mission_id="m", t0_ns=0, time_scale=1.0, target_id="t"))
+    # CCW ring 1, 3, 2, 4: [previous, next] and the continuous gaps of the initial bearings
+    assert cmds["uav-1"].neighbour_ids == ("uav-4", "uav-3")
+    assert cmds["uav-1"].gap_next_rad == pytest.approx(math.pi / 2)
+    gaps = [cmds[u].gap_next_rad for u in ("uav-1", "uav-3", "uav-2", "uav-4")]
+    assert sum(gaps) == pytest.approx(2 * math.pi)  # type: ignore[arg-type]
+    v = Vehicle("uav-1", 500.0, 500.0, 0.0)
+    bad = Command(op="assign", command_id="x", stamp_ns=0, t_s=0.0, mission_id="m", slot=0, neighbour_ids=("uav-3",),
+                  spacing_rad=math.pi / 2, spec=spec, t0_ns=0, time_scale=1.0, target_id="t")
+    assert v.handle(bad, 0, dt_s=0.05) == (False, "ring with 4 UAVs needs 2 neighbour ids, got 1")
+
+
+def test_stale_neighbour_drops_spacing_and_reports_degraded() -> None:
+    spec = load_preset("paper-4uav-chain")
+    cmds = dict(plan_assignments(spec, mission_id="m", t0_ns=0, time_scale=1.0, target_id="t"))
+    v = Vehicle("uav-1", 500.0, 500.0, 0.0, parked=True)
+    v.handle(cmds["uav-1"], 0, dt_s=0.05)
+    v.handle(_cmd("start"), 0, dt_s=0.05)
+    v.neighbours["uav-2"] = Sample(-800.0, -600.0, 0.0, 20.0, 0.0, 0, received_mono_s=0.0)
+    stats = EngineStats()
+    advance([v], int(0.05e9), 0.5, CFG, stats, lambda _: None)  # sample 0.5 s old: fresh
+    assert not v.degraded and v.airspeed_mps != pytest.approx(20.0)
+    advance([v], int(0.10e9), 1.6, CFG, stats, lambda _: None)  # 1.6 s > 1 s: stale
+    assert v.degraded and v.airspeed_mps == pytest.approx(20.0)  # nominal speed, spacing term dropped
+
+
+def test_catch_up_counts_missed_ticks_and_publishes_on_the_grid() -> None:
+    v = Vehicle("u", 0.0, 0.0, 0.0)
+    v.t0_ns, v.time_scale = 0, 1.0
+    stats = EngineStats()
+    pub: list[float] = []
+    advance([v], int(1.0e9), 0.0, CFG, stats, lambda vv: pub.append(vv.t_s))
+    assert stats.ticks == 20 and stats.missed_ticks == 19
+    assert pub == pytest.approx([0.1 * k for k in range(11)])  # t = 0 and every 0.1 s, none off the grid
+
+
+def test_engine_config_validation() -> None:
+    with pytest.raises(ValueError, match="control_dt_s"):
+        EngineConfig(control_dt_s=float("nan"))
