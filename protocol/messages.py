@@ -19,9 +19,13 @@ needs its assignment fields) run in ``__post_init__``, on construction and on de
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from typing import Annotated, Any, Final, Literal, TypeAlias
 
+import msgspec
 from msgspec import Meta, Struct
 from pydantic import ValidationError as PydanticValidationError
 
@@ -289,13 +293,35 @@ def enc_hook(obj: Any) -> Any:
     raise NotImplementedError(f"cannot encode {type(obj).__name__}")
 
 
+_SPEC_CACHE: OrderedDict[bytes, MissionSpec] = OrderedDict()
+_SPEC_CACHE_SIZE: Final = 16
+_SPEC_CACHE_LOCK = threading.Lock()
+
+
+def _validated_spec(obj: dict[str, Any]) -> MissionSpec:
+    """Validate a spec once per distinct content: an assign to each of N UAVs carries the same
+    spec, and a host of N vehicles would otherwise validate and keep N copies (frozen, so shared)."""
+    digest = hashlib.blake2b(msgspec.json.encode(obj, order="sorted"), digest_size=16).digest()
+    with _SPEC_CACHE_LOCK:
+        hit = _SPEC_CACHE.get(digest)
+        if hit is not None:
+            _SPEC_CACHE.move_to_end(digest)
+            return hit
+    spec = MissionSpec.model_validate(obj)
+    with _SPEC_CACHE_LOCK:
+        _SPEC_CACHE[digest] = spec
+        while len(_SPEC_CACHE) > _SPEC_CACHE_SIZE:
+            _SPEC_CACHE.popitem(last=False)
+    return spec
+
+
 def dec_hook(type_: type, obj: Any) -> Any:
     """msgspec hook: a JSON object -> validated MissionSpec, with the first error as reason."""
     if type_ is MissionSpec:
         if not isinstance(obj, dict):
             raise TypeError(f"spec must be a JSON object, got {type(obj).__name__}")
         try:
-            return MissionSpec.model_validate(obj)
+            return _validated_spec(obj)
         except PydanticValidationError as e:
             errors = e.errors(include_url=False)
             first = errors[0]

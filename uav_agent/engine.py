@@ -208,10 +208,14 @@ def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
             ]
         )
         u2 = np.where(ret, home_u2, u2)
+    wind_x = np.array([v.wind_mps[0] for v in vs])
+    wind_y = np.array([v.wind_mps[1] for v in vs])
+    # exact held-command arcs for all at once (the wind enters as a drift, so pass it per vehicle)
+    nx, ny, npsi = unicycle_hold_step(x, y, psi, u1, u2, dt, wind_mps=(0.0, 0.0))
+    nx, ny = nx + wind_x * dt, ny + wind_y * dt
+    npsi = npsi - 2 * math.pi * np.round(npsi / (2 * math.pi))
     for i, v in enumerate(vs):
-        nx, ny, npsi = unicycle_hold_step(x[i], y[i], psi[i], u1[i], u2[i], dt, wind_mps=v.wind_mps)
-        v.x_m, v.y_m = float(nx), float(ny)
-        v.heading_rad = float(math.remainder(float(npsi), 2 * math.pi))
+        v.x_m, v.y_m, v.heading_rad = float(nx[i]), float(ny[i]), float(npsi[i])
         v.airspeed_mps, v.turn_rate_radps = float(u1[i]), float(u2[i])
         v.degraded = False
 

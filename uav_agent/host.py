@@ -43,6 +43,8 @@ from uav_agent.vehicle import Sample, Vehicle
 __all__ = ["AgentHost", "HostStats"]
 
 log = logging.getLogger("skyring.agent")
+SUBSCRIBER_QUEUE = 64
+"""Samples a subscription buffers between two loop iterations (oldest dropped beyond)."""
 REPLY_MEMORY = 64
 """Replies remembered per vehicle, so a retried command_id is answered without acting twice."""
 
@@ -66,7 +68,9 @@ class _Links:
     def __init__(self) -> None:
         self.token: Any = None
         self.queryable: Any = None
-        self.subscribers: dict[str, Any] = {}
+        self.publisher: Any = None
+        self.subscribers: dict[str, tuple[Any, str]] = {}
+        """key -> (subscriber with a ring channel, neighbour id or "target")."""
         self.replies: OrderedDict[str, CommandReply] = OrderedDict()
 
 
@@ -95,8 +99,10 @@ class AgentHost:
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
-        self._lock = threading.Lock()  # guards neighbour/target samples written by Zenoh threads
+        self._lock = threading.Lock()  # guards vehicles against the stats queryable's reader thread
         self._stats_q: Any = None
+        self.latency_ns: deque[int] = deque(maxlen=50_000)
+        """Recent neighbour-state latencies: receive wall time minus the sender's stamp_ns."""
 
     # -- lifecycle --------------------------------------------------------------------------
     def declare(self) -> None:
@@ -104,6 +110,11 @@ class AgentHost:
         for uid in self.vehicles:
             links = self._links[uid]
             links.queryable = self.session.declare_queryable(self.keys.uav_cmd(uid), self._on_query_for(uid))
+            # a declared publisher caches its route: session.put re-resolves it against every
+            # declared queryable and token (zenoh 1.10: ~150 us per put with 1000 of each)
+            links.publisher = self.session.declare_publisher(
+                self.keys.uav_state(uid), encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             links.token = self.session.liveliness().declare_token(self.keys.alive_uav(uid))
         self._stats_q = self.session.declare_queryable(
             f"{self.keys.prefix}/agent/{self.host_id}/stats", self._on_stats_query
@@ -112,12 +123,12 @@ class AgentHost:
     def close(self) -> None:
         """Withdraw tokens and undeclare everything (clean shutdown)."""
         for links in self._links.values():
-            for sub in links.subscribers.values():
+            for sub, _ in links.subscribers.values():
                 _undeclare(sub)
             links.subscribers.clear()
-            for ent in (links.queryable, links.token):
+            for ent in (links.queryable, links.token, links.publisher):
                 _undeclare(ent)
-            links.queryable = links.token = None
+            links.queryable = links.token = links.publisher = None
         _undeclare(self._stats_q)
         self._stats_q = None
 
@@ -137,9 +148,13 @@ class AgentHost:
             now = time.time_ns()
             due: list[UavState] = []
             with self._lock:
+                self._drain(start)
                 advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._collect, due, now))
             for state in due:
                 self._publish(state)
+            if due:
+                with self._lock:  # same-host neighbours' samples are already queued: take them now
+                    self._drain(time.monotonic())
             busy = time.monotonic() - start
             self.stats.loop_iterations += 1
             self.stats.max_loop_busy_s = max(self.stats.max_loop_busy_s, busy)
@@ -165,37 +180,47 @@ class AgentHost:
             want[self.keys.target_state(v.mission.target_id)] = "target"
         for key in list(links.subscribers):
             if key not in want:
-                _undeclare(links.subscribers.pop(key))
+                _undeclare(links.subscribers.pop(key)[0])
         for key, who in want.items():
             if key not in links.subscribers:
-                links.subscribers[key] = self.session.declare_subscriber(key, self._on_sample_for(v, key, who))
+                sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(SUBSCRIBER_QUEUE))
+                links.subscribers[key] = (sub, who)
 
-    def _on_sample_for(self, v: Vehicle, key: str, who: str) -> Any:
-        def on_sample(sample: zenoh.Sample) -> None:
-            data = sample.payload.to_bytes()
-            try:
-                if who == "target":
-                    t = decode(data, TargetState)
-                    s = Sample(t.x_m, t.y_m, t.vx_mps, t.vy_mps, t.t_s, t.seq, time.monotonic())
-                else:
-                    u = decode(data, UavState)
-                    if u.uav_id != who:
-                        raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
-                    s = Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, time.monotonic())
-            except DecodeError as e:
-                self.malformed.record(f"{v.uav_id}<-{key}", e.reason)
-                return
-            with self._lock:
-                v.received[key] += 1
-                if who == "target":
-                    if v.target is None or s.t_s >= v.target.t_s:
-                        v.target = s
-                else:
-                    old = v.neighbours.get(who)
-                    if old is None or s.t_s >= old.t_s:
-                        v.neighbours[who] = s
+    def _drain(self, mono_s: float) -> None:
+        """Take every queued sample from every vehicle's subscriptions (loop thread only).
 
-        return on_sample
+        Subscriptions use Zenoh ring channels (bounded, oldest dropped), so delivery never
+        runs Python on Zenoh's threads and never blocks them; each sample is decoded,
+        validated and counted here, and the newest one per source is kept.
+        """
+        for uid, links in self._links.items():
+            v = self.vehicles[uid]
+            for key, (sub, who) in links.subscribers.items():
+                while (sample := sub.try_recv()) is not None:
+                    self._take(v, key, who, sample.payload.to_bytes(), mono_s)
+
+    def _take(self, v: Vehicle, key: str, who: str, data: bytes, mono_s: float) -> None:
+        try:
+            if who == "target":
+                t = decode(data, TargetState)
+                s = Sample(t.x_m, t.y_m, t.vx_mps, t.vy_mps, t.t_s, t.seq, mono_s)
+            else:
+                u = decode(data, UavState)
+                if u.uav_id != who:
+                    raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
+                self.latency_ns.append(time.time_ns() - u.stamp_ns)
+                s = Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, mono_s)
+        except DecodeError as e:
+            self.malformed.record(f"{v.uav_id}<-{key}", e.reason)
+            return
+        v.received[key] += 1
+        if who == "target":
+            if v.target is None or s.t_s >= v.target.t_s:
+                v.target = s
+        else:
+            old = v.neighbours.get(who)
+            if old is None or s.t_s >= old.t_s:
+                v.neighbours[who] = s
 
     # -- commands ---------------------------------------------------------------------------
     def _on_query_for(self, uid: str) -> Any:
@@ -283,13 +308,7 @@ class AgentHost:
 
     def _publish(self, state: UavState) -> None:
         try:
-            data = encode(state)
-            self.session.put(
-                self.keys.uav_state(state.uav_id),
-                data,
-                encoding=ENCODING,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
+            self._links[state.uav_id].publisher.put(encode(state))
         except (ValueError, zenoh.ZError) as e:
             self.stats.publish_errors += 1
             log.warning("state of %s not published: %s", state.uav_id, e)
@@ -313,7 +332,13 @@ class AgentHost:
                 for uid, v in self.vehicles.items()
             }
         e = self.stats.engine
+        lat = sorted(self.latency_ns)
         return {
+            "latency_ms": {
+                "samples": len(lat),
+                "p50": lat[len(lat) // 2] * 1e-6 if lat else None,
+                "p99": lat[min(len(lat) - 1, int(len(lat) * 0.99))] * 1e-6 if lat else None,
+            },
             "host_id": self.host_id,
             "vehicles": per,
             "malformed": {"total": self.malformed.total, "by_source": self.malformed.counts()},

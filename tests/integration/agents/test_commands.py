@@ -43,9 +43,21 @@ def agent(tmp_path: Path) -> Iterator[tuple[zenoh.Session, Keys, subprocess.Pope
     spec_path = tmp_path / "spec.json"
     spec_path.write_text(SPEC.model_dump_json())
     proc = subprocess.Popen(
-        [sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(spec_path), "--connect",
-         f"tcp/127.0.0.1:{port}", "--host-id", "cmd-host"],
-        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "agent.log", "wb"), env=dict(os.environ),
+        [
+            sys.executable,
+            "-m",
+            "skyring.cli",
+            "agent",
+            "--from-spec",
+            str(spec_path),
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--host-id",
+            "cmd-host",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=open(tmp_path / "agent.log", "wb"),
+        env=dict(os.environ),
     )
     session = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
     keys = Keys()
@@ -100,9 +112,20 @@ def test_every_command_round_trips(agent: tuple[zenoh.Session, Keys, subprocess.
     assert _ok(send("cmd-a", _cmd("return", "rt1"))).mode == "return"
     assert _ok(send("cmd-a", _cmd("release", "rl1"))).mode == "released"
     assert _ok(send("cmd-b", _cmd("abort", "ab1"))).mode == "idle"  # parked, never flew: stays put
-    bad_nb = Command(op="assign", command_id="bad-nb", stamp_ns=time.time_ns(), t_s=0.0, mission_id="m-3", slot=0,
-                     neighbour_ids=("cmd-a",), spacing_rad=3.14, spec=SPEC, t0_ns=time.time_ns(), time_scale=1.0,
-                     target_id="t-1")
+    bad_nb = Command(
+        op="assign",
+        command_id="bad-nb",
+        stamp_ns=time.time_ns(),
+        t_s=0.0,
+        mission_id="m-3",
+        slot=0,
+        neighbour_ids=("cmd-a",),
+        spacing_rad=3.14,
+        spec=SPEC,
+        t0_ns=time.time_ns(),
+        time_scale=1.0,
+        target_id="t-1",
+    )
     _refused(send("cmd-a", bad_nb), "cannot be its own neighbour")
     # malformed payloads get an error reply with the reason, not a crash
     for payload in (b"not json", b'{"kind": "command", "v": 1, "op": "fly"}', b"{}"):
@@ -115,7 +138,9 @@ def test_every_command_round_trips(agent: tuple[zenoh.Session, Keys, subprocess.
     assert st["refused"] >= 6
 
 
-def test_command_flood_does_not_block_the_control_loop(agent: tuple[zenoh.Session, Keys, subprocess.Popen[bytes]]) -> None:
+def test_command_flood_does_not_block_the_control_loop(
+    agent: tuple[zenoh.Session, Keys, subprocess.Popen[bytes]],
+) -> None:
     session, keys, proc = agent
     cmds = dict(plan_assignments(SPEC, mission_id="m-1", t0_ns=time.time_ns(), time_scale=1.0, target_id="t-1"))
     for uid, c in cmds.items():
@@ -129,8 +154,17 @@ def test_command_flood_does_not_block_the_control_loop(agent: tuple[zenoh.Sessio
         _ok(send_command(session, keys, "cmd-a", _cmd(op, f"flood-{i}")))
     elapsed = time.monotonic() - t0
     after = host_stats(session, keys, "cmd-host")
-    print(json.dumps({"flood_commands": 150, "wall_s": round(elapsed, 3), "missed_ticks_before": before["missed_ticks"],
-                      "missed_ticks_after": after["missed_ticks"], "ticks": after["ticks"] - before["ticks"]}))
+    print(
+        json.dumps(
+            {
+                "flood_commands": 150,
+                "wall_s": round(elapsed, 3),
+                "missed_ticks_before": before["missed_ticks"],
+                "missed_ticks_after": after["missed_ticks"],
+                "ticks": after["ticks"] - before["ticks"],
+            }
+        )
+    )
     assert after["commands"] - before["commands"] == 150
     assert after["ticks"] > before["ticks"]
     assert after["missed_ticks"] - before["missed_ticks"] <= 2  # 20 Hz real time held through 150 round trips

@@ -21,15 +21,17 @@ import pytest
 
 from protocol import ENCODING, Keys
 from sim_core.presets import load_preset
-from uav_agent.swarm import Swarm, metrics_from_states
 from tests.integration.agents.conftest import host_stats
+from uav_agent.swarm import Swarm, metrics_from_states
 
 pytestmark = pytest.mark.timeout(300)
 
 
 def _check_against_offline(out: dict[str, Any], ref: Any, name: str) -> None:
-    print(f"{name}: swarm radius {out['radius_settle_s']} s vs sim {ref.radius_settle_s} s; "
-          f"spacing {out['spacing_settle_s']} s vs sim {ref.spacing_settle_s} s")
+    print(
+        f"{name}: swarm radius {out['radius_settle_s']} s vs sim {ref.radius_settle_s} s; "
+        f"spacing {out['spacing_settle_s']} s vs sim {ref.spacing_settle_s} s"
+    )
     for u in out["per_uav"]:
         assert abs(u["final_radius_m"] - 300.0) < 2.0
     assert out["final_spacing_error_max_deg"] < 2.0
@@ -39,9 +41,25 @@ def _check_against_offline(out: dict[str, Any], ref: Any, name: str) -> None:
 
 def test_swarm_cli_ring_matches_offline(offline_reference: dict[str, Any]) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "skyring.cli", "swarm", "--preset", "paper-4uav-ring", "--hosts", "2",
-         "--time-scale", "20", "--duration", "330", "--json"],
-        capture_output=True, text=True, timeout=240, env=dict(os.environ, COLUMNS="120"),
+        [
+            sys.executable,
+            "-m",
+            "skyring.cli",
+            "swarm",
+            "--preset",
+            "paper-4uav-ring",
+            "--hosts",
+            "2",
+            "--time-scale",
+            "20",
+            "--duration",
+            "330",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=dict(os.environ, COLUMNS="120"),
     )
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -54,8 +72,13 @@ def test_swarm_cli_ring_matches_offline(offline_reference: dict[str, Any]) -> No
 def _payload(m: Any) -> dict[str, Any]:
     from skyring.report import metrics_payload
 
-    return metrics_payload(m.metrics, m.slot_ids, final_radius_m=m.final_radius_m,
-                           final_airspeed_mps=m.final_airspeed_mps, estimate_mps=m.estimate_mps)
+    return metrics_payload(
+        m.metrics,
+        m.slot_ids,
+        final_radius_m=m.final_radius_m,
+        final_airspeed_mps=m.final_airspeed_mps,
+        estimate_mps=m.estimate_mps,
+    )
 
 
 def test_chain_uses_local_information_only(offline_reference: dict[str, Any]) -> None:
@@ -135,8 +158,12 @@ def test_garbage_on_every_key_is_counted_and_ignored(offline_reference: dict[str
     sources = {src for s in stats for src in s["malformed"]["by_source"]}
     k = swarm.keys
     # ring order 1, 3, 2, 4: each vehicle counted garbage on both neighbours' keys, the target and its cmd
-    for uid, nbs in {"uav-1": ("uav-4", "uav-3"), "uav-3": ("uav-1", "uav-2"),
-                     "uav-2": ("uav-3", "uav-4"), "uav-4": ("uav-2", "uav-1")}.items():
+    for uid, nbs in {
+        "uav-1": ("uav-4", "uav-3"),
+        "uav-3": ("uav-1", "uav-2"),
+        "uav-2": ("uav-3", "uav-4"),
+        "uav-4": ("uav-2", "uav-1"),
+    }.items():
         for nb in nbs:
             assert f"{uid}<-{k.uav_state(nb)}" in sources
         assert f"{uid}<-{k.target_state('target-1')}" in sources

@@ -31,7 +31,9 @@ def _run(vs: list[Vehicle], t_end: float, published: list[tuple[str, float]] | N
     while vs[0].t_s < t_end - 1e-9:
         now += step_ns
         mono += step_ns * 1e-9
-        advance(vs, now, mono, CFG, stats, lambda v: published.append((v.uav_id, v.t_s)) if published is not None else None)
+        advance(
+            vs, now, mono, CFG, stats, lambda v: published.append((v.uav_id, v.t_s)) if published is not None else None
+        )
     return stats
 
 
@@ -72,7 +74,9 @@ def test_mode_machine() -> None:
     assert v.handle(cmds["uav-1"], 0, dt_s=0.05) == (True, "")
     assert v.mode == "assigned" and v.time_scale == 2.0
     assert v.handle(_cmd("start"), 0, dt_s=0.05) == (True, "") and v.mode == "tracking"
-    ok, why = v.handle(plan_assignments(spec, mission_id="m2", t0_ns=0, time_scale=2.0, target_id="t")[0][1], 0, dt_s=0.05)
+    ok, why = v.handle(
+        plan_assignments(spec, mission_id="m2", t0_ns=0, time_scale=2.0, target_id="t")[0][1], 0, dt_s=0.05
+    )
     assert not ok and why == "busy: tracking mission 'm1'; release it first"
     assert v.handle(_cmd("hold"), 0, dt_s=0.05) == (True, "") and v.mode == "hold"
     assert v.handle(_cmd("hold"), 0, dt_s=0.05) == (False, "hold needs mode 'tracking', not 'hold'")
@@ -91,8 +95,20 @@ def test_ring_assignment_needs_both_neighbours() -> None:
     gaps = [cmds[u].gap_next_rad for u in ("uav-1", "uav-3", "uav-2", "uav-4")]
     assert sum(gaps) == pytest.approx(2 * math.pi)  # type: ignore[arg-type]
     v = Vehicle("uav-1", 500.0, 500.0, 0.0)
-    bad = Command(op="assign", command_id="x", stamp_ns=0, t_s=0.0, mission_id="m", slot=0, neighbour_ids=("uav-3",),
-                  spacing_rad=math.pi / 2, spec=spec, t0_ns=0, time_scale=1.0, target_id="t")
+    bad = Command(
+        op="assign",
+        command_id="x",
+        stamp_ns=0,
+        t_s=0.0,
+        mission_id="m",
+        slot=0,
+        neighbour_ids=("uav-3",),
+        spacing_rad=math.pi / 2,
+        spec=spec,
+        t0_ns=0,
+        time_scale=1.0,
+        target_id="t",
+    )
     assert v.handle(bad, 0, dt_s=0.05) == (False, "ring with 4 UAVs needs 2 neighbour ids, got 1")
 
 

@@ -1,0 +1,156 @@
+"""Benchmark: how many vehicles one agent-host process flies in real time. Prints JSON.
+
+For each fleet size N: a router in this process, one `skyring agent --count N` host process,
+every vehicle assigned a ring mission (two neighbours each, all in the same host, but each
+with its own subscriptions), time_scale 1, 20 Hz control, 10 Hz publish. Over a measurement
+window it reads the host's counters (ticks, missed ticks: ticks that could not run within
+their own 50 ms period) and its CPU time from /proc, plus the publish -> neighbour-receive
+latency. Not a test: numbers on this 2-core machine are noisy.
+
+    python bench/agents.py [--sizes 100,500,1000] [--window 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from typing import Any
+
+import zenoh
+
+from protocol import Command, CommandReply, Keys
+from protocol.zenoh_config import build_config, free_loopback_port, open_router
+from sim_core.mission import MissionSpec
+from uav_agent.swarm import Observer, plan_assignments, send_command
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        parts = f.read().rsplit(")", 1)[1].split()
+    return (int(parts[11]) + int(parts[12])) / CLK_TCK
+
+
+def stats(session: zenoh.Session, keys: Keys, host: str) -> dict[str, Any]:
+    for _ in range(20):
+        for r in session.get(f"{keys.prefix}/agent/{host}/stats", timeout=5.0):
+            if r.ok is not None:
+                return dict(json.loads(r.ok.payload.to_bytes()))
+        time.sleep(0.2)
+    raise RuntimeError("no stats")
+
+
+def ring_spec(n: int) -> MissionSpec:
+    """n UAVs where `skyring agent --count n` puts them (x = 1000, y = 150 i), ring in CCW order."""
+    return MissionSpec.model_validate(
+        {"architecture": "ring", "uavs": [{"id": f"b-{i + 1}", "position_m": [1000.0, 150.0 * i]} for i in range(n)]}
+    )
+
+
+def measure(n: int, window_s: float) -> dict[str, Any]:
+    port = free_loopback_port()
+    router = open_router(port)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    keys = Keys("bench")
+    host = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "skyring.cli",
+            "agent",
+            "--count",
+            str(n),
+            "--id-prefix",
+            "b",
+            "--host-id",
+            "bench-host",
+            "--prefix",
+            keys.prefix,
+            "--connect",
+            endpoint,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=open(f"/tmp/skyring-bench-agent-{n}.log", "wb"),  # noqa: SIM115
+    )
+    session = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    obs = Observer(session, keys)
+    try:
+        t_start = time.monotonic()
+        if not obs.wait_alive([f"b-{i + 1}" for i in range(n)], 300.0):
+            raise RuntimeError(f"{n} vehicles not alive")
+        declared_s = time.monotonic() - t_start
+        obs.close()  # the bench itself should not load the router with every state
+        spec = ring_spec(n)
+        t0 = time.monotonic()
+        cmds = plan_assignments(spec, mission_id="bench", t0_ns=time.time_ns(), time_scale=1.0, target_id="t")
+        for uid, c in cmds:
+            s = Command(op="start", command_id=f"start-{uid}", stamp_ns=time.time_ns(), t_s=0.0)
+            for cmd in (c, s):
+                r = send_command(session, keys, uid, cmd, timeout_s=10.0)
+                if not (isinstance(r, CommandReply) and r.ok):
+                    raise RuntimeError(f"{cmd.op} {uid}: {r}")
+        assign_s = time.monotonic() - t0
+        time.sleep(3.0)  # warm-up: neighbours' first samples, gap initialisation
+        a, cpu_a, ta = stats(session, keys, "bench-host"), cpu_s(host.pid), time.monotonic()
+        time.sleep(window_s)
+        b, cpu_b, tb = stats(session, keys, "bench-host"), cpu_s(host.pid), time.monotonic()
+        ticks = b["ticks"] - a["ticks"]
+        missed = b["missed_ticks"] - a["missed_ticks"]
+        tracking = sum(1 for v in b["vehicles"].values() if v["mode"] == "tracking")
+        degraded = sum(1 for v in b["vehicles"].values() if v["degraded"])
+        return {
+            "vehicles": n,
+            "tracking": tracking,
+            "degraded": degraded,
+            "declare_s": round(declared_s, 2),
+            "assign_s": round(assign_s, 2),
+            "window_s": round(tb - ta, 2),
+            "ticks_per_s": round(ticks / (tb - ta)),
+            "expected_ticks_per_s": 20 * n,
+            "missed_ticks": missed,
+            "published_per_s": round((b["published"] - a["published"]) / (tb - ta)),
+            "cpu_share_of_one_core": round((cpu_b - cpu_a) / (tb - ta), 3),
+            "latency_ms": b["latency_ms"],
+            "sustained": missed == 0 and ticks >= 0.98 * 20 * n * (tb - ta),
+        }
+    finally:
+        host.terminate()
+        try:
+            host.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            host.kill()
+        session.close()
+        router.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", default="100,500,1000,1500", help="comma-separated fleet sizes")
+    ap.add_argument("--window", type=float, default=10.0, help="measurement window, s")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows = [measure(n, args.window) for n in sizes]
+    best = max((r["vehicles"] for r in rows if r["sustained"]), default=0)
+    at100 = next((r for r in rows if r["vehicles"] == 100), None)
+    print(
+        json.dumps(
+            {
+                "machine": {"cpus": os.cpu_count()},
+                "rows": rows,
+                "max_sustained_vehicles_measured": best,
+                "latency_at_100_ms": at100["latency_ms"] if at100 else None,
+                "targets": {"ge_1000_vehicles_per_host": best >= 1000},
+                "note": "missed ticks: controller ticks that could not run within their own period",
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
