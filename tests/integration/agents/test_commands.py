@@ -42,6 +42,7 @@ def agent(tmp_path: Path) -> Iterator[tuple[zenoh.Session, Keys, subprocess.Pope
     router = open_router(port)
     spec_path = tmp_path / "spec.json"
     spec_path.write_text(SPEC.model_dump_json())
+    log = (tmp_path / "agent.log").open("wb")
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -56,7 +57,7 @@ def agent(tmp_path: Path) -> Iterator[tuple[zenoh.Session, Keys, subprocess.Pope
             "cmd-host",
         ],
         stdout=subprocess.DEVNULL,
-        stderr=open(tmp_path / "agent.log", "wb"),
+        stderr=log,
         env=dict(os.environ),
     )
     session = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
@@ -65,10 +66,23 @@ def agent(tmp_path: Path) -> Iterator[tuple[zenoh.Session, Keys, subprocess.Pope
     assert obs.wait_alive(["cmd-a", "cmd-b"], 60.0), (tmp_path / "agent.log").read_text()
     try:
         yield session, keys, proc
+        # clean shutdown on SIGTERM: tokens withdrawn at once, exit 0, no traceback
+        t_term = time.monotonic()
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and any(obs.alive.get(u) for u in ("cmd-a", "cmd-b")):
+            time.sleep(0.02)
+        assert not obs.alive.get("cmd-a") and not obs.alive.get("cmd-b")
+        assert obs.changed_mono["cmd-a"] - t_term < 3.0
+        text = (tmp_path / "agent.log").read_text()
+        assert "Traceback" not in text, text
     finally:
         obs.close()
-        proc.terminate()
-        proc.wait(timeout=10)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        log.close()
         session.close()
         router.close()
 
@@ -141,7 +155,7 @@ def test_every_command_round_trips(agent: tuple[zenoh.Session, Keys, subprocess.
 def test_command_flood_does_not_block_the_control_loop(
     agent: tuple[zenoh.Session, Keys, subprocess.Popen[bytes]],
 ) -> None:
-    session, keys, proc = agent
+    session, keys, _ = agent
     cmds = dict(plan_assignments(SPEC, mission_id="m-1", t0_ns=time.time_ns(), time_scale=1.0, target_id="t-1"))
     for uid, c in cmds.items():
         _ok(send_command(session, keys, uid, c))
@@ -168,3 +182,51 @@ def test_command_flood_does_not_block_the_control_loop(
     assert after["commands"] - before["commands"] == 150
     assert after["ticks"] > before["ticks"]
     assert after["missed_ticks"] - before["missed_ticks"] <= 2  # 20 Hz real time held through 150 round trips
+
+
+def test_sigint_is_a_clean_stop(tmp_path: Path) -> None:
+    port = free_loopback_port()
+    router = open_router(port)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "skyring.cli", "agent", "--id", "sig-a", "--connect", f"tcp/127.0.0.1:{port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )
+    session = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
+    obs = Observer(session, Keys())
+    try:
+        assert obs.wait_alive(["sig-a"], 60.0)
+        proc.send_signal(2)  # SIGINT, as Ctrl-C
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0
+        assert b"Traceback" not in err
+        assert json.loads(err.decode().strip().splitlines()[-1])["host"] == "host-sig-a"
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and obs.alive.get("sig-a"):
+            time.sleep(0.02)
+        assert obs.alive.get("sig-a") is False
+    finally:
+        obs.close()
+        if proc.poll() is None:
+            proc.kill()
+        session.close()
+        router.close()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["agent"], "give --id, --count or --from-spec"),
+        (["agent", "--id", "Bad_Id"], "uav id"),
+        (["agent", "--count", "0"], "--count must be in 1..100000"),
+        (["agent", "--id", "a", "--connect", "nonsense"], "--connect"),
+        (["agent", "--id", "a", "--control-hz", "nan"], "--control-hz"),
+        (["target", "--id", "t", "--velocity", "1,x"], "--velocity"),
+        (["swarm", "--preset", "paper-4uav-ring", "--hosts", "9"], "--hosts must be in 1..4"),
+    ],
+)
+def test_cli_rejects_bad_input_with_one_line(args: list[str], needle: str, tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "skyring.cli", *args], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert needle in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) <= 2  # argparse adds its usage line
