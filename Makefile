@@ -31,6 +31,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim.py
+	$(BIN)/python bench/codec.py
+	$(BIN)/python bench/agents.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
