@@ -29,10 +29,9 @@ import zenoh
 
 from protocol import ENCODING, Command, CommandReply, DecodeError, Keys, UavState, decode, encode
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
-from sim_core.angles import TWO_PI
+from sim_core.formation import plan_for_spec
 from sim_core.metrics import MetricsAccumulator, RunMetrics
-from sim_core.mission import MissionSpec, initial_bearings, slot_order
-from sim_core.spacing import continuous_ring_bearings
+from sim_core.mission import MissionSpec, slot_order
 
 __all__ = ["Observer", "Swarm", "SwarmMetrics", "metrics_from_states", "plan_assignments", "send_command"]
 
@@ -91,50 +90,30 @@ class Observer:
 def plan_assignments(
     spec: MissionSpec, *, mission_id: str, t0_ns: int, time_scale: float, target_id: str
 ) -> list[tuple[str, Command]]:
-    """One assign command per UAV, in slot order: slot, neighbours, theta_d = 2 pi/n, clock.
-
-    Chain: slot i listens to slot i+1 (the last slot leads). Ring: [previous, next], with the
-    continuous gaps of the spec's initial bearings (CONTROL_SPEC §9.2) as representatives.
-    """
-    order = slot_order(spec)
-    ids = [spec.uavs[i].id for i in order]
-    n = len(ids)
-    theta = continuous_ring_bearings(np.array([initial_bearings(spec)[i] for i in order]))
-    cmds = []
+    """One assign command per UAV, in slot order, from :func:`sim_core.formation.plan_for_spec`."""
     now = time.time_ns()
-    for s, uid in enumerate(ids):
-        gp = gn = None
-        if spec.architecture == "chain":
-            nbs: tuple[str, ...] = (ids[s + 1],) if s < n - 1 else ()
-        elif n == 1:
-            nbs = ()
-        else:
-            prev_theta = theta[s - 1] - (TWO_PI if s == 0 else 0.0)
-            next_theta = theta[s + 1] if s < n - 1 else theta[0] + TWO_PI
-            gp, gn = float(theta[s] - prev_theta), float(next_theta - theta[s])
-            nbs = (ids[s - 1],) if n == 2 else (ids[s - 1], ids[(s + 1) % n])
-        cmds.append(
-            (
-                uid,
-                Command(
-                    op="assign",
-                    command_id=f"{mission_id}-assign-{uid}",
-                    stamp_ns=now,
-                    t_s=0.0,
-                    mission_id=mission_id,
-                    slot=s,
-                    neighbour_ids=nbs,
-                    spacing_rad=TWO_PI / n,
-                    spec=spec,
-                    t0_ns=t0_ns,
-                    time_scale=time_scale,
-                    target_id=target_id,
-                    gap_prev_rad=gp,
-                    gap_next_rad=gn,
-                ),
-            )
+    return [
+        (
+            plan.uav_id,
+            Command(
+                op="assign",
+                command_id=f"{mission_id}-assign-{plan.uav_id}",
+                stamp_ns=now,
+                t_s=0.0,
+                mission_id=mission_id,
+                slot=plan.slot,
+                neighbour_ids=plan.neighbour_ids,
+                spacing_rad=plan.spacing_rad,
+                spec=spec,
+                t0_ns=t0_ns,
+                time_scale=time_scale,
+                target_id=target_id,
+                gap_prev_rad=plan.gap_prev_rad,
+                gap_next_rad=plan.gap_next_rad,
+            ),
         )
-    return cmds
+        for plan in plan_for_spec(spec)
+    ]
 
 
 def send_command(

@@ -189,14 +189,15 @@ def test_sigint_is_a_clean_stop(tmp_path: Path) -> None:
     router = open_router(port)
     proc = subprocess.Popen(
         [sys.executable, "-m", "skyring.cli", "agent", "--id", "sig-a", "--connect", f"tcp/127.0.0.1:{port}"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
     session = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
     obs = Observer(session, Keys())
     try:
         assert obs.wait_alive(["sig-a"], 60.0)
         proc.send_signal(2)  # SIGINT, as Ctrl-C
-        out, err = proc.communicate(timeout=10)
+        _, err = proc.communicate(timeout=10)
         assert proc.returncode == 0
         assert b"Traceback" not in err
         assert json.loads(err.decode().strip().splitlines()[-1])["host"] == "host-sig-a"

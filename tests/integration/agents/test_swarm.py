@@ -128,7 +128,7 @@ def _spray(swarm: Swarm, stop: threading.Event, sent: dict[str, int]) -> None:
     end = time.monotonic() + 120
     while not stop.is_set() and time.monotonic() < end:
         for key in read_keys:
-            payload = rng.choice(GARBAGE + [bytes(rng.getrandbits(8) for _ in range(64))])
+            payload = rng.choice([*GARBAGE, bytes(rng.getrandbits(8) for _ in range(64))])
             swarm.session.put(key, payload, encoding=ENCODING)
             sent["put"] += 1
         uid = rng.choice(swarm.spec.uavs).id
