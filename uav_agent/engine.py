@@ -98,18 +98,30 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
         y[0, i], y[1, i], y[2, i] = v.x_m, v.y_m, v.heading_rad
         if rows > 3:
             y[3:, i] = v.estimator
-    fresh_mode = initial_mode(t, y, p)
     ref = np.array([v.theta_ref_rad for v in vs])
     new = np.isnan(ref)
     mode = LoopMode(
-        theta_ref_rad=np.where(new, fresh_mode.theta_ref_rad, ref),
+        theta_ref_rad=ref,
         adapting=np.array([v.adapting for v in vs]),
-        loiter_phase=np.where(new, fresh_mode.loiter_phase, [v.loiter_phase for v in vs]).astype(np.int8),
-        loiter_sign=np.where(new, fresh_mode.loiter_sign, [v.loiter_sign for v in vs]),
+        loiter_phase=np.array([v.loiter_phase for v in vs], dtype=np.int8),
+        loiter_sign=np.array([v.loiter_sign for v in vs]),
     )
+    if new.any():  # (re)started vehicles: bearing reference and loiter phase from their state now
+        fresh = initial_mode(t, y, p)
+        mode = LoopMode(
+            theta_ref_rad=np.where(new, fresh.theta_ref_rad, ref),
+            adapting=mode.adapting,
+            loiter_phase=np.where(new, fresh.loiter_phase, mode.loiter_phase).astype(np.int8),
+            loiter_sign=np.where(new, fresh.loiter_sign, mode.loiter_sign),
+        )
     spacing, needs = _local_spacing(vs, p, t, mono_s, cfg, mode.theta_ref_rad)
     y2, mode2, out = onboard_tick(t, y, mode, p, spacing, cfg.control_dt_s)
     err = spacing.spacing_error_rad(t, out.bearing_rad, out.range_m**2)
+    # range and bearing of the new state (t + dt), the instant the published state refers to
+    t1 = t + cfg.control_dt_s
+    rx, ry = y2[0] - (px + tvx * t1), y2[1] - (py + tvy * t1)
+    range1 = np.hypot(rx, ry)
+    bearing1 = out.bearing_rad + wrap(np.arctan2(ry, rx) - out.bearing_rad)
     for i, v in enumerate(vs):
         v.x_m, v.y_m, v.heading_rad = float(y2[0, i]), float(y2[1, i]), float(y2[2, i])
         if rows > 3:
@@ -121,7 +133,7 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
         v.airspeed_mps = float(out.airspeed_mps[i])
         v.turn_rate_radps = float(out.turn_rate_radps[i])
         v.estimate_mps = (float(out.estimate_x_mps[i]), float(out.estimate_y_mps[i]))
-        v.range_m, v.bearing_rad = float(out.range_m[i]), float(out.bearing_rad[i])
+        v.range_m, v.bearing_rad = float(range1[i]), float(bearing1[i])
         v.degraded = bool(needs[i] and not spacing.active[i])
         v.spacing_error_rad = float(err[i])
         if first.spec.architecture == "ring":
