@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / TWO_PI
 
 __all__ = ["TWO_PI", "unwrap_to", "wrap", "wrap2pi", "wrap_scalar"]
 
@@ -20,7 +21,7 @@ __all__ = ["TWO_PI", "unwrap_to", "wrap", "wrap2pi", "wrap_scalar"]
 def wrap(angle_rad: ArrayLike) -> NDArray[np.float64]:
     """Wrap an angle (rad) to (-pi, pi] (CONTROL_SPEC §1)."""
     a = np.asarray(angle_rad, dtype=np.float64)
-    return a + TWO_PI * np.floor((math.pi - a) / TWO_PI)
+    return a + TWO_PI * np.floor((math.pi - a) * _INV_TWO_PI)
 
 
 def wrap2pi(angle_rad: ArrayLike) -> NDArray[np.float64]:
@@ -40,7 +41,10 @@ def unwrap_to(angle_rad: ArrayLike, reference_rad: ArrayLike) -> NDArray[np.floa
     """Representative of ``angle_rad`` closest to ``reference_rad`` (continuous bearings, §9.2).
 
     Used to keep bearings continuous in time: each new sample is moved by the shortest step
-    from the previous continuous value.
+    from the previous continuous value (a step of exactly pi may go either way; bearings
+    move far less than that between two evaluations).
     """
     ref = np.asarray(reference_rad, dtype=np.float64)
-    return ref + wrap(np.asarray(angle_rad, dtype=np.float64) - ref)
+    d = np.asarray(angle_rad, dtype=np.float64) - ref
+    out: NDArray[np.float64] = ref + (d - TWO_PI * np.rint(d * _INV_TWO_PI))
+    return out

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.adaptive import commanded_air_velocity, reference_model_rates, update_law_rates
-from sim_core.angles import wrap
+from sim_core.angles import unwrap_to, wrap
 from sim_core.guidance import MIN_RANGE_M
 from sim_core.heading import LOITER, TRACK
 from sim_core.spacing import chain_speeds, continuous_ring_bearings, ring_speeds
@@ -123,7 +123,7 @@ def _geometry(t: float, xs: F64, ys: F64, mode: LoopMode, p: LoopParams) -> tupl
     rx = xs - tx
     ry = ys - ty
     r2 = np.maximum(rx * rx + ry * ry, MIN_RANGE_M**2)
-    theta = mode.theta_ref_rad + wrap(np.arctan2(ry, rx) - mode.theta_ref_rad)
+    theta = unwrap_to(np.arctan2(ry, rx), mode.theta_ref_rad)
     return rx, ry, r2, np.sqrt(r2), theta
 
 
