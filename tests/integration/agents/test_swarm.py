@@ -168,6 +168,17 @@ def test_garbage_on_every_key_is_counted_and_ignored(offline_reference: dict[str
             assert f"{uid}<-{k.uav_state(nb)}" in sources
         assert f"{uid}<-{k.target_state('target-1')}" in sources
     assert any(src.endswith("<-cmd") for src in sources)
+    # local information only, ring: exactly the two neighbours' states (and the target track)
+    received = {uid: set(v["received"]) for s in stats for uid, v in s["vehicles"].items()}
+    assert received == {
+        uid: {k.uav_state(a), k.uav_state(b), k.target_state("target-1")}
+        for uid, (a, b) in {
+            "uav-1": ("uav-4", "uav-3"),
+            "uav-3": ("uav-1", "uav-2"),
+            "uav-2": ("uav-3", "uav-4"),
+            "uav-4": ("uav-2", "uav-1"),
+        }.items()
+    }
     assert sum(s["malformed"]["total"] for s in stats) > 500
     out = _payload(metrics_from_states(spec, states, mission_id=swarm.mission_id))
     _check_against_offline(out, offline_reference["paper-4uav-ring"], "ring under garbage")
