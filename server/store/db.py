@@ -1,0 +1,126 @@
+"""Engines and sessions for the store: SQLite files (the default) and PostgreSQL.
+
+``make_engine(url)`` accepts
+
+- ``sqlite:///relative/path.db`` or ``sqlite:////absolute/path.db`` (``sqlite+pysqlite`` too):
+  the parent directory is created; every connection gets ``journal_mode=WAL``,
+  ``synchronous=NORMAL``, ``foreign_keys=ON`` and a busy timeout. SQLAlchemy's transactions
+  are made real SQLite transactions (``BEGIN`` is emitted when SQLAlchemy begins one, rather
+  than pysqlite's implicit ``BEGIN`` before the first write), so a read-then-write
+  transaction, a migration or a telemetry batch is atomic.
+- ``postgresql+psycopg://user@host:port/db`` (``postgresql://`` is taken as psycopg 3): a
+  schema other than ``public`` is chosen with libpq's ``options``, e.g.
+  ``?options=-csearch_path%3Dskyring``; Alembic and every query then use it.
+
+Anything else (in-memory SQLite, other drivers or databases) is refused with a
+:class:`ValueError` that says what is supported. JSON columns are serialised with
+``allow_nan=False``: NaN or infinity in a JSON value is an error on both backends.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Any, Final
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+__all__ = ["DEFAULT_SQLITE_BUSY_TIMEOUT_S", "SUPPORTED_SCHEMES", "make_engine", "normalize_url", "session_factory"]
+
+SUPPORTED_SCHEMES: Final = ("sqlite", "sqlite+pysqlite", "postgresql", "postgresql+psycopg")
+DEFAULT_SQLITE_BUSY_TIMEOUT_S: Final = 5.0
+"""How long an SQLite connection waits for another writer's lock before failing (s)."""
+
+_json_dumps = functools.partial(json.dumps, allow_nan=False, separators=(",", ":"))
+
+
+def normalize_url(url: str | URL) -> URL:
+    """Parse and check a database URL; ``postgresql://`` becomes ``postgresql+psycopg://``.
+
+    Raises ValueError for an unparsable URL, an unsupported scheme or an SQLite URL that is
+    not a file."""
+    try:
+        parsed = make_url(url)
+    except Exception as e:  # sqlalchemy raises ArgumentError; normalise to ValueError
+        raise ValueError(f"not a database URL: {url!r} ({e})") from None
+    scheme = parsed.drivername
+    if scheme not in SUPPORTED_SCHEMES:
+        raise ValueError(
+            f"unsupported database URL scheme {scheme!r}: use sqlite:///PATH (a file) or "
+            "postgresql+psycopg://USER@HOST:PORT/DB"
+        )
+    if scheme == "postgresql":
+        parsed = parsed.set(drivername="postgresql+psycopg")
+    if parsed.get_backend_name() == "sqlite":
+        database = parsed.database or ""
+        if database in ("", ":memory:") or database.startswith("file:") or parsed.query.get("mode") == "memory":
+            raise ValueError(
+                f"unsupported SQLite URL {parsed.render_as_string(hide_password=True)!r}: the store needs a "
+                "database file shared by several connections (sqlite:///PATH)"
+            )
+    return parsed
+
+
+def make_engine(url: str | URL, *, lock_timeout_s: float | None = None, echo: bool = False) -> Engine:
+    """An engine for ``url`` (see the module docstring for what is accepted).
+
+    ``lock_timeout_s``: how long a statement waits for a lock held by another connection
+    before failing: SQLite's busy timeout (default :data:`DEFAULT_SQLITE_BUSY_TIMEOUT_S`),
+    PostgreSQL's ``lock_timeout`` (default: wait indefinitely). ``echo`` logs SQL.
+    """
+    parsed = normalize_url(url)
+    if lock_timeout_s is not None and not lock_timeout_s > 0:
+        raise ValueError(f"lock_timeout_s must be > 0, got {lock_timeout_s}")
+    if parsed.get_backend_name() == "sqlite":
+        return _sqlite_engine(parsed, lock_timeout_s=lock_timeout_s, echo=echo)
+    return _postgresql_engine(parsed, lock_timeout_s=lock_timeout_s, echo=echo)
+
+
+def session_factory(engine: Engine) -> sessionmaker[Session]:
+    """Sessions bound to ``engine``; objects stay readable after commit (``expire_on_commit=False``)."""
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+def _sqlite_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Engine:
+    path = Path(url.database or "").expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    busy_ms = round(1000 * (DEFAULT_SQLITE_BUSY_TIMEOUT_S if lock_timeout_s is None else lock_timeout_s))
+    engine = create_engine(url, echo=echo, json_serializer=_json_dumps)
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # Take transaction control away from pysqlite (its implicit BEGIN comes only before
+        # DML); the "begin" listener below emits BEGIN when SQLAlchemy starts a transaction.
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        try:
+            # busy_timeout first: switching to WAL itself may have to wait for a lock.
+            cursor.execute(f"PRAGMA busy_timeout = {busy_ms}")
+            cursor.execute("PRAGMA journal_mode = WAL")
+            cursor.execute("PRAGMA synchronous = NORMAL")
+            cursor.execute("PRAGMA foreign_keys = ON")
+        finally:
+            cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection: Any) -> None:
+        connection.exec_driver_sql("BEGIN")
+
+    return engine
+
+
+def _postgresql_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Engine:
+    engine = create_engine(url, echo=echo, json_serializer=_json_dumps, pool_pre_ping=True)
+    if lock_timeout_s is not None:
+        lock_ms = max(1, round(1000 * lock_timeout_s))
+
+        @event.listens_for(engine, "connect")
+        def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+            with dbapi_connection.cursor() as cursor:
+                cursor.execute(f"SET lock_timeout = {lock_ms}")
+            dbapi_connection.commit()  # a SET inside a rolled-back transaction would not stick
+
+    return engine
