@@ -1,0 +1,643 @@
+"""Repository functions: the only SQL the rest of the ground station needs.
+
+Every function takes an open :class:`~sqlalchemy.orm.Session` or
+:class:`~sqlalchemy.engine.Connection` (``Executor``) and runs Core statements on it, so both
+work the same. None of them commits: the caller owns the transaction
+(``with engine.begin() as conn: ...`` or ``with sessions.begin() as session: ...``), so several
+calls can be one atomic unit. Results are frozen records (:mod:`server.store.records`), never
+live ORM rows. Exceptions: :mod:`server.store.errors`; bad arguments raise ValueError.
+
+After an exception raised by the database (e.g. :class:`~server.store.errors.MissionExists`
+from a duplicate key), PostgreSQL has aborted the transaction: roll it back before reusing the
+connection (leaving a ``begin()`` block by the exception does that).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from datetime import datetime
+from typing import Any, Final, NoReturn, TypeAlias, cast
+
+from sqlalchemy import ColumnElement, Connection, Table, case, delete, distinct, func, insert, or_, select, update
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from protocol.keys import validate_id
+from protocol.messages import UavState
+from server.store.decimate import decimation_stride
+from server.store.errors import MissionExists, MissionNotFound, VersionConflict
+from server.store.models import (
+    API_ROLES,
+    MISSION_STATES,
+    ApiRole,
+    ApiToken,
+    Event,
+    Mission,
+    MissionState,
+    MissionUav,
+    Telemetry,
+    Uav,
+)
+from server.store.records import (
+    EventRecord,
+    MissionRecord,
+    MissionUavRecord,
+    NewToken,
+    SeqCoverage,
+    TelemetrySample,
+    TokenRecord,
+    UavRecord,
+    UavSeen,
+)
+from server.store.tokens import format_token, generate_token, hash_secret, parse_token, verify_secret
+from server.store.types import utc_now
+from sim_core.mission import MissionSpec
+
+__all__ = [
+    "DEFAULT_TARGET_ID",
+    "MAX_PAGE",
+    "TELEMETRY_COLUMNS",
+    "Executor",
+    "append_event",
+    "create_mission",
+    "create_token",
+    "delete_mission",
+    "get_mission",
+    "get_uav",
+    "insert_telemetry",
+    "list_events",
+    "list_mission_uavs",
+    "list_missions",
+    "list_tokens",
+    "list_uavs",
+    "new_mission_id",
+    "replace_mission_uavs",
+    "revoke_token",
+    "seq_coverage",
+    "telemetry_count_by_uav",
+    "telemetry_row",
+    "telemetry_rows",
+    "touch_token",
+    "update_mission_state",
+    "upsert_uavs",
+    "verify_token",
+]
+
+Executor: TypeAlias = Session | Connection
+"""Where a repository function runs its statements."""
+
+DEFAULT_TARGET_ID: Final = "target-1"
+"""Target id of a mission created without one (the id ``skyring swarm`` gives its target)."""
+MAX_PAGE: Final = 10_000
+"""Largest ``limit`` a listing accepts."""
+_I64_MAX: Final = 2**63 - 1
+_EVENT_TYPE_RE: Final = re.compile(r"\A[a-z][a-z0-9_.-]{0,63}\Z")
+
+_missions = cast(Table, Mission.__table__)
+_mission_uavs = cast(Table, MissionUav.__table__)
+_uavs = cast(Table, Uav.__table__)
+_telemetry = cast(Table, Telemetry.__table__)
+_events = cast(Table, Event.__table__)
+_tokens = cast(Table, ApiToken.__table__)
+
+TELEMETRY_COLUMNS: Final[tuple[str, ...]] = tuple(c.name for c in _telemetry.columns if c.name != "id")
+"""Columns of a telemetry row as written (every column but the surrogate ``id``)."""
+_TOKEN_COLUMNS: Final = tuple(_tokens.c[n] for n in ("id", "name", "role", "created_at", "revoked_at", "last_used_at"))
+_MISSION_UAV_COLUMNS: Final = tuple(c for c in _mission_uavs.columns if c.name != "mission_id")
+
+
+def _dialect_name(conn: Executor) -> str:
+    return conn.get_bind().dialect.name if isinstance(conn, Session) else conn.dialect.name
+
+
+def _eq_or_null(column: Any, value: str | None) -> ColumnElement[bool]:
+    return cast(ColumnElement[bool], column.is_(None) if value is None else column == value)
+
+
+def _check_page(limit: int, offset: int) -> None:
+    if not 1 <= limit <= MAX_PAGE:
+        raise ValueError(f"limit must be in 1..{MAX_PAGE}, got {limit}")
+    if offset < 0:
+        raise ValueError(f"offset must be >= 0, got {offset}")
+
+
+def _check_time_scale(time_scale: float) -> float:
+    if not (math.isfinite(time_scale) and 0 < time_scale <= 1000):
+        raise ValueError(f"time_scale must be in (0, 1000], got {time_scale}")
+    return time_scale
+
+
+def _check_json_finite(value: Any, where: str, depth: int = 0) -> None:
+    """Refuse NaN and infinity anywhere in a JSON value (JSON has neither), and deep nesting."""
+    if depth > 32:
+        raise ValueError(f"{where} is nested deeper than 32 levels")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where} is {value!r}: JSON numbers must be finite")
+    if isinstance(value, Mapping):
+        for k, item in value.items():
+            _check_json_finite(item, f"{where}.{k}", depth + 1)
+    elif isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            _check_json_finite(item, f"{where}[{i}]", depth + 1)
+
+
+def _check_stamp_ns(value: int, what: str) -> int:
+    if not 0 <= value <= _I64_MAX:
+        raise ValueError(f"{what} must be in 0..2^63-1 (UNIX ns), got {value}")
+    return value
+
+
+# --- missions ---------------------------------------------------------------------------
+
+
+def new_mission_id() -> str:
+    """A fresh mission id following the id rule: ``m-`` and 12 hex digits."""
+    return f"m-{uuid.uuid4().hex[:12]}"
+
+
+def _mission(row: Any) -> MissionRecord:
+    return MissionRecord(**row._asdict())
+
+
+def create_mission(
+    conn: Executor,
+    spec: MissionSpec,
+    *,
+    mission_id: str | None = None,
+    target_id: str = DEFAULT_TARGET_ID,
+    time_scale: float = 1.0,
+) -> MissionRecord:
+    """Store a new mission in state ``draft`` at version 1 and return it.
+
+    ``mission_id`` defaults to :func:`new_mission_id`; ``time_scale`` is mission seconds per
+    wall second, in (0, 1000]. Raises MissionExists if the id is taken, ValueError for an id
+    that breaks the id rule.
+    """
+    mid = new_mission_id() if mission_id is None else validate_id(mission_id, what="mission id")
+    validate_id(target_id, what="target id")
+    now = utc_now()
+    record = MissionRecord(
+        id=mid,
+        name=spec.name,
+        state="draft",
+        spec=spec.model_dump(mode="json"),
+        architecture=spec.architecture,
+        ordering=spec.ordering,
+        t0_ns=None,
+        time_scale=_check_time_scale(time_scale),
+        target_id=target_id,
+        created_at=now,
+        updated_at=now,
+        version=1,
+    )
+    try:
+        conn.execute(insert(_missions).values(**_record_values(record)))
+    except IntegrityError as e:
+        raise MissionExists(mid) from e
+    return record
+
+
+def _record_values(record: MissionRecord) -> dict[str, Any]:
+    return {name: getattr(record, name) for name in MissionRecord.__dataclass_fields__}
+
+
+def get_mission(conn: Executor, mission_id: str) -> MissionRecord | None:
+    """The mission with this id, or None."""
+    row = conn.execute(select(*_missions.c).where(_missions.c.id == mission_id)).one_or_none()
+    return None if row is None else _mission(row)
+
+
+def list_missions(
+    conn: Executor, *, state: MissionState | None = None, limit: int = 100, offset: int = 0
+) -> list[MissionRecord]:
+    """Missions in creation order (then id), optionally only those in ``state``."""
+    _check_page(limit, offset)
+    stmt = select(*_missions.c).order_by(_missions.c.created_at, _missions.c.id).limit(limit).offset(offset)
+    if state is not None:
+        stmt = stmt.where(_missions.c.state == _check_state(state))
+    return [_mission(r) for r in conn.execute(stmt)]
+
+
+def _check_state(state: str) -> str:
+    if state not in MISSION_STATES:
+        raise ValueError(f"unknown mission state {state!r}: one of {', '.join(MISSION_STATES)}")
+    return state
+
+
+def _raise_missing_or_conflict(conn: Executor, mission_id: str, expected_version: int) -> NoReturn:
+    actual = conn.execute(select(_missions.c.version).where(_missions.c.id == mission_id)).scalar_one_or_none()
+    if actual is None:
+        raise MissionNotFound(mission_id)
+    raise VersionConflict(f"mission {mission_id!r}", expected=expected_version, actual=actual)
+
+
+def update_mission_state(
+    conn: Executor,
+    mission_id: str,
+    state: MissionState,
+    *,
+    expected_version: int,
+    t0_ns: int | None = None,
+    time_scale: float | None = None,
+) -> MissionRecord:
+    """Set a mission's state (and, if given, its clock: ``t0_ns`` UNIX ns, ``time_scale``)
+    if it is still at ``expected_version``; bumps the version and ``updated_at``.
+
+    The check and the write are one ``UPDATE ... WHERE version = expected``, so of two
+    concurrent updaters from the same version exactly one wins. Raises VersionConflict
+    (carrying the actual version) or MissionNotFound.
+    """
+    values: dict[str, Any] = {
+        "state": _check_state(state),
+        "version": _missions.c.version + 1,
+        "updated_at": utc_now(),
+    }
+    if t0_ns is not None:
+        values["t0_ns"] = _check_stamp_ns(t0_ns, "t0_ns")
+    if time_scale is not None:
+        values["time_scale"] = _check_time_scale(time_scale)
+    stmt = (
+        update(_missions)
+        .where(_missions.c.id == mission_id, _missions.c.version == expected_version)
+        .values(**values)
+        .returning(*_missions.c)
+    )
+    row = conn.execute(stmt).one_or_none()
+    if row is None:
+        _raise_missing_or_conflict(conn, mission_id, expected_version)
+    return _mission(row)
+
+
+def delete_mission(conn: Executor, mission_id: str, *, expected_version: int | None = None) -> None:
+    """Delete a mission and (by cascade) its ``mission_uavs``; its telemetry and events stay.
+
+    With ``expected_version`` the delete only happens at that version (else VersionConflict).
+    Raises MissionNotFound. Whether a mission may be deleted (not while running) is the
+    caller's rule.
+    """
+    stmt = delete(_missions).where(_missions.c.id == mission_id)
+    if expected_version is not None:
+        stmt = stmt.where(_missions.c.version == expected_version)
+    if conn.execute(stmt.returning(_missions.c.id)).one_or_none() is None:
+        _raise_missing_or_conflict(conn, mission_id, -1 if expected_version is None else expected_version)
+
+
+# --- mission_uavs -----------------------------------------------------------------------
+
+
+def replace_mission_uavs(conn: Executor, mission_id: str, uavs: Sequence[MissionUavRecord]) -> list[MissionUavRecord]:
+    """Make ``uavs`` the mission's whole assignment (previous rows are deleted), in one go.
+
+    Checks: valid and distinct UAV ids, slots >= 0 and distinct among active UAVs, no UAV
+    listening to itself. An ``assigned_at`` of None becomes now. Raises MissionNotFound.
+    Returns the stored assignments in slot order.
+    """
+    seen: set[str] = set()
+    active_slots: set[int] = set()
+    for u in uavs:
+        validate_id(u.uav_id, what="uav id")
+        for n in u.neighbour_ids:
+            validate_id(n, what="neighbour id")
+        if u.uav_id in seen:
+            raise ValueError(f"uav {u.uav_id!r} appears twice in the assignment")
+        seen.add(u.uav_id)
+        if u.slot < 0:
+            raise ValueError(f"uav {u.uav_id!r}: slot must be >= 0, got {u.slot}")
+        if u.active and u.slot in active_slots:
+            raise ValueError(f"slot {u.slot} is given to two active UAVs")
+        if u.active:
+            active_slots.add(u.slot)
+        if u.uav_id in u.neighbour_ids:
+            raise ValueError(f"uav {u.uav_id!r} lists itself as a neighbour")
+        if not (math.isfinite(u.spacing_rad) and u.spacing_rad > 0):
+            raise ValueError(f"uav {u.uav_id!r}: spacing_rad must be finite and > 0, got {u.spacing_rad}")
+    exists = conn.execute(select(_missions.c.id).where(_missions.c.id == mission_id)).one_or_none()
+    if exists is None:
+        raise MissionNotFound(mission_id)
+    now = utc_now()
+    stored = [
+        MissionUavRecord(
+            uav_id=u.uav_id,
+            slot=u.slot,
+            neighbour_ids=tuple(u.neighbour_ids),
+            spacing_rad=u.spacing_rad,
+            gap_prev_rad=u.gap_prev_rad,
+            gap_next_rad=u.gap_next_rad,
+            active=u.active,
+            assigned_at=now if u.assigned_at is None else u.assigned_at,
+        )
+        for u in sorted(uavs, key=lambda u: (u.slot, u.uav_id))
+    ]
+    conn.execute(delete(_mission_uavs).where(_mission_uavs.c.mission_id == mission_id))
+    if stored:
+        rows = [
+            {
+                "mission_id": mission_id,
+                "uav_id": u.uav_id,
+                "slot": u.slot,
+                "neighbour_ids": list(u.neighbour_ids),
+                "spacing_rad": u.spacing_rad,
+                "gap_prev_rad": u.gap_prev_rad,
+                "gap_next_rad": u.gap_next_rad,
+                "active": u.active,
+                "assigned_at": u.assigned_at,
+            }
+            for u in stored
+        ]
+        conn.execute(insert(_mission_uavs), rows)
+    return stored
+
+
+def list_mission_uavs(conn: Executor, mission_id: str) -> list[MissionUavRecord]:
+    """A mission's assignments in slot order (empty if none or no such mission)."""
+    stmt = (
+        select(*_MISSION_UAV_COLUMNS)
+        .where(_mission_uavs.c.mission_id == mission_id)
+        .order_by(_mission_uavs.c.slot, _mission_uavs.c.uav_id)
+    )
+    out = []
+    for r in conn.execute(stmt):
+        m = r._asdict()
+        m["neighbour_ids"] = tuple(m["neighbour_ids"])
+        out.append(MissionUavRecord(**m))
+    return out
+
+
+# --- uavs -------------------------------------------------------------------------------
+
+
+def upsert_uavs(conn: Executor, seen: Iterable[UavSeen]) -> int:
+    """Record that UAVs were heard: insert new ones, advance ``last_seen_ns``, ``last_mode``
+    and ``mission_id`` of known ones. A sighting older than the stored ``last_seen_ns`` never
+    rewinds them. Several sightings of one UAV in ``seen`` are folded first (newest wins,
+    earliest is ``first_seen_ns`` of a new UAV). Returns the number of distinct UAVs."""
+    newest: dict[str, UavSeen] = {}
+    first: dict[str, int] = {}
+    for s in seen:
+        _check_stamp_ns(s.seen_ns, "seen_ns")
+        cur = newest.get(s.uav_id)
+        if cur is None:
+            validate_id(s.uav_id, what="uav id")
+            newest[s.uav_id] = s
+            first[s.uav_id] = s.seen_ns
+        else:
+            if s.seen_ns >= cur.seen_ns:
+                newest[s.uav_id] = s
+            first[s.uav_id] = min(first[s.uav_id], s.seen_ns)
+    if not newest:
+        return 0
+    rows = [
+        {"id": s.uav_id, "first_seen_ns": first[s.uav_id], "last_seen_ns": s.seen_ns, "last_mode": s.mode,
+         "mission_id": s.mission_id}
+        for s in newest.values()
+    ]  # fmt: skip
+    ins = sqlite.insert(_uavs) if _dialect_name(conn) == "sqlite" else postgresql.insert(_uavs)
+    excluded = ins.excluded
+    stmt = ins.on_conflict_do_update(
+        index_elements=[_uavs.c.id],
+        set_={
+            "last_seen_ns": excluded.last_seen_ns,
+            "last_mode": excluded.last_mode,
+            "mission_id": excluded.mission_id,
+        },
+        where=excluded.last_seen_ns >= _uavs.c.last_seen_ns,
+    )
+    conn.execute(stmt, rows)
+    return len(rows)
+
+
+def get_uav(conn: Executor, uav_id: str) -> UavRecord | None:
+    """The UAV with this id, or None if it was never heard."""
+    row = conn.execute(select(*_uavs.c).where(_uavs.c.id == uav_id)).one_or_none()
+    return None if row is None else UavRecord(**row._asdict())
+
+
+def list_uavs(conn: Executor, *, mission_id: str | None = None) -> list[UavRecord]:
+    """Every UAV ever heard (or those last reporting ``mission_id``), by id."""
+    stmt = select(*_uavs.c).order_by(_uavs.c.id)
+    if mission_id is not None:
+        stmt = stmt.where(_uavs.c.mission_id == mission_id)
+    return [UavRecord(**r._asdict()) for r in conn.execute(stmt)]
+
+
+# --- events -----------------------------------------------------------------------------
+
+
+def append_event(
+    conn: Executor,
+    type: str,
+    *,
+    mission_id: str | None = None,
+    detail: Mapping[str, Any] | None = None,
+    actor: str | None = None,
+    result: str | None = None,
+    t_s: float | None = None,
+    stamp_ns: int | None = None,
+) -> EventRecord:
+    """Append an event and return it with its id.
+
+    ``type``: ``^[a-z][a-z0-9_.-]{0,63}$`` (as on the wire); ``detail``: a JSON object
+    (finite numbers only); ``actor``: who caused it; ``result``: the outcome; ``t_s``:
+    mission time (s); ``stamp_ns``: when it happened (UNIX ns, default now).
+    """
+    if not _EVENT_TYPE_RE.match(type):
+        raise ValueError(f"event type {type!r} must match ^[a-z][a-z0-9_.-]{{0,63}}$")
+    if mission_id is not None:
+        validate_id(mission_id, what="mission id")
+    if t_s is not None and not math.isfinite(t_s):
+        raise ValueError(f"t_s must be finite, got {t_s}")
+    _check_json_finite(detail or {}, "detail")
+    values: dict[str, Any] = {
+        "mission_id": mission_id,
+        "type": type,
+        "detail": dict(detail or {}),
+        "actor": actor,
+        "result": result,
+        "t_s": t_s,
+        "stamp_ns": _check_stamp_ns(time.time_ns() if stamp_ns is None else stamp_ns, "stamp_ns"),
+        "created_at": utc_now(),
+    }
+    new_id = conn.execute(insert(_events).values(**values).returning(_events.c.id)).scalar_one()
+    return EventRecord(id=new_id, **values)
+
+
+def list_events(conn: Executor, mission_id: str | None, *, limit: int = 100, offset: int = 0) -> list[EventRecord]:
+    """A mission's events (``None``: events of no mission) in (stamp_ns, id) order: the time
+    they happened, ties in the order they were stored."""
+    _check_page(limit, offset)
+    stmt = (
+        select(*_events.c)
+        .where(_eq_or_null(_events.c.mission_id, mission_id))
+        .order_by(_events.c.stamp_ns, _events.c.id)
+        .limit(limit)
+        .offset(offset)
+    )
+    return [EventRecord(**r._asdict()) for r in conn.execute(stmt)]
+
+
+# --- api tokens -------------------------------------------------------------------------
+
+
+def create_token(conn: Executor, name: str, role: ApiRole) -> NewToken:
+    """Create a token; the returned :class:`NewToken` holds the plaintext, which is not
+    stored anywhere (only a salted hash is) and cannot be recovered later."""
+    if role not in API_ROLES:
+        raise ValueError(f"unknown role {role!r}: one of {', '.join(API_ROLES)}")
+    name = name.strip()
+    if not 1 <= len(name) <= 200:
+        raise ValueError("token name must be 1..200 characters")
+    parts = generate_token()
+    record = TokenRecord(
+        id=parts.token_id, name=name, role=role, created_at=utc_now(), revoked_at=None, last_used_at=None
+    )
+    conn.execute(
+        insert(_tokens).values(
+            id=record.id, name=name, role=role, token_hash=hash_secret(parts.secret), created_at=record.created_at
+        )
+    )
+    return NewToken(record=record, plaintext=format_token(parts))
+
+
+def verify_token(conn: Executor, token: str, *, touch: bool = False) -> ApiRole | None:
+    """The role of a valid token; None if it is malformed, unknown, revoked or wrong.
+    With ``touch``, a valid token's ``last_used_at`` is set to now."""
+    parts = parse_token(token)
+    if parts is None:
+        return None
+    stmt = select(_tokens.c.role, _tokens.c.token_hash, _tokens.c.revoked_at).where(_tokens.c.id == parts.token_id)
+    row = conn.execute(stmt).one_or_none()
+    if row is None or row.revoked_at is not None or not verify_secret(parts.secret, row.token_hash):
+        return None
+    if touch:
+        touch_token(conn, parts.token_id)
+    return cast(ApiRole, row.role)
+
+
+def revoke_token(conn: Executor, token_id: str, *, at: datetime | None = None) -> bool:
+    """Revoke a token by id; False if there is no such active token."""
+    stmt = (
+        update(_tokens)
+        .where(_tokens.c.id == token_id, _tokens.c.revoked_at.is_(None))
+        .values(revoked_at=utc_now() if at is None else at)
+        .returning(_tokens.c.id)
+    )
+    return conn.execute(stmt).one_or_none() is not None
+
+
+def touch_token(conn: Executor, token_id: str, *, at: datetime | None = None) -> bool:
+    """Set a token's ``last_used_at`` (default now); False if there is no such token."""
+    stmt = (
+        update(_tokens)
+        .where(_tokens.c.id == token_id)
+        .values(last_used_at=utc_now() if at is None else at)
+        .returning(_tokens.c.id)
+    )
+    return conn.execute(stmt).one_or_none() is not None
+
+
+def list_tokens(conn: Executor) -> list[TokenRecord]:
+    """All tokens (revoked ones included), oldest first, without their hashes."""
+    stmt = select(*_TOKEN_COLUMNS).order_by(_tokens.c.created_at, _tokens.c.id)
+    return [TokenRecord(**r._asdict()) for r in conn.execute(stmt)]
+
+
+# --- telemetry --------------------------------------------------------------------------
+
+
+def telemetry_row(state: UavState, *, received_ns: int, mission_id: str | None) -> dict[str, Any]:
+    """The ``telemetry`` row for one received state (``received_ns``: UNIX ns at arrival)."""
+    return {
+        "mission_id": mission_id,
+        "uav_id": state.uav_id,
+        "seq": state.seq,
+        "t_s": state.t_s,
+        "stamp_ns": state.stamp_ns,
+        "received_ns": received_ns,
+        "x_m": state.x_m,
+        "y_m": state.y_m,
+        "z_m": state.z_m,
+        "heading_rad": state.heading_rad,
+        "airspeed_mps": state.airspeed_mps,
+        "turn_rate_radps": state.turn_rate_radps,
+        "vx_mps": state.vx_mps,
+        "vy_mps": state.vy_mps,
+        "mode": state.mode,
+        "slot": state.slot,
+        "degraded": state.degraded,
+        "estimate_x_mps": state.estimate_x_mps,
+        "estimate_y_mps": state.estimate_y_mps,
+        "range_m": state.range_m,
+        "bearing_rad": state.bearing_rad,
+    }
+
+
+def insert_telemetry(conn: Executor, rows: Sequence[Mapping[str, Any]]) -> int:
+    """Insert telemetry rows (from :func:`telemetry_row`) as one executemany; returns the count."""
+    if rows:
+        conn.execute(insert(_telemetry), list(rows))
+    return len(rows)
+
+
+def telemetry_rows(
+    conn: Executor,
+    mission_id: str | None,
+    uav_id: str | None = None,
+    since_s: float | None = None,
+    until_s: float | None = None,
+    max_points: int | None = None,
+) -> list[TelemetrySample]:
+    """A mission's samples ordered by UAV, then mission time (then seq, then arrival).
+
+    Filters: one ``uav_id``; ``since_s <= t_s <= until_s`` (mission seconds). With
+    ``max_points`` (>= 2) each UAV is decimated on its own, in the database, by the rule of
+    :mod:`server.store.decimate`: a UAV with more than ``max_points`` samples in the window
+    keeps every s-th sample, s = ceil((n - 1) / (max_points - 1)), plus always its first and
+    last sample, so it returns at most ``max_points``. UAVs with fewer are returned whole.
+    """
+    t = _telemetry
+    where = [_eq_or_null(t.c.mission_id, mission_id)]
+    if uav_id is not None:
+        where.append(t.c.uav_id == uav_id)
+    if since_s is not None:
+        where.append(t.c.t_s >= since_s)
+    if until_s is not None:
+        where.append(t.c.t_s <= until_s)
+    if max_points is None:
+        stmt = select(*(t.c[n] for n in TELEMETRY_COLUMNS)).where(*where).order_by(t.c.uav_id, t.c.t_s, t.c.seq, t.c.id)
+    else:
+        decimation_stride(0, max_points)  # validates max_points
+        position = func.row_number().over(partition_by=t.c.uav_id, order_by=(t.c.t_s, t.c.seq, t.c.id))
+        total = func.count().over(partition_by=t.c.uav_id)
+        ranked = select(t, position.label("pos"), total.label("n")).where(*where).subquery()
+        # ceil((n - 1) / (m - 1)) in integer arithmetic: (n - 1 + m - 2) // (m - 1).
+        stride = case((ranked.c.n <= max_points, 1), else_=(ranked.c.n + (max_points - 3)) // (max_points - 1))
+        keep = or_((ranked.c.pos - 1) % stride == 0, ranked.c.pos == ranked.c.n)
+        stmt = (
+            select(*(ranked.c[n] for n in TELEMETRY_COLUMNS))
+            .where(keep)
+            .order_by(ranked.c.uav_id, ranked.c.t_s, ranked.c.seq, ranked.c.id)
+        )
+    return [TelemetrySample(*r) for r in conn.execute(stmt)]
+
+
+def telemetry_count_by_uav(conn: Executor, mission_id: str | None) -> dict[str, int]:
+    """Number of stored samples (duplicates included) per UAV of a mission."""
+    t = _telemetry
+    stmt = select(t.c.uav_id, func.count()).where(_eq_or_null(t.c.mission_id, mission_id)).group_by(t.c.uav_id)
+    return {uav: int(n) for uav, n in conn.execute(stmt)}
+
+
+def seq_coverage(conn: Executor, mission_id: str | None, uav_id: str) -> SeqCoverage:
+    """(min seq, max seq, rows, distinct seqs) stored for one UAV in a mission, so a caller
+    can check that every sample arrived (:attr:`SeqCoverage.complete`)."""
+    t = _telemetry
+    stmt = select(func.min(t.c.seq), func.max(t.c.seq), func.count(), func.count(distinct(t.c.seq))).where(
+        _eq_or_null(t.c.mission_id, mission_id), t.c.uav_id == uav_id
+    )
+    lo, hi, n, d = conn.execute(stmt).one()
+    return SeqCoverage(lo, hi, int(n), int(d))

@@ -1,0 +1,153 @@
+"""Alembic migrations create exactly the models' schema, on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import pytest
+from alembic import command
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from sqlalchemy import BigInteger, Engine, MetaData, event, inspect
+
+from server.store import repo
+from server.store.db import make_engine
+from server.store.migrate import alembic_config, current_revision, head_revision, upgrade
+from server.store.models import Base
+from sim_core.presets import load_preset
+
+MODEL_TABLES = {"missions", "mission_uavs", "uavs", "telemetry", "events", "api_tokens"}
+
+
+@contextmanager
+def recorded_statements() -> Iterator[list[str]]:
+    """Every SQL statement any engine runs inside the block."""
+    seen: list[str] = []
+
+    def record(_conn: Any, _cursor: Any, statement: str, *_args: Any) -> None:
+        seen.append(statement)
+
+    event.listen(Engine, "before_cursor_execute", record)
+    try:
+        yield seen
+    finally:
+        event.remove(Engine, "before_cursor_execute", record)
+
+
+def reflect(url: str) -> MetaData:
+    engine = make_engine(url)
+    try:
+        md = MetaData()
+        md.reflect(engine)
+        return md
+    finally:
+        engine.dispose()
+
+
+def test_models_declare_the_six_tables() -> None:
+    assert set(Base.metadata.tables) == MODEL_TABLES
+
+
+def test_upgrade_creates_exactly_the_models_tables_and_columns(empty_db_url: str) -> None:
+    assert current_revision(empty_db_url) is None
+    assert set(reflect(empty_db_url).tables) == set()
+
+    upgrade(empty_db_url)
+
+    reflected = reflect(empty_db_url)
+    postgres = empty_db_url.startswith("postgresql")
+    assert set(reflected.tables) == MODEL_TABLES | {"alembic_version"}
+    for name, model in Base.metadata.tables.items():
+        table = reflected.tables[name]
+        assert [c.name for c in table.columns] == [c.name for c in model.columns], name
+        for col in model.columns:
+            got = table.c[col.name]
+            where = f"{name}.{col.name}: {got.type!r} vs {col.type!r}"
+            assert got.nullable == col.nullable, where
+            assert got.primary_key == col.primary_key, where
+            assert got.type._type_affinity is col.type._type_affinity, where
+            assert getattr(got.type, "length", None) == getattr(col.type, "length", None), where
+            if postgres and isinstance(col.type, BigInteger):
+                assert isinstance(got.type, BigInteger), f"{where}: ns and ids need 64 bits"
+        assert {ix.name for ix in table.indexes} == {ix.name for ix in model.indexes}, name
+        assert {tuple(c.name for c in ix.columns) for ix in table.indexes} == {
+            tuple(c.name for c in ix.columns) for ix in model.indexes
+        }, name
+    assert current_revision(empty_db_url) == head_revision()
+
+
+def test_autogenerate_finds_no_difference_after_upgrade(db_url: str) -> None:
+    engine = make_engine(db_url)
+    try:
+        with engine.connect() as conn:
+            diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+    finally:
+        engine.dispose()
+    assert diff == []
+
+
+def test_foreign_key_and_checks_exist_in_the_migrated_schema(db_url: str) -> None:
+    engine = make_engine(db_url)
+    try:
+        insp = inspect(engine)
+        fks = insp.get_foreign_keys("mission_uavs")
+        assert [(fk["referred_table"], fk["constrained_columns"], fk["options"].get("ondelete")) for fk in fks] == [
+            ("missions", ["mission_id"], "CASCADE")
+        ]
+        checks = {c["name"] for c in insp.get_check_constraints("missions")}
+        assert {"ck_missions_state", "ck_missions_architecture", "ck_missions_ordering"} <= checks
+        assert insp.get_pk_constraint("mission_uavs")["constrained_columns"] == ["mission_id", "uav_id"]
+    finally:
+        engine.dispose()
+
+
+def test_second_upgrade_is_a_no_op(db_url: str) -> None:
+    engine = make_engine(db_url)
+    try:
+        with engine.begin() as conn:
+            repo.create_mission(conn, load_preset("paper-4uav-ring"), mission_id="m-keep")
+    finally:
+        engine.dispose()
+
+    with recorded_statements() as statements:
+        upgrade(db_url)
+
+    ddl = [s for s in statements if s.lstrip().split(None, 1)[0].upper() in {"CREATE", "ALTER", "DROP", "INSERT"}]
+    assert ddl == []
+    assert current_revision(db_url) == head_revision()
+    engine = make_engine(db_url)
+    try:
+        with engine.connect() as conn:
+            assert repo.get_mission(conn, "m-keep") is not None
+    finally:
+        engine.dispose()
+
+
+def test_downgrade_to_base_removes_every_table(db_url: str) -> None:
+    engine = make_engine(db_url)
+    try:
+        with engine.begin() as conn:
+            cfg = alembic_config()
+            cfg.attributes["connection"] = conn
+            command.downgrade(cfg, "base")
+    finally:
+        engine.dispose()
+    assert set(reflect(db_url).tables) <= {"alembic_version"}
+    assert current_revision(db_url) is None
+
+
+def test_migrations_ship_with_the_package() -> None:
+    from server.store.migrate import MIGRATIONS_DIR
+
+    assert (MIGRATIONS_DIR / "env.py").is_file()
+    assert (MIGRATIONS_DIR / "script.py.mako").is_file()
+    assert list((MIGRATIONS_DIR / "versions").glob("0001_*.py"))
+    assert head_revision() == "0001"
+
+
+@pytest.mark.parametrize("bad", ["mysql://u@h/db", "sqlite://", "postgresql+psycopg2://u@h/db"])
+def test_upgrade_refuses_unsupported_urls(bad: str) -> None:
+    with pytest.raises(ValueError, match="unsupported"):
+        upgrade(bad)
