@@ -1,0 +1,287 @@
+"""The telemetry writer: one thread that stores received UAV states in batches (DESIGN §6).
+
+Producers (the Zenoh ingest, on Zenoh's callback thread) call :meth:`TelemetryWriter.offer`
+with an already decoded :class:`protocol.UavState`, the wall time it arrived and the mission
+it belongs to. ``offer`` never blocks: it puts the sample on a bounded queue, or, when the
+queue is full, counts it as dropped and returns False.
+
+The writer thread takes up to ``batch_size`` samples (default 500), waiting at most
+``max_delay_s`` (default 0.2 s) after the first one of a batch for more, and inserts the
+batch with one Core ``INSERT`` executemany in ONE transaction. A batch that fails (a lost
+connection, a lock timeout, ...) is logged, counted in ``write_errors`` and retried once
+after ``retry_backoff_s``; if the retry fails too, its rows are counted as dropped
+(``dropped_write_failed``) and the writer carries on with the next batch.
+
+Counters (:meth:`TelemetryWriter.stats`, all since start):
+
+- ``received``: calls to ``offer``; ``accepted``: of those, queued;
+- ``written``: rows committed; ``batches``: transactions committed;
+- ``dropped`` = ``dropped_queue_full`` + ``dropped_write_failed`` + ``dropped_closed``
+  (offered after ``close``);
+- ``write_errors``: failed attempts (a batch that succeeds on retry counts 1);
+- ``last_batch_rows``, ``last_batch_s`` (duration of the last committed transaction, s),
+  ``max_lag_s`` (largest ``now - received`` of a batch's oldest sample when it was
+  committed, s: how far storage runs behind reception), ``queue_depth``, ``queue_maxsize``.
+
+``flush(timeout)`` waits until everything accepted before the call is stored (or dropped);
+``close(timeout)`` stops accepting, drains the queue and stops the thread. Use it as a
+context manager so the thread never outlives its owner.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any, Final, TypeAlias
+
+from sqlalchemy import Connection, Engine
+
+from protocol.messages import UavState
+from server.store.repo import insert_telemetry, telemetry_row
+
+__all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_DELAY_S", "DEFAULT_QUEUE_SIZE", "TelemetryWriter"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BATCH_SIZE: Final = 500
+DEFAULT_MAX_DELAY_S: Final = 0.2
+DEFAULT_QUEUE_SIZE: Final = 100_000
+"""About 2 s of a 5000-UAV fleet at 10 Hz."""
+_IDLE_POLL_S: Final = 0.5
+"""How often an idle writer looks at its stop flag (close() also wakes it at once)."""
+
+_Item: TypeAlias = tuple[UavState, int, str | None]
+_WAKE: Final = object()
+"""Put on the queue by flush() and close() to wake a writer blocked waiting for samples."""
+
+
+class TelemetryWriter:
+    """Batched, single-threaded telemetry storage through ``engine`` (see the module docstring).
+
+    The thread starts in the constructor. ``maxsize`` bounds the queue (samples),
+    ``batch_size`` the rows per transaction, ``max_delay_s`` how long a partial batch waits
+    for more samples (s), ``retry_backoff_s`` the pause before retrying a failed batch (s).
+    """
+
+    def __init__(
+        self,
+        engine: Engine,
+        *,
+        maxsize: int = DEFAULT_QUEUE_SIZE,
+        batch_size: int = DEFAULT_BATCH_SIZE,
+        max_delay_s: float = DEFAULT_MAX_DELAY_S,
+        retry_backoff_s: float = 0.1,
+        name: str = "skyring-telemetry-writer",
+    ) -> None:
+        if maxsize < 1:
+            raise ValueError(f"maxsize must be >= 1 (the queue is bounded), got {maxsize}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if not max_delay_s > 0:
+            raise ValueError(f"max_delay_s must be > 0, got {max_delay_s}")
+        if not retry_backoff_s >= 0:
+            raise ValueError(f"retry_backoff_s must be >= 0, got {retry_backoff_s}")
+        self._engine = engine
+        self._batch_size = batch_size
+        self._max_delay_s = max_delay_s
+        self._retry_backoff_s = retry_backoff_s
+        self._maxsize = maxsize
+        # One slot more than maxsize for the wake-up marker, so it never takes a sample's place.
+        self._queue: queue.Queue[_Item | object] = queue.Queue(maxsize=maxsize + 1)
+        self._queued = 0  # samples on the queue (markers excluded), under _lock
+        self._lock = threading.Lock()
+        self._done_cv = threading.Condition(self._lock)
+        self._closing = False
+        self._wake_pending = False
+        self._flushers = 0  # flush() calls waiting: the writer must not hold back a partial batch
+        self._received = 0
+        self._accepted = 0
+        self._written = 0
+        self._batches = 0
+        self._dropped_queue_full = 0
+        self._dropped_write_failed = 0
+        self._dropped_closed = 0
+        self._write_errors = 0
+        self._last_batch_rows = 0
+        self._last_batch_s = 0.0
+        self._max_lag_s = 0.0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    # --- producer side ------------------------------------------------------------------
+
+    def offer(self, state: UavState, *, mission_id: str | None, received_ns: int | None = None) -> bool:
+        """Queue one decoded state for storage; never blocks.
+
+        ``mission_id``: the mission the sample is stored under (None: no mission);
+        ``received_ns``: UNIX ns when it arrived (default now). Returns False, and counts the
+        sample as dropped, when the queue is full or the writer is closed.
+        """
+        item: _Item = (state, time.time_ns() if received_ns is None else received_ns, mission_id)
+        with self._lock:
+            self._received += 1
+            if self._closing:
+                self._dropped_closed += 1
+                return False
+            if self._queued >= self._maxsize:
+                self._dropped_queue_full += 1
+                return False
+            self._queued += 1
+            self._accepted += 1
+            # Cannot block: at most maxsize samples plus one marker are ever queued.
+            self._queue.put_nowait(item)
+        return True
+
+    def flush(self, timeout: float | None = None) -> bool:
+        """Wait until every sample accepted before this call is written or dropped.
+
+        Returns False if that did not happen within ``timeout`` seconds."""
+        with self._lock:
+            target = self._accepted
+            self._flushers += 1
+        try:
+            self._wake()
+            with self._done_cv:
+                return self._done_cv.wait_for(lambda: self._done() >= target, timeout)
+        finally:
+            with self._lock:
+                self._flushers -= 1
+
+    def close(self, timeout: float | None = None) -> bool:
+        """Stop accepting samples, write what is queued, stop the thread.
+
+        Returns False if the thread was still draining after ``timeout`` seconds (call
+        again to keep waiting). Idempotent."""
+        with self._lock:
+            self._closing = True
+        self._wake()
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def __enter__(self) -> TelemetryWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def stats(self) -> dict[str, int | float]:
+        """A consistent snapshot of the counters (see the module docstring)."""
+        with self._lock:
+            return {
+                "received": self._received,
+                "accepted": self._accepted,
+                "written": self._written,
+                "batches": self._batches,
+                "dropped": self._dropped_queue_full + self._dropped_write_failed + self._dropped_closed,
+                "dropped_queue_full": self._dropped_queue_full,
+                "dropped_write_failed": self._dropped_write_failed,
+                "dropped_closed": self._dropped_closed,
+                "write_errors": self._write_errors,
+                "last_batch_rows": self._last_batch_rows,
+                "last_batch_s": self._last_batch_s,
+                "max_lag_s": self._max_lag_s,
+                "queue_depth": self._queued,
+                "queue_maxsize": self._maxsize,
+            }
+
+    @property
+    def alive(self) -> bool:
+        """Whether the writer thread is running."""
+        return self._thread.is_alive()
+
+    # --- extension point ----------------------------------------------------------------
+
+    def write_rows(self, conn: Connection, rows: Sequence[dict[str, Any]]) -> None:
+        """Insert one batch inside the open transaction ``conn`` (Core executemany).
+
+        Subclasses may override it to observe or delay writes (the tests simulate a slow
+        database this way); they must call ``super().write_rows(conn, rows)`` to store."""
+        insert_telemetry(conn, rows)
+
+    # --- writer thread ------------------------------------------------------------------
+
+    def _done(self) -> int:
+        return self._written + self._dropped_write_failed
+
+    def _wake(self) -> None:
+        with self._lock:
+            if self._wake_pending:
+                return  # a marker is already queued: the writer will wake up anyway
+            self._wake_pending = True
+            # Cannot block: at most maxsize samples plus this one marker are queued.
+            self._queue.put_nowait(_WAKE)
+
+    def _run(self) -> None:
+        while True:
+            batch = self._gather()
+            if batch:
+                self._write(batch)
+                continue
+            with self._lock:
+                if self._closing and self._queued == 0:
+                    return
+
+    def _gather(self) -> list[_Item]:
+        """Up to batch_size samples: wait for the first, then at most max_delay_s for more,
+        but not at all while a flush() or close() is waiting."""
+        batch: list[_Item] = []
+        deadline = 0.0
+        while len(batch) < self._batch_size:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                hurry = self._closing or self._flushers > 0
+                if (batch and hurry) or self._closing:
+                    break
+                timeout = deadline - time.monotonic() if batch else _IDLE_POLL_S
+                if timeout <= 0:
+                    break
+                try:
+                    item = self._queue.get(timeout=timeout)
+                except queue.Empty:
+                    break
+            if item is _WAKE:
+                with self._lock:
+                    self._wake_pending = False
+                continue  # look at the hurry flags again
+            assert isinstance(item, tuple)
+            with self._lock:
+                self._queued -= 1
+            if not batch:
+                deadline = time.monotonic() + self._max_delay_s
+            batch.append(item)
+        return batch
+
+    def _write(self, batch: list[_Item]) -> None:
+        rows = [telemetry_row(state, received_ns=rx, mission_id=mission) for state, rx, mission in batch]
+        oldest_rx_ns = min(rx for _, rx, _ in batch)
+        for attempt in (1, 2):
+            t0 = time.perf_counter()
+            try:
+                with self._engine.begin() as conn:
+                    self.write_rows(conn, rows)
+            except Exception:  # the writer must survive any failure of one batch
+                with self._lock:
+                    self._write_errors += 1
+                if attempt == 1:
+                    log.warning("telemetry batch of %d rows failed, retrying once", len(rows), exc_info=True)
+                    time.sleep(self._retry_backoff_s)
+                    continue
+                log.error("telemetry batch of %d rows failed twice, dropped", len(rows), exc_info=True)
+                with self._done_cv:
+                    self._dropped_write_failed += len(rows)
+                    self._done_cv.notify_all()
+                return
+            elapsed_s = time.perf_counter() - t0
+            lag_s = (time.time_ns() - oldest_rx_ns) * 1e-9
+            with self._done_cv:
+                self._written += len(rows)
+                self._batches += 1
+                self._last_batch_rows = len(rows)
+                self._last_batch_s = elapsed_s
+                self._max_lag_s = max(self._max_lag_s, lag_s)
+                self._done_cv.notify_all()
+            return
