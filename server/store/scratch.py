@@ -89,10 +89,11 @@ def schema_url(database_url: str, schema: str) -> str:
 
 def create_schema(database_url: str, schema: str) -> str:
     """Create ``schema`` in the database and return :func:`schema_url` for it."""
+    name = _checked_name(schema)
     engine = create_engine(normalize_url(database_url), poolclass=NullPool)
     try:
         with engine.begin() as conn:
-            conn.exec_driver_sql(f'CREATE SCHEMA "{_checked_name(schema)}"')
+            conn.exec_driver_sql(f'CREATE SCHEMA "{name}"')
     finally:
         engine.dispose()
     return schema_url(database_url, schema)
