@@ -185,3 +185,17 @@ def test_concurrent_producers_lose_nothing(engine: Engine, make_state: StateFact
     assert stats["written"] == 2000 and stats["dropped"] == 0
     with engine.connect() as conn:
         assert repo.telemetry_count_by_uav(conn, "m-1") == {f"uav-{i}": 500 for i in range(4)}
+
+
+def test_a_sample_that_is_not_a_state_cannot_kill_the_writer(engine: Engine, make_state: StateFactory) -> None:
+    with TelemetryWriter(engine, max_delay_s=0.05) as writer:
+        assert writer.offer(object(), mission_id="m-1")  # type: ignore[arg-type]
+        assert writer.flush(timeout=10)
+        assert writer.alive
+        for seq in range(5):
+            writer.offer(make_state("uav-1", seq), mission_id="m-1")
+        assert writer.flush(timeout=10)
+        stats = writer.stats()
+    assert stats["dropped_write_failed"] == 1 and stats["write_errors"] == 1
+    assert stats["written"] == 5
+    assert _stored_seqs(engine, "m-1", "uav-1") == list(range(5))
