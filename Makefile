@@ -26,7 +26,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy sim_core skyring protocol uav_agent
+	$(BIN)/mypy sim_core skyring protocol uav_agent server
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -37,7 +37,7 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy sim_core skyring protocol uav_agent
+	$(BIN)/mypy sim_core skyring protocol uav_agent server
 
 clean:
 	rm -rf $(VENV) out build *.egg-info
