@@ -136,7 +136,9 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
         v.range_m, v.bearing_rad = float(range1[i]), float(bearing1[i])
         v.degraded = bool(needs[i] and not spacing.active[i])
         v.spacing_error_rad = float(err[i])
-        if first.spec.architecture == "ring":
+        if first.spec.architecture == "ring" and spacing.active[i]:
+            # only initialised gaps are kept: a vehicle that has not heard both neighbours yet
+            # keeps NaN, so it adopts the assignment's representatives once it does (§9.2)
             v.gap_prev_rad, v.gap_next_rad = float(spacing.gap_prev_rad[i]), float(spacing.gap_next_rad[i])
 
 

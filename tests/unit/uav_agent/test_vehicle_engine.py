@@ -139,3 +139,38 @@ def test_catch_up_counts_missed_ticks_and_publishes_on_the_grid() -> None:
 def test_engine_config_validation() -> None:
     with pytest.raises(ValueError, match="control_dt_s"):
         EngineConfig(control_dt_s=float("nan"))
+
+
+def test_ring_gaps_from_the_assignment_survive_late_neighbours() -> None:
+    """Re-planned ring: a gap of 181 deg given in the assign must not be re-read as -179 deg when the
+    new neighbour is heard only a few ticks after the assign (regression)."""
+    from sim_core.mission import MissionSpec
+
+    spec = MissionSpec.model_validate(
+        {
+            "architecture": "ring",
+            "ordering": "as_listed",
+            "uavs": [
+                {"id": "a", "position_m": [300.0, 0.0], "heading_rad": 1.5708},
+                {"id": "b", "position_m": [300.0 * math.cos(2.0), 300.0 * math.sin(2.0)], "heading_rad": 3.5708},
+                {"id": "c", "position_m": [300.0 * math.cos(-3.16), 300.0 * math.sin(-3.16)], "heading_rad": -1.59},
+            ],
+        }
+    )
+    cmds = dict(plan_assignments(spec, mission_id="m", t0_ns=0, time_scale=1.0, target_id="t"))
+    cmd = cmds["a"]
+    assert cmd.neighbour_ids == ("c", "b")
+    assert cmd.gap_prev_rad is not None and math.degrees(cmd.gap_prev_rad) == pytest.approx(181.05, abs=0.1)
+    v = Vehicle("a", 300.0, 0.0, 1.5708, parked=True)
+    v.handle(cmd, 0, dt_s=0.05)
+    v.handle(_cmd("start"), 0, dt_s=0.05)
+    stats = EngineStats()
+    advance([v], int(0.10e9), 0.1, CFG, stats, lambda _: None)  # two ticks without neighbour samples
+    assert v.degraded and math.isnan(v.gap_prev_rad)
+    for nb in ("b", "c"):
+        u = spec.uavs[[x.id for x in spec.uavs].index(nb)]
+        v.neighbours[nb] = Sample(u.position_m[0], u.position_m[1], 0.0, 0.0, 0.1, 0, received_mono_s=0.1)
+    advance([v], int(0.15e9), 0.15, CFG, stats, lambda _: None)
+    assert not v.degraded
+    assert math.degrees(v.gap_prev_rad) == pytest.approx(181.05, abs=0.5)  # not -178.95
+    assert v.gap_prev_rad + v.gap_next_rad + (cmds["b"].gap_next_rad or 0.0) == pytest.approx(2 * math.pi, abs=0.01)
