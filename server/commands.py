@@ -39,6 +39,8 @@ class UavResult:
     attempts: int
     mode: UavMode | None = None
     """The UAV's mode from its reply (None without one)."""
+    stamp_ns: int | None = None
+    """The reply's stamp (the agent's wall clock, UNIX ns; None without a reply)."""
 
     @property
     def ok(self) -> bool:
@@ -117,4 +119,6 @@ class CommandSender:
 
 def _from_reply(uav_id: str, command: Command, reply: CommandReply, attempts: int) -> UavResult:
     outcome: Outcome = "ok" if reply.ok else "refused"
-    return UavResult(uav_id, command.op, outcome, reply.reason, command.command_id, attempts, reply.mode)
+    return UavResult(
+        uav_id, command.op, outcome, reply.reason, command.command_id, attempts, reply.mode, reply.stamp_ns
+    )

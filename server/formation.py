@@ -35,6 +35,11 @@ Operations and their semantics:
   are assigned and started again, lost ones are re-planned away, and UAVs not heard yet are
   registered as expected so that the registry declares them lost if they stay silent.
 
+Ring assignments that give a UAV a neighbour it did not have are followed, once the UAV reports
+that it hears its neighbours, by the same assignment again with fresh gap representatives
+(:meth:`~FormationManager.poll`, :mod:`server.regap`: works around the agents adopting the
+given gaps only when the neighbours are heard at the first tick).
+
 Every operation returns an :class:`OperationResult` (per-UAV :class:`~server.commands.UavResult`
 and the events) and publishes its events (``mission.started``, ``mission.replanned``,
 ``uav.lost``, ``uav.joined``, ``mission.aborted``, ...) through the bus; the last
@@ -60,6 +65,7 @@ from server.clock import Clock
 from server.commands import CommandPolicy, CommandSender, UavResult
 from server.fleet import FleetRegistry
 from server.mission import Mission, MissionNotFound, plan_detail
+from server.regap import GapRefreshWatch
 from sim_core.angles import wrap_scalar
 from sim_core.formation import SlotPlan, insert_by_bearing, plan_for_spec, plan_formation, without
 from sim_core.mission import MissionSpec, UavSpec, initial_bearings, slot_order
@@ -96,6 +102,9 @@ class FormationManager:
     ``bus``: the I/O seam. ``registry``: link and last states of the fleet (read; recovery
     registers expected UAVs in it). ``clock``: wall time for stamps (default: the registry's).
     ``policy``: command timeout, attempts and retry delay; ``sleep`` waits between attempts.
+    ``gap_refresh_timeout_s``: how long (wall) :meth:`poll` waits for a ring UAV with a new
+    neighbour to hear it before giving up its gap refresh (:mod:`server.regap`); None turns
+    the refresh off.
     """
 
     def __init__(
@@ -107,6 +116,7 @@ class FormationManager:
         policy: CommandPolicy | None = None,
         sleep: Callable[[float], None] = time.sleep,
         max_events: int = 10_000,
+        gap_refresh_timeout_s: float | None = 5.0,
     ) -> None:
         self.bus = bus
         self.registry = registry
@@ -114,6 +124,7 @@ class FormationManager:
         self.sender = CommandSender(bus, policy, sleep=sleep)
         self._missions: dict[str, Mission] = {}
         self.events: deque[GcsEvent] = deque(maxlen=max_events)
+        self.gap_refresh = GapRefreshWatch(timeout_s=gap_refresh_timeout_s) if gap_refresh_timeout_s else None
 
     # -- missions ---------------------------------------------------------------------------
     def create(self, spec: MissionSpec, mission_id: str | None = None, *, target_id: str = "target-1") -> Mission:
@@ -174,6 +185,7 @@ class FormationManager:
             ev = self.emit("mission.start_failed", m, {"reason": "no UAV acked start", **_res(results)})
             return OperationResult(m, results, [ev])
         m.state, m.active = "running", set(started)
+        self._watch_new_neighbours(m, {u: results[u] for u in started}, None)
         ev = self.emit(
             "mission.started",
             m,
@@ -269,6 +281,8 @@ class FormationManager:
         out = OperationResult(m, results, [replanned])
         if started.ok:
             m.active.add(uav_id)
+            self._watch_new_neighbours(m, {u: r for u, r in results.items() if u != uav_id}, old)
+            self._watch_new_neighbours(m, {uav_id: started}, None)
             slot = mine.slot
             out.events.append(self.emit("uav.joined", m, {"uav_id": uav_id, "slot": slot, **_res(results)}))
         else:
@@ -342,6 +356,7 @@ class FormationManager:
         results.update(self.sender.send_all({u: self._op(m, "start", now) for u in acked}))
         started = [u for u in acked if results[u].op == "start" and results[u].ok]
         m.active = set(flying) | set(started) | (m.active & set(unheard))
+        self._watch_new_neighbours(m, {u: results[u] for u in started}, None)
         m.updated_ns = now
         ev = self.emit(
             "mission.recovered",
@@ -359,6 +374,44 @@ class FormationManager:
     def _flies(mission_id: str | None, mode: str, slot: int | None, m: Mission, uav_id: str) -> bool:
         plan = m.plan_of(uav_id)
         return mission_id == m.id and mode in _FLYING_MODES and plan is not None and slot == plan.slot
+
+    # -- ring gap refresh (server.regap) ----------------------------------------------------
+    def poll(self, now_mono_s: float | None = None) -> list[OperationResult]:
+        """Send the gap refreshes that are due (:mod:`server.regap`); call it after each registry update."""
+        watch = self.gap_refresh
+        if watch is None or not len(watch):
+            return []
+        now = self.clock.monotonic_s() if now_mono_s is None else now_mono_s
+        versions = {m.id: m.version for m in self._missions.values() if m.state == "running"}
+        out = []
+        for mission_id, uav_ids in watch.due(self.registry, versions, now).items():
+            m = self.get(mission_id)
+            fresh = {p.uav_id: p for p in self._fresh_gaps(m)}
+            wall = self.clock.wall_ns()
+            results = self.sender.send_all({u: self._assign(m, fresh[u], wall) for u in uav_ids})
+            m.plans = [fresh[p.uav_id] if p.uav_id in results else p for p in m.plans]
+            detail = {
+                "reason": "new neighbours heard: ring gaps re-initialised from the current bearings",
+                "plans": plan_detail([fresh[u] for u in uav_ids]),
+                **_res(results),
+            }
+            out.append(OperationResult(m, results, [self.emit("mission.gaps_refreshed", m, detail)]))
+        return out
+
+    def _watch_new_neighbours(self, m: Mission, results: dict[str, UavResult], old: dict[str, SlotPlan] | None) -> None:
+        """Watch ring UAVs that acked an assignment with a neighbour they did not have (``old``: plans before)."""
+        if self.gap_refresh is None or m.spec.architecture != "ring":
+            return
+        now = self.clock.monotonic_s()
+        for u, r in results.items():
+            plan = m.plan_of(u)
+            if not r.ok or plan is None:
+                continue
+            before = old.get(u) if old is not None else None
+            if before is not None and set(plan.neighbour_ids) <= set(before.neighbour_ids):
+                continue
+            after = r.stamp_ns if r.stamp_ns is not None else self.clock.wall_ns()
+            self.gap_refresh.watch(m.id, m.version, u, plan.slot, after_ns=after, now_mono_s=now)
 
     # -- re-planning ------------------------------------------------------------------------
     def _replan(self, m: Mission, new_ids: list[str], *, removed: dict[str, str], reason: str) -> OperationResult:
@@ -384,6 +437,7 @@ class FormationManager:
         m.spec, m.slot_ids, m.plans = new_spec, list(new_ids), plans
         m.version += 1
         results = self.sender.send_all({p.uav_id: self._assign(m, p, now) for p in changed})
+        self._watch_new_neighbours(m, results, old)
         ev = self.emit("mission.replanned", m, self._replan_detail(m, reason, removed, results, plans))
         return OperationResult(m, results, [ev])
 

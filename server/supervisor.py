@@ -9,7 +9,9 @@
 3. a UAV seen for the first time is a ``uav.discovered`` event, a change to ``stale`` or
    back to ``active`` is ``uav.stale`` / ``uav.active``; a change to ``lost`` goes to
    :meth:`FormationManager.on_lost <server.formation.FormationManager.on_lost>`, which emits
-   ``uav.lost`` and re-plans the mission the UAV flew.
+   ``uav.lost`` and re-plans the mission the UAV flew;
+4. :meth:`FormationManager.poll <server.formation.FormationManager.poll>`: ring gap refreshes
+   that became due (:mod:`server.regap`).
 
 A lost UAV that comes back is not put back into its formation automatically: that is a
 ``join`` (an operator's or a policy's decision).
@@ -32,6 +34,8 @@ class StepReport:
 
     events: list[GcsEvent] = field(default_factory=list)
     losses: list[OperationResult] = field(default_factory=list)
+    refreshes: list[OperationResult] = field(default_factory=list)
+    """Ring gap refreshes sent (server.regap)."""
 
 
 class FleetSupervisor:
@@ -56,4 +60,7 @@ class FleetSupervisor:
             detail = {"uav_id": t.uav_id, "link": t.new, "previous": t.old, "reason": t.reason}
             flown = self.manager.missions_of(t.uav_id)
             report.events.append(self.manager.emit(f"uav.{kind}", flown[0] if flown else None, detail))
+        report.refreshes = self.manager.poll(now_mono_s)
+        for result in report.refreshes:
+            report.events.extend(result.events)
         return report
