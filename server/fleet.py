@@ -102,8 +102,7 @@ class FleetRegistry:
         rec = self._record(state.uav_id, mono_s, wall_ns)
         rec.last_state = state
         rec.samples += 1
-        rec.last_seen_mono_s = self.clock.monotonic_s() if mono_s is None else mono_s
-        rec.last_seen_ns = self.clock.wall_ns() if wall_ns is None else wall_ns
+        self._seen(rec, mono_s, wall_ns)
         return rec
 
     def observe_liveliness(
@@ -117,8 +116,7 @@ class FleetRegistry:
         rec = self._record(uav_id, mono_s, wall_ns)
         rec.token = alive
         if alive:
-            rec.last_seen_mono_s = self.clock.monotonic_s() if mono_s is None else mono_s
-            rec.last_seen_ns = self.clock.wall_ns() if wall_ns is None else wall_ns
+            self._seen(rec, mono_s, wall_ns)
         return rec
 
     def expect(self, uav_id: str, *, mono_s: float | None = None, wall_ns: int | None = None) -> UavRecord:
@@ -185,6 +183,13 @@ class FleetRegistry:
 
     def __len__(self) -> int:
         return len(self._records)
+
+    def _seen(self, rec: UavRecord, mono_s: float | None, wall_ns: int | None) -> None:
+        """A sign of life at these receipt times; never moves last_seen back (batches may be applied out of order)."""
+        m = self.clock.monotonic_s() if mono_s is None else mono_s
+        if m >= rec.last_seen_mono_s:
+            rec.last_seen_mono_s = m
+            rec.last_seen_ns = self.clock.wall_ns() if wall_ns is None else wall_ns
 
     def _record(self, uav_id: str, mono_s: float | None, wall_ns: int | None) -> UavRecord:
         rec = self._records.get(uav_id)

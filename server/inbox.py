@@ -7,9 +7,10 @@ thread to apply everything to a :class:`~server.fleet.FleetRegistry` in one batc
 Bounded by construction: states are coalesced to the newest per UAV (the registry needs only
 the latest sample and its receipt time; :attr:`BusInbox.coalesced` counts the older ones
 replaced), and liveliness changes are kept in arrival order in a bounded deque (the oldest
-are dropped and counted in :attr:`BusInbox.dropped` if the owner stops draining). On drain,
-states are applied before liveliness changes, so a token deleted after a UAV's last sample
-makes it lost even if that sample was still queued.
+are dropped and counted in :attr:`BusInbox.dropped` if the owner stops draining). Each item
+keeps its receipt time, so the order in which a batch is applied does not change the link
+states: the registry keeps the newest receipt time, and a deleted token stays lost until the
+token appears again, whatever samples of that UAV are still queued.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ class BusInbox:
             self._alive.append(item)
 
     def drain_into(self, registry: FleetRegistry) -> DrainStats:
-        """Apply everything received since the last drain to ``registry`` (states first)."""
+        """Apply everything received since the last drain to ``registry``."""
         with self._lock:
             states, self._states = self._states, {}
             alive, self._alive = self._alive, deque()

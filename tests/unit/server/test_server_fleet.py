@@ -119,7 +119,15 @@ def test_explicit_times_override_the_clock(registry: FleetRegistry, make_state: 
     assert registry.ids("stale") == ["uav-1"] and "uav-1" in registry and len(registry) == 1
 
 
-def test_inbox_coalesces_states_and_applies_liveliness_after_them(
+def test_late_applied_observations_never_move_last_seen_back(registry: FleetRegistry, make_state: StateFactory) -> None:
+    registry.observe_state(make_state("uav-1"), mono_s=10.0, wall_ns=10)
+    registry.observe_liveliness("uav-1", True, mono_s=9.0, wall_ns=9)  # received earlier, applied later
+    rec = registry.get("uav-1")
+    assert rec is not None and (rec.last_seen_mono_s, rec.last_seen_ns) == (10.0, 10)
+    assert registry.update(now_mono_s=10.9) == [LinkTransition("uav-1", None, "active", "", None)]
+
+
+def test_inbox_coalesces_states_and_a_deleted_token_wins_over_queued_samples(
     clock: ManualClock, bus: InMemoryBus, registry: FleetRegistry, make_state: StateFactory
 ) -> None:
     inbox = BusInbox(bus, clock=clock)
