@@ -55,7 +55,7 @@ import uuid
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import ValidationError
 
@@ -305,11 +305,13 @@ class FormationManager:
         m.require("complete", "running")
         return self._finish(m, "completed", "release", "completed")
 
-    def _finish(self, m: Mission, state: str, op: CommandOp, reason: str) -> OperationResult:
+    def _finish(
+        self, m: Mission, state: Literal["aborted", "completed"], op: CommandOp, reason: str
+    ) -> OperationResult:
         now = self.clock.wall_ns()
         targets = m.slot_ids if m.state in ("assigned", "running") else []
         results = self.sender.send_all({u: self._op(m, op, now) for u in targets})
-        m.state = "aborted" if state == "aborted" else "completed"
+        m.state = state
         m.active = set()
         m.updated_ns = now
         ev = self.emit(f"mission.{state}", m, {"reason": reason, **_res(results)})
@@ -387,6 +389,7 @@ class FormationManager:
         for mission_id, uav_ids in watch.due(self.registry, versions, now).items():
             m = self.get(mission_id)
             fresh = {p.uav_id: p for p in self._fresh_gaps(m)}
+            uav_ids = [u for u in uav_ids if u in fresh]
             wall = self.clock.wall_ns()
             results = self.sender.send_all({u: self._assign(m, fresh[u], wall) for u in uav_ids})
             m.plans = [fresh[p.uav_id] if p.uav_id in results else p for p in m.plans]

@@ -7,12 +7,15 @@ assigned and started at time scale 20 through FormationManager + ZenohBus. After
 host of uav-4 is killed with SIGKILL: the registry must mark it lost within 3 s, the manager
 re-plans the ring to 3 UAVs (acked), and the survivors, seen only through the states the bus
 receives, must converge to even 120 deg gaps on the 300 m circle within +600 s of mission time.
+A second scenario freezes a host (SIGSTOP: its link and token stay up) so that only the age of
+its states can show it stale (1 s) and then lost (3 s); the chain is re-linked around it.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -300,6 +303,67 @@ def test_ring_mission_survives_a_killed_host(station: Station) -> None:
     finally:
         events_sub.undeclare()  # type: ignore[no-untyped-call]
         listener.close()  # type: ignore[no-untyped-call]
+
+
+def test_a_frozen_host_goes_stale_then_lost_by_age_and_the_chain_is_relinked(station: Station) -> None:
+    """SIGSTOP keeps the host's TCP link and token (Zenoh lease 10 s): only the state age can tell."""
+    spec = load_preset("paper-4uav-chain")
+    spec_path = station.log_dir / "spec.json"
+    spec_path.write_text(spec.model_dump_json())
+    mission = station.manager.create(spec, "chain-freeze")
+    for host, ids in HOSTS.items():
+        station.spawn(
+            host, ["agent", "--from-spec", str(spec_path), "--host-id", host, *[a for u in ids for a in ("--id", u)]]
+        )
+    sup, reg = station.supervisor, station.registry
+
+    def active(ids: list[str]) -> bool:
+        sup.step()
+        return all((r := reg.get(u)) is not None and r.link == "active" and r.last_state is not None for u in ids)
+
+    assert _poll(lambda: active(spec_ids(spec)), 45.0, 0.05), station.logs()
+    started = station.manager.start(mission.id, time.time_ns(), time_scale=TIME_SCALE, lead_s=0.5)
+    assert all(r.ok for r in started.results.values()), started.results
+    assert mission.slot_ids == ["uav-1", "uav-2", "uav-3", "uav-4"]  # uav-4 leads
+    leader = station.procs["host-b"]
+    os.kill(leader.pid, signal.SIGSTOP)
+    t_stop = time.monotonic()
+    seen: dict[str, float] = {}
+    try:
+
+        def lost_by_age() -> bool:
+            for ev in sup.step().events:
+                if ev.detail.get("uav_id") == "uav-4" and ev.type in ("uav.stale", "uav.lost"):
+                    seen.setdefault(ev.type, time.monotonic() - t_stop)
+            return "uav.lost" in seen
+
+        assert _poll(lost_by_age, 5.0, 0.02), (seen, reg.get("uav-4"))
+        print(f"\nfrozen host: uav-4 stale after {seen['uav.stale']:.2f} s, lost after {seen['uav.lost']:.2f} s")
+        assert 1.0 < seen["uav.stale"] < 1.5 and 3.0 < seen["uav.lost"] < 3.5
+        rec = reg.get("uav-4")
+        assert rec is not None and rec.token is True and rec.reason.startswith("no state for 3.")
+        assert mission.slot_ids == ["uav-1", "uav-2", "uav-3"]
+        assert [p.uav_id for p in mission.plans] == mission.slot_ids
+        assert mission.plan_of("uav-3") is not None and mission.plan_of("uav-3").neighbour_ids == ()  # type: ignore[union-attr]
+        assert mission.plan_of("uav-1").neighbour_ids == ("uav-2",)  # type: ignore[union-attr]
+
+        def relinked() -> bool:
+            sup.step()
+            st = [reg.get(u) for u in mission.slot_ids]
+            return all(r is not None and r.last_state is not None and r.last_state.slot == k for k, r in enumerate(st))
+
+        assert _poll(relinked, 5.0, 0.05), [reg.get(u) for u in mission.slot_ids]
+    finally:
+        os.kill(leader.pid, signal.SIGCONT)
+    # the thawed UAV is heard again, but is not put back into the formation by itself
+    came_back: list[str] = []
+
+    def back() -> bool:
+        came_back.extend(e.type for e in sup.step().events if e.detail.get("uav_id") == "uav-4")
+        return "uav.active" in came_back
+
+    assert _poll(back, 5.0, 0.05), came_back
+    assert mission.slot_ids == ["uav-1", "uav-2", "uav-3"] and "uav-4" in mission.removed
 
 
 def spec_ids(spec: MissionSpec) -> list[str]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import pytest
 
@@ -10,7 +11,9 @@ from protocol import Command, CommandReply, UavState
 from server.bus import BusError, CallbackList
 from server.commands import CommandPolicy, CommandSender
 from server.memory_bus import Ack, InMemoryBus, LostReply, Refuse, Silent
-from tests.unit.server.conftest import StateFactory
+
+StateFactory = Callable[..., UavState]
+"""The ``make_state`` fixture (conftest)."""
 
 
 def _cmd(op: str = "hold", command_id: str = "c-1") -> Command:

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import pytest
 
+from protocol import UavState
 from server.clock import ManualClock
 from server.fleet import FleetRegistry, LinkTransition
 from server.inbox import BusInbox
 from server.memory_bus import InMemoryBus
-from tests.unit.server.conftest import StateFactory
+
+StateFactory = Callable[..., UavState]
+"""The ``make_state`` fixture (conftest)."""
 
 
 def _links(reg: FleetRegistry) -> dict[str, str]:

@@ -7,10 +7,11 @@ Expected slots, neighbours and gaps come from sim_core.formation (the planner th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pytest
 
-from protocol import Command, encode
+from protocol import Command, UavState, encode
 from server.clock import ManualClock
 from server.fleet import FleetRegistry
 from server.formation import FormationManager, JoinError
@@ -22,7 +23,9 @@ from sim_core.angles import TWO_PI
 from sim_core.formation import graph_of, plan_for_spec, plan_formation
 from sim_core.mission import MissionSpec
 from sim_core.presets import load_preset
-from tests.unit.server.conftest import StateFactory
+
+StateFactory = Callable[..., UavState]
+"""The ``make_state`` fixture (conftest)."""
 
 RING_ORDER = ["uav-1", "uav-3", "uav-2", "uav-4"]
 """paper-4uav-ring: ccw slot order of the initial bearings 45, 135, 216.9, 351.9 deg."""

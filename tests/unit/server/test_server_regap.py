@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pytest
 
+from protocol import UavState
 from server.clock import ManualClock
 from server.fleet import FleetRegistry
 from server.formation import FormationManager
@@ -15,7 +17,9 @@ from server.mission import Mission
 from server.regap import GapRefreshWatch
 from server.supervisor import FleetSupervisor
 from sim_core.presets import load_preset
-from tests.unit.server.conftest import StateFactory
+
+StateFactory = Callable[..., UavState]
+"""The ``make_state`` fixture (conftest)."""
 
 BEARINGS_DEG = {"uav-1": 0.0, "uav-3": 90.0, "uav-2": 180.0}
 """Survivors of the 4-ring (slots uav-1, uav-3, uav-2, uav-4) after uav-4 is lost: a 180 deg hole."""

@@ -1,0 +1,52 @@
+"""The ground station's public names, pinned (cf. httpx tests/test_exported_members.py)."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import pathlib
+
+import pytest
+
+PUBLIC = {
+    "server.bus": ["Bus", "BusError", "CallbackList", "LivelinessCallback", "Registration", "StateCallback"],
+    "server.clock": ["Clock", "ManualClock", "SystemClock"],
+    "server.commands": ["CommandPolicy", "CommandSender", "Outcome", "UavResult"],
+    "server.fleet": ["LINK_STATES", "FleetRegistry", "LinkState", "LinkTransition", "UavRecord"],
+    "server.formation": ["FormationManager", "JoinError", "OperationResult"],
+    "server.inbox": ["BusInbox", "DrainStats"],
+    "server.memory_bus": ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"],
+    "server.mission": [
+        "MISSION_STATES",
+        "Mission",
+        "MissionNotFound",
+        "MissionState",
+        "MissionStateError",
+        "plan_detail",
+    ],
+    "server.regap": ["GapRefreshWatch", "PendingRefresh"],
+    "server.supervisor": ["FleetSupervisor", "StepReport"],
+    "server.zenoh_bus": ["ZenohBus"],
+}
+
+
+@pytest.mark.parametrize("module", sorted(PUBLIC))
+def test_public_names(module: str) -> None:
+    mod = importlib.import_module(module)
+    assert sorted(mod.__all__) == sorted(PUBLIC[module])
+    for name in mod.__all__:
+        assert hasattr(mod, name), f"{module}.{name}"
+
+
+def test_server_never_imports_the_agents() -> None:
+    """DESIGN §2: uav_agent and server never import each other."""
+    root = pathlib.Path(importlib.import_module("server").__file__ or "").parent
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            assert not any(n == "uav_agent" or n.startswith("uav_agent.") for n in names), f"{path}: {names}"
