@@ -1,6 +1,8 @@
 """Skyring ground station (DESIGN §1, §5, §6).
 
-Subpackages: :mod:`server.store` (SQLAlchemy models, Alembic migrations, repository
-functions and the batched telemetry writer). ``server`` imports :mod:`sim_core` and
-:mod:`protocol`, never :mod:`uav_agent`.
+:mod:`server.store` — SQLAlchemy models, Alembic migrations, repository functions and the
+batched telemetry writer; :mod:`server.bus` (with :mod:`server.zenoh_bus` and
+:mod:`server.memory_bus`) — the one I/O seam to the agents; :mod:`server.fleet` — link
+states; :mod:`server.formation` — mission lifecycle, assignment and re-planning.
+``server`` imports :mod:`sim_core` and :mod:`protocol`, never :mod:`uav_agent`.
 """
