@@ -1,14 +1,15 @@
 """Refresh a ring UAV's gap representatives once its new neighbours are heard (CONTROL_SPEC §9.2; DESIGN §1).
 
 Why. An assign gives a ring UAV the continuous representatives of its two gaps
-(``gap_prev_rad``/``gap_next_rad``). The agents of main (d2e76fe, ``uav_agent/engine.py``)
-adopt them at the first tracking tick after the assign only if both neighbours' samples are
-fresh at that tick; otherwise the placeholder 0 is written back as the vehicle's gap reference,
-and the representative it later takes is the wrapped one in (-pi, pi]. A neighbour the UAV
-has just been told to listen to is never heard at that first tick. So after a loss in a
-4-ring, the ~180 deg gap that the lost UAV leaves is read as about -180 deg, the gaps seem
-to sum to 0 instead of 2 pi, and the ring law pulls the survivors together (measured: three
-survivors bunched to 0 deg gaps instead of 120 deg).
+(``gap_prev_rad``/``gap_next_rad``), computed from the bearings the ground station knew when it
+re-planned. Agents before 2026-12-13 wrote a placeholder 0 back as the gap reference when a
+new neighbour had not been heard by the first tick after the assign, and then took the wrapped
+representative in (-pi, pi]: after a loss in a 4-ring the ~180 deg hole read as ~-180 deg and
+the survivors bunched together. The agent now keeps the reference unset until both neighbours
+are heard (``uav_agent/engine.py``, regression test
+``test_ring_gaps_from_the_assignment_survive_late_neighbours``). This watch stays as a re-sync
+for agents of other versions and for bearings that moved between the re-plan and the first
+samples: one extra assign per re-linked ring UAV.
 
 What. After an assign that gives a ring UAV a neighbour it did not have, :class:`GapRefreshWatch`
 waits until the UAV has published two states newer than its reply that say it flies the new
