@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -22,18 +21,9 @@ from sim_core.mission import MissionSpec
 from sim_core.presets import PRESET_DURATION_S, load_preset, preset_names
 from sim_core.simulate import SimResult, simulate
 from skyring.report import metrics_payload
+from skyring.runtime import positive_float
 
 DEFAULT_DURATION_S = 1000.0
-
-
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(x) or x <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return x
 
 
 def _positive_int(text: str) -> int:
@@ -51,8 +41,8 @@ def add_parser(sub: Any, name: str) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("spec", nargs="?", type=Path, help="MissionSpec JSON file")
     src.add_argument("--preset", choices=preset_names(), help="a shipped scenario")
-    p.add_argument("--duration", type=_positive_float, help="mission seconds (default per preset, else 1000)")
-    p.add_argument("--dt", type=_positive_float, default=0.05, help="RK4 step, s (default 0.05)")
+    p.add_argument("--duration", type=positive_float, help="mission seconds (default per preset, else 1000)")
+    p.add_argument("--dt", type=positive_float, default=0.05, help="RK4 step, s (default 0.05)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--out", type=Path, help="write PNG figures and CSV time series here")
     p.add_argument("--monte-carlo", type=_positive_int, metavar="N", help="N runs as one vectorised batch")
