@@ -1,0 +1,128 @@
+"""Ground-station settings (issue "Ground station", DESIGN §4–§6), from the environment.
+
+Every field reads ``SKYRING_<NAME>`` (and a ``.env`` file when one is given); build the
+settings in the app factory — never at import time — with :func:`load_settings`. Values are
+validated at start, so a service never runs half-configured: non-finite or impossible numbers,
+unsupported database URLs and malformed Zenoh endpoints are refused with the reason, and so
+are unsafe combinations such as binding a non-loopback address with authentication disabled.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from protocol import validate_endpoint, validate_prefix
+from server.store.db import normalize_url
+
+__all__ = ["Settings", "SettingsError", "is_loopback_host", "load_settings"]
+
+DEFAULT_DATABASE_URL = "sqlite:///var/skyring.db"
+DEFAULT_ROUTER_LISTEN = "tcp/127.0.0.1:7447"
+
+
+class SettingsError(ValueError):
+    """Invalid configuration; the message names the variable and the reason."""
+
+
+def is_loopback_host(host: str) -> bool:
+    """True for ``localhost`` and loopback IP literals (127.0.0.0/8, ::1)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """All knobs of ``skyring serve`` (units in the names; wall-clock seconds unless stated)."""
+
+    model_config = SettingsConfigDict(env_prefix="SKYRING_", extra="forbid", frozen=True, validate_default=True)
+
+    host: str = Field("127.0.0.1", min_length=1, description="HTTP bind address")
+    port: int = Field(8000, ge=1, le=65535)
+    database_url: str = Field(DEFAULT_DATABASE_URL, description="sqlite:///PATH or postgresql+psycopg://...")
+    zenoh_connect: list[str] = Field(default_factory=list, description="join these routers instead of embedding one")
+    zenoh_listen: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER_LISTEN], description="embedded router")
+    zenoh_config_file: Path | None = None
+    key_prefix: str = "skyring"
+    auth_enabled: bool = True
+    admin_token: SecretStr | None = Field(None, description="first admin token; created and printed once if unset")
+    stale_after_s: float = Field(1.0, gt=0, le=3600)
+    lost_after_s: float = Field(3.0, gt=0, le=3600)
+    command_timeout_s: float = Field(2.0, gt=0, le=60)
+    command_attempts: int = Field(3, ge=1, le=10)
+    separation_horizontal_m: float = Field(50.0, gt=0, le=10_000)
+    separation_vertical_m: float = Field(30.0, gt=0, le=10_000)
+    writer_batch_size: int = Field(500, ge=1, le=100_000)
+    writer_max_delay_s: float = Field(0.2, gt=0, le=10)
+    writer_queue_size: int = Field(100_000, ge=10, le=10_000_000)
+    ws_max_rate_hz: float = Field(10.0, gt=0, le=10, description="frames per second per client, at most 10")
+    ws_queue_size: int = Field(256, ge=1, le=100_000)
+    ws_max_message_bytes: int = Field(64 * 1024, ge=256, le=16 * 1024 * 1024)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _finite(cls, v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError("must be a finite number")
+        return v
+
+    @field_validator("database_url")
+    @classmethod
+    def _db_url(cls, v: str) -> str:
+        normalize_url(v)  # raises ValueError naming the problem
+        return v
+
+    @field_validator("zenoh_connect")
+    @classmethod
+    def _connect(cls, v: list[str]) -> list[str]:
+        return [validate_endpoint(e) for e in v]
+
+    @field_validator("zenoh_listen")
+    @classmethod
+    def _listen(cls, v: list[str]) -> list[str]:
+        return [validate_endpoint(e, listen=True) for e in v]
+
+    @field_validator("key_prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        return validate_prefix(v)
+
+    @model_validator(mode="after")
+    def _combinations(self) -> Settings:
+        if self.lost_after_s <= self.stale_after_s:
+            raise ValueError(
+                f"lost_after_s ({self.lost_after_s}) must be greater than stale_after_s ({self.stale_after_s})"
+            )
+        if not self.auth_enabled and not is_loopback_host(self.host):
+            raise ValueError(
+                f"refusing to bind {self.host!r} with auth_enabled=false: anyone on the network could "
+                "command the fleet; bind 127.0.0.1 or enable auth"
+            )
+        if self.admin_token is not None and len(self.admin_token.get_secret_value()) < 16:
+            raise ValueError("admin_token must be at least 16 characters")
+        return self
+
+    @property
+    def embedded_router(self) -> bool:
+        """True when the server opens its own Zenoh router (no SKYRING_ZENOH_CONNECT)."""
+        return not self.zenoh_connect and self.zenoh_config_file is None
+
+
+def load_settings(env_file: Path | None = None, **overrides: Any) -> Settings:
+    """Settings from the environment (+ ``env_file``) and explicit overrides; SettingsError if invalid."""
+    try:
+        return Settings(_env_file=env_file, **overrides)
+    except ValidationError as e:
+        first = e.errors()[0]
+        name = ".".join(str(p) for p in first["loc"])
+        var = f"SKYRING_{name.upper()}" if name else "settings"
+        more = f" (+{e.error_count() - 1} more)" if e.error_count() > 1 else ""
+        raise SettingsError(f"{var}: {str(first['msg']).removeprefix('Value error, ')}{more}") from None
