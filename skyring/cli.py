@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "agent": "skyring.agent_cli",
     "target": "skyring.target_cli",
     "swarm": "skyring.swarm_cli",
+    "db": "skyring.db_cli",
 }
 """Sub-command name -> module implementing it (imported lazily)."""
 
