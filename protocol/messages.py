@@ -31,6 +31,7 @@ from pydantic import ValidationError as PydanticValidationError
 
 from protocol.keys import ID_REGEX
 from sim_core.angles import TWO_PI
+from sim_core.formation import SlotPlan
 from sim_core.mission import MissionSpec
 
 __all__ = [
@@ -46,6 +47,7 @@ __all__ = [
     "TargetState",
     "UavMode",
     "UavState",
+    "assign_command",
     "kind_of",
 ]
 
@@ -220,6 +222,37 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
         unknown = [n for n in neighbours if n not in known]
         if unknown:
             raise ValueError(f"neighbour_ids {unknown} are not in spec.uavs")
+
+
+def assign_command(
+    plan: SlotPlan,
+    *,
+    command_id: str,
+    stamp_ns: int,
+    t_s: float,
+    mission_id: str,
+    spec: MissionSpec,
+    t0_ns: int,
+    time_scale: float,
+    target_id: str,
+) -> Command:
+    """The assign command that gives a UAV its place in a formation (``sim_core.formation.SlotPlan``)."""
+    return Command(
+        op="assign",
+        command_id=command_id,
+        stamp_ns=stamp_ns,
+        t_s=t_s,
+        mission_id=mission_id,
+        slot=plan.slot,
+        neighbour_ids=tuple(plan.neighbour_ids),
+        spacing_rad=plan.spacing_rad,
+        spec=spec,
+        t0_ns=t0_ns,
+        time_scale=time_scale,
+        target_id=target_id,
+        gap_prev_rad=plan.gap_prev_rad,
+        gap_next_rad=plan.gap_next_rad,
+    )
 
 
 class CommandReply(_Envelope, tag="command_reply", frozen=True, kw_only=True, gc=False):

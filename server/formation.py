@@ -60,6 +60,7 @@ from typing import Any, Literal
 from pydantic import ValidationError
 
 from protocol import Command, CommandOp, GcsEvent, validate_id
+from protocol.messages import assign_command
 from server.bus import Bus
 from server.clock import Clock
 from server.commands import CommandPolicy, CommandSender, UavResult
@@ -521,21 +522,16 @@ class FormationManager:
     # -- commands and events ----------------------------------------------------------------
     def _assign(self, m: Mission, plan: SlotPlan, now_ns: int) -> Command:
         assert m.t0_ns is not None
-        return Command(
-            op="assign",
+        return assign_command(
+            plan,
             command_id=_command_id(m, "assign"),
             stamp_ns=now_ns,
             t_s=m.mission_time_s(now_ns),
             mission_id=m.id,
-            slot=plan.slot,
-            neighbour_ids=tuple(plan.neighbour_ids),
-            spacing_rad=plan.spacing_rad,
             spec=m.spec,
             t0_ns=m.t0_ns,
             time_scale=m.time_scale,
             target_id=m.target_id,
-            gap_prev_rad=plan.gap_prev_rad,
-            gap_next_rad=plan.gap_next_rad,
         )
 
     def _op(self, m: Mission, op: CommandOp, now_ns: int) -> Command:

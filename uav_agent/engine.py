@@ -19,7 +19,7 @@ import numpy as np
 from sim_core.angles import wrap
 from sim_core.closed_loop import LoopMode, LoopParams, initial_mode, state_rows
 from sim_core.guidance import desired_heading, desired_heading_rate
-from sim_core.heading import heading_rate_command
+from sim_core.heading import heading_error
 from sim_core.kinematics import unicycle_hold_step
 from sim_core.onboard import LocalSpacing, Track, initial_gaps, onboard_tick
 from uav_agent.vehicle import Sample, Vehicle
@@ -196,7 +196,6 @@ def _local_spacing(
 
 def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
     """Loiter (idle, assigned, hold, released) or fly home (return)."""
-    k = len(vs)
     x = np.array([v.x_m for v in vs])
     y = np.array([v.y_m for v in vs])
     psi = np.array([v.heading_rad for v in vs])
@@ -213,14 +212,8 @@ def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
         rx, ry = x - hx, y - hy
         psi_d = desired_heading(rx, ry, radius_m=rd)
         rate = desired_heading_rate(rx, ry, u1 * np.cos(psi) + wx, u1 * np.sin(psi) + wy, radius_m=rd)
-        home_u2 = np.array(
-            [
-                float(
-                    heading_rate_command(psi[i], psi_d[i], rate[i], gain_per_s=0.5, turn_rate_max_radps=float(wmax[i]))
-                )
-                for i in range(k)
-            ]
-        )
+        # heading law of §6 with each vehicle's own turn-rate limit
+        home_u2 = np.clip(-0.5 * heading_error(psi, psi_d) + rate, -wmax, wmax)
         u2 = np.where(ret, home_u2, u2)
     wind_x = np.array([v.wind_mps[0] for v in vs])
     wind_y = np.array([v.wind_mps[1] for v in vs])

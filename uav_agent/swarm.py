@@ -28,6 +28,7 @@ import numpy as np
 import zenoh
 
 from protocol import ENCODING, Command, CommandReply, DecodeError, Keys, UavState, decode, encode
+from protocol.messages import assign_command
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
 from sim_core.formation import plan_for_spec
 from sim_core.metrics import MetricsAccumulator, RunMetrics
@@ -95,21 +96,16 @@ def plan_assignments(
     return [
         (
             plan.uav_id,
-            Command(
-                op="assign",
+            assign_command(
+                plan,
                 command_id=f"{mission_id}-assign-{plan.uav_id}",
                 stamp_ns=now,
                 t_s=0.0,
                 mission_id=mission_id,
-                slot=plan.slot,
-                neighbour_ids=plan.neighbour_ids,
-                spacing_rad=plan.spacing_rad,
                 spec=spec,
                 t0_ns=t0_ns,
                 time_scale=time_scale,
                 target_id=target_id,
-                gap_prev_rad=plan.gap_prev_rad,
-                gap_next_rad=plan.gap_next_rad,
             ),
         )
         for plan in plan_for_spec(spec)
