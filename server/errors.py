@@ -1,0 +1,126 @@
+"""One error shape for the whole API (DESIGN §5): ``{"detail": "...", "code": "..."}``.
+
+``detail`` is one human sentence naming what was wrong; ``code`` is a stable, machine-readable
+snake_case word (``not_found``, ``invalid_body``, ``conflict``, ``unauthorized``, ...). Routes
+raise :class:`ApiError`; :func:`install_error_handlers` turns it, FastAPI's request validation
+errors, Starlette's HTTP errors (404 for an unknown path, 405) and — as a last resort — any
+unexpected exception (500, ``internal``; logged with its traceback, never shown) into that
+shape. Extra keys (e.g. ``results`` of a failed start) may follow the two.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+__all__ = ["ERROR_RESPONSES", "ApiError", "ErrorBody", "install_error_handlers", "validation_detail"]
+
+log = logging.getLogger("skyring.server.api")
+
+_CODES = {
+    400: "bad_request",
+    401: "unauthorized",
+    403: "forbidden",
+    404: "not_found",
+    405: "method_not_allowed",
+    409: "conflict",
+    413: "too_large",
+    415: "unsupported_media_type",
+    422: "invalid_body",
+    429: "too_many_requests",
+    503: "unavailable",
+    504: "no_reply",
+}
+
+
+class ErrorBody(BaseModel):
+    """The body of every error response."""
+
+    detail: str
+    code: str
+
+    model_config = {"json_schema_extra": {"examples": [{"detail": "no mission 'm-1'", "code": "not_found"}]}}
+
+
+class ApiError(Exception):
+    """An error response: HTTP ``status``, a stable ``code``, a one-line ``detail`` and optional ``extra`` keys."""
+
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        code: str | None = None,
+        *,
+        extra: Mapping[str, Any] | None = None,
+        headers: Mapping[str, str] | None = None,
+    ) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.code = code or _CODES.get(status, "error")
+        self.extra = dict(extra or {})
+        self.headers = dict(headers or {})
+
+    def response(self) -> JSONResponse:
+        return JSONResponse(
+            {"detail": self.detail, "code": self.code, **self.extra}, status_code=self.status, headers=self.headers
+        )
+
+
+def validation_detail(errors: Sequence[Mapping[str, Any]]) -> str:
+    """pydantic/FastAPI errors as one line: ``body.uavs.0.id: String should match ... (+2 more)``."""
+    if not errors:
+        return "invalid request"
+    first = errors[0]
+    loc = ".".join(str(p) for p in first.get("loc", ()))
+    msg = str(first.get("msg", "invalid")).removeprefix("Value error, ")
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    status: {"model": ErrorBody, "description": code.replace("_", " ")}
+    for status, code in _CODES.items()
+    if status in (401, 403, 404, 409, 422)
+}
+"""``responses=`` for routes: the error statuses they may answer, with the shared body model."""
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Route every error through the one shape (module docstring)."""
+
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
+        return exc.response()
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = list(exc.errors())
+        body_problem = any(tuple(e.get("loc", ()))[:1] == ("body",) for e in errors)
+        code = "invalid_body" if body_problem else "invalid_parameter"
+        return JSONResponse({"detail": validation_detail(errors), "code": code}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 404 and detail == "Not Found":
+            detail = f"no route {request.url.path}"
+        elif exc.status_code == 405:
+            detail = f"method {request.method} not allowed on {request.url.path}"
+        return JSONResponse(
+            {"detail": detail, "code": _CODES.get(exc.status_code, "error")},
+            status_code=exc.status_code,
+            headers=getattr(exc, "headers", None),
+        )
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse({"detail": "internal error (logged on the server)", "code": "internal"}, status_code=500)
