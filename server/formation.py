@@ -118,6 +118,7 @@ class FormationManager:
         sleep: Callable[[float], None] = time.sleep,
         max_events: int = 10_000,
         gap_refresh_timeout_s: float | None = 5.0,
+        on_event: Callable[[GcsEvent], None] | None = None,
     ) -> None:
         self.bus = bus
         self.registry = registry
@@ -126,6 +127,8 @@ class FormationManager:
         self._missions: dict[str, Mission] = {}
         self.events: deque[GcsEvent] = deque(maxlen=max_events)
         self.gap_refresh = GapRefreshWatch(timeout_s=gap_refresh_timeout_s) if gap_refresh_timeout_s else None
+        self.on_event = on_event
+        """Called with every event emitted, after it is published (the ground station stores them)."""
 
     # -- missions ---------------------------------------------------------------------------
     def create(self, spec: MissionSpec, mission_id: str | None = None, *, target_id: str = "target-1") -> Mission:
@@ -151,6 +154,13 @@ class FormationManager:
     def missions(self) -> list[Mission]:
         """Every mission, in creation order."""
         return list(self._missions.values())
+
+    def forget(self, mission_id: str) -> Mission:
+        """Stop managing a mission that is not running or assigned (it is being deleted)."""
+        m = self.get(mission_id)
+        m.require("delete", "draft", "completed", "aborted")
+        del self._missions[mission_id]
+        return m
 
     def missions_of(self, uav_id: str) -> list[Mission]:
         """Running missions whose formation holds ``uav_id``."""
@@ -225,6 +235,17 @@ class FormationManager:
                 m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=f"{uav_id} lost"
             )
             out.append(result)
+        return out
+
+    def remove(self, mission_id: str, uav_id: str, reason: str) -> OperationResult:
+        """Take ``uav_id`` out of a running mission (e.g. released by an operator) and re-plan the others."""
+        m = self.get(mission_id)
+        m.require("remove a UAV from", "running")
+        if uav_id not in m.slot_ids:
+            raise JoinError(f"{uav_id} is not in mission {m.id!r}")
+        ev = self.emit("uav.removed", m, {"uav_id": uav_id, "reason": reason, "slot_ids": list(m.slot_ids)})
+        out = OperationResult(m, {}, [ev])
+        out.replan = self._replan(m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=reason)
         return out
 
     # -- join -------------------------------------------------------------------------------
@@ -551,6 +572,8 @@ class FormationManager:
         )
         self.events.append(ev)
         self.bus.publish_event(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
         return ev
 
 

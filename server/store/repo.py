@@ -18,7 +18,7 @@ import math
 import re
 import time
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import datetime
 from typing import Any, Final, NoReturn, TypeAlias, cast
 
@@ -70,6 +70,7 @@ __all__ = [
     "get_mission",
     "get_uav",
     "insert_telemetry",
+    "iter_telemetry",
     "list_events",
     "list_mission_uavs",
     "list_missions",
@@ -244,9 +245,11 @@ def update_mission_state(
     expected_version: int,
     t0_ns: int | None = None,
     time_scale: float | None = None,
+    spec: MissionSpec | None = None,
 ) -> MissionRecord:
-    """Set a mission's state (and, if given, its clock: ``t0_ns`` UNIX ns, ``time_scale``)
-    if it is still at ``expected_version``; bumps the version and ``updated_at``.
+    """Set a mission's state (and, if given, its clock: ``t0_ns`` UNIX ns, ``time_scale``, and
+    the spec it flies now, e.g. after a re-plan) if it is still at ``expected_version``; bumps
+    the version and ``updated_at``.
 
     The check and the write are one ``UPDATE ... WHERE version = expected``, so of two
     concurrent updaters from the same version exactly one wins. Raises VersionConflict
@@ -261,6 +264,10 @@ def update_mission_state(
         values["t0_ns"] = _check_stamp_ns(t0_ns, "t0_ns")
     if time_scale is not None:
         values["time_scale"] = _check_time_scale(time_scale)
+    if spec is not None:
+        values.update(
+            spec=spec.model_dump(mode="json"), name=spec.name, architecture=spec.architecture, ordering=spec.ordering
+        )
     stmt = (
         update(_missions)
         .where(_missions.c.id == mission_id, _missions.c.version == expected_version)
@@ -623,6 +630,32 @@ def telemetry_rows(
             .order_by(ranked.c.uav_id, ranked.c.t_s, ranked.c.seq, ranked.c.id)
         )
     return [TelemetrySample(*r) for r in conn.execute(stmt)]
+
+
+def iter_telemetry(
+    conn: Connection,
+    mission_id: str | None,
+    uav_id: str | None = None,
+    since_s: float | None = None,
+    until_s: float | None = None,
+    *,
+    chunk_rows: int = 5000,
+) -> Iterator[tuple[Any, ...]]:
+    """Every sample of a mission as tuples of :data:`TELEMETRY_COLUMNS`, in the order of
+    :func:`telemetry_rows`, streamed from the database ``chunk_rows`` at a time (a server-side
+    cursor on PostgreSQL), so an export never holds the whole mission in memory."""
+    t = _telemetry
+    where = [_eq_or_null(t.c.mission_id, mission_id)]
+    if uav_id is not None:
+        where.append(t.c.uav_id == uav_id)
+    if since_s is not None:
+        where.append(t.c.t_s >= since_s)
+    if until_s is not None:
+        where.append(t.c.t_s <= until_s)
+    stmt = select(*(t.c[n] for n in TELEMETRY_COLUMNS)).where(*where).order_by(t.c.uav_id, t.c.t_s, t.c.seq, t.c.id)
+    result = conn.execution_options(yield_per=chunk_rows).execute(stmt)
+    for row in result:
+        yield tuple(row)
 
 
 def telemetry_count_by_uav(conn: Executor, mission_id: str | None) -> dict[str, int]:

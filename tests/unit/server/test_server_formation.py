@@ -491,3 +491,35 @@ def test_join_that_makes_the_spec_invalid_is_refused_and_changes_nothing(
     with pytest.raises(JoinError, match="within 1 m of the target"):
         manager.join("m1", "uav-5")
     assert len(bus.sent) == before and m.spec is spec and m.slot_ids == RING_ORDER
+
+
+# -- forget / remove (used by the API: DELETE /missions/{id}, release and return commands) ----
+def test_forget_refuses_a_running_mission_and_drops_a_finished_one(
+    manager: FormationManager, clock: ManualClock
+) -> None:
+    from server.mission import MissionNotFound, MissionStateError
+
+    _start(manager, clock, "paper-4uav-ring")
+    with pytest.raises(MissionStateError, match="cannot delete mission 'm1': it is running"):
+        manager.forget("m1")
+    manager.abort("m1")
+    manager.forget("m1")
+    with pytest.raises(MissionNotFound):
+        manager.get("m1")
+
+
+def test_remove_replans_the_others_and_emits_the_reason(
+    manager: FormationManager, bus: InMemoryBus, clock: ManualClock
+) -> None:
+    events: list[str] = []
+    manager.on_event = lambda ev: events.append(ev.type)
+    m = _start(manager, clock, "paper-4uav-ring")
+    r = manager.remove("m1", "uav-3", "release commanded by ops")
+    assert r.events[0].type == "uav.removed" and r.events[0].detail["reason"] == "release commanded by ops"
+    assert r.replan is not None and r.replan.events[0].type == "mission.replanned"
+    assert m.slot_ids == ["uav-1", "uav-2", "uav-4"]
+    assert all(math.isclose(p.spacing_rad, TWO_PI / 3) for p in m.plans)
+    assert "uav-3" not in m.active
+    assert events[-2:] == ["uav.removed", "mission.replanned"]
+    with pytest.raises(JoinError, match="uav-3 is not in mission"):
+        manager.remove("m1", "uav-3", "again")

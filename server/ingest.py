@@ -1,0 +1,86 @@
+"""Telemetry ingest: every decoded UAV state → the batch writer, loss counting, live fan-out buffer (DESIGN §1, §6).
+
+:meth:`Ingest.on_state` is registered on the bus (:meth:`server.bus.Bus.on_state`) and runs on
+Zenoh's callback thread, so it does the least it can, under one lock:
+
+* counts the sample (``received``) and checks its ``seq`` against the UAV's previous one:
+  a jump forward by k > 1 adds k - 1 to ``gaps`` (samples the network lost before they
+  reached the ground station); a ``seq`` at or below the previous one is counted as
+  ``out_of_order`` (a duplicate or a restarted agent, which starts again at 0);
+* offers the sample to the :class:`~server.store.TelemetryWriter` (never blocks: a full
+  queue is counted there as dropped) under the mission the sample names;
+* keeps the newest sample per UAV of each mission for the live fan-out
+  (:meth:`take_live`, drained every ~100 ms by the WebSocket hub's feeder).
+
+``malformed`` payloads never reach here: the bus counts them (:class:`protocol.MalformedCounter`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import msgspec
+
+from protocol import UavState
+from server.store import TelemetryWriter
+
+__all__ = ["Ingest", "state_sample"]
+
+
+def state_sample(state: UavState) -> dict[str, Any]:
+    """A UAV state as the JSON-ready sample of the API and the WebSocket ``state`` frames."""
+    return msgspec.structs.asdict(state)
+
+
+class Ingest:
+    """Bus state callback feeding the writer and the live buffer (module docstring)."""
+
+    def __init__(self, writer: TelemetryWriter) -> None:
+        self.writer = writer
+        self._lock = threading.Lock()
+        self._last_seq: dict[str, int] = {}
+        self._live: dict[str, dict[str, UavState]] = {}
+        self.received = 0
+        self.gaps = 0
+        self.out_of_order = 0
+
+    def on_state(self, state: UavState) -> None:
+        """One decoded state (bus thread)."""
+        now = time.time_ns()
+        uav = state.uav_id
+        with self._lock:
+            self.received += 1
+            last = self._last_seq.get(uav)
+            if last is None or state.seq > last:
+                if last is not None and state.seq > last + 1:
+                    self.gaps += state.seq - last - 1
+                self._last_seq[uav] = state.seq
+            else:
+                self.out_of_order += 1
+                if state.seq < last - 1000:  # an agent restarted: follow its new numbering
+                    self._last_seq[uav] = state.seq
+            mission = state.mission_id
+            if mission is not None:
+                bucket = self._live.get(mission)
+                if bucket is None:
+                    bucket = self._live[mission] = {}
+                bucket[uav] = state
+        self.writer.offer(state, mission_id=mission, received_ns=now)
+
+    def take_live(self) -> dict[str, list[UavState]]:
+        """The newest state per UAV of each mission since the last call."""
+        with self._lock:
+            live, self._live = self._live, {}
+        return {m: list(states.values()) for m, states in live.items()}
+
+    def counters(self) -> dict[str, int]:
+        """``received``, ``gaps``, ``out_of_order`` and the UAVs tracked."""
+        with self._lock:
+            return {
+                "received": self.received,
+                "gaps": self.gaps,
+                "out_of_order": self.out_of_order,
+                "uavs": len(self._last_seq),
+            }

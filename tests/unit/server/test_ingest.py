@@ -1,0 +1,77 @@
+"""Telemetry ingest: seq gap counting, live buffer, hand-over to a real writer on a real SQLite file."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from protocol import UavState
+from server.ingest import Ingest, state_sample
+from server.store import TelemetryWriter, make_engine, repo, upgrade
+
+StateFactory = Callable[..., UavState]
+
+
+@pytest.fixture
+def writer(tmp_path: Path) -> Iterator[TelemetryWriter]:
+    url = f"sqlite:///{tmp_path / 'ingest.db'}"
+    upgrade(url)
+    engine = make_engine(url)
+    w = TelemetryWriter(engine, max_delay_s=0.02)
+    yield w
+    w.close()
+    engine.dispose()
+
+
+def test_every_sample_is_stored_and_gaps_are_counted_from_seq(
+    writer: TelemetryWriter, make_state: StateFactory
+) -> None:
+    ingest = Ingest(writer)
+    # uav-1 sends seq 0..9 but 3, 4 and 7 are lost on the way; uav-2 sends 0..4 with a duplicate of 2
+    for seq in [0, 1, 2, 5, 6, 8, 9]:
+        ingest.on_state(make_state("uav-1", seq=seq, mission_id="m1", mode="tracking"))
+    for seq in [0, 1, 2, 2, 3, 4]:
+        ingest.on_state(make_state("uav-2", seq=seq))
+    c = ingest.counters()
+    assert c == {"received": 13, "gaps": 3, "out_of_order": 1, "uavs": 2}
+    assert writer.flush(timeout=10)
+    with writer._engine.connect() as conn:
+        assert repo.telemetry_count_by_uav(conn, "m1") == {"uav-1": 7}
+        assert repo.telemetry_count_by_uav(conn, None) == {"uav-2": 6}
+        cov = repo.seq_coverage(conn, None, "uav-2")
+    assert (cov.min_seq, cov.max_seq, cov.rows, cov.distinct) == (0, 4, 6, 5)
+
+
+def test_an_agent_restart_resets_the_seq_baseline(writer: TelemetryWriter, make_state: StateFactory) -> None:
+    ingest = Ingest(writer)
+    for seq in range(2000, 2005):
+        ingest.on_state(make_state("uav-1", seq=seq))
+    for seq in range(3):  # the agent restarted: numbering from 0 again
+        ingest.on_state(make_state("uav-1", seq=seq))
+    c = ingest.counters()
+    assert c["gaps"] == 0
+    assert c["out_of_order"] == 1  # only the first sample after the restart
+
+
+def test_live_buffer_keeps_the_newest_sample_per_uav_of_each_mission(
+    writer: TelemetryWriter, make_state: StateFactory
+) -> None:
+    ingest = Ingest(writer)
+    for seq in range(3):
+        ingest.on_state(make_state("uav-1", seq=seq, mission_id="m1", mode="tracking", x_m=100.0 + seq))
+        ingest.on_state(make_state("uav-2", seq=seq, mission_id="m2", mode="tracking"))
+        ingest.on_state(make_state("uav-3", seq=seq))  # no mission: not live
+    live = ingest.take_live()
+    assert sorted(live) == ["m1", "m2"]
+    assert [s.seq for s in live["m1"]] == [2]
+    assert live["m1"][0].x_m == 102.0
+    assert ingest.take_live() == {}
+
+
+def test_state_sample_is_the_wire_fields(make_state: StateFactory) -> None:
+    st = make_state("uav-1", seq=7, mission_id="m1", mode="tracking", range_m=300.0, bearing_rad=1.0)
+    sample = state_sample(st)
+    assert sample["uav_id"] == "uav-1" and sample["seq"] == 7 and sample["range_m"] == 300.0
+    assert {"x_m", "y_m", "heading_rad", "airspeed_mps", "t_s", "mode", "mission_id"} <= set(sample)
