@@ -33,6 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/codec.py
 	$(BIN)/python bench/agents.py
+	$(BIN)/python bench/live.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
