@@ -7,7 +7,8 @@
     │   └── MissionNotFound
     ├── AlreadyExists               a unique id is taken
     │   └── MissionExists
-    └── VersionConflict             optimistic concurrency: the row changed since it was read
+    ├── VersionConflict             optimistic concurrency: the row changed since it was read
+    └── LastAdmin                   revoking this token would leave no active admin token
 
 Database failures (connection lost, lock timeout, ...) are not wrapped: they surface as
 :class:`sqlalchemy.exc.SQLAlchemyError`. Bad arguments (an id that breaks the id rule, an
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 __all__ = [
     "AlreadyExists",
+    "LastAdmin",
     "MissionExists",
     "MissionNotFound",
     "NotFound",
@@ -61,3 +63,11 @@ class VersionConflict(StoreError):
         super().__init__(f"{what} is at version {actual}, not the expected {expected}")
         self.expected = expected
         self.actual = actual
+
+
+class LastAdmin(StoreError):
+    """Revoking this token would leave the store without an active admin token."""
+
+    def __init__(self, token_id: str) -> None:
+        super().__init__(f"token {token_id!r} is the last active admin token; create another admin first")
+        self.token_id = token_id

@@ -11,6 +11,16 @@ Why not scrypt or PBKDF2: slow key-derivation functions protect low-entropy secr
 speed, and a token is checked on every API request, where tens of milliseconds of KDF work
 per request would cap the ground station's request rate for no gain. The scheme name is
 stored with the hash, so another scheme can be added later next to this one.
+
+*Static* tokens are chosen by the operator (``SKYRING_ADMIN_TOKEN``) and so are not of the
+``skr_`` shape: the whole string is the secret, hashed the same way, and the row gets a random
+id ``static-<16 hex>`` that is unrelated to the token (an id derived from the token would be an
+unsalted hash of it, and ids are shown in listings and audit records). A presented token that
+is not of the ``skr_`` shape is checked against the few active static rows. Static tokens are
+16..1024 printable ASCII characters without whitespace (what an HTTP header carries
+unchanged) and must not look like ``skr_`` tokens, so the two kinds never overlap; an operator
+should still pick a high-entropy string (``openssl rand -hex 32``), because only the hash
+protects it from someone who can read the table.
 """
 
 from __future__ import annotations
@@ -22,12 +32,18 @@ import secrets
 from typing import Final, NamedTuple
 
 __all__ = [
+    "STATIC_ID_PREFIX",
+    "STATIC_TOKEN_MAX_CHARS",
+    "STATIC_TOKEN_MIN_CHARS",
     "TOKEN_PREFIX",
     "ParsedToken",
     "format_token",
     "generate_token",
     "hash_secret",
+    "is_static_id",
+    "new_static_id",
     "parse_token",
+    "static_token_problem",
     "verify_secret",
 ]
 
@@ -36,6 +52,10 @@ _ID_BYTES: Final = 8
 _SECRET_BYTES: Final = 32
 _SALT_BYTES: Final = 16
 _SCHEME: Final = "sha256"
+STATIC_ID_PREFIX: Final = "static-"
+STATIC_TOKEN_MIN_CHARS: Final = 16
+STATIC_TOKEN_MAX_CHARS: Final = 1024
+_STATIC_RE: Final = re.compile(r"\A[\x21-\x7e]+\Z")
 _TOKEN_RE: Final = re.compile(rf"\A{TOKEN_PREFIX}_([0-9a-f]{{{2 * _ID_BYTES}}})_([A-Za-z0-9_-]{{43}})\Z")
 
 
@@ -84,3 +104,24 @@ def verify_secret(secret: str, stored: str) -> bool:
     except (ValueError, UnicodeEncodeError):
         return False
     return hmac.compare_digest(candidate, digest)
+
+
+def new_static_id() -> str:
+    """A random row id for a static token: ``static-<16 hex>``."""
+    return f"{STATIC_ID_PREFIX}{secrets.token_hex(_ID_BYTES)}"
+
+
+def is_static_id(token_id: str) -> bool:
+    """Whether a row id is that of a static (operator-chosen) token."""
+    return token_id.startswith(STATIC_ID_PREFIX)
+
+
+def static_token_problem(token: str) -> str | None:
+    """Why ``token`` cannot be a static token (module docstring), or None if it can."""
+    if not STATIC_TOKEN_MIN_CHARS <= len(token) <= STATIC_TOKEN_MAX_CHARS:
+        return f"must be {STATIC_TOKEN_MIN_CHARS}..{STATIC_TOKEN_MAX_CHARS} characters, not {len(token)}"
+    if not _STATIC_RE.match(token):
+        return "must be printable ASCII without spaces or other whitespace"
+    if token.startswith(f"{TOKEN_PREFIX}_"):
+        return f"must not start with {TOKEN_PREFIX!r}_ (reserved for generated tokens)"
+    return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from datetime import UTC, datetime
 
 import pytest
@@ -10,6 +11,7 @@ from sqlalchemy import Engine, select, text
 from sqlalchemy.exc import StatementError
 
 from server.store import repo
+from server.store.errors import AlreadyExists, LastAdmin
 from server.store.models import ApiToken
 from server.store.records import UavSeen
 from server.store.tokens import parse_token
@@ -157,6 +159,92 @@ def test_touch_records_last_use(engine: Engine) -> None:
 def test_bad_token_requests_are_refused(engine: Engine, name: str, role: str) -> None:
     with pytest.raises(ValueError), engine.begin() as conn:
         repo.create_token(conn, name, role)  # type: ignore[arg-type]
+
+
+ENV_TOKEN = "operator-chosen-admin-token-0123456789"
+
+
+def test_static_token_is_stored_hashed_under_a_random_id_and_looked_up(engine: Engine) -> None:
+    with engine.begin() as conn:
+        generated = repo.create_token(conn, "ops", "viewer")
+        static = repo.create_static_token(conn, ENV_TOKEN, "SKYRING_ADMIN_TOKEN", "admin")
+    assert re.fullmatch(r"static-[0-9a-f]{16}", static.id)
+    with engine.connect() as conn:
+        stored = conn.execute(select(ApiToken.token_hash).where(ApiToken.id == static.id)).scalar_one()
+        every_value = " ".join(str(v) for row in conn.execute(select(ApiToken.__table__)) for v in row)
+        assert ENV_TOKEN not in every_value and stored.startswith("sha256$")
+        assert repo.lookup_token(conn, ENV_TOKEN) == static
+        assert repo.verify_token(conn, ENV_TOKEN) == "admin"
+        assert repo.lookup_token(conn, generated.plaintext) == generated.record
+        assert repo.lookup_token(conn, ENV_TOKEN[:-1] + "X") is None
+        assert repo.lookup_token(conn, ENV_TOKEN + " ") is None
+        assert repo.lookup_token(conn, "short") is None
+        assert repo.find_static_token(conn, ENV_TOKEN) == static
+        assert repo.find_static_token(conn, generated.plaintext) is None
+        assert repo.get_token(conn, static.id) == static
+        assert repo.get_token(conn, "static-0000000000000000") is None
+
+
+def test_static_token_is_stored_once_and_stays_revoked(engine: Engine) -> None:
+    with engine.begin() as conn:
+        static = repo.create_static_token(conn, ENV_TOKEN, "env", "admin")
+    with pytest.raises(AlreadyExists), engine.begin() as conn:
+        repo.create_static_token(conn, ENV_TOKEN, "env again", "admin")
+    with engine.begin() as conn:
+        assert repo.revoke_token(conn, static.id) is True
+    with pytest.raises(AlreadyExists), engine.begin() as conn:
+        repo.create_static_token(conn, ENV_TOKEN, "env again", "admin")  # a revoked one counts
+    with engine.begin() as conn:
+        assert repo.lookup_token(conn, ENV_TOKEN, touch=True) is None
+        found = repo.find_static_token(conn, ENV_TOKEN)
+        assert found is not None and found.revoked_at is not None
+        (row,) = repo.list_tokens(conn)
+    assert row.last_used_at is None
+
+
+@pytest.mark.parametrize(
+    ("token", "name", "role"),
+    [
+        ("x" * 15, "env", "admin"),
+        ("skr_" + "x" * 20, "env", "admin"),
+        (ENV_TOKEN, " ", "admin"),
+        (ENV_TOKEN, "env", "root"),
+    ],
+)
+def test_bad_static_tokens_are_refused(engine: Engine, token: str, name: str, role: str) -> None:
+    with pytest.raises(ValueError), engine.begin() as conn:
+        repo.create_static_token(conn, token, name, role)  # type: ignore[arg-type]
+    with engine.connect() as conn:
+        assert repo.list_tokens(conn) == []
+
+
+def test_lookup_touches_and_returns_the_record(engine: Engine) -> None:
+    with engine.begin() as conn:
+        tok = repo.create_token(conn, "dashboard", "operator")
+        static = repo.create_static_token(conn, ENV_TOKEN, "env", "admin")
+    with engine.begin() as conn:
+        assert repo.lookup_token(conn, tok.plaintext, touch=True) == tok.record
+        assert repo.lookup_token(conn, ENV_TOKEN, touch=True) == static
+    with engine.connect() as conn:
+        assert all(r.last_used_at is not None for r in repo.list_tokens(conn))
+
+
+def test_the_last_active_admin_is_kept_only_when_asked(engine: Engine) -> None:
+    with engine.begin() as conn:
+        first = repo.create_token(conn, "a1", "admin")
+        second = repo.create_static_token(conn, ENV_TOKEN, "a2", "admin")
+        viewer = repo.create_token(conn, "v", "viewer")
+        assert repo.count_active_admins(conn) == 2
+        assert repo.revoke_token(conn, viewer.record.id, keep_last_admin=True) is True
+        assert repo.revoke_token(conn, first.record.id, keep_last_admin=True) is True
+        assert repo.count_active_admins(conn) == 1
+    with pytest.raises(LastAdmin, match="last active admin"), engine.begin() as conn:
+        repo.revoke_token(conn, second.id, keep_last_admin=True)
+    with engine.begin() as conn:
+        assert repo.count_active_admins(conn) == 1
+        assert repo.revoke_token(conn, "0" * 16, keep_last_admin=True) is False  # unknown: not an error
+        assert repo.revoke_token(conn, second.id) is True  # without the flag: the old behaviour
+        assert repo.count_active_admins(conn) == 0
 
 
 # --- uavs -----------------------------------------------------------------------------
