@@ -9,6 +9,21 @@ import pathlib
 import pytest
 
 PUBLIC = {
+    "server.auth": [
+        "ANONYMOUS_ADMIN",
+        "BOOTSTRAP_ADMIN_NAME",
+        "ENV_ADMIN_NAME",
+        "Admin",
+        "Authenticator",
+        "Operator",
+        "Principal",
+        "Viewer",
+        "authorize",
+        "bearer_token",
+        "require",
+        "role_allows",
+        "token_from",
+    ],
     "server.bus": ["Bus", "BusError", "CallbackList", "LivelinessCallback", "Registration", "StateCallback"],
     "server.clock": ["Clock", "ManualClock", "SystemClock"],
     "server.commands": ["CommandPolicy", "CommandSender", "Outcome", "UavResult"],
@@ -25,6 +40,7 @@ PUBLIC = {
         "plan_detail",
     ],
     "server.regap": ["GapRefreshWatch", "PendingRefresh"],
+    "server.routers.tokens": ["TokenCreate", "TokenCreated", "TokenPublic", "router"],
     "server.supervisor": ["FleetSupervisor", "StepReport"],
     "server.zenoh_bus": ["ZenohBus"],
 }

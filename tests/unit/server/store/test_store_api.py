@@ -78,6 +78,7 @@ def test_error_hierarchy() -> None:
     assert issubclass(errors.NotFound, LookupError) and issubclass(errors.NotFound, errors.StoreError)
     assert issubclass(errors.MissionExists, errors.AlreadyExists)
     assert issubclass(errors.VersionConflict, errors.StoreError)
+    assert issubclass(errors.LastAdmin, errors.StoreError)
 
 
 def test_server_never_imports_uav_agent() -> None:
