@@ -1,0 +1,1 @@
+"""HTTP and WebSocket routes of the ground-station API (DESIGN §5), one module per resource."""
