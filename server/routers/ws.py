@@ -18,6 +18,7 @@ from typing import Protocol, cast
 
 from fastapi import APIRouter, WebSocket
 from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnect, WebSocketDisconnected
 
 from server import ws_messages as wm
 from server.hub import Hub
@@ -74,7 +75,10 @@ async def live_feed(websocket: WebSocket) -> None:
     await websocket.accept()
     if principal is None:
         detail = "missing token: send Authorization: Bearer <token> or ?token=" if token is None else "invalid token"
-        await websocket.send_text(wm.encode(wm.error(detail)))
-        await websocket.close(CLOSE_UNAUTHORIZED, "unauthorized")
+        try:
+            await websocket.send_text(wm.encode(wm.error(detail)))
+            await websocket.close(CLOSE_UNAUTHORIZED, "unauthorized")
+        except (OSError, WebSocketDisconnect, WebSocketDisconnected):  # the peer left first: nothing to tell
+            pass
         return
     await station.hub.serve(websocket, principal.name)
