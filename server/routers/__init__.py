@@ -1,1 +1,1 @@
-"""The API's routers, one per resource (DESIGN §5)."""
+"""HTTP and WebSocket routes of the ground-station API (DESIGN §5), one module per resource."""
