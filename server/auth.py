@@ -279,6 +279,10 @@ def require(role: ApiRole) -> Callable[..., Principal]:
         if token is None and auth.enabled and conn.headers.get("authorization") is not None:
             raise ApiError(401, MALFORMED_HEADER, "unauthorized", headers=_UNAUTHORIZED_HEADERS)
         method = conn.scope.get("method", "WS")
+        if auth.enabled and token is not None:
+            known = auth.authenticate(token)  # cached: authorize() below does not hit the store again
+            if known is not None:
+                conn.state.principal = known  # the audit names who was refused, too
         principal = authorize(auth, token, role, action=f"{method} {conn.url.path}")
         conn.state.principal = principal
         return principal

@@ -19,6 +19,8 @@ COMMANDS: dict[str, str] = {
     "target": "skyring.target_cli",
     "swarm": "skyring.swarm_cli",
     "db": "skyring.db_cli",
+    "serve": "skyring.serve_cli",
+    "demo": "skyring.demo_cli",
 }
 """Sub-command name -> module implementing it (imported lazily)."""
 

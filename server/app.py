@@ -1,0 +1,106 @@
+"""The app factory (DESIGN §5): ``create_app(settings)`` → a FastAPI app whose lifespan runs the ground station.
+
+Settings are built here (or passed in), never at import time. The lifespan starts a
+:class:`~server.station.Station` (store migrations, Zenoh, writer, manager, recovery) in a worker
+thread, then its asyncio side (the live fan-out); on shutdown it closes WebSocket clients,
+then stops every part in reverse order. The routers are one per resource under ``/api/v1``;
+``/healthz``, ``/readyz`` and ``/metrics`` are also at the root. The dashboard (``web/``), when
+built, is served at ``/``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.metadata
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import RedirectResponse
+
+from server.audit import AuditMiddleware
+from server.errors import install_error_handlers
+from server.routers import feasibility, health, mission_data, missions, tokens, uavs, ws
+from server.settings import Settings, load_settings
+from server.station import Station
+
+__all__ = ["create_app", "server_version"]
+
+DESCRIPTION = """\
+The Skyring ground station: missions for cooperative standoff tracking (Lyapunov guidance
+vector fields, chain and ring information architectures), the fleet's link states, stored
+telemetry, events and alerts, and a live WebSocket feed at `/api/v1/ws`.
+
+Authenticate with `Authorization: Bearer <token>`. Roles: **viewer** reads and subscribes;
+**operator** also creates, starts, aborts and commands; **admin** also manages tokens.
+Every error has the body `{"detail": "...", "code": "..."}`.
+"""
+
+
+def server_version() -> str:
+    """The installed distribution's version."""
+    try:
+        return importlib.metadata.version("skyring")
+    except importlib.metadata.PackageNotFoundError:
+        return "0.0.0+unknown"
+
+
+def create_app(settings: Settings | None = None, *, web_dir: Path | None = None) -> FastAPI:
+    """A ground-station app for ``settings`` (default: from the environment, validated now)."""
+    cfg = settings if settings is not None else load_settings()
+    version = server_version()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        station = Station(cfg, version=version)
+        try:
+            await asyncio.to_thread(station.start)
+        except BaseException:
+            await asyncio.to_thread(station.stop)
+            raise
+        app.state.station = station
+        await station.start_background()
+        try:
+            yield
+        finally:
+            await station.stop_background()
+            await asyncio.to_thread(station.stop)
+            app.state.station = None
+
+    app = FastAPI(
+        title="Skyring ground station",
+        version=version,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        openapi_tags=[
+            {"name": "missions", "description": "mission lifecycle: draft → assigned → running → completed | aborted"},
+            {"name": "mission data", "description": "graph, telemetry, metrics and events of a mission"},
+            {"name": "uavs", "description": "the fleet and its commands"},
+            {"name": "feasibility", "description": "validate a MissionSpec without creating it"},
+            {"name": "tokens", "description": "API tokens (admin)"},
+            {"name": "health", "description": "liveness, readiness, Prometheus metrics"},
+        ],
+    )
+    app.state.station = None
+    app.state.settings = cfg
+    install_error_handlers(app)
+    app.add_middleware(AuditMiddleware)
+    for module in (missions, mission_data, uavs, feasibility, tokens, health, ws):
+        app.include_router(module.router)
+    _mount_dashboard(app, web_dir)
+    return app
+
+
+def _mount_dashboard(app: FastAPI, web_dir: Path | None) -> None:
+    """Serve the built dashboard at ``/`` when there is one; otherwise ``/`` points at the API docs."""
+    from fastapi.staticfiles import StaticFiles
+
+    root = web_dir if web_dir is not None else Path(__file__).resolve().parent.parent / "web" / "dist"
+    if (root / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=root, html=True), name="dashboard")
+        return
+
+    @app.get("/", include_in_schema=False)
+    async def index() -> RedirectResponse:
+        return RedirectResponse("/docs")

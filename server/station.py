@@ -1,0 +1,407 @@
+"""The running ground station: every part wired together, started and stopped in order (DESIGN §1, §4–§7).
+
+:class:`Station` is built by the app factory's lifespan (:mod:`server.app`) from validated
+:class:`~server.settings.Settings` and owns:
+
+* the store: Alembic ``upgrade`` at start, one engine, the :class:`~server.store.TelemetryWriter`
+  (one thread, bounded queue, batches) and the :class:`~server.persist.MissionPersister`;
+* one Zenoh session: an embedded router on ``settings.zenoh_listen`` (default
+  ``tcp/127.0.0.1:7447``), or a client of the routers in ``SKYRING_ZENOH_CONNECT`` / the
+  Zenoh config file; on it the :class:`~server.zenoh_bus.ZenohBus`;
+* the ingest (:class:`~server.ingest.Ingest`: bus thread → writer, seq gap counting, live buffer);
+* the fleet registry, the formation manager and the fleet supervisor, all owned by one
+  :class:`~server.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
+  and between them a 10 Hz tick drains the inbox, judges links, re-plans, updates the live
+  mission monitors (:mod:`server.live`), persists changed missions and refreshes the
+  read-only snapshots the API serves (:attr:`fleet`, :attr:`mission_metrics`);
+* the token :class:`~server.auth.Authenticator` (first admin token from ``SKYRING_ADMIN_TOKEN``,
+  or created and announced once) and the WebSocket :class:`~server.hub.Hub`.
+
+Every event (the manager's, the monitors' alerts, the API's audits) is stored in ``events``,
+published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocket subscribers.
+
+Restart recovery: the first job waits ``stale_after_s`` while the bus hears the fleet, then
+loads every stored mission and hands them to :meth:`FormationManager.recover
+<server.formation.FormationManager.recover>`, which continues running missions without
+re-assigning UAVs that already fly them. :attr:`recovered` turns True when that is done.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import zenoh
+from sqlalchemy import text
+
+from protocol import GcsEvent, Keys
+from protocol.zenoh_config import build_config
+from server.auth import Authenticator
+from server.commands import CommandPolicy
+from server.fleet import FleetRegistry
+from server.formation import FormationManager
+from server.hub import Hub
+from server.inbox import BusInbox
+from server.ingest import Ingest, state_sample
+from server.live import MissionMonitor
+from server.mission import Mission
+from server.persist import MissionPersister
+from server.settings import Settings
+from server.store import TelemetryWriter, make_engine, repo, upgrade
+from server.supervisor import FleetSupervisor
+from server.worker import ManagerWorker
+from server.zenoh_bus import ZenohBus
+
+__all__ = ["Station"]
+
+log = logging.getLogger("skyring.server")
+
+T = TypeVar("T")
+
+ACTOR = "ground-station"
+_FANOUT_PERIOD_S = 0.1
+
+
+def _announce(text: str) -> None:
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
+
+
+class Station:
+    """The ground station's runtime (module docstring). :meth:`start` then :meth:`stop`, once."""
+
+    def __init__(self, settings: Settings, *, version: str, announce: Callable[[str], None] = _announce) -> None:
+        self.settings = settings
+        self.version = version
+        self.keys = Keys(settings.key_prefix)
+        self._announce = announce
+        self.started_ns = 0
+        self.recovered = False
+        self.recovery_error: str | None = None
+        self.fleet: tuple[dict[str, Any], ...] = ()
+        """Snapshot of the fleet registry (one JSON-ready dict per UAV, by id), refreshed every tick."""
+        self.mission_metrics: dict[str, dict[str, Any]] = {}
+        """Latest live metrics per running mission (:mod:`server.live`), refreshed every tick."""
+        self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
+        self._fanout_task: asyncio.Task[None] | None = None
+        self._closed = False
+        self._event_lock = threading.Lock()
+
+    # -- lifetime ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open everything (blocking; the lifespan runs it in a thread). Raises on a failed part."""
+        s = self.settings
+        self.started_ns = time.time_ns()
+        upgrade(s.database_url)
+        self.engine = make_engine(s.database_url)
+        self.auth = Authenticator(self.engine, enabled=s.auth_enabled)
+        secret = s.admin_token.get_secret_value() if s.admin_token is not None else None
+        created = self.auth.bootstrap_admin(secret)
+        if created is not None:
+            self._announce(
+                f"skyring serve: first start, created an admin token (shown only now, store it safely):\n  {created}"
+            )
+        self.writer = TelemetryWriter(
+            self.engine, maxsize=s.writer_queue_size, batch_size=s.writer_batch_size, max_delay_s=s.writer_max_delay_s
+        )
+        self.persister = MissionPersister(self.engine)
+        self.hub = Hub(
+            version=self.version,
+            max_rate_hz=s.ws_max_rate_hz,
+            queue_size=s.ws_queue_size,
+            max_message_bytes=s.ws_max_message_bytes,
+            mission_exists=self._mission_exists,
+        )
+        self.session = zenoh.open(self._zenoh_config())
+        self.bus = ZenohBus(self.session, self.keys)
+        self.ingest = Ingest(self.writer)
+        self._ingest_reg = self.bus.on_state(self.ingest.on_state)
+        self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
+        self.inbox = BusInbox(self.bus)
+        self.manager = FormationManager(
+            self.bus,
+            self.registry,
+            policy=CommandPolicy(timeout_s=s.command_timeout_s, attempts=s.command_attempts),
+            on_event=self._on_event,
+        )
+        self.supervisor = FleetSupervisor(self.manager, self.inbox)
+        self.worker = ManagerWorker(self._tick)
+        self.worker.start()
+        self.worker.submit(self._recover)
+
+    def _zenoh_config(self) -> zenoh.Config:
+        s = self.settings
+        if s.embedded_router:
+            return build_config(mode="router", listen=s.zenoh_listen, multicast_scouting=False)
+        return build_config(
+            mode="client" if s.zenoh_connect else None,
+            connect=s.zenoh_connect,
+            config_file=s.zenoh_config_file,
+        )
+
+    async def start_background(self) -> None:
+        """Start the asyncio side (the live fan-out task); call from the event loop after :meth:`start`."""
+        self._fanout_task = asyncio.create_task(self._fanout(), name="skyring-fanout")
+
+    async def stop_background(self) -> None:
+        """Stop the asyncio side: the fan-out task and every WebSocket client."""
+        if self._fanout_task is not None:
+            self._fanout_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._fanout_task
+        await self.hub.close()
+
+    def stop(self) -> None:
+        """Stop everything that :meth:`start` opened, in reverse order (blocking, idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        parts: list[tuple[str, Callable[[], object]]] = [
+            ("worker", lambda: self.worker.stop()),
+            ("inbox", lambda: self.inbox.close()),
+            ("_ingest_reg", lambda: self._ingest_reg.cancel()),
+            ("bus", lambda: self.bus.close()),
+            ("session", lambda: self.session.close()),  # type: ignore[no-untyped-call]
+            ("writer", lambda: self.writer.close(timeout=10.0)),
+            ("engine", lambda: self.engine.dispose()),
+        ]
+        for attr, fn in parts:
+            if not hasattr(self, attr):
+                continue  # start() failed before this part was opened
+            try:
+                fn()
+            except Exception:
+                log.exception("stopping %s failed", attr)
+
+    # -- jobs on the manager thread ---------------------------------------------------------
+    async def call(self, fn: Callable[[], T]) -> T:
+        """Run ``fn`` on the manager thread (after the jobs before it); changed missions are persisted."""
+
+        def job() -> T:
+            try:
+                return fn()
+            finally:
+                self._persist()
+
+        return await asyncio.wrap_future(self.worker.submit(job))
+
+    def _recover(self) -> None:
+        time.sleep(self.settings.stale_after_s)  # listen to the fleet first
+        try:
+            self.inbox.drain_into(self.registry)
+            missions = self.persister.load_all()
+            self.manager.recover(missions)
+            running = [m.id for m in missions if m.state == "running"]
+            if running:
+                log.info("recovered %d running mission(s): %s", len(running), ", ".join(running))
+        except Exception as e:
+            self.recovery_error = f"{type(e).__name__}: {e}"
+            log.exception("mission recovery failed")
+        finally:
+            self.recovered = True
+            self._persist()
+
+    def _persist(self) -> None:
+        try:
+            self.persister.sync(self.manager.missions())
+        except Exception:
+            log.exception("persisting missions failed (retried at the next tick)")
+
+    def _tick(self) -> None:
+        if not self.recovered:
+            return
+        self.supervisor.step()
+        self._update_monitors()
+        self._persist()
+        self.fleet = tuple(self._fleet_view())
+
+    # -- events -----------------------------------------------------------------------------
+    def _on_event(self, ev: GcsEvent) -> None:
+        """Every manager event (manager thread): stored, then fanned out."""
+        self.record_event(ev.type, mission_id=ev.mission_id, detail=ev.detail, t_s=ev.t_s, stamp_ns=ev.stamp_ns)
+
+    def record_event(
+        self,
+        type: str,
+        *,
+        mission_id: str | None,
+        detail: dict[str, Any],
+        actor: str = ACTOR,
+        result: str | None = None,
+        t_s: float | None = None,
+        stamp_ns: int | None = None,
+    ) -> dict[str, Any] | None:
+        """Store one event and send it to the mission's WebSocket subscribers; the stored event (None if it failed)."""
+        try:
+            with self.engine.begin() as conn:
+                rec = repo.append_event(
+                    conn, type, mission_id=mission_id, detail=detail, actor=actor, result=result, t_s=t_s,
+                    stamp_ns=stamp_ns,
+                )  # fmt: skip
+        except Exception:
+            log.exception("event %s of mission %s not stored", type, mission_id)
+            return None
+        out = event_json(rec)
+        if mission_id is not None:
+            self.hub.publish_event(mission_id, out)
+        return out
+
+    # -- live metrics -----------------------------------------------------------------------
+    def _update_monitors(self) -> None:
+        s = self.settings
+        now = time.time_ns()
+        metrics: dict[str, dict[str, Any]] = {}
+        running = [m for m in self.manager.missions() if m.state == "running" and m.slot_ids]
+        for m in running:
+            entry = self._monitors.get(m.id)
+            if entry is None or entry[0] != m.version or entry[1] != len(m.slot_ids):
+                if entry is None:
+                    monitor = MissionMonitor(
+                        m.spec,
+                        m.slot_ids,
+                        m.plans,
+                        mission_id=m.id,
+                        separation_horizontal_m=s.separation_horizontal_m,
+                        separation_vertical_m=s.separation_vertical_m,
+                    )
+                else:
+                    monitor = entry[2]
+                    monitor.replan(m.spec, m.slot_ids, m.plans)
+                self._monitors[m.id] = entry = (m.version, len(m.slot_ids), monitor)
+            monitor = entry[2]
+            states = {}
+            links = {}
+            for u in m.slot_ids:
+                rec = self.registry.get(u)
+                if rec is None:
+                    continue
+                links[u] = rec.link
+                if rec.last_state is not None:
+                    states[u] = rec.last_state
+            t_s = m.mission_time_s(now)
+            update = monitor.update(states, links, t_s)
+            for type_, detail in update.events:
+                self.manager.emit(type_, m, detail)
+            payload = {"mission_id": m.id, "state": m.state, "version": m.version, **update.metrics}
+            metrics[m.id] = payload
+            self.hub.publish_metrics(m.id, payload)
+        for gone in set(self._monitors) - {m.id for m in running}:
+            del self._monitors[gone]
+        self.mission_metrics = metrics
+
+    async def _fanout(self) -> None:
+        """Every 100 ms: the newest state per UAV of each mission to the hub (if anyone listens)."""
+        while True:
+            await asyncio.sleep(_FANOUT_PERIOD_S)
+            try:
+                live = self.ingest.take_live()
+                if not live or not self.hub.stats().get("clients"):
+                    continue
+                for mission_id, states in live.items():
+                    self.hub.publish_states(mission_id, [state_sample(s) for s in states])
+            except Exception:
+                log.exception("live fan-out failed")
+
+    # -- read-only views --------------------------------------------------------------------
+    def _fleet_view(self) -> list[dict[str, Any]]:
+        out = []
+        for rec in self.registry.records():
+            st = rec.last_state
+            out.append(
+                {
+                    "uav_id": rec.uav_id,
+                    "link": rec.link,
+                    "reason": rec.reason,
+                    "first_seen_ns": rec.first_seen_ns,
+                    "last_seen_ns": rec.last_seen_ns,
+                    "token": rec.token,
+                    "samples": rec.samples,
+                    "mode": st.mode if st is not None else None,
+                    "mission_id": st.mission_id if st is not None else None,
+                    "slot": st.slot if st is not None else None,
+                    "degraded": st.degraded if st is not None else None,
+                    "last_state": state_sample(st) if st is not None else None,
+                    "missions": [m.id for m in self.manager.missions_of(rec.uav_id)],
+                }
+            )
+        return out
+
+    def uav_view(self, uav_id: str) -> dict[str, Any] | None:
+        """The fleet snapshot entry of one UAV, or None."""
+        for item in self.fleet:
+            if item["uav_id"] == uav_id:
+                return item
+        return None
+
+    def _mission_exists(self, mission_id: str) -> bool:
+        try:
+            with self.engine.connect() as conn:
+                return repo.get_mission(conn, mission_id) is not None
+        except Exception:
+            return False
+
+    def managed(self, mission_id: str) -> Mission | None:
+        """The manager's mission (read from the manager thread only, or for immutable fields)."""
+        try:
+            return self.manager.get(mission_id)
+        except LookupError:
+            return None
+
+    # -- health -----------------------------------------------------------------------------
+    def readiness(self) -> dict[str, Any]:
+        """Checks for ``/readyz``: store reachable, Zenoh session open, writer and manager alive, recovery done."""
+        checks: dict[str, str] = {}
+        try:
+            with self.engine.connect() as conn:
+                conn.execute(text("SELECT 1"))
+            checks["store"] = "ok"
+        except Exception as e:
+            checks["store"] = f"unreachable: {type(e).__name__}"
+        checks["zenoh"] = "ok" if not self.session.is_closed() else "closed"
+        checks["writer"] = "ok" if self.writer.alive else "stopped"
+        checks["manager"] = "ok" if self.worker.alive else "stopped"
+        checks["recovery"] = (
+            "ok" if self.recovered and self.recovery_error is None else (self.recovery_error or "in progress")
+        )
+        return {"ready": all(v == "ok" for v in checks.values()), "checks": checks}
+
+    def counters(self) -> dict[str, float]:
+        """Telemetry counters for ``/metrics`` and ``/readyz`` (see :mod:`server.app`)."""
+        w = self.writer.stats()
+        i = self.ingest.counters()
+        return {
+            "received": float(i["received"] + self.bus.malformed.total),
+            "decoded": float(i["received"]),
+            "written": float(w["written"]),
+            "dropped": float(w["dropped"]),
+            "malformed": float(self.bus.malformed.total),
+            "gaps": float(i["gaps"]),
+            "out_of_order": float(i["out_of_order"]),
+            "queue_depth": float(w["queue_depth"]),
+            "queue_maxsize": float(w["queue_maxsize"]),
+            "batches": float(w["batches"]),
+            "write_errors": float(w["write_errors"]),
+            "max_lag_s": float(w["max_lag_s"]) if math.isfinite(float(w["max_lag_s"])) else 0.0,
+        }
+
+
+def event_json(rec: Any) -> dict[str, Any]:
+    """A stored event (:class:`server.store.EventRecord`) as the API and WebSocket show it."""
+    return {
+        "id": rec.id,
+        "mission_id": rec.mission_id,
+        "type": rec.type,
+        "detail": rec.detail,
+        "actor": rec.actor,
+        "result": rec.result,
+        "t_s": rec.t_s,
+        "stamp_ns": rec.stamp_ns,
+        "created_at": rec.created_at.isoformat(),
+    }

@@ -1,0 +1,76 @@
+"""``skyring serve``: the ground station (REST + WebSocket API, Zenoh router, store) until SIGINT/SIGTERM.
+
+Settings come from ``SKYRING_*`` environment variables (and ``--env-file``); the flags here
+override them. Invalid settings exit with status 2 and one line naming the variable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from skyring.runtime import fail
+
+
+def add_parser(sub: Any, name: str) -> None:
+    p = sub.add_parser(name, help="run the ground station (API on --host:--port, embedded Zenoh router)")
+    p.add_argument("--host", help="HTTP bind address (SKYRING_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="HTTP port (SKYRING_PORT, default 8000)")
+    p.add_argument("--database-url", help="sqlite:///PATH or postgresql+psycopg://... (SKYRING_DATABASE_URL)")
+    p.add_argument("--zenoh-listen", action="append", help="embedded router endpoint (repeatable)")
+    p.add_argument("--zenoh-connect", action="append", help="join this router instead of embedding one")
+    p.add_argument("--env-file", type=Path, help="read SKYRING_* settings from this file too")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings given as flags (None = not given)."""
+    out: dict[str, Any] = {}
+    for flag, key in (
+        ("host", "host"),
+        ("port", "port"),
+        ("database_url", "database_url"),
+        ("zenoh_listen", "zenoh_listen"),
+        ("zenoh_connect", "zenoh_connect"),
+    ):
+        value = getattr(args, flag)
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.settings import SettingsError, load_settings
+
+    if args.env_file is not None and not args.env_file.is_file():
+        return fail("serve", f"--env-file {args.env_file}: no such file")
+    try:
+        settings = load_settings(args.env_file, **overrides(args))
+    except SettingsError as e:
+        return fail("serve", str(e))
+    logging.basicConfig(
+        level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    import uvicorn
+
+    from server.app import create_app
+
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        lifespan="on",
+        ws_max_size=settings.ws_max_message_bytes,
+        timeout_graceful_shutdown=3,
+    )
+    server = uvicorn.Server(config)
+    try:
+        server.run()
+    except OSError as e:
+        return fail("serve", str(e))
+    return 0 if server.started else 1

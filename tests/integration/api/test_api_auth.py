@@ -1,0 +1,123 @@
+"""Auth matrix: every route × (no token, viewer, operator, admin) (issue "Ground station", Auth; DESIGN §5).
+
+401 without a valid token (with ``WWW-Authenticate: Bearer``), 403 when the role is too low,
+otherwise the route runs (whatever its own answer for the argument given). Health and
+metrics are public. Every write is audited as an event with who, what and the result.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from tests.integration.api.conftest import Station
+
+ROLES = ("viewer", "operator", "admin")
+RANK = {r: i for i, r in enumerate(ROLES)}
+
+SPEC: dict[str, Any] = {
+    "name": "auth-matrix",
+    "architecture": "ring",
+    "uavs": [
+        {"id": "uav-a1", "position_m": [500, 0], "heading_rad": 0.0, "altitude_m": 120.0},
+        {"id": "uav-a2", "position_m": [-500, 0], "heading_rad": 0.0, "altitude_m": 160.0},
+    ],
+}
+
+# (method, path, json body, least role). {m} is a draft mission made per test, {u} a UAV id never heard.
+ROUTES: list[tuple[str, str, Any, str]] = [
+    ("GET", "/api/v1/missions", None, "viewer"),
+    ("POST", "/api/v1/missions", SPEC, "operator"),
+    ("GET", "/api/v1/missions/{m}", None, "viewer"),
+    ("POST", "/api/v1/missions/{m}/start", {"time_scale": 1.0}, "operator"),
+    ("POST", "/api/v1/missions/{m}/abort", None, "operator"),
+    ("POST", "/api/v1/missions/{m}/complete", None, "operator"),
+    ("POST", "/api/v1/missions/{m}/uavs", {"uav_id": "uav-zz"}, "operator"),
+    ("DELETE", "/api/v1/missions/{m}", None, "operator"),
+    ("GET", "/api/v1/missions/{m}/graph", None, "viewer"),
+    ("GET", "/api/v1/missions/{m}/telemetry", None, "viewer"),
+    ("GET", "/api/v1/missions/{m}/telemetry.csv", None, "viewer"),
+    ("GET", "/api/v1/missions/{m}/metrics", None, "viewer"),
+    ("GET", "/api/v1/missions/{m}/events", None, "viewer"),
+    ("GET", "/api/v1/uavs", None, "viewer"),
+    ("GET", "/api/v1/uavs/{u}", None, "viewer"),
+    ("POST", "/api/v1/uavs/{u}/commands", {"op": "hold"}, "operator"),
+    ("POST", "/api/v1/feasibility", SPEC, "viewer"),
+    ("GET", "/api/v1/tokens", None, "admin"),
+    ("POST", "/api/v1/tokens", {"name": "matrix", "role": "viewer"}, "admin"),
+    ("DELETE", "/api/v1/tokens/tok-unknown", None, "admin"),
+]
+PUBLIC = [("GET", "/healthz"), ("GET", "/readyz"), ("GET", "/metrics"), ("GET", "/api/v1/healthz")]
+
+
+def _draft(station: Station) -> str:
+    r = station.call("POST", "/api/v1/missions", "operator", json=SPEC)
+    assert r.status_code == 201, r.text
+    mission_id: str = r.json()["id"]
+    return mission_id
+
+
+@pytest.mark.parametrize(("method", "path", "body", "least"), ROUTES, ids=[f"{m} {p}" for m, p, _, _ in ROUTES])
+@pytest.mark.parametrize("role", [None, *ROLES], ids=["no-token", *ROLES])
+def test_route_access(station: Station, method: str, path: str, body: Any, least: str, role: str | None) -> None:
+    url = path.format(m=_draft(station), u="uav-never-heard")
+    r = station.call(method, url, role, json=body)
+    if role is None:
+        assert r.status_code == 401, r.text
+        assert r.json()["code"] == "unauthorized"
+        assert r.headers.get("www-authenticate", "").lower().startswith("bearer")
+    elif RANK[role] < RANK[least]:
+        assert r.status_code == 403, r.text
+        body_ = r.json()
+        assert body_["code"] == "forbidden"
+        assert role in body_["detail"] and least in body_["detail"]
+    else:
+        assert r.status_code not in (401, 403), r.text
+        assert r.status_code < 500, r.text
+
+
+@pytest.mark.parametrize(("method", "path"), PUBLIC)
+def test_health_and_metrics_are_public(station: Station, method: str, path: str) -> None:
+    r = station.call(method, path, None)
+    assert r.status_code == 200, r.text
+
+
+@pytest.mark.parametrize(
+    "header",
+    ["Bearer", "Bearer not-a-token", "Basic dXNlcjpwYXNz", "bearer skyring-test-admin-0123456789abcdeX", "x"],
+)
+def test_bad_authorization_headers_are_401(station: Station, header: str) -> None:
+    r = station.client.get("/api/v1/missions", headers={"Authorization": header})
+    assert r.status_code == 401, r.text
+    assert r.json()["code"] == "unauthorized"
+
+
+def test_a_revoked_token_stops_working_at_once(station: Station) -> None:
+    r = station.call("POST", "/api/v1/tokens", "admin", json={"name": "short-lived", "role": "operator"})
+    assert r.status_code == 201
+    token, token_id = r.json()["token"], r.json()["id"]
+    ok = station.client.get("/api/v1/missions", headers={"Authorization": f"Bearer {token}"})
+    assert ok.status_code == 200
+    assert station.call("DELETE", f"/api/v1/tokens/{token_id}", "admin").status_code == 204
+    gone = station.client.get("/api/v1/missions", headers={"Authorization": f"Bearer {token}"})
+    assert gone.status_code == 401
+
+
+def test_every_write_is_audited_with_who_what_and_result(station: Station) -> None:
+    mission_id = _draft(station)
+    refused = station.call("POST", f"/api/v1/missions/{mission_id}/abort", "viewer")
+    assert refused.status_code == 403
+    aborted = station.call("POST", f"/api/v1/missions/{mission_id}/abort", "operator")
+    assert aborted.status_code == 200
+    again = station.call("POST", f"/api/v1/missions/{mission_id}/abort", "operator")
+    assert again.status_code == 409
+    events = station.call("GET", f"/api/v1/missions/{mission_id}/events?type=audit.", "viewer").json()["events"]
+    got = [(e["actor"], e["detail"]["route"], e["result"]) for e in events]
+    assert got == [
+        ("test operator", "/api/v1/missions", "ok"),
+        ("test viewer", "/api/v1/missions/{mission_id}/abort", "403 forbidden"),
+        ("test operator", "/api/v1/missions/{mission_id}/abort", "ok"),
+        ("test operator", "/api/v1/missions/{mission_id}/abort", "409 invalid_state"),
+    ]
+    assert all(e["type"] == "audit.post" and e["stamp_ns"] > 0 for e in events)
