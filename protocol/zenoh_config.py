@@ -55,6 +55,10 @@ _HOST_PORT_PROTOCOLS: Final = frozenset({"tcp", "udp", "tls", "quic", "ws"})
 _PATH_PROTOCOLS: Final = frozenset({"unixsock-stream"})
 
 
+RECONNECT_RETRY: Final = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+"""Reconnect policy of sessions that connect to a router (unless their config file sets one)."""
+
+
 def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:
     """Return ``endpoint`` if it has the shape ``proto/host:port[?metadata][#config]``.
 
@@ -183,6 +187,10 @@ def build_config(
     effective_mode = json.loads(config.get_json("mode")) or "peer"
     if connect_eps:
         config.insert_json5("connect/endpoints", json.dumps(connect_eps))
+        if json.loads(config.get_json("connect/retry")) is None:
+            # Zenoh's default backs off to 4 s between attempts: after a router restart an agent
+            # could stay away for 4 s. Retry at least once a second (docs/wire.md, reconnect).
+            config.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     if not listen_eps and config_file is None:
         if effective_mode == "peer":
             listen_eps = [LOOPBACK_PEER_LISTEN]

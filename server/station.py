@@ -20,8 +20,9 @@
 Every event (the manager's, the monitors' alerts, the API's audits) is stored in ``events``,
 published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocket subscribers.
 
-Restart recovery: the first job waits ``stale_after_s`` while the bus hears the fleet, then
-loads every stored mission and hands them to :meth:`FormationManager.recover
+Restart recovery: the first job loads every stored mission, listens until every UAV of a
+running mission has been heard (at most ``lost_after_s``; agents retry their router link every
+second, :data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.recover
 <server.formation.FormationManager.recover>`, which continues running missions without
 re-assigning UAVs that already fly them. :attr:`recovered` turns True when that is done.
 """
@@ -193,10 +194,10 @@ class Station:
         return await asyncio.wrap_future(self.worker.submit(job))
 
     def _recover(self) -> None:
-        time.sleep(self.settings.stale_after_s)  # listen to the fleet first
         try:
-            self.inbox.drain_into(self.registry)
             missions = self.persister.load_all()
+            expected = {u for m in missions if m.state == "running" for u in m.slot_ids}
+            self._listen_for(expected)
             self.manager.recover(missions)
             running = [m.id for m in missions if m.state == "running"]
             if running:
@@ -207,6 +208,21 @@ class Station:
         finally:
             self.recovered = True
             self._persist()
+
+    def _listen_for(self, expected: set[str]) -> None:
+        """Hear the fleet before recovery: until every UAV of a running mission has sent a state,
+        at most ``lost_after_s`` (a UAV silent that long would be lost anyway), at least 0.3 s."""
+        start = time.monotonic()
+        deadline = start + self.settings.lost_after_s
+        while True:
+            self.inbox.drain_into(self.registry)
+            now = time.monotonic()
+            heard = {u for u in expected if (r := self.registry.get(u)) is not None and r.last_state is not None}
+            if (heard == expected and now - start >= 0.3) or now >= deadline:
+                break
+            time.sleep(0.05)
+        if heard != expected:
+            log.warning("recovering without hearing %s", ", ".join(sorted(expected - heard)))
 
     def _persist(self) -> None:
         try:

@@ -85,6 +85,7 @@ def test_a_mission_over_http_converges_every_sample_is_stored_and_websocket_clie
     assert wait_until(lambda: _converged(system, mission_id, 4) is not None, 120, 0.5), system.all_logs()
     ev = _converged(system, mission_id, 4)
     assert ev is not None
+    print(f"converged at t = {ev['detail']['t_s']:.2f} s (offline {SPACING_SETTLE_S} s)")
     assert abs(ev["detail"]["t_s"] - SPACING_SETTLE_S) < 15.0, ev
     assert ev["detail"]["radius_error_max_m"] < 1.0 and ev["detail"]["spacing_error_max_deg"] < 1.0
 
@@ -142,6 +143,7 @@ def test_a_killed_agent_host_is_lost_within_3_s_and_the_survivors_reconverge(
     assert wait_until(lambda: lost() is not None, 10), system.all_logs()
     ev = lost()
     assert ev is not None and ev["detail"]["uav_id"] == "uav-4"
+    print(f"{preset}: uav-4 lost {(ev['stamp_ns'] - killed_ns) * 1e-9:.3f} s after the kill")
     assert (ev["stamp_ns"] - killed_ns) * 1e-9 < 3.0, ev
     replans = [e for e in system.events(mission_id) if e["type"] == "mission.replanned"]
     assert replans and sorted(replans[-1]["detail"]["slot_ids"]) == ["uav-1", "uav-2", "uav-3"]
@@ -222,8 +224,9 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
         took_s = time.monotonic() - restart
         ev = recovered()
         assert ev is not None
+        print(f"running again {took_s:.2f} s after the restart")
         assert took_s < 5.0, f"running again after {took_s:.1f} s"
-        assert sorted(ev["detail"]["flying"]) == UAVS and ev["detail"]["restarted"] == []
+        assert sorted(ev["detail"]["flying"]) == UAVS and ev["detail"]["restarted"] == [], ev
         assert ev["detail"]["results"] == {}  # no UAV was re-assigned
 
         # while the server was down the agents kept flying the mission on their own, with spacing control
@@ -235,6 +238,7 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
             assert not any(st.degraded for st in sts), f"{u} lost its neighbours with the router"
         early = _spacing_error_deg([st for st in down if st.t_s <= down[0].t_s + 5.0])
         late = _spacing_error_deg(down)
+        print(f"spacing error while the server was down: {early:.2f} -> {late:.2f} deg")
         assert early > 2.0 and late < 0.7 * early, (early, late)
 
         # telemetry continues: same mission, tracking, seq and mission time moved on by the downtime
