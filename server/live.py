@@ -152,6 +152,26 @@ def close_pairs(x_m: F64, y_m: F64, z_m: F64, *, horizontal_m: float, vertical_m
     return math.sqrt(best2), lo, hi
 
 
+def _aligned(
+    r: F64, theta: F64, dx: F64, dy: F64, vrx: F64, vry: F64, st_t: F64, own: NDArray[np.bool_]
+) -> tuple[F64, F64]:
+    """Range and bearing of this mission's states moved to their newest common time.
+
+    The UAVs' latest states are up to one publish period apart (0.1 mission s at 10 Hz: 0.4 deg
+    of bearing at 20 m/s on 300 m), which is a large part of the 1 deg spacing tolerance; each
+    is advanced to the newest state time with its own range rate and angular rate about the
+    target, ``(dx vry - dy vrx) / r^2`` (velocities relative to the target, CONTROL_SPEC §2)."""
+    use = own & np.isfinite(st_t)
+    if not use.any():
+        return r, theta
+    dt = np.where(use, np.nanmax(np.where(use, st_t, np.nan)) - st_t, 0.0)
+    r2 = dx * dx + dy * dy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        omega = np.where(r2 > 1e-12, (dx * vry - dy * vrx) / r2, 0.0)
+        r_dot = np.where(r2 > 1e-12, (dx * vrx + dy * vry) / np.sqrt(r2), 0.0)
+    return r + np.nan_to_num(r_dot) * dt, theta + np.nan_to_num(omega) * dt
+
+
 def _nan_to_none(values: F64) -> list[float | None]:
     return [None if v != v else v for v in values.tolist()]
 
@@ -331,12 +351,14 @@ class MissionMonitor:
                 nan if st.bearing_rad is None else st.bearing_rad,
                 1.0 if (self.mission_id is not None and st.mission_id == self.mission_id) else 0.0,
                 1.0 if st.degraded else 0.0,
+                st.vx_mps,
+                st.vy_mps,
             )
             if st is not None
-            else (nan,) * 10
+            else (nan,) * 12
             for st in got
         ]
-        data = np.array(rows, dtype=np.float64).reshape(n, 10)
+        data = np.array(rows, dtype=np.float64).reshape(n, 12)
         x, y, z, airspeed, turn, st_t, rng_m, brg = (data[:, k] for k in range(8))
         own = data[:, 8] == 1.0
         degraded = data[:, 9] == 1.0
@@ -349,6 +371,7 @@ class MissionMonitor:
             b_calc = np.where(r_calc > 1e-9, np.arctan2(dy, dx), nan)
         r = np.where(own & np.isfinite(rng_m), rng_m, r_calc)
         theta = np.where(own & np.isfinite(brg), brg, b_calc)
+        r, theta = _aligned(r, theta, dx, dy, data[:, 10] - vx, data[:, 11] - vy, st_t, own)
         radius_err = r - spec.standoff_radius_m
         spacing_err_deg = np.degrees(self._spacing_errors(theta))
 

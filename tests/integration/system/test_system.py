@@ -86,7 +86,7 @@ def test_a_mission_over_http_converges_every_sample_is_stored_and_websocket_clie
     ev = _converged(system, mission_id, 4)
     assert ev is not None
     print(f"converged at t = {ev['detail']['t_s']:.2f} s (offline {SPACING_SETTLE_S} s)")
-    assert abs(ev["detail"]["t_s"] - SPACING_SETTLE_S) < 15.0, ev
+    assert abs(ev["detail"]["t_s"] - SPACING_SETTLE_S) < 5.0, ev
     assert ev["detail"]["radius_error_max_m"] < 1.0 and ev["detail"]["spacing_error_max_deg"] < 1.0
 
     # the stored telemetry shows it: every UAV on the circle after the convergence time

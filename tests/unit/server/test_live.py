@@ -498,3 +498,25 @@ def test_2000_uav_monitor_min_separation_matches_brute_force(make_state: StateFa
     assert pairs == _brute_pairs(x, y, z, 50.0, 30.0)
     assert len(upd.metrics["alerts"]) == len(pairs) > 0
     json.dumps(upd.metrics, allow_nan=False)
+
+
+def test_states_of_different_times_are_aligned_before_spacing_errors(make_state: StateFactory) -> None:
+    """Latest states up to one publish period apart: each is advanced with its angular rate.
+
+    Four UAVs exactly 90 deg apart at t = 100 s orbiting CCW at 20 m/s on the 300 m circle; the
+    state of the second one is 0.1 s old, so it reports its bearing 0.1 * 20/300 rad = 0.38 deg
+    earlier. Aligned, every spacing error is 0 (within the linearisation, 1e-3 deg)."""
+    mon = _monitor()
+    omega = 20.0 / RD
+    states = {}
+    for s, (u, b_deg) in enumerate(zip(IDS, (0.0, 90.0, 180.0, 270.0), strict=True)):
+        t = 100.0 - (0.1 if s == 1 else 0.0)
+        b = math.radians(b_deg) - (omega * 0.1 if s == 1 else 0.0)
+        x, y = RD * math.cos(b), RD * math.sin(b)
+        vx, vy = -20.0 * math.sin(b), 20.0 * math.cos(b)
+        states[u] = make_state(
+            u, x, y, t_s=t, mode="tracking", mission_id=MID, slot=s, range_m=RD, bearing_rad=b, vx_mps=vx, vy_mps=vy
+        )
+    m = mon.update(states, _active(), 100.0).metrics
+    assert m["spacing_error_max_deg"] < 1e-3
+    assert max(abs(v) for v in m["radius_error_m"].values()) < 1e-3
