@@ -152,6 +152,10 @@ def close_pairs(x_m: F64, y_m: F64, z_m: F64, *, horizontal_m: float, vertical_m
     return math.sqrt(best2), lo, hi
 
 
+_JUDGED_MODES: Final = ("tracking", "hold")
+"""Modes whose airspeed and turn rate are checked against the spec's limits."""
+
+
 def _aligned(
     r: F64, theta: F64, dx: F64, dy: F64, vrx: F64, vry: F64, st_t: F64, own: NDArray[np.bool_]
 ) -> tuple[F64, F64]:
@@ -482,8 +486,11 @@ class MissionMonitor:
     ) -> None:
         """Constraint and degraded alerts (CONTROL_SPEC §2 limits; the agent's ``degraded`` flag)."""
         spec, tol = self.spec, self.constraint_tolerance
+        # limits bind a vehicle in flight: one parked at its start point until t0 ("assigned",
+        # airspeed 0) or one that left the formation is not a violation
+        flying = np.array([st is not None and st.mode in _JUDGED_MODES for st in got], dtype=bool)
         with np.errstate(invalid="ignore"):
-            violates = present & (
+            violates = present & flying & (
                 (airspeed > spec.airspeed_max_mps + tol)
                 | (airspeed < spec.airspeed_min_mps - tol)
                 | (np.abs(turn) > spec.turn_rate_max_radps + tol)

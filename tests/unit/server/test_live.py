@@ -321,15 +321,17 @@ def test_configurable_separation(make_state: StateFactory) -> None:
 def test_constraint_alert_raised_once_and_cleared_after_clear_time(make_state: StateFactory) -> None:
     mon = _monitor(clear_after_s=2.0)
     states = _states(make_state, SQUARE)
-    states["uav-2"] = make_state("uav-2", *_xy(90.0), airspeed_mps=31.0)
-    states["uav-3"] = make_state("uav-3", *_xy(180.0), airspeed_mps=30.0 + 1e-9)  # within the tolerance
+    states["uav-2"] = make_state("uav-2", *_xy(90.0), airspeed_mps=31.0, mode="tracking")
+    states["uav-3"] = make_state(
+        "uav-3", *_xy(180.0), airspeed_mps=30.0 + 1e-9, mode="tracking"
+    )  # within the tolerance
     upd = mon.update(states, _active(), 0.0)
     raised = [e[1] for e in upd.events if e[0] == "alert.raised"]
     assert [(d["kind"], d["uav_ids"]) for d in raised] == [("constraint", ["uav-2"])]
     assert "airspeed" in raised[0]["detail"] and raised[0]["airspeed_mps"] == 31.0
     for k in range(1, 10):  # still violating: no spam
         assert mon.update(states, _active(), 0.1 * k).events == []
-    states["uav-2"] = make_state("uav-2", *_xy(90.0), airspeed_mps=20.0)
+    states["uav-2"] = make_state("uav-2", *_xy(90.0), airspeed_mps=20.0, mode="tracking")
     for k in range(10, 29):  # back in range since t = 1.0: cleared only at t = 3.0
         assert mon.update(states, _active(), 0.1 * k).events == [], k
     upd = mon.update(states, _active(), 3.0)
@@ -340,8 +342,8 @@ def test_constraint_alert_raised_once_and_cleared_after_clear_time(make_state: S
 def test_turn_rate_constraint(make_state: StateFactory) -> None:
     mon = _monitor()
     states = _states(make_state, SQUARE)
-    states["uav-1"] = make_state("uav-1", *_xy(0.0), turn_rate_radps=-0.31)
-    states["uav-4"] = make_state("uav-4", *_xy(270.0), airspeed_mps=9.0)
+    states["uav-1"] = make_state("uav-1", *_xy(0.0), turn_rate_radps=-0.31, mode="tracking")
+    states["uav-4"] = make_state("uav-4", *_xy(270.0), airspeed_mps=9.0, mode="tracking")
     upd = mon.update(states, _active(), 0.0)
     got = {tuple(e[1]["uav_ids"]): e[1]["detail"] for e in upd.events if e[1]["kind"] == "constraint"}
     assert set(got) == {("uav-1",), ("uav-4",)}
@@ -520,3 +522,14 @@ def test_states_of_different_times_are_aligned_before_spacing_errors(make_state:
     m = mon.update(states, _active(), 100.0).metrics
     assert m["spacing_error_max_deg"] < 1e-3
     assert max(abs(v) for v in m["radius_error_m"].values()) < 1e-3
+
+
+def test_a_vehicle_parked_until_t0_is_not_a_constraint_violation(make_state: StateFactory) -> None:
+    """Before the mission epoch the agents hold their vehicles at the start point (mode assigned,
+    airspeed 0): no alert; the same airspeed while tracking is one."""
+    mon = _monitor()
+    parked = _states(make_state, [0, 90, 180, 270], t_s=-10.0, mode="assigned", airspeed_mps=0.0)
+    assert _events(mon.update(parked, _active(), -10.0), "constraint") == []
+    flying = _states(make_state, [0, 90, 180, 270], t_s=1.0, airspeed_mps=0.0)
+    raised = _events(mon.update(flying, _active(), 1.0), "constraint")
+    assert [d["uav_ids"] for _, d in raised] == [[u] for u in IDS]
