@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test bench lint install clean
+.PHONY: run sim test bench lint install clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -18,6 +18,9 @@ $(STAMP): $(BIN)/python pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
+	$(BIN)/skyring demo
+
+sim: $(STAMP)
 	$(BIN)/skyring sim --preset paper-4uav-ring --out out/paper-4uav-ring
 	$(BIN)/skyring sim --preset paper-4uav-chain --out out/paper-4uav-chain
 	$(BIN)/skyring sim --preset paper-2uav-moving --out out/paper-2uav-moving

@@ -1,0 +1,77 @@
+"""``skyring demo`` (what ``make run`` runs): the whole system up, driven through the API, stopped by Ctrl-C."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from protocol.zenoh_config import free_loopback_port
+
+pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def test_demo_starts_everything_prints_url_and_token_and_stops_cleanly_on_ctrl_c(tmp_path: Path) -> None:
+    http_port, zenoh_port = free_loopback_port(), free_loopback_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "skyring.cli", "demo", "--port", str(http_port), "--zenoh-port", str(zenoh_port),
+         "--database-url", f"sqlite:///{tmp_path / 'demo.db'}", "--time-scale", "10"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    lines: list[str] = []
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for raw in proc.stdout:
+            lines.append(raw.decode(errors="replace"))
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        end = time.monotonic() + 90
+        token = mission = None
+        while time.monotonic() < end and proc.poll() is None and (token is None or mission is None):
+            text = "".join(lines)
+            t = re.search(r"operator token: (\S+)", text)
+            m = re.search(r"mission:\s+(m-[0-9a-f]+) \(running\)", text)
+            token, mission = (t.group(1) if t else None), (m.group(1) if m else None)
+            time.sleep(0.2)
+        text = "".join(lines)
+        assert token and mission, text
+        assert f"http://127.0.0.1:{http_port}/" in text
+        headers = {"Authorization": f"Bearer {token}"}
+        got = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/missions/{mission}", headers=headers, timeout=10).json()
+        assert got["state"] == "running" and len(got["uavs"]) == 4
+        assert [u["uav_id"] for u in got["uavs"]] == ["uav-1", "uav-3", "uav-2", "uav-4"]  # CCW slots
+        fleet = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/uavs", headers=headers, timeout=10).json()
+        assert {u["uav_id"] for u in fleet["uavs"] if u["link"] == "active"} == {"uav-1", "uav-2", "uav-3", "uav-4"}
+
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0, "".join(lines)
+        reader.join(5)
+        text = "".join(lines)
+        assert f"mission {mission} completed" in text and "skyring demo: stopped" in text
+        assert "Traceback" not in text, text
+        assert _port_free(http_port) and _port_free(zenoh_port)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
