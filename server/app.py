@@ -21,7 +21,13 @@ from fastapi.responses import RedirectResponse
 
 from server.audit import AuditMiddleware
 from server.errors import install_error_handlers
-from server.routers import feasibility, health, mission_data, missions, tokens, uavs, ws
+from server.routers.feasibility import router as feasibility_router
+from server.routers.health import router as health_router
+from server.routers.mission_data import router as mission_data_router
+from server.routers.missions import router as missions_router
+from server.routers.tokens import router as tokens_router
+from server.routers.uavs import router as uavs_router
+from server.routers.ws import router as ws_router
 from server.settings import Settings, load_settings
 from server.station import Station
 
@@ -86,8 +92,16 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
     app.state.settings = cfg
     install_error_handlers(app)
     app.add_middleware(AuditMiddleware)
-    for module in (missions, mission_data, uavs, feasibility, tokens, health, ws):
-        app.include_router(module.router)
+    for router in (
+        missions_router,
+        mission_data_router,
+        uavs_router,
+        feasibility_router,
+        tokens_router,
+        health_router,
+        ws_router,
+    ):
+        app.include_router(router)
     _mount_dashboard(app, web_dir)
     return app
 

@@ -215,6 +215,12 @@ class FormationManager:
         not_started = {u: _why(results[u]) for u in order if u not in m.active}
         if not_started:
             out.replan = self._replan(m, without(order, list(not_started)), removed=not_started, reason="did not start")
+            # UAVs that took their assignment but not the start would wait for it forever: release them
+            stuck = [u for u in assigned if u not in m.active]
+            if stuck:
+                out.replan.results.update(
+                    {u: r for u, r in self.sender.send_all({u: self._op(m, "abort", now_ns) for u in stuck}).items()}
+                )
         return out
 
     # -- loss -------------------------------------------------------------------------------

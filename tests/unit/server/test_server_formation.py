@@ -523,3 +523,18 @@ def test_remove_replans_the_others_and_emits_the_reason(
     assert events[-2:] == ["uav.removed", "mission.replanned"]
     with pytest.raises(JoinError, match="uav-3 is not in mission"):
         manager.remove("m1", "uav-3", "again")
+
+
+def test_a_uav_that_took_its_assignment_but_refused_start_is_released(
+    manager: FormationManager, bus: InMemoryBus, clock: ManualClock
+) -> None:
+    """Otherwise it would wait, assigned, for a start that never comes (and refuse other missions)."""
+    bus.behave("uav-2", Refuse("battery low"), op="start")
+    manager.create(load_preset("paper-4uav-ring"), "m1")
+    r = manager.start("m1", clock.wall_ns(), time_scale=20.0)
+    m = manager.get("m1")
+    assert m.state == "running" and "uav-2" not in m.slot_ids
+    assert [c.op for c in bus.sent_to("uav-2")] == ["assign", "start", "abort"]
+    assert r.replan is not None and r.replan.results["uav-2"].op == "abort"
+    for u in ("uav-1", "uav-3", "uav-4"):
+        assert "abort" not in [c.op for c in bus.sent_to(u)]
