@@ -37,6 +37,7 @@ from starlette.requests import HTTPConnection
 
 from server.errors import ApiError
 from server.store import repo
+from server.store.db import writes
 from server.store.errors import AlreadyExists
 from server.store.models import API_ROLES, ApiRole
 
@@ -145,7 +146,7 @@ class Authenticator:
                 return entry.principal
             self._cache.pop(key, None)
             generation = self._generation
-        with self._engine.begin() as conn:
+        with writes(self._engine).begin() as conn:
             record = repo.lookup_token(conn, token, touch=True)
         if record is None:
             return None
@@ -160,7 +161,7 @@ class Authenticator:
 
         With ``keep_last_admin`` (the default) :class:`~server.store.errors.LastAdmin` is raised
         instead of revoking the only active admin token."""
-        with self._engine.begin() as conn:
+        with writes(self._engine).begin() as conn:
             revoked = repo.revoke_token(conn, token_id, keep_last_admin=keep_last_admin)
         self.forget(token_id)
         return revoked
@@ -189,7 +190,7 @@ class Authenticator:
         """
         if not self._enabled:
             return None
-        with self._engine.begin() as conn:
+        with writes(self._engine).begin() as conn:
             if admin_token is not None:
                 try:
                     record = repo.create_static_token(conn, admin_token, ENV_ADMIN_NAME, "admin")

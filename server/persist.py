@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from sqlalchemy import Engine
 
 from server.mission import Mission
-from server.store import MissionRecord, MissionUavRecord, VersionConflict, repo
+from server.store import MissionRecord, MissionUavRecord, VersionConflict, repo, writes
 from sim_core.formation import SlotPlan
 
 __all__ = ["MissionPersister", "mission_from_records"]
@@ -47,7 +47,7 @@ class MissionPersister:
 
     def create(self, m: Mission) -> MissionRecord:
         """Store a new draft mission (its id, spec, target and time scale)."""
-        with self.engine.begin() as conn:
+        with writes(self.engine).begin() as conn:
             rec = repo.create_mission(conn, m.spec, mission_id=m.id, target_id=m.target_id, time_scale=m.time_scale)
         self._store_versions[m.id] = rec.version
         self._written[m.id] = self._signature(m)
@@ -55,7 +55,7 @@ class MissionPersister:
 
     def delete(self, mission_id: str) -> None:
         """Delete a mission row (its telemetry and events stay)."""
-        with self.engine.begin() as conn:
+        with writes(self.engine).begin() as conn:
             repo.delete_mission(conn, mission_id)
         self._store_versions.pop(mission_id, None)
         self._written.pop(mission_id, None)
@@ -88,7 +88,7 @@ class MissionPersister:
         for attempt in (1, 2):
             expected = self._store_versions.get(m.id)
             try:
-                with self.engine.begin() as conn:
+                with writes(self.engine).begin() as conn:
                     if expected is None:
                         current = repo.get_mission(conn, m.id)
                         if current is None:

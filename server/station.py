@@ -55,7 +55,7 @@ from server.live import MissionMonitor
 from server.mission import Mission
 from server.persist import MissionPersister
 from server.settings import Settings
-from server.store import TelemetryWriter, make_engine, repo, upgrade
+from server.store import TelemetryWriter, make_engine, repo, upgrade, writes
 from server.supervisor import FleetSupervisor
 from server.worker import ManagerWorker
 from server.zenoh_bus import ZenohBus
@@ -256,7 +256,7 @@ class Station:
     ) -> dict[str, Any] | None:
         """Store one event and send it to the mission's WebSocket subscribers; the stored event (None if it failed)."""
         try:
-            with self.engine.begin() as conn:
+            with writes(self.engine).begin() as conn:
                 rec = repo.append_event(
                     conn, type, mission_id=mission_id, detail=detail, actor=actor, result=result, t_s=t_s,
                     stamp_ns=stamp_ns,

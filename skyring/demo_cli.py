@@ -115,7 +115,7 @@ class Demo:
     def run(self) -> int:
         import httpx
 
-        from server.store import make_engine, repo, upgrade
+        from server.store import make_engine, repo, upgrade, writes
         from sim_core.presets import load_preset
 
         a = self.args
@@ -126,7 +126,7 @@ class Demo:
             Path(a.database_url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
         upgrade(a.database_url)
         engine = make_engine(a.database_url)
-        with engine.begin() as conn:
+        with writes(engine).begin() as conn:
             self.token = repo.create_token(
                 conn, f"demo operator {time.strftime('%Y-%m-%d %H:%M:%S')}", "operator"
             ).plaintext

@@ -14,7 +14,7 @@ from fastapi.responses import StreamingResponse
 from server.auth import Viewer
 from server.deps import StationDep
 from server.errors import ERROR_RESPONSES, ApiError
-from server.routers.missions import stored_mission
+from server.routers.missions import MAX_OFFSET, stored_mission
 from server.schemas import EventOut, EventsOut, GraphOut, TelemetryOut
 from server.station import event_json
 from server.store import repo
@@ -134,7 +134,7 @@ def get_events(
     mission_id: str,
     type_prefix: Annotated[str | None, Query(alias="type", max_length=64, description="only types starting so")] = None,
     limit: Annotated[int, Query(ge=1, le=repo.MAX_PAGE)] = 1000,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> EventsOut:
     stored_mission(station, mission_id)
     with station.engine.connect() as conn:

@@ -22,7 +22,10 @@ from server.station import Station
 from server.store import MissionRecord, MissionUavRecord, repo
 from sim_core.mission import MissionSpec
 
-__all__ = ["mission_out", "router", "stored_mission"]
+__all__ = ["MAX_OFFSET", "mission_out", "router", "stored_mission"]
+
+MAX_OFFSET = 1_000_000_000
+"""Largest ``offset`` a listing accepts (beyond any real store; a 64-bit overflow otherwise)."""
 
 router = APIRouter(prefix="/api/v1/missions", tags=["missions"], responses={401: ERROR_RESPONSES[401]})
 
@@ -149,7 +152,7 @@ def list_missions(
         Literal["draft", "assigned", "running", "completed", "aborted"] | None, Query(description="only this state")
     ] = None,
     limit: Annotated[int, Query(ge=1, le=repo.MAX_PAGE)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> MissionList:
     with station.engine.connect() as conn:
         records = repo.list_missions(conn, state=state, limit=limit, offset=offset)

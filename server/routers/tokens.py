@@ -18,7 +18,7 @@ from sqlalchemy import Engine
 
 from server.auth import Authenticator, require
 from server.errors import ERROR_RESPONSES, ApiError
-from server.store import TokenRecord, repo
+from server.store import TokenRecord, repo, writes
 from server.store.errors import LastAdmin
 from server.store.models import ApiRole
 
@@ -101,7 +101,7 @@ def list_tokens(request: Request) -> list[TokenPublic]:
 @router.post("", status_code=201, summary="Create an API token", responses={422: ERROR_RESPONSES[422]})
 def create_token(body: TokenCreate, request: Request) -> TokenCreated:
     """Create a token; the answer holds its plaintext, shown this once."""
-    with _engine(request).begin() as conn:
+    with writes(_engine(request)).begin() as conn:
         new = repo.create_token(conn, body.name, body.role)
     return TokenCreated(**TokenPublic.of(new.record).model_dump(), token=new.plaintext)
 

@@ -21,7 +21,7 @@ Typical use::
 """
 
 from server.store import repo
-from server.store.db import make_engine, normalize_url, session_factory
+from server.store.db import make_engine, normalize_url, session_factory, writes
 from server.store.errors import (
     AlreadyExists,
     MissionExists,
@@ -75,4 +75,5 @@ __all__ = [
     "repo",
     "session_factory",
     "upgrade",
+    "writes",
 ]

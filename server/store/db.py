@@ -28,10 +28,20 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-__all__ = ["DEFAULT_SQLITE_BUSY_TIMEOUT_S", "SUPPORTED_SCHEMES", "make_engine", "normalize_url", "session_factory"]
+__all__ = [
+    "DEFAULT_SQLITE_BUSY_TIMEOUT_S",
+    "SUPPORTED_SCHEMES",
+    "WRITE_OPTION",
+    "make_engine",
+    "normalize_url",
+    "session_factory",
+    "writes",
+]
 
 SUPPORTED_SCHEMES: Final = ("sqlite", "sqlite+pysqlite", "postgresql", "postgresql+psycopg")
 DEFAULT_SQLITE_BUSY_TIMEOUT_S: Final = 5.0
+WRITE_OPTION: Final = "skyring_write"
+"""Execution option marking write transactions (see :func:`writes`)."""
 """How long an SQLite connection waits for another writer's lock before failing (s)."""
 
 _json_dumps = functools.partial(json.dumps, allow_nan=False, separators=(",", ":"))
@@ -79,6 +89,20 @@ def make_engine(url: str | URL, *, lock_timeout_s: float | None = None, echo: bo
     return _postgresql_engine(parsed, lock_timeout_s=lock_timeout_s, echo=echo)
 
 
+def writes(engine: Engine) -> Engine:
+    """``engine`` for transactions that write (``with writes(engine).begin() as conn: ...``).
+
+    On SQLite such a transaction starts with ``BEGIN IMMEDIATE``: it takes the write lock at
+    once, waiting for other writers up to the busy timeout. A plain (deferred) ``BEGIN`` that
+    reads first and writes later fails at its first write with "database is locked", without
+    waiting, whenever another connection committed in between (WAL snapshot), e.g. a token
+    lookup followed by its ``last_used_at`` update while telemetry is being written. Read-only
+    work keeps using ``engine.connect()`` (deferred: readers never block writers).
+    PostgreSQL ignores the option.
+    """
+    return engine.execution_options(**{WRITE_OPTION: True})
+
+
 def session_factory(engine: Engine) -> sessionmaker[Session]:
     """Sessions bound to ``engine``; objects stay readable after commit (``expire_on_commit=False``)."""
     return sessionmaker(engine, expire_on_commit=False)
@@ -107,7 +131,8 @@ def _sqlite_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Eng
 
     @event.listens_for(engine, "begin")
     def _on_begin(connection: Any) -> None:
-        connection.exec_driver_sql("BEGIN")
+        immediate = connection.get_execution_options().get(WRITE_OPTION, False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
     return engine
 

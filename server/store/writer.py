@@ -44,6 +44,7 @@ from typing import Any, Final, TypeAlias
 from sqlalchemy import Connection, Engine
 
 from protocol.messages import UavState
+from server.store.db import writes
 from server.store.repo import insert_telemetry, telemetry_row
 
 __all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_DELAY_S", "DEFAULT_QUEUE_SIZE", "TelemetryWriter"]
@@ -87,6 +88,7 @@ class TelemetryWriter:
         if not retry_backoff_s >= 0:
             raise ValueError(f"retry_backoff_s must be >= 0, got {retry_backoff_s}")
         self._engine = engine
+        self._write_engine = writes(engine)
         self._batch_size = batch_size
         self._max_delay_s = max_delay_s
         self._retry_backoff_s = retry_backoff_s
@@ -253,7 +255,7 @@ class TelemetryWriter:
         for attempt in (1, 2):
             t0 = time.perf_counter()
             try:
-                with self._engine.begin() as conn:
+                with self._write_engine.begin() as conn:
                     self.write_rows(conn, rows)
             except Exception:  # the writer must survive any failure of one batch
                 with self._lock:

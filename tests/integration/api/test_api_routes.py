@@ -120,7 +120,13 @@ def test_unknown_missions_are_404(station: Station) -> None:
 
 @pytest.mark.parametrize(
     ("query", "needle"),
-    [("state=flying", "state"), ("limit=0", "limit"), ("limit=100001", "limit"), ("offset=-1", "offset")],
+    [
+        ("state=flying", "state"),
+        ("limit=0", "limit"),
+        ("limit=100001", "limit"),
+        ("offset=-1", "offset"),
+        ("offset=44910160099298326347776", "offset"),
+    ],
 )
 def test_bad_list_parameters_are_422(station: Station, query: str, needle: str) -> None:
     _error(station.call("GET", f"/api/v1/missions?{query}", "viewer"), 422, "invalid_parameter", needle)

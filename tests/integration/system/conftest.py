@@ -71,7 +71,7 @@ class System:
         self.procs[name] = proc
         return proc
 
-    def serve(self) -> subprocess.Popen[bytes]:
+    def serve(self, extra_env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         proc = self.spawn(
             "server",
             ["serve", "--port", str(self.http_port), "--log-level", "warning"],
@@ -79,6 +79,7 @@ class System:
                 "SKYRING_DATABASE_URL": self.database_url,
                 "SKYRING_ZENOH_LISTEN": json.dumps([self.router]),
                 "SKYRING_ADMIN_TOKEN": ADMIN_TOKEN,
+                **(extra_env or {}),
             },
         )
         assert wait_until(lambda: httpx.get(self.base + "/readyz", timeout=2).status_code == 200, 60), self.log(

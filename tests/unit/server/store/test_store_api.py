@@ -57,6 +57,7 @@ def test_exported_members() -> None:
             "repo",
             "session_factory",
             "upgrade",
+            "writes",
         ]
     )
     for name in server.store.__all__:
