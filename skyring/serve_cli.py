@@ -42,6 +42,28 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def _ports_in_use(settings: Any) -> str | None:
+    """Why the server could not listen (a port already taken), or None: checked before starting."""
+    import re
+    import socket
+
+    wanted = [("HTTP", settings.host, settings.port)]
+    if settings.embedded_router:
+        for ep in settings.zenoh_listen:
+            m = re.fullmatch(r"tcp/(\[[^\]]+\]|[^:/\[\]]+):(\d+)", ep.split("?")[0].split("#")[0])
+            if m and int(m.group(2)) != 0:
+                wanted.append((f"Zenoh router ({ep})", m.group(1).strip("[]"), int(m.group(2))))
+    for what, host, port in wanted:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind((host, port))
+            except OSError as e:
+                return f"{what}: cannot listen on {host}:{port}: {e.strerror or e} (is another skyring running?)"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     from server.settings import SettingsError, load_settings
 
@@ -51,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
         settings = load_settings(args.env_file, **overrides(args))
     except SettingsError as e:
         return fail("serve", str(e))
+    busy = _ports_in_use(settings)
+    if busy:
+        return fail("serve", busy)
     logging.basicConfig(
         level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
