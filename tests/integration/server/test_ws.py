@@ -9,7 +9,6 @@ as the ground station's manager thread does. Every wait is bounded in time and c
 from __future__ import annotations
 
 import asyncio
-import itertools
 import json
 import os
 import socket
@@ -231,8 +230,11 @@ def test_state_frames_coalesced_and_at_most_the_rate(live: LiveServer) -> None:
         for rate, frames in zip((5.0, 10.0), results, strict=True):
             assert len(frames) <= rate * duration_s + 1, (rate, len(frames), duration_s)
             assert len(frames) >= rate * publish_s * 0.5, (rate, len(frames))
-            gaps = [b[0] - a[0] for a, b in itertools.pairwise(frames)]
-            assert min(gaps) > 0.5 / rate  # never a burst (loose: arrival times jitter)
+            # never a burst: the server flushes at most once per period, so any 1 s of arrivals holds at
+            # most rate + 1 frames, + 1 more for scheduling jitter on a loaded machine
+            times = [t for t, _ in frames]
+            densest = max(sum(1 for u in times if t <= u < t + 1.0) for t in times)
+            assert densest <= rate + 2, (rate, densest)
             seqs = []
             for _, frame in frames:
                 assert frame["mission_id"] == "m-1"

@@ -21,12 +21,29 @@ pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]
 
 
 def _port_free(port: int) -> bool:
+    """Nobody listens on the port (connections of the closed listener may linger in TIME_WAIT)."""
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
             return False
     return True
+
+
+def _processes_with(needle: str) -> list[int]:
+    """PIDs of live processes whose command line contains ``needle``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if needle in cmdline:
+            out.append(int(entry.name))
+    return out
 
 
 def test_demo_starts_everything_prints_url_and_token_and_stops_cleanly_on_ctrl_c(tmp_path: Path) -> None:
@@ -60,6 +77,8 @@ def test_demo_starts_everything_prints_url_and_token_and_stops_cleanly_on_ctrl_c
         headers = {"Authorization": f"Bearer {token}"}
         got = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/missions/{mission}", headers=headers, timeout=10).json()
         assert got["state"] == "running" and len(got["uavs"]) == 4
+        assert len(_processes_with(f"tcp/127.0.0.1:{zenoh_port}")) == 3  # target + 2 agent hosts
+        assert len(_processes_with(f"serve --port {http_port}")) == 1
         assert [u["uav_id"] for u in got["uavs"]] == ["uav-1", "uav-3", "uav-2", "uav-4"]  # CCW slots
         fleet = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/uavs", headers=headers, timeout=10).json()
         assert {u["uav_id"] for u in fleet["uavs"] if u["link"] == "active"} == {"uav-1", "uav-2", "uav-3", "uav-4"}
@@ -71,6 +90,9 @@ def test_demo_starts_everything_prints_url_and_token_and_stops_cleanly_on_ctrl_c
         assert f"mission {mission} completed" in text and "skyring demo: stopped" in text
         assert "Traceback" not in text, text
         assert _port_free(http_port) and _port_free(zenoh_port)
+        # the target and agents (connected to the router) and the server (on the HTTP port) are gone
+        assert _processes_with(f"tcp/127.0.0.1:{zenoh_port}") == []
+        assert _processes_with(f"serve --port {http_port}") == []
     finally:
         if proc.poll() is None:
             proc.kill()
