@@ -34,7 +34,6 @@ import contextlib
 import logging
 import math
 import sys
-import threading
 import time
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -68,6 +67,7 @@ T = TypeVar("T")
 
 ACTOR = "ground-station"
 _FANOUT_PERIOD_S = 0.1
+_MAX_PENDING_EVENTS = 100_000
 
 
 def _announce(text: str) -> None:
@@ -93,7 +93,9 @@ class Station:
         self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
         self._fanout_task: asyncio.Task[None] | None = None
         self._closed = False
-        self._event_lock = threading.Lock()
+        self._pending_events: list[GcsEvent] = []
+        self.events_dropped = 0
+        """Manager events dropped because the store refused them for too long."""
 
     # -- lifetime ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -190,6 +192,7 @@ class Station:
                 return fn()
             finally:
                 self._persist()
+                self._flush_events()
 
         return await asyncio.wrap_future(self.worker.submit(job))
 
@@ -208,6 +211,7 @@ class Station:
         finally:
             self.recovered = True
             self._persist()
+            self._flush_events()
 
     def _listen_for(self, expected: set[str]) -> None:
         """Hear the fleet before recovery: until every UAV of a running mission has sent a state,
@@ -236,12 +240,49 @@ class Station:
         self.supervisor.step()
         self._update_monitors()
         self._persist()
+        self._flush_events()
         self.fleet = tuple(self._fleet_view())
 
     # -- events -----------------------------------------------------------------------------
     def _on_event(self, ev: GcsEvent) -> None:
-        """Every manager event (manager thread): stored, then fanned out."""
-        self.record_event(ev.type, mission_id=ev.mission_id, detail=ev.detail, t_s=ev.t_s, stamp_ns=ev.stamp_ns)
+        """Every manager event (manager thread): queued, stored with the others of this job or tick."""
+        if len(self._pending_events) >= _MAX_PENDING_EVENTS:
+            self._pending_events.pop(0)
+            self.events_dropped += 1
+        self._pending_events.append(ev)
+
+    def _flush_events(self) -> None:
+        """Store the queued manager events in one transaction, then fan them out (manager thread).
+
+        A fleet of 2000 UAVs discovered at start is 2000 events: one transaction, not 2000. If the
+        store fails they stay queued (bounded) for the next tick."""
+        if not self._pending_events:
+            return
+        batch = self._pending_events
+        try:
+            with writes(self.engine).begin() as conn:
+                records = [
+                    repo.append_event(
+                        conn,
+                        ev.type,
+                        mission_id=ev.mission_id,
+                        detail=ev.detail,
+                        actor=ACTOR,
+                        t_s=ev.t_s,
+                        stamp_ns=ev.stamp_ns,
+                    )
+                    for ev in batch
+                ]
+        except Exception:
+            log.exception("%d events not stored yet (retried at the next tick)", len(batch))
+            return
+        self._pending_events = []
+        by_mission: dict[str, list[dict[str, Any]]] = {}
+        for rec in records:
+            if rec.mission_id is not None:
+                by_mission.setdefault(rec.mission_id, []).append(event_json(rec))
+        for mission_id, events in by_mission.items():
+            self.hub.publish_events(mission_id, events)
 
     def record_event(
         self,
