@@ -83,6 +83,7 @@ __all__ = [
     "get_token",
     "get_uav",
     "insert_telemetry",
+    "insert_telemetry_values",
     "iter_telemetry",
     "list_events",
     "list_mission_uavs",
@@ -97,6 +98,7 @@ __all__ = [
     "telemetry_count_by_uav",
     "telemetry_row",
     "telemetry_rows",
+    "telemetry_values",
     "touch_token",
     "update_mission_state",
     "upsert_uavs",
@@ -676,6 +678,78 @@ def telemetry_row(state: UavState, *, received_ns: int, mission_id: str | None) 
         "range_m": state.range_m,
         "bearing_rad": state.bearing_rad,
     }
+
+
+def telemetry_values(state: UavState, *, received_ns: int, mission_id: str | None) -> tuple[Any, ...]:
+    """The ``telemetry`` row for one received state as a tuple in :data:`TELEMETRY_COLUMNS` order
+    (the fast path of :func:`insert_telemetry_values`; same values as :func:`telemetry_row`)."""
+    return (
+        mission_id, state.uav_id, state.seq, state.t_s, state.stamp_ns, received_ns, state.x_m, state.y_m,
+        state.z_m, state.heading_rad, state.airspeed_mps, state.turn_rate_radps, state.vx_mps, state.vy_mps,
+        state.mode, state.slot, state.degraded, state.estimate_x_mps, state.estimate_y_mps, state.range_m,
+        state.bearing_rad,
+    )  # fmt: skip
+
+
+_TELEMETRY_VALUES_ORDER: Final = (
+    "mission_id", "uav_id", "seq", "t_s", "stamp_ns", "received_ns", "x_m", "y_m", "z_m", "heading_rad",
+    "airspeed_mps", "turn_rate_radps", "vx_mps", "vy_mps", "mode", "slot", "degraded", "estimate_x_mps",
+    "estimate_y_mps", "range_m", "bearing_rad",
+)  # fmt: skip
+if _TELEMETRY_VALUES_ORDER != TELEMETRY_COLUMNS:  # the model and telemetry_values() must change together
+    raise RuntimeError(f"telemetry_values() order {_TELEMETRY_VALUES_ORDER} != columns {TELEMETRY_COLUMNS}")
+
+_insert_sql_cache: dict[tuple[str, str, int], str] = {}
+SQLITE_ROWS_PER_INSERT: Final = 256
+"""Rows per multi-row ``INSERT`` on SQLite (21 columns: 5376 parameters, under SQLite's 32766)."""
+
+
+def _telemetry_insert_sql(conn: Connection, n_rows: int) -> str:
+    """``INSERT INTO telemetry (...) VALUES (?, ...)[, (?, ...)]*`` for ``n_rows`` rows, in the
+    driver's own parameter style (cached)."""
+    dialect = conn.dialect
+    key = (dialect.name, dialect.paramstyle, n_rows)
+    sql = _insert_sql_cache.get(key)
+    if sql is None:
+        mark = {"qmark": "?", "format": "%s", "pyformat": "%s"}.get(dialect.paramstyle)
+        if mark is None:
+            raise ValueError(f"unsupported DBAPI paramstyle {dialect.paramstyle!r} for the telemetry fast path")
+        quote = dialect.identifier_preparer.quote
+        cols = ", ".join(quote(c) for c in _TELEMETRY_VALUES_ORDER)
+        group = "(" + ", ".join([mark] * len(_TELEMETRY_VALUES_ORDER)) + ")"
+        sql = f"INSERT INTO {quote(_telemetry.name)} ({cols}) VALUES " + ", ".join([group] * n_rows)
+        _insert_sql_cache[key] = sql
+    return sql
+
+
+def insert_telemetry_values(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> int:
+    """Insert telemetry rows (from :func:`telemetry_values`) in the caller's transaction; returns the count.
+
+    The ground station's hot path, with plain tuples and none of Core's per-row parameter
+    processing (every column is a plain int, float, str, bool or None):
+
+    * SQLite: multi-row ``INSERT ... VALUES (...), (...)`` of up to :data:`SQLITE_ROWS_PER_INSERT`
+      rows (the rest of a batch in powers of two). pysqlite releases and re-takes the GIL
+      around every statement step, so an ``executemany`` of 500 rows hands the GIL away 500
+      times, and on a busy server each time can cost a thread switch interval (5 ms). One
+      statement per 256 rows hands it away once.
+    * PostgreSQL (psycopg): the driver's ``executemany`` of one prepared statement (pipelined).
+    """
+    if not rows:
+        return 0
+    if conn.dialect.name != "sqlite":
+        conn.exec_driver_sql(_telemetry_insert_sql(conn, 1), list(rows))
+        return len(rows)
+    i, n = 0, len(rows)
+    while i < n:
+        # Full chunks, then the rest in powers of two: at most 9 distinct statements, all of
+        # them kept in pysqlite's statement cache.
+        left = n - i
+        size = SQLITE_ROWS_PER_INSERT if left >= SQLITE_ROWS_PER_INSERT else 1 << (left.bit_length() - 1)
+        chunk = rows[i : i + size]
+        conn.exec_driver_sql(_telemetry_insert_sql(conn, size), tuple(v for row in chunk for v in row))
+        i += size
+    return n
 
 
 def insert_telemetry(conn: Executor, rows: Sequence[Mapping[str, Any]]) -> int:

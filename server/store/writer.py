@@ -11,7 +11,8 @@ machine, and the writer is woken only when it is waiting.
 
 The writer thread takes up to ``batch_size`` samples (default 500), waiting at most
 ``max_delay_s`` (default 0.2 s) after the first one of a batch for more, and inserts the
-batch with one Core ``INSERT`` executemany in ONE transaction. A batch that fails (a lost
+batch with one ``INSERT`` executemany of plain tuples through the driver
+(:func:`server.store.repo.insert_telemetry_values`) in ONE transaction. A batch that fails (a lost
 connection, a lock timeout, ...) is logged, counted in ``write_errors`` and retried once
 after ``retry_backoff_s``; if the retry fails too, its rows are counted as dropped
 (``dropped_write_failed``) and the writer carries on with the next batch.
@@ -44,7 +45,7 @@ from typing import Any, Final, TypeAlias
 from sqlalchemy import Connection, Engine
 
 from protocol.messages import UavState
-from server.store.repo import insert_telemetry, telemetry_row
+from server.store.repo import insert_telemetry_values, telemetry_values
 
 __all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_DELAY_S", "DEFAULT_QUEUE_SIZE", "TelemetryWriter"]
 
@@ -197,12 +198,13 @@ class TelemetryWriter:
 
     # --- extension point ----------------------------------------------------------------
 
-    def write_rows(self, conn: Connection, rows: Sequence[dict[str, Any]]) -> None:
-        """Insert one batch inside the open transaction ``conn`` (Core executemany).
+    def write_rows(self, conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
+        """Insert one batch inside the open transaction ``conn`` (the driver's executemany of
+        :func:`~server.store.repo.telemetry_values` tuples, :func:`~server.store.repo.insert_telemetry_values`).
 
         Subclasses may override it to observe or delay writes (the tests simulate a slow
         database this way); they must call ``super().write_rows(conn, rows)`` to store."""
-        insert_telemetry(conn, rows)
+        insert_telemetry_values(conn, rows)
 
     # --- writer thread ------------------------------------------------------------------
 
@@ -242,7 +244,7 @@ class TelemetryWriter:
 
     def _write(self, batch: list[_Item]) -> None:
         try:
-            rows = [telemetry_row(state, received_ns=rx, mission_id=mission) for state, rx, mission in batch]
+            rows = [telemetry_values(state, received_ns=rx, mission_id=mission) for state, rx, mission in batch]
             oldest_rx_ns = min(rx for _, rx, _ in batch)
         except Exception:  # something that is not a UavState was offered: no retry can help
             log.exception("telemetry batch of %d samples could not be turned into rows, dropped", len(batch))
