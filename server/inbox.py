@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from protocol import UavState
 from server.bus import Bus, Registration
@@ -27,8 +28,7 @@ from server.fleet import FleetRegistry
 __all__ = ["BusInbox", "DrainStats"]
 
 
-@dataclass(frozen=True)
-class _Stamped:
+class _Stamped(NamedTuple):  # a tuple: built once per received sample, ~4x cheaper than a frozen dataclass
     state: UavState
     mono_s: float
     wall_ns: int
@@ -70,11 +70,14 @@ class BusInbox:
         self._registrations: list[Registration] = [bus.on_state(self._on_state), bus.on_liveliness(self._on_alive)]
 
     def _on_state(self, state: UavState) -> None:
-        item = _Stamped(state, self.clock.monotonic_s(), self.clock.wall_ns())
+        clock = self.clock
+        item = _Stamped(state, clock.monotonic_s(), clock.wall_ns())
+        uav = state.uav_id
         with self._lock:
-            if self._states.get(state.uav_id) is not None:
+            states = self._states  # read under the lock: drain_into swaps it
+            if uav in states:
                 self.coalesced += 1
-            self._states[state.uav_id] = item
+            states[uav] = item
 
     def _on_alive(self, uav_id: str, alive: bool) -> None:
         item = _Alive(uav_id, alive, self.clock.monotonic_s(), self.clock.wall_ns())
