@@ -4,6 +4,7 @@ stores, on SQLite and PostgreSQL, for every batch size around SQLite's multi-row
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import pytest
@@ -22,7 +23,7 @@ def _states(make_state: StateFactory, n: int) -> list[UavState]:
 
 def _stored(engine: Engine, mission_id: str) -> list[tuple[object, ...]]:
     with engine.connect() as conn:
-        return [tuple(s) for s in repo.telemetry_rows(conn, mission_id)]
+        return [dataclasses.astuple(s) for s in repo.telemetry_rows(conn, mission_id)]
 
 
 def test_values_are_the_row_in_column_order(make_state: StateFactory) -> None:
