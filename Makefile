@@ -34,6 +34,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/codec.py
 	$(BIN)/python bench/agents.py
 	$(BIN)/python bench/live.py
+	$(BIN)/python bench/pipeline.py --mode server --seconds 15
+	$(BIN)/python bench/pipeline.py --mode full --uavs 500 --hosts 2 --seconds 15
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
