@@ -1,0 +1,825 @@
+"""Benchmark of the whole telemetry pipeline on this machine. Prints one JSON object on stdout.
+
+Two modes, both against a real ``skyring serve`` process (embedded Zenoh router, SQLite file in
+a temporary directory, one admin token) and one WebSocket client in this process:
+
+- ``--mode full --uavs N --hosts H --seconds S``: N vehicles in H ``skyring agent`` host
+  processes flying the full control laws. The fleet is cut into missions of at most
+  ``--per-mission`` UAVs (ring, standoff radius 2000 m, each mission with its own target far
+  from the others, altitudes layered), created and started through the REST API. Every
+  mission's UAVs live in one host (missions dealt round-robin to the hosts).
+- ``--mode server --rate R --seconds S``: the server alone, fed by ``--publishers`` synthetic
+  publisher processes (this file run with ``--role publisher``): R/10 UAVs at 10 Hz, every
+  sample a pre-encoded valid ``UavState`` (only ``seq``, ``t_s`` and ``stamp_ns`` are
+  spliced in), one declared publisher per UAV with congestion control BLOCK, paced to R.
+
+Measured over the run: samples sent (the publishers' own counts: agent hosts' ``published``
+from their stats queryable, synthetic publishers' JSON), stored (rows in the SQLite file once
+``/metrics`` ``written`` stopped growing), lost = sent - stored, the server's received /
+dropped / malformed / gaps counters and the writer's max lag, publish -> WebSocket latency
+(receipt time of each ``state`` frame minus each sample's ``stamp_ns``) p50/p99, CPU of every
+process (``/proc/PID/stat`` utime + stime over the window, as a share of one core) and the
+server's peak RSS.
+
+``--sweep`` runs bounded steps of increasing load (server: ``--rates``; full: ``--sizes``) and
+reports the highest one that met its target (zero loss; full mode also p99 <= 100 ms).
+
+    python bench/pipeline.py --mode server --rate 40000 --seconds 20
+    python bench/pipeline.py --mode full --uavs 2000 --hosts 2 --seconds 30
+    python bench/pipeline.py --mode server --sweep --rates 20000,40000,60000 --seconds 10
+
+Options: ``--no-ws`` (server mode without the WebSocket client: the ingest path alone),
+``--profile FILE`` (``py-spy record --format raw`` of the server over the window; py-spy is
+not a project dependency), ``--batch-size`` (the server's ``SKYRING_WRITER_BATCH_SIZE``).
+Synthetic publishers first send seq 0 of every UAV and wait until the server has discovered
+them all (one ``uav.discovered`` event each) before the paced window starts.
+
+Not a test: on this 2-core machine numbers move by +-30 % with other load.
+
+Measured here (Dec 2025, 2 cores, other CI jobs running at times; 10 s windows):
+
+- server only, one WS client watching all UAVs: 20 k/s zero loss, on time. 30 k/s offered:
+  zero loss but BLOCK back-pressure accepts only 17 k/s (before the store fast path) /
+  20 k/s (after). 40 k/s: the writer's queue overflows (~90 k dropped in 15 s).
+- server only, no WS client: 30 k/s zero loss on time; 40 k/s offered: 22 k/s accepted,
+  zero loss (before: 15 k/s and 7000 dropped).
+- full system: 500 and 1000 UAVs (2 hosts) zero loss, publish -> WS p50 150-230 ms,
+  p99 470-830 ms; 2000 UAVs overloads the machine (hosts ~1.1 cores + server ~1 core).
+- What limits it: the GIL. The server's Python threads (Zenoh callback: decode + ingest +
+  inbox; the writer; the event loop's WS fan-out, which JSON-encodes every UAV's newest
+  state 10 times a second with the stdlib; the manager's single-row event transactions)
+  together need more than one core at 30-40 k/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+TOKEN = "skyring-bench-admin-0123456789abcdef"
+PREFIX = "skyring"
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+
+def log(msg: str) -> None:
+    sys.stderr.write(f"[pipeline {time.strftime('%H:%M:%S')}] {msg}\n")
+    sys.stderr.flush()
+
+
+# --- processes -------------------------------------------------------------------------------
+
+
+def cpu_s(pid: int) -> float:
+    """utime + stime of a process (s); 0 if it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            parts = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(parts[11]) + int(parts[12])) / CLK_TCK
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * PAGE / 2**20
+    except OSError:
+        return 0.0
+
+
+def child_env() -> dict[str, str]:
+    """The environment of every process we start: this checkout first on the import path."""
+    path = os.environ.get("PYTHONPATH", "")
+    return {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{path}" if path else str(ROOT), "PYTHONUNBUFFERED": "1"}
+
+
+class Procs:
+    """Processes started by the bench, their logs, and their CPU over a window."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.workdir = workdir
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.cpu0: dict[str, float] = {}
+        self.t0 = 0.0
+
+    def spawn(
+        self, name: str, argv: list[str], env: dict[str, str] | None = None, **kw: Any
+    ) -> subprocess.Popen[bytes]:
+        logf = (self.workdir / f"{name}.log").open("wb")
+        kw.setdefault("stdout", logf)
+        proc = subprocess.Popen(argv, stderr=logf, env={**child_env(), **(env or {})}, **kw)
+        self.procs[name] = proc
+        return proc
+
+    def log_tail(self, name: str, n: int = 3000) -> str:
+        p = self.workdir / f"{name}.log"
+        return p.read_text(errors="replace")[-n:] if p.exists() else ""
+
+    def mark(self) -> None:
+        self.t0 = time.monotonic()
+        self.cpu0 = {n: cpu_s(p.pid) for n, p in self.procs.items()}
+        self.cpu0["bench"] = _self_cpu()
+
+    def cpu_shares(self) -> dict[str, float]:
+        dt = max(1e-9, time.monotonic() - self.t0)
+        out = {n: round((cpu_s(p.pid) - self.cpu0.get(n, 0.0)) / dt, 3) for n, p in self.procs.items()}
+        out["bench"] = round((_self_cpu() - self.cpu0["bench"]) / dt, 3)
+        return out
+
+    def stop(self, name: str, timeout_s: float = 20.0) -> int | None:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for name in reversed(list(self.procs)):
+            with contextlib.suppress(Exception):
+                self.stop(name)
+
+
+def _self_cpu() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+# --- the ground station ------------------------------------------------------------------------
+
+
+class Server:
+    """One ``skyring serve`` process and an HTTP client of it."""
+
+    def __init__(self, procs: Procs, *, batch_size: int | None = None) -> None:
+        import httpx
+
+        from protocol.zenoh_config import free_loopback_port
+
+        self.procs = procs
+        self.http_port = free_loopback_port()
+        self.zenoh_port = free_loopback_port()
+        self.db = procs.workdir / "skyring.db"
+        self.api_5xx: list[str] = []
+        env = {
+            "SKYRING_DATABASE_URL": f"sqlite:///{self.db}",
+            "SKYRING_ZENOH_LISTEN": json.dumps([self.router]),
+            "SKYRING_ADMIN_TOKEN": TOKEN,
+        }
+        if batch_size is not None:
+            env["SKYRING_WRITER_BATCH_SIZE"] = str(batch_size)
+        self.proc = procs.spawn(
+            "server",
+            [sys.executable, "-m", "skyring.cli", "serve", "--port", str(self.http_port), "--log-level", "warning"],
+            env=env,
+        )
+        self.client = httpx.Client(
+            base_url=f"http://127.0.0.1:{self.http_port}", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=120.0
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {procs.log_tail('server')}")
+            with contextlib.suppress(httpx.HTTPError):
+                if self.client.get("/readyz", timeout=2).status_code == 200:
+                    return
+            time.sleep(0.2)
+        raise RuntimeError(f"server not ready in 60 s: {procs.log_tail('server')}")
+
+    @property
+    def router(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.http_port}/api/v1/ws?token={TOKEN}"
+
+    def api(self, method: str, path: str, body: Any = None) -> Any:
+        """One API call; a 5xx is retried (at most 20 times, counted in :attr:`api_5xx`): under a
+        heavy telemetry load the token check's write (last_used_at) can fail with SQLite's
+        "database is locked" before the route runs."""
+        for attempt in range(21):
+            r = self.client.request(method, path, json=body)
+            if r.status_code < 500 or attempt == 20:
+                break
+            self.api_5xx.append(f"{method} {path}: {r.status_code}")
+            log(f"{method} {path}: {r.status_code}, retrying")
+            time.sleep(0.5)
+        if r.status_code >= 400:
+            raise RuntimeError(f"{method} {path}: {r.status_code} {r.text[:500]}")
+        return r.json() if r.content else None
+
+    def metrics(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for line in self.client.get("/metrics", timeout=10).text.splitlines():
+            if line.startswith("skyring_"):
+                name, _, value = line.rpartition(" ")
+                with contextlib.suppress(ValueError):
+                    out[name.removeprefix("skyring_")] = float(value)
+        return out
+
+    def wait_written(self, expect_at_least: int, timeout_s: float = 120.0) -> dict[str, float]:
+        """Poll /metrics until ``written`` stops growing (and the queue is empty)."""
+        deadline = time.monotonic() + timeout_s
+        last = -1.0
+        stable = 0
+        m = self.metrics()
+        while time.monotonic() < deadline:
+            m = self.metrics()
+            w = m.get("telemetry_written_total", 0.0)
+            done = m.get("telemetry_queue_depth", 0.0) == 0 and w + m.get("telemetry_dropped_total", 0) >= min(
+                expect_at_least, m.get("telemetry_received_total", 0.0) - m.get("telemetry_malformed_total", 0.0)
+            )
+            stable = stable + 1 if (w == last and done) else 0
+            if stable >= 3:
+                break
+            last = w
+            time.sleep(0.5)
+        return m
+
+    def wait_uavs(self, n: int, timeout_s: float) -> None:
+        """Until the fleet registry knows ``n`` UAVs (their discovery events are behind us)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.metrics()
+            known = sum(v for k, v in m.items() if k.startswith("uavs{"))
+            if known >= n:
+                return
+            time.sleep(0.5)
+        raise RuntimeError(f"the server did not discover {n} UAVs within {timeout_s} s")
+
+    def stored_rows(self) -> dict[str, int]:
+        con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
+        try:
+            rows = con.execute("SELECT mission_id, count(*) FROM telemetry GROUP BY mission_id").fetchall()
+        finally:
+            con.close()
+        return {str(m): int(n) for m, n in rows}
+
+    def event_counts(self) -> dict[str, int]:
+        con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
+        try:
+            rows = con.execute("SELECT type, count(*) FROM events GROUP BY type").fetchall()
+        finally:
+            con.close()
+        return {str(t): int(n) for t, n in rows}
+
+
+# --- the WebSocket client ----------------------------------------------------------------------
+
+
+class WsClient:
+    """One WebSocket client (its own thread and event loop) subscribed to ``state`` of missions.
+
+    For every sample of every ``state`` frame it records receipt time minus ``stamp_ns``
+    (publish -> WebSocket latency, same clock: everything is on this machine)."""
+
+    def __init__(self, url: str, missions: list[str]) -> None:
+        self.url = url
+        self.missions = missions
+        self.latencies_ms: list[float] = []
+        self.frames = 0
+        self.samples = 0
+        self.dropped = 0
+        self.errors: list[str] = []
+        self.recording = False
+        self.subscribed = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), name="bench-ws", daemon=True)
+        self._thread.start()
+
+    async def _main(self) -> None:
+        import msgspec
+        import websockets
+
+        decoder = msgspec.json.Decoder()
+        try:
+            async with websockets.connect(self.url, max_size=64 * 2**20, open_timeout=20) as ws:
+                for m in self.missions:
+                    await ws.send(
+                        json.dumps({"op": "subscribe", "mission_id": m, "channels": ["state"], "max_rate_hz": 10})
+                    )
+                self.subscribed.set()
+                while not self._stop.is_set():
+                    try:
+                        raw = await asyncio.wait_for(ws.recv(), timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    now = time.time_ns()
+                    msg = decoder.decode(raw)
+                    op = msg.get("op")
+                    if op == "state":
+                        self.frames += 1
+                        if self.recording:
+                            samples = msg["samples"]
+                            self.samples += len(samples)
+                            self.latencies_ms.extend((now - s["stamp_ns"]) * 1e-6 for s in samples)
+                    elif op == "dropped":
+                        self.dropped += int(msg.get("count", 0))
+                    elif op == "error":
+                        self.errors.append(str(msg.get("detail"))[:200])
+        except Exception as e:  # reported in the results, never fatal to the bench
+            self.errors.append(f"{type(e).__name__}: {e}")
+        finally:
+            self.subscribed.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def summary(self, window_s: float) -> dict[str, Any]:
+        lat = sorted(self.latencies_ms)
+        return {
+            "frames": self.frames,
+            "frames_per_s": round(self.frames / window_s, 1) if window_s > 0 else None,
+            "samples": self.samples,
+            "latency_ms_p50": _pct(lat, 0.50),
+            "latency_ms_p99": _pct(lat, 0.99),
+            "latency_ms_max": round(lat[-1], 1) if lat else None,
+            "dropped": self.dropped,
+            "errors": self.errors[:5],
+        }
+
+
+def _pct(sorted_values: list[float], q: float) -> float | None:
+    if not sorted_values:
+        return None
+    return round(sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))], 1)
+
+
+# --- synthetic publisher (a child process: --role publisher) -----------------------------------
+
+_SEQ, _STAMP, _T = 987654321, 1234567890123456789, 1234.5
+
+
+def payload_parts(uav_id: str, mission_id: str, slot: int) -> tuple[bytes, bytes, bytes, bytes]:
+    """A valid encoded UavState cut around ``seq``, ``t_s`` and ``stamp_ns`` (in field order)."""
+    from protocol import UavState, encode
+
+    state = UavState(
+        uav_id=uav_id, seq=_SEQ, t_s=_T, stamp_ns=_STAMP, x_m=2000.0 + slot, y_m=-120.5, z_m=120.0, heading_rad=1.5,
+        airspeed_mps=20.0, turn_rate_radps=0.01, vx_mps=-6.5, vy_mps=19.1, mode="tracking", mission_id=mission_id,
+        slot=slot, estimate_x_mps=0.0, estimate_y_mps=0.0, range_m=2000.0, bearing_rad=0.5,
+    )  # fmt: skip
+    data = encode(state)
+    a, rest = data.split(b'"seq":%d' % _SEQ)
+    b, rest = rest.split(b'"t_s":%r' % _T)
+    c, d = rest.split(b'"stamp_ns":%d' % _STAMP)
+    return a + b'"seq":', b + b'"t_s":', c + b'"stamp_ns":', d
+
+
+def run_publisher(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from protocol import ENCODING, Keys, decode, has_match
+    from protocol.messages import UavState
+    from protocol.zenoh_config import build_config
+
+    keys = Keys(PREFIX)
+    ids = [f"{args.id_prefix}-{i}" for i in range(args.uavs)]
+    parts = [payload_parts(u, args.mission_id, i) for i, u in enumerate(ids)]
+    a, b, c, d = parts[0]
+    decode(a + b"0" + b + b"0.0" + c + b"1" + d, UavState)  # the splice is valid
+    session = zenoh.open(build_config(mode="peer", connect=[args.connect]))
+    block = zenoh.CongestionControl.BLOCK
+    pubs = [session.declare_publisher(keys.uav_state(u), encoding=ENCODING, congestion_control=block) for u in ids]
+    deadline = time.monotonic() + 30
+    while not has_match(pubs[0]) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    # Warm-up: seq 0 of every UAV (the ground station discovers them: one event each), then wait for "go".
+    t_ns = time.time_ns()
+    for i, (a, b, c, d) in enumerate(parts):
+        pubs[i].put(b"".join((a, b"0", b, b"0.0", c, str(t_ns).encode(), d)))
+    print(json.dumps({"ready": len(ids)}), flush=True)
+    if sys.stdin.readline().strip() != "go":
+        return 1
+    n = len(ids)
+    rate = args.rate
+    total = int(rate * args.seconds)
+    sent = 0
+    max_behind = 0.0
+    cpu0 = _self_cpu()
+    t0 = time.monotonic()
+    end = t0 + args.seconds + 30.0  # hard stop: BLOCK could stall us
+    tns = time.time_ns
+    while sent < total:
+        now = time.monotonic()
+        if now > end:
+            break
+        due = min(total, int((now - t0) * rate) + 1)
+        if due <= sent:
+            time.sleep(min(0.002, (sent - due + 1) / rate))
+            continue
+        max_behind = max(max_behind, (due - sent) / rate)
+        t_b = repr(round(now - t0, 3)).encode()
+        for j in range(sent, due):
+            seq, i = divmod(j + n, n)
+            a, b, c, d = parts[i]
+            pubs[i].put(b"".join((a, str(seq).encode(), b, t_b, c, str(tns()).encode(), d)))
+        sent = due
+    elapsed = time.monotonic() - t0
+    cpu = (_self_cpu() - cpu0) / elapsed
+    for p in pubs:
+        p.undeclare()  # type: ignore[no-untyped-call]
+    session.close()  # type: ignore[no-untyped-call]
+    print(
+        json.dumps(
+            {
+                "sent": sent + n,  # with the warm-up's seq 0
+                "uavs": n,
+                "elapsed_s": round(elapsed, 3),
+                "max_behind_s": round(max_behind, 3),
+                "cpu_share_of_one_core": round(cpu, 3),
+            }
+        )
+    )
+    return 0
+
+
+# --- server-only mode --------------------------------------------------------------------------
+
+
+def small_spec(name: str) -> dict[str, Any]:
+    from sim_core.presets import load_preset
+
+    spec = load_preset("paper-4uav-ring").model_dump(mode="json")
+    spec["name"] = name
+    return spec
+
+
+def start_profiler(procs: Procs, server: Server, out: str | None, seconds: float) -> None:
+    """``py-spy record`` of the server over the window into ``out`` (collapsed stacks), if asked."""
+    if out is None:
+        return
+    spy = Path(sys.executable).with_name("py-spy")
+    argv = [str(spy), "record", "--format", "raw", "--threads", "--rate", "200", "--nonblocking", "-o", out]
+    procs.spawn("py-spy", [*argv, "-d", str(max(1, int(seconds) - 1)), "-p", str(server.proc.pid)])
+
+
+def run_server(
+    rate: int,
+    seconds: float,
+    publishers: int,
+    batch_size: int | None,
+    profile: str | None = None,
+    with_ws: bool = True,
+) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="skyring-pipeline-") as tmp:
+        procs = Procs(Path(tmp))
+        ws: WsClient | None = None
+        try:
+            server = Server(procs, batch_size=batch_size)
+            mission = server.api("POST", "/api/v1/missions", small_spec("bench-synthetic"))["id"]
+            if with_ws:
+                ws = WsClient(server.ws_url, [mission])
+                ws.subscribed.wait(20)
+            uavs_total = max(publishers, round(rate / 10))
+            per = [uavs_total // publishers + (1 if k < uavs_total % publishers else 0) for k in range(publishers)]
+            for k in range(publishers):
+                procs.spawn(
+                    f"publisher-{k}",
+                    [sys.executable, str(Path(__file__).resolve()), "--role", "publisher", "--connect", server.router,
+                     "--uavs", str(per[k]), "--rate", str(rate * per[k] / uavs_total), "--seconds", str(seconds),
+                     "--mission-id", mission, "--id-prefix", f"s{k}"],
+                    stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                )  # fmt: skip
+            for k in range(publishers):  # every publisher has sent seq 0 of its UAVs
+                p = procs.procs[f"publisher-{k}"]
+                assert p.stdout is not None
+                if not p.stdout.readline():
+                    raise RuntimeError(f"publisher-{k} failed: {procs.log_tail(f'publisher-{k}')}")
+            server.wait_uavs(uavs_total, 120.0)
+            log(f"server mode: {rate}/s from {uavs_total} UAVs in {publishers} publisher(s) for {seconds} s")
+            start_profiler(procs, server, profile, seconds)
+            procs.mark()
+            if ws is not None:
+                ws.recording = True
+            for k in range(publishers):
+                stdin = procs.procs[f"publisher-{k}"].stdin
+                assert stdin is not None
+                stdin.write(b"go\n")
+                stdin.flush()
+            peak_rss = 0.0
+            outs = []
+            for k in range(publishers):
+                p = procs.procs[f"publisher-{k}"]
+                while p.poll() is None and time.monotonic() - procs.t0 < seconds + 60:
+                    peak_rss = max(peak_rss, rss_mb(server.proc.pid))
+                    time.sleep(0.5)
+                out, _ = p.communicate(timeout=60)
+                lines = out.decode().strip().splitlines()
+                if not lines:
+                    raise RuntimeError(f"publisher-{k} printed nothing: {procs.log_tail(f'publisher-{k}')}")
+                outs.append(json.loads(lines[-1]))
+            window = time.monotonic() - procs.t0
+            cpu = procs.cpu_shares()
+            for k, o in enumerate(outs):  # gone by now: their own account of their CPU
+                cpu[f"publisher-{k}"] = o["cpu_share_of_one_core"]
+            if ws is not None:
+                ws.recording = False
+            sent = sum(o["sent"] for o in outs)
+            m = server.wait_written(sent)
+            stored = server.stored_rows().get(mission, 0)
+            return {
+                "mode": "server",
+                "rate_target_per_s": rate,
+                "uavs": uavs_total,
+                "publishers": publishers,
+                "seconds": seconds,
+                "sent": sent,
+                "sent_per_s": round(sent / max(o["elapsed_s"] for o in outs)),
+                "publisher_max_behind_s": max(o["max_behind_s"] for o in outs),
+                **_server_side(m, sent, stored),
+                "cpu_share_of_one_core": cpu,
+                "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
+                "websocket": ws.summary(window) if ws is not None else None,
+                "events_stored": server.event_counts(),
+            }
+        except Exception as e:
+            raise RuntimeError(f"{e}\n--- server log ---\n{procs.log_tail('server', 6000)}") from e
+        finally:
+            if ws is not None:
+                ws.stop()
+            procs.stop_all()
+
+
+def _server_side(m: dict[str, float], sent: int, stored: int) -> dict[str, Any]:
+    return {
+        "received": int(m.get("telemetry_received_total", 0) - m.get("telemetry_malformed_total", 0)),
+        "stored": stored,
+        "lost": sent - stored,
+        "dropped": int(m.get("telemetry_dropped_total", 0)),
+        "malformed": int(m.get("telemetry_malformed_total", 0)),
+        "gaps": int(m.get("telemetry_gaps_total", 0)),
+        "write_errors": int(m.get("telemetry_write_errors_total", 0)),
+        "batches": int(m.get("telemetry_batches_total", 0)),
+        "ingest_max_lag_s": round(m.get("telemetry_max_lag_seconds", 0.0), 3),
+        "manager_tick_max_s": round(m.get("manager_tick_max_seconds", 0.0), 3),
+    }
+
+
+# --- full-system mode --------------------------------------------------------------------------
+
+
+def fleet_specs(n: int, per_mission: int) -> list[dict[str, Any]]:
+    """Ring missions of at most ``per_mission`` UAVs: standoff 2000 m, targets 20 km apart,
+    UAVs evenly spread on a 2300 m circle (> 50 m apart), one altitude layer per mission."""
+    k = math.ceil(n / per_mission)
+    specs = []
+    for m in range(k):
+        size = n // k + (1 if m < n % k else 0)
+        cx, cy = 20_000.0 * (m % 5), 20_000.0 * (m // 5)
+        uavs = []
+        for i in range(size):
+            a = 2 * math.pi * i / size
+            uavs.append(
+                {
+                    "id": f"m{m}-u{i}",
+                    "position_m": [cx + 2300.0 * math.cos(a), cy + 2300.0 * math.sin(a)],
+                    "heading_rad": a + math.pi / 2,
+                    "altitude_m": 100.0 + 20.0 * m,
+                }
+            )
+        spec = small_spec(f"bench-m{m}")
+        spec.update(standoff_radius_m=2000.0, target={"position_m": [cx, cy], "velocity_mps": [0, 0]}, uavs=uavs)
+        specs.append(spec)
+    return specs
+
+
+def agent_stats(session: Any, host: str) -> dict[str, Any] | None:
+    for _ in range(5):
+        for r in session.get(f"{PREFIX}/agent/{host}/stats", timeout=5.0):
+            if r.ok is not None:
+                return dict(json.loads(r.ok.payload.to_bytes()))
+        time.sleep(0.2)
+    return None
+
+
+def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: int | None) -> dict[str, Any]:
+    import zenoh
+
+    from protocol.zenoh_config import build_config
+    from sim_core.mission import MissionSpec
+
+    specs = fleet_specs(n, per_mission)
+    for s in specs:
+        MissionSpec.model_validate(s)
+    with tempfile.TemporaryDirectory(prefix="skyring-pipeline-") as tmp:
+        procs = Procs(Path(tmp))
+        ws: WsClient | None = None
+        session: Any = None
+        try:
+            server = Server(procs, batch_size=batch_size)
+            # One placement spec per host holding its missions' UAVs (the agent places them; the
+            # missions' own specs come with the assignments).
+            host_ids = [f"bench-host-{h + 1}" for h in range(hosts)]
+            for h, host in enumerate(host_ids):
+                mine = [s for k, s in enumerate(specs) if k % hosts == h]
+                if not mine:
+                    continue
+                place = dict(mine[0], name=f"place-{host}", uavs=[u for s in mine for u in s["uavs"]])
+                path = Path(tmp) / f"{host}.json"
+                path.write_text(json.dumps(place))
+                procs.spawn(
+                    host,
+                    [sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(path), "--host-id", host,
+                     "--connect", server.router],
+                )  # fmt: skip
+            t = time.monotonic()
+            want = {u["id"] for s in specs for u in s["uavs"]}
+            while time.monotonic() - t < 300:
+                uavs = server.api("GET", "/api/v1/uavs")["uavs"]
+                if want <= {u["uav_id"] for u in uavs if u.get("link") == "active"}:
+                    break
+                time.sleep(1.0)
+            else:
+                raise RuntimeError("agents not all active within 300 s")
+            log(f"full mode: {n} UAVs active in {time.monotonic() - t:.1f} s")
+            missions = []
+            t = time.monotonic()
+            for s in specs:
+                mid = server.api("POST", "/api/v1/missions", s)["id"]
+                server.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1})
+                missions.append(mid)
+                log(f"started {mid} ({len(s['uavs'])} UAVs) at {time.monotonic() - t:.1f} s")
+            start_s = time.monotonic() - t
+            ws = WsClient(server.ws_url, missions)
+            ws.subscribed.wait(20)
+            session = zenoh.open(build_config(mode="client", connect=[server.router]))
+            time.sleep(3.0)  # warm-up: neighbour links, first frames
+            a = {h: agent_stats(session, h) for h in host_ids if h in procs.procs}
+            m_a = server.metrics()
+            stored_a = server.stored_rows()
+            procs.mark()
+            ws.recording = True
+            peak_rss = 0.0
+            while time.monotonic() - procs.t0 < seconds:
+                peak_rss = max(peak_rss, rss_mb(server.proc.pid))
+                time.sleep(0.5)
+            window = time.monotonic() - procs.t0
+            cpu = procs.cpu_shares()
+            m_b = server.metrics()
+            b = {h: agent_stats(session, h) for h in a}
+            ws.recording = False
+            # Stop the hosts: their final JSON line on stderr has the total "published".
+            published = {}
+            for h in a:
+                procs.stop(h)
+                published[h] = _final_published(procs.log_tail(h, 20000))
+            sent = sum(v for v in published.values() if v is not None)
+            m = server.wait_written(sent)
+            stored_rows = server.stored_rows()
+            stored = sum(stored_rows.get(mid, 0) for mid in missions) + stored_rows.get("None", 0)
+            ticks = {h: _window_delta(a[h], b[h], "ticks") for h in a}
+            missed = {h: _window_delta(a[h], b[h], "missed_ticks") for h in a}
+            pub_rate = sum(_window_delta(a[h], b[h], "published") or 0 for h in a) / window
+            out = {
+                "mode": "full",
+                "uavs": n,
+                "hosts": hosts,
+                "missions": len(missions),
+                "seconds": seconds,
+                "mission_start_s": round(start_s, 1),
+                "sent": sent,
+                "sent_per_s_in_window": round(pub_rate),
+                **_server_side(m, sent, stored),
+                "received_per_s_in_window": round(
+                    (m_b.get("telemetry_received_total", 0) - m_a.get("telemetry_received_total", 0)) / window
+                ),
+                "ticks_per_s": {h: round(v / window) if v is not None else None for h, v in ticks.items()},
+                "missed_ticks": missed,
+                "cpu_share_of_one_core": cpu,
+                "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
+                "websocket": ws.summary(window),
+                "events_stored": server.event_counts(),
+                "api_5xx_retried": server.api_5xx,
+                "stored_before_window": sum(stored_a.values()),
+            }
+            return out
+        except Exception as e:
+            raise RuntimeError(f"{e}\n--- server log ---\n{procs.log_tail('server', 6000)}") from e
+        finally:
+            if ws is not None:
+                ws.stop()
+            if session is not None:
+                session.close()
+            procs.stop_all()
+
+
+def _final_published(text: str) -> int | None:
+    for line in reversed(text.splitlines()):
+        line = line.strip()
+        if line.startswith("{") and '"published"' in line:
+            with contextlib.suppress(ValueError):
+                return int(json.loads(line)["published"])
+    return None
+
+
+def _window_delta(a: dict[str, Any] | None, b: dict[str, Any] | None, key: str) -> int | None:
+    if a is None or b is None or key not in a or key not in b:
+        return None
+    return int(b[key]) - int(a[key])
+
+
+# --- main ----------------------------------------------------------------------------------
+
+
+def meets(row: dict[str, Any]) -> bool:
+    ok = row.get("lost") == 0 and row.get("dropped") == 0 and row.get("gaps") == 0
+    if row["mode"] == "full":
+        p99 = row["websocket"].get("latency_ms_p99")
+        ok = ok and p99 is not None and p99 <= 100.0
+    else:
+        ok = ok and row["sent_per_s"] >= 0.97 * row["rate_target_per_s"]
+    return bool(ok)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mode", choices=("full", "server"), default="server")
+    ap.add_argument("--uavs", type=int, default=2000, help="full: vehicles")
+    ap.add_argument("--hosts", type=int, default=2, help="full: agent host processes")
+    ap.add_argument("--per-mission", type=int, default=200, help="full: UAVs per mission at most")
+    ap.add_argument("--rate", type=float, default=40_000, help="server: samples/s")
+    ap.add_argument("--publishers", type=int, default=1, help="server: publisher processes")
+    ap.add_argument("--seconds", type=float, default=20.0, help="measurement window, s (at most 600)")
+    ap.add_argument("--batch-size", type=int, default=None, help="SKYRING_WRITER_BATCH_SIZE of the server")
+    ap.add_argument("--profile", help="server mode: py-spy the server over the window into this file (collapsed)")
+    ap.add_argument("--no-ws", action="store_true", help="server mode: no WebSocket client (the ingest path alone)")
+    ap.add_argument("--sweep", action="store_true", help="bounded steps of increasing load")
+    ap.add_argument("--rates", default="20000,40000,60000,80000", help="server sweep rates")
+    ap.add_argument("--sizes", default="500,1000,2000", help="full sweep sizes")
+    ap.add_argument("--stop-after-failures", type=int, default=1, help="sweep: stop after this many failed steps")
+    # child role
+    ap.add_argument("--role", choices=("bench", "publisher"), default="bench", help=argparse.SUPPRESS)
+    ap.add_argument("--connect", help=argparse.SUPPRESS)
+    ap.add_argument("--mission-id", help=argparse.SUPPRESS)
+    ap.add_argument("--id-prefix", default="s0", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.role == "publisher":
+        return run_publisher(args)
+    if not 0 < args.seconds <= 600:
+        ap.error("--seconds must be in (0, 600]")
+
+    import server
+
+    log(f"server package: {server.__file__}")
+    run: Callable[[int], dict[str, Any]]
+    if args.mode == "server":
+        steps = [int(r) for r in args.rates.split(",")] if args.sweep else [round(args.rate)]
+
+        def run(x: int) -> dict[str, Any]:
+            return run_server(x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws)
+    else:
+        steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]
+
+        def run(x: int) -> dict[str, Any]:
+            return run_full(x, args.hosts, args.seconds, args.per_mission, args.batch_size)
+
+    rows = []
+    failures = 0
+    for x in steps[:10]:
+        try:
+            row = run(x)
+        except Exception as e:
+            row = {"mode": args.mode, "step": x, "error": f"{type(e).__name__}: {e}"[-8000:]}
+        row["meets_target"] = "error" not in row and meets(row)
+        log(json.dumps(row))
+        rows.append(row)
+        if not row["meets_target"]:
+            failures += 1
+            if failures >= args.stop_after_failures:
+                break
+    key = "rate_target_per_s" if args.mode == "server" else "uavs"
+    best = max((r[key] for r in rows if r["meets_target"]), default=None)
+    out: dict[str, Any] = {"cpus": os.cpu_count(), "python": sys.version.split()[0]}
+    if args.sweep:
+        out.update(mode=args.mode, rows=rows, ceiling_meeting_target=best)
+    else:
+        out.update(rows[0])
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
