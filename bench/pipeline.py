@@ -36,7 +36,7 @@ them all (one ``uav.discovered`` event each) before the paced window starts.
 
 Not a test: on this 2-core machine numbers move by +-30 % with other load.
 
-Measured here (Dec 2025, 2 cores, other CI jobs running at times; 10 s windows):
+Measured here (2 cores, other CI jobs running at times; 10 s windows):
 
 - server only, one WS client watching all UAVs: 20 k/s zero loss, on time. 30 k/s offered:
   zero loss but BLOCK back-pressure accepts only 17 k/s (before the store fast path) /
