@@ -34,6 +34,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import msgspec
 from starlette.websockets import WebSocketDisconnect, WebSocketDisconnected
 
 from server import ws_messages as wm
@@ -144,17 +145,22 @@ class Hub:
 
     # -- producers (any thread) -------------------------------------------------------------
 
-    def publish_states(self, mission_id: str, samples: Sequence[Mapping[str, Any]]) -> None:
-        """UAV states of ``mission_id`` (JSON-ready dicts with ``uav_id``, ``seq``, ``t_s``, ``x_m``, ...)."""
+    def publish_states(self, mission_id: str, samples: Sequence[Mapping[str, Any] | msgspec.Struct]) -> None:
+        """UAV states of ``mission_id``: JSON-ready dicts with ``uav_id``, ``seq``, ``t_s``, ``x_m``, ..., or
+        :class:`protocol.UavState` structs (sent as on the wire)."""
         ids: list[str] = []
         for sample in samples:
-            uav_id = sample.get("uav_id") if isinstance(sample, Mapping) else None
+            uav_id = sample.get("uav_id") if isinstance(sample, Mapping) else getattr(sample, "uav_id", None)
             if not isinstance(uav_id, str):
                 raise ValueError(f"a state sample needs a 'uav_id' string, got {sample!r:.80}")
             ids.append(uav_id)
         if mission_id not in self._by_mission:  # unlocked peek: cheap when nobody watches
             return
-        items = [(uav_id, dict(sample)) for uav_id, sample in zip(ids, samples, strict=True)]
+        # dicts are copied (the caller may reuse them); wire structs are immutable and kept as they are
+        items = [
+            (uav_id, dict(sample) if isinstance(sample, Mapping) else sample)
+            for uav_id, sample in zip(ids, samples, strict=True)
+        ]
         with self._lock:
             for sub in self._by_mission.get(mission_id, {}).values():
                 sub.offer_states(items)

@@ -20,11 +20,16 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, TypeAlias
+
+import msgspec
 
 from server import ws_messages as wm
 
 __all__ = ["CONTROL_LANE_SIZE", "OutQueue", "Subscription"]
+
+Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
+"""A UAV state: a JSON-ready dict or a wire struct (:class:`protocol.UavState`)."""
 
 CONTROL_LANE_SIZE = 32
 """Acks, errors and pongs held for one client; a client that floods us is closed long before."""
@@ -47,7 +52,7 @@ class Subscription:
         self.max_rate_hz = max_rate_hz
         self.next_due_s = now_s
         self.unreported_drops = 0
-        self._states: dict[str, Mapping[str, Any]] = {}
+        self._states: dict[str, Sample] = {}
         self._events: deque[Mapping[str, Any]] = deque()
         self._max_events = max_events
         self._metrics: Mapping[str, Any] | None = None
@@ -65,7 +70,7 @@ class Subscription:
         if "metrics" not in self.channels:
             self._metrics = None
 
-    def offer_states(self, samples: Iterable[tuple[str, Mapping[str, Any]]]) -> None:
+    def offer_states(self, samples: Iterable[tuple[str, Sample]]) -> None:
         """``(uav_id, sample)`` pairs; a later sample of a UAV replaces the pending one."""
         if "state" in self.channels:
             for uav_id, sample in samples:

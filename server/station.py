@@ -49,7 +49,7 @@ from server.fleet import FleetRegistry
 from server.formation import FormationManager
 from server.hub import Hub
 from server.inbox import BusInbox
-from server.ingest import Ingest, state_sample
+from server.ingest import Ingest
 from server.live import MissionMonitor
 from server.mission import Mission
 from server.persist import MissionPersister
@@ -66,7 +66,8 @@ log = logging.getLogger("skyring.server")
 T = TypeVar("T")
 
 ACTOR = "ground-station"
-_FANOUT_PERIOD_S = 0.1
+_FANOUT_PERIOD_S = 0.02
+"""Newest states are handed to the hub this often (the hub batches frames to each client's rate)."""
 _MAX_PENDING_EVENTS = 100_000
 
 
@@ -87,12 +88,14 @@ class Station:
         self.recovered = False
         self.recovery_error: str | None = None
         self.fleet: tuple[dict[str, Any], ...] = ()
-        """Snapshot of the fleet registry (one JSON-ready dict per UAV, by id), refreshed every tick."""
+        """Snapshot of the fleet registry (one dict per UAV, by id; ``last_state`` a UavState), refreshed
+        every tick for small fleets and every 0.5 s beyond 200 UAVs."""
         self.mission_metrics: dict[str, dict[str, Any]] = {}
         """Latest live metrics per running mission (:mod:`server.live`), refreshed every tick."""
         self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
         self._fanout_task: asyncio.Task[None] | None = None
         self._closed = False
+        self._ticks = 0
         self._pending_events: list[GcsEvent] = []
         self.events_dropped = 0
         """Manager events dropped because the store refused them for too long."""
@@ -241,7 +244,9 @@ class Station:
         self._update_monitors()
         self._persist()
         self._flush_events()
-        self.fleet = tuple(self._fleet_view())
+        self._ticks += 1
+        if len(self.registry) <= 200 or self._ticks % 5 == 0:
+            self.fleet = tuple(self._fleet_view())
 
     # -- events -----------------------------------------------------------------------------
     def _on_event(self, ev: GcsEvent) -> None:
@@ -354,7 +359,7 @@ class Station:
         self.mission_metrics = metrics
 
     async def _fanout(self) -> None:
-        """Every 100 ms: the newest state per UAV of each mission to the hub (if anyone listens)."""
+        """Every 20 ms: the newest state per UAV of each mission to the hub (if anyone listens)."""
         while True:
             await asyncio.sleep(_FANOUT_PERIOD_S)
             try:
@@ -362,7 +367,7 @@ class Station:
                 if not live or not self.hub.stats().get("clients"):
                     continue
                 for mission_id, states in live.items():
-                    self.hub.publish_states(mission_id, [state_sample(s) for s in states])
+                    self.hub.publish_states(mission_id, states)
             except Exception:
                 log.exception("live fan-out failed")
 
@@ -384,7 +389,7 @@ class Station:
                     "mission_id": st.mission_id if st is not None else None,
                     "slot": st.slot if st is not None else None,
                     "degraded": st.degraded if st is not None else None,
-                    "last_state": state_sample(st) if st is not None else None,
+                    "last_state": st,  # immutable; turned into JSON when served
                     "missions": [m.id for m in self.manager.missions_of(rec.uav_id)],
                 }
             )

@@ -12,6 +12,7 @@ from protocol import Command
 from server.auth import Operator, Viewer
 from server.deps import StationDep, checked_id, raise_api_error
 from server.errors import ERROR_RESPONSES, ApiError
+from server.ingest import state_sample
 from server.schemas import CommandBody, CommandResultOut, UavList, UavOut
 from server.station import Station
 from server.store import UavRecord, repo
@@ -41,8 +42,14 @@ def _from_store(rec: UavRecord) -> dict[str, Any]:
     }
 
 
+def _served(item: dict[str, Any]) -> dict[str, Any]:
+    """A fleet snapshot entry with its last state as JSON-ready data."""
+    st = item.get("last_state")
+    return {**item, "last_state": state_sample(st)} if st is not None and not isinstance(st, dict) else item
+
+
 def _all(station: Station) -> list[dict[str, Any]]:
-    live = {u["uav_id"]: u for u in station.fleet}
+    live = {u["uav_id"]: _served(u) for u in station.fleet}
     with station.engine.connect() as conn:
         stored = repo.list_uavs(conn)
     out = dict(live)
@@ -62,7 +69,7 @@ def get_uav(station: StationDep, principal: Viewer, uav_id: str) -> UavOut:
     checked_id(uav_id, "uav id")
     live = station.uav_view(uav_id)
     if live is not None:
-        return UavOut(**live)
+        return UavOut(**_served(live))
     with station.engine.connect() as conn:
         rec = repo.get_uav(conn, uav_id)
     if rec is None:

@@ -125,6 +125,9 @@ def _sqlite_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Eng
             cursor.execute(f"PRAGMA busy_timeout = {busy_ms}")
             cursor.execute("PRAGMA journal_mode = WAL")
             cursor.execute("PRAGMA synchronous = NORMAL")
+            # checkpoint the WAL every ~40 MB instead of ~4 MB: fewer, larger checkpoints roughly
+            # doubled the telemetry writer's rows/s at fleet rates (bench/pipeline.py)
+            cursor.execute("PRAGMA wal_autocheckpoint = 10000")
             cursor.execute("PRAGMA foreign_keys = ON")
         finally:
             cursor.close()
