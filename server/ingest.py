@@ -35,10 +35,13 @@ def state_sample(state: UavState) -> dict[str, Any]:
 
 
 class Ingest:
-    """Bus state callback feeding the writer and the live buffer (module docstring)."""
+    """Bus state callback feeding the writer and the live buffer (module docstring); either may be off."""
 
-    def __init__(self, writer: TelemetryWriter) -> None:
+    def __init__(self, writer: TelemetryWriter | None, *, live: bool = True) -> None:
         self.writer = writer
+        """None when storage runs in its own process (:mod:`server.ingest_worker`)."""
+        self.live = live
+        """Keep the newest state per UAV of each mission for :meth:`take_live`."""
         self._lock = threading.Lock()
         self._last_seq: dict[str, int] = {}
         self._live: dict[str, dict[str, UavState]] = {}
@@ -62,12 +65,13 @@ class Ingest:
                 if state.seq < last - 1000:  # an agent restarted: follow its new numbering
                     self._last_seq[uav] = state.seq
             mission = state.mission_id
-            if mission is not None:
+            if mission is not None and self.live:
                 bucket = self._live.get(mission)
                 if bucket is None:
                     bucket = self._live[mission] = {}
                 bucket[uav] = state
-        self.writer.offer(state, mission_id=mission, received_ns=now)
+        if self.writer is not None:
+            self.writer.offer(state, mission_id=mission, received_ns=now)
 
     def take_live(self) -> dict[str, list[UavState]]:
         """The newest state per UAV of each mission since the last call."""

@@ -490,10 +490,14 @@ class MissionMonitor:
         # airspeed 0) or one that left the formation is not a violation
         flying = np.array([st is not None and st.mode in _JUDGED_MODES for st in got], dtype=bool)
         with np.errstate(invalid="ignore"):
-            violates = present & flying & (
-                (airspeed > spec.airspeed_max_mps + tol)
-                | (airspeed < spec.airspeed_min_mps - tol)
-                | (np.abs(turn) > spec.turn_rate_max_radps + tol)
+            violates = (
+                present
+                & flying
+                & (
+                    (airspeed > spec.airspeed_max_mps + tol)
+                    | (airspeed < spec.airspeed_min_mps - tol)
+                    | (np.abs(turn) > spec.turn_rate_max_radps + tol)
+                )
             )
         ids = self.slot_ids
         watched = {k[1][0] for k in self._alerts if k[0] in ("constraint", "degraded")}

@@ -60,6 +60,7 @@ class Settings(BaseSettings):
     command_attempts: int = Field(3, ge=1, le=10)
     separation_horizontal_m: float = Field(50.0, gt=0, le=10_000)
     separation_vertical_m: float = Field(30.0, gt=0, le=10_000)
+    ingest_process: bool = Field(True, description="store telemetry in a separate process (server.ingest_worker)")
     writer_batch_size: int = Field(500, ge=1, le=100_000)
     writer_max_delay_s: float = Field(0.2, gt=0, le=10)
     writer_queue_size: int = Field(100_000, ge=10, le=10_000_000)

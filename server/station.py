@@ -54,6 +54,7 @@ from server.live import MissionMonitor
 from server.mission import Mission
 from server.persist import MissionPersister
 from server.settings import Settings
+from server.storage import StorageProcess, router_endpoint_for
 from server.store import TelemetryWriter, make_engine, repo, upgrade, writes
 from server.supervisor import FleetSupervisor
 from server.worker import ManagerWorker
@@ -114,9 +115,6 @@ class Station:
             self._announce(
                 f"skyring serve: first start, created an admin token (shown only now, store it safely):\n  {created}"
             )
-        self.writer = TelemetryWriter(
-            self.engine, maxsize=s.writer_queue_size, batch_size=s.writer_batch_size, max_delay_s=s.writer_max_delay_s
-        )
         self.persister = MissionPersister(self.engine)
         self.hub = Hub(
             version=self.version,
@@ -126,6 +124,29 @@ class Station:
             mission_exists=self._mission_exists,
         )
         self.session = zenoh.open(self._zenoh_config())
+        self.storage: StorageProcess | None = None
+        self.writer: TelemetryWriter | None = None
+        endpoint = router_endpoint_for(s.zenoh_listen) if s.embedded_router else None
+        if s.ingest_process and (endpoint is not None or not s.embedded_router):
+            self.storage = StorageProcess(
+                database_url=s.database_url,
+                prefix=s.key_prefix,
+                connect=[endpoint] if endpoint is not None else s.zenoh_connect,
+                zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
+                batch_size=s.writer_batch_size,
+                max_delay_s=s.writer_max_delay_s,
+                queue_size=s.writer_queue_size,
+            )
+            self.storage.start(wait=False)  # /readyz waits for it; recovery need not
+        else:
+            if s.ingest_process:
+                log.warning("the router's port is chosen by the OS: telemetry is stored in this process")
+            self.writer = TelemetryWriter(
+                self.engine,
+                maxsize=s.writer_queue_size,
+                batch_size=s.writer_batch_size,
+                max_delay_s=s.writer_max_delay_s,
+            )
         self.bus = ZenohBus(self.session, self.keys)
         self.ingest = Ingest(self.writer)
         self._ingest_reg = self.bus.on_state(self.ingest.on_state)
@@ -175,7 +196,8 @@ class Station:
             ("_ingest_reg", lambda: self._ingest_reg.cancel()),
             ("bus", lambda: self.bus.close()),
             ("session", lambda: self.session.close()),  # type: ignore[no-untyped-call]
-            ("writer", lambda: self.writer.close(timeout=10.0)),
+            ("storage", lambda: self.storage.stop() if self.storage is not None else None),
+            ("writer", lambda: self.writer.close(timeout=10.0) if self.writer is not None else None),
             ("engine", lambda: self.engine.dispose()),
         ]
         for attr, fn in parts:
@@ -238,6 +260,8 @@ class Station:
             log.exception("persisting missions failed (retried at the next tick)")
 
     def _tick(self) -> None:
+        if self.storage is not None:
+            self.storage.check()  # restarts a dead storage worker
         if not self.recovered:
             return
         self.supervisor.step()
@@ -427,7 +451,18 @@ class Station:
         except Exception as e:
             checks["store"] = f"unreachable: {type(e).__name__}"
         checks["zenoh"] = "ok" if not self.session.is_closed() else "closed"
-        checks["writer"] = "ok" if self.writer.alive else "stopped"
+        if self.storage is not None:
+            st = self.storage
+            if not st.alive:
+                checks["writer"] = "storage worker stopped (restarting)"
+            elif not st.ready:
+                checks["writer"] = "storage worker starting"
+            elif st.report_age_s() > 3.0:
+                checks["writer"] = f"storage worker silent for {st.report_age_s():.1f} s"
+            else:
+                checks["writer"] = "ok"
+        else:
+            checks["writer"] = "ok" if self.writer is not None and self.writer.alive else "stopped"
         checks["manager"] = "ok" if self.worker.alive else "stopped"
         checks["recovery"] = (
             "ok" if self.recovered and self.recovery_error is None else (self.recovery_error or "in progress")
@@ -435,7 +470,10 @@ class Station:
         return {"ready": all(v == "ok" for v in checks.values()), "checks": checks}
 
     def counters(self) -> dict[str, float]:
-        """Telemetry counters for ``/metrics`` and ``/readyz`` (see :mod:`server.app`)."""
+        """Telemetry counters for ``/metrics``: the storage worker's, or this process's writer and ingest."""
+        if self.storage is not None:
+            return self.storage.counters()
+        assert self.writer is not None
         w = self.writer.stats()
         i = self.ingest.counters()
         return {

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from skyring.runtime import fail, positive_float
+from skyring.runtime import die_with_parent, fail, positive_float
 
 NOTABLE = ("mission.", "uav.lost", "uav.joined", "uav.removed", "alert.")
 """Event type prefixes the demo prints as they happen."""
@@ -60,6 +60,7 @@ class Demo:
             [sys.executable, "-m", "skyring.cli", *argv],
             env={**os.environ, **(env or {})},
             start_new_session=True,  # Ctrl-C reaches the demo only; it stops the children in order
+            preexec_fn=die_with_parent,  # and a SIGKILLed demo leaves none behind
         )
         self.procs.append((name, proc))
         return proc

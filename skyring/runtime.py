@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
 from collections.abc import Callable
 from types import FrameType
 
-__all__ = ["fail", "on_shutdown", "positive_float", "vec2"]
+__all__ = ["die_with_parent", "fail", "on_shutdown", "positive_float", "vec2"]
 
 
 def on_shutdown(stop: Callable[[], None]) -> None:
@@ -51,3 +52,18 @@ def fail(command: str, msg: str) -> int:
     """One line on stderr, exit status 2 (bad input)."""
     sys.stderr.write(f"skyring {command}: error: {msg}\n")
     return 2
+
+
+def die_with_parent() -> None:
+    """``preexec_fn`` for child processes: on Linux, SIGTERM the child when its parent dies.
+
+    ``skyring demo`` starts its children in their own sessions (Ctrl-C reaches the demo only,
+    which stops them in order); should the demo itself be killed with SIGKILL, the kernel still
+    tells every child to stop, so none is left running. Elsewhere it does nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)

@@ -71,7 +71,8 @@ class System:
         self.procs[name] = proc
         return proc
 
-    def serve(self, extra_env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    def serve(self, extra_env: dict[str, str] | None = None, *, wait_for: str = "/readyz") -> subprocess.Popen[bytes]:
+        """Start ``skyring serve`` and wait until ``wait_for`` answers 200 (``/healthz``: HTTP is up)."""
         proc = self.spawn(
             "server",
             ["serve", "--port", str(self.http_port), "--log-level", "warning"],

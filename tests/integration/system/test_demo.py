@@ -77,7 +77,7 @@ def test_demo_starts_everything_prints_url_and_token_and_stops_cleanly_on_ctrl_c
         headers = {"Authorization": f"Bearer {token}"}
         got = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/missions/{mission}", headers=headers, timeout=10).json()
         assert got["state"] == "running" and len(got["uavs"]) == 4
-        assert len(_processes_with(f"tcp/127.0.0.1:{zenoh_port}")) == 3  # target + 2 agent hosts
+        assert len(_processes_with(f"tcp/127.0.0.1:{zenoh_port}")) == 4  # target, 2 agent hosts, storage worker
         assert len(_processes_with(f"serve --port {http_port}")) == 1
         assert [u["uav_id"] for u in got["uavs"]] == ["uav-1", "uav-3", "uav-2", "uav-4"]  # CCW slots
         fleet = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/uavs", headers=headers, timeout=10).json()
@@ -95,5 +95,34 @@ def test_demo_starts_everything_prints_url_and_token_and_stops_cleanly_on_ctrl_c
         assert _processes_with(f"serve --port {http_port}") == []
     finally:
         if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def test_a_killed_demo_leaves_no_process_behind(tmp_path: Path) -> None:
+    """SIGKILL of the demo itself: the kernel stops its children (PR_SET_PDEATHSIG)."""
+    http_port, zenoh_port = free_loopback_port(), free_loopback_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "skyring.cli", "demo", "--port", str(http_port), "--zenoh-port", str(zenoh_port),
+         "--database-url", f"sqlite:///{tmp_path / 'demo.db'}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end and len(_processes_with(f"tcp/127.0.0.1:{zenoh_port}")) < 3:
+            time.sleep(0.2)
+        assert len(_processes_with(f"tcp/127.0.0.1:{zenoh_port}")) >= 3  # agents, target, storage worker
+    finally:
+        proc.kill()
+        proc.wait()
+    end = time.monotonic() + 30
+    while time.monotonic() < end and (
+        _processes_with(f"tcp/127.0.0.1:{zenoh_port}") or _processes_with(f"serve --port {http_port}")
+    ):
+        time.sleep(0.2)
+    assert _processes_with(f"tcp/127.0.0.1:{zenoh_port}") == []
+    assert _processes_with(f"serve --port {http_port}") == []

@@ -213,7 +213,9 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
         down_s = 4.0
         time.sleep(down_s)
         restart = time.monotonic()
-        system.serve()
+        restart_ns = time.time_ns()
+        system.serve(wait_for="/healthz")  # the API answers; readiness (storage worker) may follow
+        api_s = time.monotonic() - restart
 
         def recovered() -> dict[str, Any] | None:
             m = system.api("GET", f"/api/v1/missions/{mission_id}")
@@ -221,10 +223,11 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
             return ev if m["state"] == "running" else None
 
         assert wait_until(lambda: recovered() is not None, 10, 0.05), system.all_logs()
-        took_s = time.monotonic() - restart
         ev = recovered()
         assert ev is not None
-        print(f"running again {took_s:.2f} s after the restart")
+        # the moment the station took the mission over again (its clock, this machine's) since the respawn
+        took_s = (ev["stamp_ns"] - restart_ns) * 1e-9
+        print(f"running again {took_s:.2f} s after the restart (API answering after {api_s:.2f} s)")
         assert took_s < 5.0, f"running again after {took_s:.1f} s"
         assert sorted(ev["detail"]["flying"]) == UAVS and ev["detail"]["restarted"] == [], ev
         assert ev["detail"]["results"] == {}  # no UAV was re-assigned
