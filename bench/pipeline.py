@@ -104,6 +104,21 @@ def rss_mb(pid: int) -> float:
         return 0.0
 
 
+def _children(pid: int) -> list[int]:
+    """PIDs whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(entry.name))
+    return sorted(out)
+
+
 def child_env() -> dict[str, str]:
     """The environment of every process we start: this checkout first on the import path."""
     path = os.environ.get("PYTHONPATH", "")
@@ -132,14 +147,28 @@ class Procs:
         p = self.workdir / f"{name}.log"
         return p.read_text(errors="replace")[-n:] if p.exists() else ""
 
+    def _pids(self) -> dict[str, int]:
+        """Our processes and their children (the server's storage worker: ``server/ingest_worker``)."""
+        pids = {n: p.pid for n, p in self.procs.items()}
+        for name, pid in list(pids.items()):
+            for k, child in enumerate(_children(pid)):
+                pids[f"{name}/child-{k}"] = child
+        return pids
+
     def mark(self) -> None:
         self.t0 = time.monotonic()
-        self.cpu0 = {n: cpu_s(p.pid) for n, p in self.procs.items()}
+        self._marked = self._pids()
+        self.cpu0 = {n: cpu_s(pid) for n, pid in self._marked.items()}
         self.cpu0["bench"] = _self_cpu()
 
     def cpu_shares(self) -> dict[str, float]:
         dt = max(1e-9, time.monotonic() - self.t0)
-        out = {n: round((cpu_s(p.pid) - self.cpu0.get(n, 0.0)) / dt, 3) for n, p in self.procs.items()}
+        out = {}
+        for n, pid in getattr(self, "_marked", {}).items():
+            try:
+                out[n] = round((cpu_s(pid) - self.cpu0.get(n, 0.0)) / dt, 3)
+            except OSError:
+                out[n] = float("nan")
         out["bench"] = round((_self_cpu() - self.cpu0["bench"]) / dt, 3)
         return out
 

@@ -37,8 +37,10 @@ def state_sample(state: UavState) -> dict[str, Any]:
 class Ingest:
     """Bus state callback feeding the writer and the live buffer (module docstring); either may be off."""
 
-    def __init__(self, writer: TelemetryWriter | None, *, live: bool = True) -> None:
+    def __init__(self, writer: TelemetryWriter | None, *, live: bool = True, block_s: float = 0.0) -> None:
         self.writer = writer
+        self.block_s = block_s
+        """How long :meth:`on_state` may wait for room in the writer's queue (0: never, drop instead)."""
         """None when storage runs in its own process (:mod:`server.ingest_worker`)."""
         self.live = live
         """Keep the newest state per UAV of each mission for :meth:`take_live`."""
@@ -71,7 +73,7 @@ class Ingest:
                     bucket = self._live[mission] = {}
                 bucket[uav] = state
         if self.writer is not None:
-            self.writer.offer(state, mission_id=mission, received_ns=now)
+            self.writer.offer(state, mission_id=mission, received_ns=now, block_s=self.block_s)
 
     def take_live(self) -> dict[str, list[UavState]]:
         """The newest state per UAV of each mission since the last call."""

@@ -9,10 +9,12 @@ fleet watch and the Zenoh callbacks that feed them; measured on 2 cores, one pro
 samples from ~20-30 k samples/s (bench/pipeline.py). Here the worker has its own interpreter.
 
 It opens a Zenoh *client* session to the router (the embedded one or SKYRING_ZENOH_CONNECT),
-declares one callback subscriber on ``{prefix}/uav/*/state`` (a callback, not a ring channel:
-BLOCK publishers are then slowed down rather than samples dropped), decodes with
-:func:`protocol.decode`, counts malformed payloads and ``seq`` gaps (:class:`server.ingest.Ingest`)
-and offers each sample to a :class:`~server.store.TelemetryWriter`.
+declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel (no Python
+callback per sample on Zenoh's thread), and one thread drains it: decode with
+:func:`protocol.decode`, count malformed payloads and ``seq`` gaps (:class:`server.ingest.Ingest`),
+offer each sample to a :class:`~server.store.TelemetryWriter`, *waiting* for room when its queue
+is full. Nothing is dropped for speed: when storage falls behind, the FIFO fills, Zenoh stops
+reading, and BLOCK publishers are slowed down (back-pressure) instead.
 
 Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the
 subscriber is declared, then every ``--report-s`` the counters (``received``, ``decoded``,
@@ -51,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-delay-s", type=float, default=0.2)
     p.add_argument("--queue-size", type=int, default=100_000)
     p.add_argument("--report-s", type=float, default=0.2)
+    p.add_argument("--channel-size", type=int, default=20_000, help="Zenoh FIFO channel capacity (samples)")
     return p
 
 
@@ -69,6 +72,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not (0.01 <= args.report_s <= 10):
             raise ValueError(f"--report-s must be in [0.01, 10], got {args.report_s}")
+        if not (1 <= args.channel_size <= 10_000_000):
+            raise ValueError(f"--channel-size must be in 1..10000000, got {args.channel_size}")
         keys = Keys(args.prefix)
         conf = build_config(
             mode="client" if args.connect else None, connect=args.connect, config_file=args.zenoh_config
@@ -81,14 +86,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"ingest worker: error: {e}\n")
         return 2
     malformed = MalformedCounter()
-    ingest = Ingest(writer, live=False)
+    ingest = Ingest(writer, live=False, block_s=1.0)
     stop = threading.Event()
 
-    def on_sample(sample: zenoh.Sample) -> None:
+    def handle(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         try:
             state = decode(sample.payload.to_bytes(), UavState)
-            if keys.parse_uav_state(key) != state.uav_id:
+            if key != f"{keys.prefix}/uav/{state.uav_id}/state":  # uav_id already valid (decode)
                 raise DecodeError(f"uav_id {state.uav_id!r} does not match its key")
         except DecodeError as e:
             malformed.record(key, e.reason)
@@ -124,7 +129,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
     session = zenoh.open(conf)
-    sub = session.declare_subscriber(keys.all_uav_states, on_sample)
+    sub = session.declare_subscriber(keys.all_uav_states, zenoh.handlers.FifoChannel(args.channel_size))
+
+    def drain() -> None:
+        while not stop.is_set():
+            sample = sub.try_recv()
+            if sample is None:
+                stop.wait(0.002)
+                continue
+            handle(sample)
+        while (sample := sub.try_recv()) is not None:  # what arrived before the stop
+            handle(sample)
+
+    drainer = threading.Thread(target=drain, name="skyring-ingest-drain", daemon=True)
+    drainer.start()
     try:
         sys.stdout.write(json.dumps({"ready": True}) + "\n")
         sys.stdout.flush()
@@ -133,6 +151,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         stop.set()
     finally:
+        stop.set()
+        drainer.join(30.0)
         sub.undeclare()  # type: ignore[no-untyped-call]
         writer.close(timeout=30.0)
         session.close()  # type: ignore[no-untyped-call]

@@ -147,7 +147,8 @@ class Station:
                 batch_size=s.writer_batch_size,
                 max_delay_s=s.writer_max_delay_s,
             )
-        self.bus = ZenohBus(self.session, self.keys)
+        # with storage in its own process this one needs only the newest state of each UAV
+        self.bus = ZenohBus(self.session, self.keys, state_ring=100_000 if self.storage is not None else None)
         self.ingest = Ingest(self.writer)
         self._ingest_reg = self.bus.on_state(self.ingest.on_state)
         self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)

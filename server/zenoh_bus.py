@@ -9,7 +9,11 @@
   taken.
 * Events: one publisher on ``keys.gcs_events`` declared with encoding ``application/json``
   and congestion control BLOCK.
-* States: ONE wildcard subscriber on ``keys.all_uav_states``. Each payload is decoded with
+* States: ONE wildcard subscriber on ``keys.all_uav_states`` — a callback, or with
+  ``state_ring=N`` a ring channel of N samples drained every few ms by a bus thread that decodes
+  only the newest sample of each UAV (the ground station's fleet watch and live feed need no
+  more, and a ring never slows the publishers; storage has its own lossless subscriber in
+  :mod:`server.ingest_worker`). Each payload is decoded with
   :func:`protocol.decode`; a payload that does not decode, or whose ``uav_id`` differs from
   its key, is counted in a :class:`~protocol.MalformedCounter` and dropped (never fatal).
 * Liveliness: ``session.liveliness().declare_subscriber(keys.all_alive_uavs, cb,
@@ -26,6 +30,7 @@ import contextlib
 import logging
 import threading
 import time
+from typing import Any
 
 import zenoh
 
@@ -61,7 +66,16 @@ class ZenohBus:
     :meth:`close` (or leaving the ``with`` block) undeclares them.
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, *, malformed: MalformedCounter | None = None) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        malformed: MalformedCounter | None = None,
+        state_ring: int | None = None,
+    ) -> None:
+        if state_ring is not None and not 1 <= state_ring <= 10_000_000:
+            raise ValueError(f"state_ring must be in 1..10000000, got {state_ring}")
         self.session = session
         self.keys = keys
         self.malformed = malformed if malformed is not None else MalformedCounter()
@@ -73,7 +87,16 @@ class ZenohBus:
         self._events_pub = session.declare_publisher(
             keys.gcs_events, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._state_sub = session.declare_subscriber(keys.all_uav_states, self._on_state_sample)
+        self._stop = threading.Event()
+        self._drainer: threading.Thread | None = None
+        self._ring_sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
+        self._state_sub: zenoh.Subscriber[None] | None = None
+        if state_ring is None:
+            self._state_sub = session.declare_subscriber(keys.all_uav_states, self._on_state_sample)
+        else:
+            self._ring_sub = session.declare_subscriber(keys.all_uav_states, zenoh.handlers.RingChannel(state_ring))
+            self._drainer = threading.Thread(target=self._drain_states, name="skyring-bus-states", daemon=True)
+            self._drainer.start()
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive_uavs, self._on_alive_sample, history=True
         )
@@ -140,12 +163,28 @@ class ZenohBus:
         key = str(sample.key_expr)
         try:
             state = decode(sample.payload.to_bytes(), UavState)
-            if self.keys.parse_uav_state(key) != state.uav_id:
+            if key != f"{self.keys.prefix}/uav/{state.uav_id}/state":  # uav_id already valid (decode)
                 raise DecodeError(f"uav_id {state.uav_id!r} does not match its key")
         except DecodeError as e:
             self.malformed.record(key, e.reason)
             return
         self._states.call(state)
+
+    def _drain_states(self) -> None:
+        """Ring-channel mode: every few ms, the newest sample of each UAV key is decoded and delivered."""
+        sub = self._ring_sub
+        assert sub is not None
+        while not self._stop.is_set():
+            newest: dict[str, zenoh.Sample] = {}
+            for _ in range(100_000):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                newest[str(sample.key_expr)] = sample
+            for sample in newest.values():
+                self._on_state_sample(sample)
+            if not newest:
+                self._stop.wait(0.005)
 
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         uav_id = self.keys.parse_alive_uav(sample.key_expr)
@@ -166,9 +205,15 @@ class ZenohBus:
         if self._closed:
             return
         self._closed = True
-        for entity in (self._alive_sub, self._state_sub, self._events_pub):
+        self._stop.set()
+        if self._drainer is not None:
+            self._drainer.join(5.0)
+        entities: list[Any] = [self._alive_sub, self._ring_sub or self._state_sub, self._events_pub]
+        for entity in entities:
+            if entity is None:
+                continue
             with contextlib.suppress(zenoh.ZError):
-                entity.undeclare()  # type: ignore[no-untyped-call]
+                entity.undeclare()
 
     def __enter__(self) -> ZenohBus:
         return self

@@ -101,6 +101,7 @@ class TelemetryWriter:
         self._lock = threading.Lock()
         self._work = threading.Condition(self._lock)  # the writer waits on it
         self._done_cv = threading.Condition(self._lock)  # flush() waits on it
+        self._space = threading.Condition(self._lock)  # a blocking offer() waits on it
         self._closing = False
         self._writer_idle = False  # waiting for a first sample
         self._writer_filling = False  # waiting for a partial batch to fill
@@ -121,12 +122,21 @@ class TelemetryWriter:
 
     # --- producer side ------------------------------------------------------------------
 
-    def offer(self, state: UavState, *, mission_id: str | None, received_ns: int | None = None) -> bool:
-        """Queue one decoded state for storage; never blocks.
+    def offer(
+        self,
+        state: UavState,
+        *,
+        mission_id: str | None,
+        received_ns: int | None = None,
+        block_s: float = 0.0,
+    ) -> bool:
+        """Queue one decoded state for storage.
 
         ``mission_id``: the mission the sample is stored under (None: no mission);
-        ``received_ns``: UNIX ns when it arrived (default now). Returns False, and counts the
-        sample as dropped, when the queue is full or the writer is closed.
+        ``received_ns``: UNIX ns when it arrived (default now). ``block_s``: how long to wait
+        for room when the queue is full (0, the default: never block; the storage worker waits,
+        so that back-pressure reaches the publishers instead of samples being dropped). Returns
+        False, and counts the sample as dropped, when there is no room or the writer is closed.
         """
         item: _Item = (state, time.time_ns() if received_ns is None else received_ns, mission_id)
         with self._lock:
@@ -134,6 +144,12 @@ class TelemetryWriter:
             if self._closing:
                 self._dropped_closed += 1
                 return False
+            if len(self._items) >= self._maxsize and block_s > 0:
+                self._work.notify()
+                self._space.wait_for(lambda: len(self._items) < self._maxsize or self._closing, block_s)
+                if self._closing:
+                    self._dropped_closed += 1
+                    return False
             if len(self._items) >= self._maxsize:
                 self._dropped_queue_full += 1
                 return False
@@ -164,6 +180,7 @@ class TelemetryWriter:
         with self._lock:
             self._closing = True
             self._work.notify()
+            self._space.notify_all()
         self._thread.join(timeout)
         return not self._thread.is_alive()
 
@@ -237,7 +254,9 @@ class TelemetryWriter:
                 self._work.wait(remaining)
                 self._writer_filling = False
             take = min(len(self._items), self._batch_size)
-            return [self._items.popleft() for _ in range(take)]
+            batch = [self._items.popleft() for _ in range(take)]
+            self._space.notify_all()
+            return batch
 
     def _drop_failed(self, n_rows: int) -> None:
         with self._done_cv:

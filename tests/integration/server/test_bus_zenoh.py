@@ -370,9 +370,10 @@ def spec_ids(spec: MissionSpec) -> list[str]:
     return [u.id for u in spec.uavs]
 
 
-def test_bad_state_payloads_are_counted_and_good_ones_delivered() -> None:
+@pytest.mark.parametrize("state_ring", [None, 1000], ids=["callback", "ring"])
+def test_bad_state_payloads_are_counted_and_good_ones_delivered(state_ring: int | None) -> None:
     port = free_loopback_port()
-    with open_router(port) as router, ZenohBus(router, Keys()) as bus:
+    with open_router(port) as router, ZenohBus(router, Keys(), state_ring=state_ring) as bus:
         got: list[str] = []
         bus.on_state(lambda s: got.append(s.uav_id))
         peer = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
@@ -383,14 +384,42 @@ def test_bad_state_payloads_are_counted_and_good_ones_delivered() -> None:
                 uav_id="uav-1", seq=0, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
                 airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
             )  # fmt: skip
-            pubs["uav-1"].put(b"{not json")
-            pubs["uav-1"].put(encode(good).replace(b'"v":1', b'"v":2'))
-            pubs["uav-2"].put(encode(good))  # a valid state on another UAV's key
-            pubs["uav-1"].put(encode(good))
+            # spaced out: the ring mode decodes only the newest sample per key in each drain
+            for key, payload in [
+                ("uav-1", b"{not json"),
+                ("uav-1", encode(good).replace(b'"v":1', b'"v":2')),
+                ("uav-2", encode(good)),  # a valid state on another UAV's key
+                ("uav-1", encode(good)),
+            ]:
+                pubs[key].put(payload)
+                time.sleep(0.1)
             assert _poll(lambda: bus.malformed.total == 3 and got == ["uav-1"], 5.0), (bus.malformed.counts(), got)
             assert bus.malformed.count("skyring/uav/uav-2/state") == 1
         finally:
             peer.close()  # type: ignore[no-untyped-call]
+
+
+def test_ring_mode_delivers_the_newest_state_of_each_uav() -> None:
+    """state_ring: a burst of 200 states of one UAV is delivered at least once, ending with the newest."""
+    port = free_loopback_port()
+    with open_router(port) as router, ZenohBus(router, Keys(), state_ring=10_000) as bus:
+        got: list[int] = []
+        bus.on_state(lambda s: got.append(s.seq))
+        peer = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
+        try:
+            pub = peer.declare_publisher("skyring/uav/uav-7/state", encoding=ENCODING)
+            assert _poll(lambda: has_match(pub), 5.0)
+            for seq in range(200):
+                pub.put(encode(UavState(
+                    uav_id="uav-7", seq=seq, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
+                    airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
+                )))  # fmt: skip
+            assert _poll(lambda: bool(got) and got[-1] == 199, 5.0), got[-5:]
+            assert got == sorted(got) and len(got) <= 200
+        finally:
+            peer.close()  # type: ignore[no-untyped-call]
+    with pytest.raises(ValueError, match="state_ring"):
+        ZenohBus(router, Keys(), state_ring=0)
 
 
 def test_a_command_to_nobody_ends_at_once_with_a_reason() -> None:

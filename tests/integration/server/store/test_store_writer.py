@@ -89,6 +89,32 @@ def test_full_queue_rejects_without_blocking_and_counts_exactly(engine: Engine, 
     assert _stored_seqs(engine, "m-1", "uav-1") == accepted_seqs
 
 
+def test_a_blocking_offer_waits_for_room_and_loses_nothing(engine: Engine, make_state: StateFactory) -> None:
+    """``block_s`` (the storage worker's mode): a full queue makes the producer wait, not drop."""
+    samples = [make_state("uav-1", seq) for seq in range(60)]
+    SlowDbWriter.delay_s = 0.05
+    try:
+        with SlowDbWriter(engine, maxsize=10, batch_size=5, max_delay_s=0.01) as writer:
+            t0 = time.perf_counter()
+            results = [writer.offer(s, mission_id="m-1", block_s=5.0) for s in samples]
+            waited_s = time.perf_counter() - t0
+            assert writer.flush(timeout=30)
+            stats = writer.stats()
+    finally:
+        SlowDbWriter.delay_s = 0.2
+    assert all(results) and stats["dropped"] == 0 and stats["written"] == 60
+    assert waited_s > 0.05 * (60 - 10) / 5 * 0.5  # the producer was held back by the database
+    assert _stored_seqs(engine, "m-1", "uav-1") == list(range(60))
+
+
+def test_a_blocking_offer_gives_up_after_block_s(engine: Engine, make_state: StateFactory) -> None:
+    with SlowDbWriter(engine, maxsize=2, batch_size=1, max_delay_s=0.01) as writer:
+        results = [writer.offer(make_state("uav-1", seq), mission_id="m-1", block_s=0.01) for seq in range(20)]
+        assert writer.flush(timeout=30)
+        stats = writer.stats()
+    assert results.count(False) == stats["dropped_queue_full"] > 0
+
+
 def test_a_batch_is_retried_after_a_transient_lock(
     db_url: str, make_state: StateFactory, write_lock: Callable[[], AbstractContextManager[None]], wait_for: Waiter
 ) -> None:

@@ -1,0 +1,135 @@
+"""The telemetry storage process (server.ingest_worker via server.storage.StorageProcess) over a
+real Zenoh router and a real SQLite file: every sample stored, counters, back-pressure instead
+of loss, monotonic counters across a restart after SIGKILL, clean stop, bad arguments."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from protocol import ENCODING, Keys, UavState, encode
+from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
+from server.storage import StorageProcess, router_endpoint_for
+from server.store import make_engine, repo, upgrade
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float = 15.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+def _state(uav: str, seq: int) -> bytes:
+    return encode(UavState(
+        uav_id=uav, seq=seq, t_s=0.1 * seq, stamp_ns=time.time_ns(), x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
+        airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
+    ))  # fmt: skip
+
+
+@pytest.fixture
+def setup(tmp_path: Path) -> Iterator[tuple[str, str, zenoh.Session]]:
+    port = free_loopback_port()
+    url = f"sqlite:///{tmp_path / 'store.db'}"
+    upgrade(url)
+    with open_router(port) as router:
+        yield f"tcp/127.0.0.1:{port}", url, router
+
+
+def test_every_sample_is_stored_with_gaps_and_malformed_counted(setup: tuple[str, str, zenoh.Session]) -> None:
+    endpoint, url, _ = setup
+    storage = StorageProcess(database_url=url, prefix="skyring", connect=[endpoint], max_delay_s=0.05)
+    storage.start()
+    assert storage.ready and storage.alive
+    peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    try:
+        pub = peer.declare_publisher(Keys().uav_state("uav-1"), encoding=ENCODING,
+                                     congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+        assert _wait(lambda: has_match(pub))
+        for seq in range(3000):
+            if seq not in (100, 101):  # two lost on the way
+                pub.put(_state("uav-1", seq))
+        pub.put(b"{garbage")
+        assert _wait(lambda: storage.counters()["written"] == 2998), storage.counters()
+        c = storage.counters()
+        assert (c["received"], c["decoded"], c["malformed"], c["gaps"], c["dropped"]) == (2999, 2998, 1, 2, 0)
+    finally:
+        peer.close()  # type: ignore[no-untyped-call]
+        storage.stop()
+    assert not storage.alive
+    engine = make_engine(url)
+    with engine.connect() as conn:
+        cov = repo.seq_coverage(conn, None, "uav-1")
+    assert (cov.min_seq, cov.max_seq, cov.rows, cov.distinct) == (0, 2999, 2998, 2998)
+
+
+def test_a_killed_worker_is_restarted_and_counters_stay_monotonic(setup: tuple[str, str, zenoh.Session]) -> None:
+    endpoint, url, _ = setup
+    storage = StorageProcess(database_url=url, prefix="skyring", connect=[endpoint], max_delay_s=0.05)
+    storage.start()
+    peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    try:
+        pub = peer.declare_publisher(Keys().uav_state("uav-2"), encoding=ENCODING)
+        assert _wait(lambda: has_match(pub))
+        for seq in range(100):
+            pub.put(_state("uav-2", seq))
+        assert _wait(lambda: storage.counters()["written"] == 100)
+        pid = storage.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        assert _wait(lambda: not storage.alive)
+        assert storage.check() is True and storage.restarts == 1
+        assert _wait(lambda: storage.ready and storage.pid != pid)
+        assert storage.counters()["written"] == 100  # the dead worker's count is kept
+        assert _wait(lambda: has_match(pub))
+        for seq in range(100, 150):
+            pub.put(_state("uav-2", seq))
+        assert _wait(lambda: storage.counters()["written"] == 150), storage.counters()
+    finally:
+        peer.close()  # type: ignore[no-untyped-call]
+        storage.stop()
+
+
+def test_the_worker_does_not_outlive_its_parent(setup: tuple[str, str, zenoh.Session]) -> None:
+    """stdin is the parent's pipe: when it closes (the parent died), the worker stops by itself."""
+    endpoint, url, _ = setup
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.ingest_worker", "--database-url", url, "--connect", endpoint],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stdin is not None
+    assert b'"ready": true' in proc.stdout.readline()
+    proc.stdin.close()
+    assert proc.wait(timeout=30) == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [(["--report-s", "0"], "--report-s"), (["--channel-size", "0"], "--channel-size"),
+     (["--connect", "nowhere"], "endpoint")],
+)  # fmt: skip
+def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "server.ingest_worker", "--database-url", f"sqlite:///{tmp_path / 'x.db'}", *args],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2 and needle in r.stderr, r.stderr
+
+
+def test_router_endpoint_for() -> None:
+    assert router_endpoint_for(["tcp/127.0.0.1:7447"]) == "tcp/127.0.0.1:7447"
+    assert router_endpoint_for(["tcp/0.0.0.0:7000"]) == "tcp/127.0.0.1:7000"
+    assert router_endpoint_for(["tcp/127.0.0.1:0"]) is None
+    assert router_endpoint_for(["tcp/127.0.0.1:0", "tcp/[::1]:7448"]) == "tcp/[::1]:7448"
