@@ -3,12 +3,17 @@
 :class:`Station` is built by the app factory's lifespan (:mod:`server.app`) from validated
 :class:`~server.settings.Settings` and owns:
 
-* the store: Alembic ``upgrade`` at start, one engine, the :class:`~server.store.TelemetryWriter`
-  (one thread, bounded queue, batches) and the :class:`~server.persist.MissionPersister`;
+* the store: Alembic ``upgrade`` at start, one engine and the :class:`~server.persist.MissionPersister`;
+  telemetry is stored by a separate process (:mod:`server.ingest_worker`, managed by
+  :class:`~server.storage.StorageProcess`; ``SKYRING_INGEST_PROCESS=false`` keeps a
+  :class:`~server.store.TelemetryWriter` thread in this process instead), so that storing every
+  sample never competes for this interpreter's GIL with the API and the fleet watch;
 * one Zenoh session: an embedded router on ``settings.zenoh_listen`` (default
   ``tcp/127.0.0.1:7447``), or a client of the routers in ``SKYRING_ZENOH_CONNECT`` / the
   Zenoh config file; on it the :class:`~server.zenoh_bus.ZenohBus`;
-* the ingest (:class:`~server.ingest.Ingest`: bus thread → writer, seq gap counting, live buffer);
+* the ingest (:class:`~server.ingest.Ingest`: bus thread → live buffer, and the writer when storage
+  is in-process); with the storage worker the bus reads states from a ring channel and decodes
+  only the newest per UAV (:class:`~server.zenoh_bus.ZenohBus` ``state_ring``);
 * the fleet registry, the formation manager and the fleet supervisor, all owned by one
   :class:`~server.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
   and between them a 10 Hz tick drains the inbox, judges links, re-plans, updates the live
