@@ -19,11 +19,14 @@ __all__ = [
     "EventsOut",
     "FeasibilityOut",
     "GraphOut",
+    "HealthOut",
     "JoinBody",
     "MissionList",
+    "MissionMetricsOut",
     "MissionOut",
     "MissionUavOut",
     "OperationOut",
+    "ReadyOut",
     "StartBody",
     "TelemetryOut",
     "UavList",
@@ -73,6 +76,22 @@ class CommandResultOut(BaseModel):
     command_id: str
     attempts: int
     mode: str | None = Field(description="the UAV's mode from its reply")
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "uav_id": "uav-2",
+                    "op": "hold",
+                    "outcome": "ok",
+                    "reason": "",
+                    "command_id": "api.hold.3f2a9c1b7d4e5f60",
+                    "attempts": 1,
+                    "mode": "hold",
+                }
+            ]
+        }
+    )
 
 
 class MissionUavOut(BaseModel):
@@ -170,6 +189,27 @@ class GraphOut(BaseModel):
     has_spanning_tree: bool
     edges: list[list[str]] = Field(description="[listener, source] pairs")
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "mission_id": "m-1",
+                    "architecture": "chain",
+                    "ordering": "as_listed",
+                    "slot_ids": ["uav-1", "uav-2"],
+                    "kind": "chain",
+                    "ids": ["uav-1", "uav-2"],
+                    "adjacency": [[0, 1], [0, 0]],
+                    "in_degree": [1, 0],
+                    "laplacian": [[1.0, -1.0], [0.0, 0.0]],
+                    "eigenvalues": [[1.0, 0.0], [0.0, 0.0]],
+                    "has_spanning_tree": True,
+                    "edges": [["uav-1", "uav-2"]],
+                }
+            ]
+        }
+    )
+
 
 class TelemetryOut(BaseModel):
     """Stored samples of a mission (decimated per UAV to at most ``max_points``)."""
@@ -178,6 +218,43 @@ class TelemetryOut(BaseModel):
     count: int
     max_points: int | None
     samples: list[dict[str, Any]] = Field(description="ordered by UAV then mission time; fields as in docs/wire.md")
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "mission_id": "m-1",
+                    "count": 1,
+                    "max_points": 2000,
+                    "samples": [
+                        {
+                            "mission_id": "m-1",
+                            "uav_id": "uav-1",
+                            "seq": 812,
+                            "t_s": 81.2,
+                            "stamp_ns": 1765640081200000000,
+                            "received_ns": 1765640081201000000,
+                            "x_m": 212.1,
+                            "y_m": 212.2,
+                            "z_m": 120.0,
+                            "heading_rad": 2.36,
+                            "airspeed_mps": 20.4,
+                            "turn_rate_radps": 0.067,
+                            "vx_mps": -14.4,
+                            "vy_mps": 14.4,
+                            "mode": "tracking",
+                            "slot": 0,
+                            "degraded": False,
+                            "estimate_x_mps": 0.0,
+                            "estimate_y_mps": 0.0,
+                            "range_m": 300.0,
+                            "bearing_rad": 0.785,
+                        }
+                    ],
+                }
+            ]
+        }
+    )
 
 
 class EventOut(BaseModel):
@@ -197,6 +274,36 @@ class EventsOut(BaseModel):
     events: list[EventOut]
     count: int
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "mission_id": "m-1",
+                    "count": 1,
+                    "events": [
+                        {
+                            "id": 7,
+                            "mission_id": "m-1",
+                            "type": "mission.converged",
+                            "detail": {
+                                "t_s": 257.8,
+                                "radius_error_max_m": 0.02,
+                                "spacing_error_max_deg": 0.9,
+                                "n_uavs": 4,
+                                "slot_ids": ["uav-1", "uav-3", "uav-2", "uav-4"],
+                            },
+                            "actor": "ground-station",
+                            "result": None,
+                            "t_s": 267.8,
+                            "stamp_ns": 1765640267800000000,
+                            "created_at": "2026-12-13T17:04:27+00:00",
+                        }
+                    ],
+                }
+            ]
+        }
+    )
+
 
 class UavOut(BaseModel):
     """A UAV as the ground station knows it: link state (active / stale / lost), last seen, mission."""
@@ -215,6 +322,28 @@ class UavOut(BaseModel):
     missions: list[str] = Field(description="running missions whose formation holds it")
     last_state: dict[str, Any] | None
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "uav_id": "uav-1",
+                    "link": "active",
+                    "reason": "",
+                    "first_seen_ns": 1765640000000000000,
+                    "last_seen_ns": 1765640081200000000,
+                    "token": True,
+                    "samples": 812,
+                    "mode": "tracking",
+                    "mission_id": "m-1",
+                    "slot": 0,
+                    "degraded": False,
+                    "missions": ["m-1"],
+                    "last_state": None,
+                }
+            ]
+        }
+    )
+
 
 class UavList(BaseModel):
     uavs: list[UavOut]
@@ -230,3 +359,94 @@ class FeasibilityOut(BaseModel):
     figures: dict[str, float] = Field(default_factory=dict, description="the numbers the conditions compare")
     slot_order: list[str] = Field(default_factory=list)
     spacing_deg: float | None = None
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "feasible": False,
+                    "errors": [{"loc": "", "msg": "infeasible: nominal + delta <= airspeed_max: 34.0 > 30.0 m/s"}],
+                    "warnings": [],
+                    "figures": {},
+                    "slot_order": [],
+                    "spacing_deg": None,
+                }
+            ]
+        }
+    )
+
+
+class MissionMetricsOut(BaseModel):
+    """``GET /missions/{id}/metrics``: stored sample counts and, while running, the live metrics (server.live)."""
+
+    mission_id: str
+    state: str
+    live: bool = Field(description="live metrics present (the mission is running)")
+    stored_samples: dict[str, int] = Field(description="stored telemetry rows per UAV")
+    stored_samples_total: int
+    n_uavs: int = Field(description="active UAVs of the formation")
+    spacing_deg: float | None = Field(description="theta_d of the formation (deg)")
+    t_s: float | None = None
+    n_present: int | None = None
+    radius_error_m: dict[str, float | None] | None = Field(None, description="r_i - r_d per UAV (m)")
+    spacing_error_deg: dict[str, float | None] | None = Field(None, description="per UAV (deg); chain leader: null")
+    radius_error_max_m: float | None = None
+    spacing_error_max_deg: float | None = None
+    airspeed_mps: dict[str, float | None] | None = None
+    min_separation_m: float | None = None
+    converged: bool | None = None
+    converged_at_s: float | None = None
+    alerts: list[dict[str, Any]] | None = None
+    version: int | None = None
+
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={
+            "examples": [
+                {
+                    "mission_id": "m-1",
+                    "state": "running",
+                    "live": True,
+                    "stored_samples": {"uav-1": 812},
+                    "stored_samples_total": 812,
+                    "n_uavs": 1,
+                    "spacing_deg": 360.0,
+                    "t_s": 81.2,
+                    "n_present": 1,
+                    "radius_error_m": {"uav-1": 0.01},
+                    "spacing_error_deg": {"uav-1": None},
+                    "radius_error_max_m": 0.01,
+                    "spacing_error_max_deg": None,
+                    "airspeed_mps": {"uav-1": 20.0},
+                    "min_separation_m": None,
+                    "converged": True,
+                    "converged_at_s": 60.3,
+                    "alerts": [],
+                    "version": 1,
+                }
+            ]
+        },
+    )
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok"]
+    version: str
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "ok", "version": "0.1.0"}]})
+
+
+class ReadyOut(BaseModel):
+    ready: bool
+    checks: dict[str, str] = Field(description="store, zenoh, writer, manager, recovery: 'ok' or why not")
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "ready": True,
+                    "checks": {"store": "ok", "zenoh": "ok", "writer": "ok", "manager": "ok", "recovery": "ok"},
+                }
+            ]
+        }
+    )

@@ -17,6 +17,7 @@ from prometheus_client.registry import Collector
 from server.deps import StationDep
 from server.fleet import LINK_STATES
 from server.mission import MISSION_STATES
+from server.schemas import HealthOut, ReadyOut
 from server.station import Station
 
 __all__ = ["StationCollector", "router"]
@@ -77,7 +78,7 @@ class StationCollector(Collector):
         )
 
 
-@router.get("/healthz", summary="Liveness: the process serves HTTP")
+@router.get("/healthz", summary="Liveness: the process serves HTTP", response_model=HealthOut)
 @router.get("/api/v1/healthz", include_in_schema=False)
 async def healthz(station: StationDep) -> dict[str, Any]:
     return {"status": "ok", "version": station.version}
@@ -86,7 +87,8 @@ async def healthz(station: StationDep) -> dict[str, Any]:
 @router.get(
     "/readyz",
     summary="Readiness: store reachable, Zenoh up, writer and manager running, recovery done",
-    responses={503: {"description": "not ready; checks say which part"}},
+    response_model=ReadyOut,
+    responses={503: {"model": ReadyOut, "description": "not ready; checks say which part"}},
 )
 @router.get("/api/v1/readyz", include_in_schema=False)
 def readyz(station: StationDep) -> JSONResponse:

@@ -15,7 +15,7 @@ from server.auth import Viewer
 from server.deps import StationDep
 from server.errors import ERROR_RESPONSES, ApiError
 from server.routers.missions import MAX_OFFSET, stored_mission
-from server.schemas import EventOut, EventsOut, GraphOut, TelemetryOut
+from server.schemas import EventOut, EventsOut, GraphOut, MissionMetricsOut, TelemetryOut
 from server.station import event_json
 from server.store import repo
 from sim_core.formation import graph_of, plan_for_spec
@@ -107,7 +107,11 @@ def get_telemetry_csv(
     )
 
 
-@router.get("/{mission_id}/metrics", summary="Live mission metrics (running missions) and stored sample counts")
+@router.get(
+    "/{mission_id}/metrics",
+    response_model=MissionMetricsOut,
+    summary="Live mission metrics (running missions) and stored sample counts",
+)
 def get_metrics(station: StationDep, principal: Viewer, mission_id: str) -> dict[str, Any]:
     rec, uavs = stored_mission(station, mission_id)
     with station.engine.connect() as conn:
