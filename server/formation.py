@@ -57,6 +57,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import ValidationError
 
 from protocol import Command, CommandOp, GcsEvent, validate_id
@@ -572,7 +573,7 @@ class FormationManager:
         ev = GcsEvent(
             type=type,
             mission_id=mission.id if mission is not None else None,
-            detail=detail,
+            detail=_plain(detail),
             stamp_ns=now,
             t_s=mission.mission_time_s(now) if mission is not None else 0.0,
         )
@@ -581,6 +582,17 @@ class FormationManager:
         if self.on_event is not None:
             self.on_event(ev)
         return ev
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with numpy scalars turned into Python numbers (the wire codec takes only those)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 def _command_id(m: Mission, op: str) -> str:

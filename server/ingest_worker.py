@@ -86,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"ingest worker: error: {e}\n")
         return 2
     malformed = MalformedCounter()
-    ingest = Ingest(writer, live=False, block_s=1.0)
+    ingest = Ingest(writer, live=False, block_s=10.0)  # a store stalled longer than this drops (counted)
     stop = threading.Event()
 
     def handle(sample: zenoh.Sample) -> None:

@@ -538,3 +538,17 @@ def test_a_uav_that_took_its_assignment_but_refused_start_is_released(
     assert r.replan is not None and r.replan.results["uav-2"].op == "abort"
     for u in ("uav-1", "uav-3", "uav-4"):
         assert "abort" not in [c.op for c in bus.sent_to(u)]
+
+
+def test_event_details_with_numpy_numbers_are_published(manager: FormationManager, bus: InMemoryBus) -> None:
+    """The live monitor computes with numpy: its float64 values must still encode on the wire."""
+    import numpy as np
+
+    from protocol import encode
+
+    ev = manager.emit(
+        "alert.raised", None, {"horizontal_m": np.float64(40.5), "ids": [np.int64(3)], "n": {"k": np.bool_(True)}}
+    )
+    assert ev.detail == {"horizontal_m": 40.5, "ids": [3], "n": {"k": True}}
+    assert type(ev.detail["horizontal_m"]) is float
+    encode(ev)  # raises EncodeError on numpy scalars
