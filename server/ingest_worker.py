@@ -64,10 +64,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     import zenoh
 
-    from protocol import DecodeError, Keys, MalformedCounter, UavState, decode
+    from protocol import Keys, MalformedCounter
     from protocol.zenoh_config import build_config
     from server.ingest import Ingest
     from server.store import TelemetryWriter, make_engine
+    from server.zenoh_bus import decode_state_sample
 
     try:
         if not (0.01 <= args.report_s <= 10):
@@ -90,15 +91,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
 
     def handle(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            state = decode(sample.payload.to_bytes(), UavState)
-            if key != f"{keys.prefix}/uav/{state.uav_id}/state":  # uav_id already valid (decode)
-                raise DecodeError(f"uav_id {state.uav_id!r} does not match its key")
-        except DecodeError as e:
-            malformed.record(key, e.reason)
-            return
-        ingest.on_state(state)
+        state = decode_state_sample(sample, keys, malformed)
+        if state is not None:
+            ingest.on_state(state)
 
     def report(**extra: Any) -> None:
         c = ingest.counters()

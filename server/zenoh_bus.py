@@ -50,7 +50,7 @@ from protocol import (
 )
 from server.bus import BusError, CallbackList, LivelinessCallback, Registration, StateCallback
 
-__all__ = ["ZenohBus"]
+__all__ = ["ZenohBus", "decode_state_sample"]
 
 log = logging.getLogger("skyring.server.bus")
 
@@ -160,15 +160,9 @@ class ZenohBus:
             return set(self._alive)
 
     def _on_state_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            state = decode(sample.payload.to_bytes(), UavState)
-            if key != f"{self.keys.prefix}/uav/{state.uav_id}/state":  # uav_id already valid (decode)
-                raise DecodeError(f"uav_id {state.uav_id!r} does not match its key")
-        except DecodeError as e:
-            self.malformed.record(key, e.reason)
-            return
-        self._states.call(state)
+        state = decode_state_sample(sample, self.keys, self.malformed)
+        if state is not None:
+            self._states.call(state)
 
     def _drain_states(self) -> None:
         """Ring-channel mode: every few ms, the newest sample of each UAV key is decoded and delivered."""
@@ -220,6 +214,20 @@ class ZenohBus:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def decode_state_sample(sample: zenoh.Sample, keys: Keys, malformed: MalformedCounter) -> UavState | None:
+    """The UavState in a sample of ``{prefix}/uav/{id}/state``, or None after counting it as malformed
+    (not a valid state, or a ``uav_id`` that is not its key's)."""
+    key = str(sample.key_expr)
+    try:
+        state = decode(sample.payload.to_bytes(), UavState)
+        if key != f"{keys.prefix}/uav/{state.uav_id}/state":  # cheaper than parsing the key; uav_id is valid
+            raise DecodeError(f"uav_id {state.uav_id!r} does not match its key")
+    except DecodeError as e:
+        malformed.record(key, e.reason)
+        return None
+    return state
 
 
 def _checked_reply(data: bytes, uav_id: str, command_id: str) -> CommandReply | BusError:

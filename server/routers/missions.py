@@ -114,6 +114,14 @@ def _events_json(result: OperationResult) -> list[dict[str, Any]]:
     ]
 
 
+def _refuse_on(events: list[dict[str, Any]], event_type: str, code: str, what: str) -> None:
+    """A 409 ``code`` with the reason and the per-UAV results when the operation emitted ``event_type``."""
+    failed = next((e for e in events if e["type"] == event_type), None)
+    if failed is not None:
+        detail = failed["detail"]
+        raise ApiError(409, f"{what}: {detail.get('reason')}", code, extra={"results": detail.get("results", {})})
+
+
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
@@ -191,14 +199,7 @@ async def start_mission(
         lambda: station.manager.start(mission_id, time.time_ns(), time_scale=b.time_scale, lead_s=b.lead_s),
     )
     events = _events_json(result)
-    failed = next((e for e in events if e["type"] == "mission.start_failed"), None)
-    if failed is not None:
-        raise ApiError(
-            409,
-            f"mission {mission_id!r} did not start: {failed['detail'].get('reason')}",
-            "start_failed",
-            extra={"results": failed["detail"].get("results", {})},
-        )
+    _refuse_on(events, "mission.start_failed", "start_failed", f"mission {mission_id!r} did not start")
     return _operation_out(station, result, events)
 
 
@@ -233,14 +234,7 @@ async def complete_mission(station: StationDep, principal: Operator, mission_id:
 async def join_mission(station: StationDep, principal: Operator, mission_id: str, body: JoinBody) -> OperationOut:
     result = await _operate(station, mission_id, lambda: station.manager.join(mission_id, body.uav_id))
     events = _events_json(result)
-    failed = next((e for e in events if e["type"] == "uav.join_failed"), None)
-    if failed is not None:
-        raise ApiError(
-            409,
-            f"{body.uav_id} did not join mission {mission_id!r}: {failed['detail'].get('reason')}",
-            "join_failed",
-            extra={"results": failed["detail"].get("results", {})},
-        )
+    _refuse_on(events, "uav.join_failed", "join_failed", f"{body.uav_id} did not join mission {mission_id!r}")
     return _operation_out(station, result, events)
 
 

@@ -70,7 +70,7 @@ PUBLIC = {
         "state_frame",
         "subscribed",
     ],
-    "server.zenoh_bus": ["ZenohBus"],
+    "server.zenoh_bus": ["ZenohBus", "decode_state_sample"],
 }
 
 
