@@ -130,7 +130,8 @@ def test_the_cache_is_keyed_by_a_hash_never_the_plaintext(engine: Engine) -> Non
     assert auth.authenticate(tok.plaintext) is not None
     keys = list(auth._cache)
     assert len(keys) == 1
-    assert tok.plaintext not in keys[0] and tok.plaintext.split("_", 2)[2] not in repr(auth._cache)  # the whole secret (it may hold "_")
+    secret = tok.plaintext.split("_", 2)[2]  # the whole secret: it may itself contain "_"
+    assert tok.plaintext not in keys[0] and secret not in repr(auth._cache)
 
 
 def test_invalid_tokens_are_not_cached_and_never_valid(engine: Engine, lookups: list[str]) -> None:
