@@ -37,6 +37,7 @@ __all__ = [
     "add_zenoh_arguments",
     "build_config",
     "config_from_args",
+    "endpoint_address",
     "free_loopback_port",
     "has_match",
     "open_router",
@@ -95,6 +96,17 @@ def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:
     if not low <= port <= 65535:
         raise ValueError(f"endpoint {endpoint!r}: port {port} outside {low}..65535")
     return endpoint
+
+
+def endpoint_address(endpoint: str) -> tuple[str, str, int] | None:
+    """``(proto, host, port)`` of a valid ``proto/host:port`` endpoint (an IPv6 host without its
+    brackets), or None for a socket path. Raises ValueError as :func:`validate_endpoint`."""
+    validate_endpoint(endpoint, listen=True)
+    proto, _, rest = endpoint.partition("/")
+    if proto in _PATH_PROTOCOLS:
+        return None
+    host, _, port = rest.split("#", 1)[0].split("?", 1)[0].rpartition(":")
+    return proto, host.removeprefix("[").removesuffix("]"), int(port)
 
 
 def _validate_endpoints(endpoints: Sequence[str], *, listen: bool) -> list[str]:

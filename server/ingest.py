@@ -37,11 +37,15 @@ def state_sample(state: UavState) -> dict[str, Any]:
 class Ingest:
     """Bus state callback feeding the writer and the live buffer (module docstring); either may be off."""
 
-    def __init__(self, writer: TelemetryWriter | None, *, live: bool = True, block_s: float = 0.0) -> None:
+    def __init__(
+        self, writer: TelemetryWriter | None, *, live: bool = True, count: bool = True, block_s: float = 0.0
+    ) -> None:
         self.writer = writer
+        """None when storage runs in its own process (:mod:`server.ingest_worker`)."""
         self.block_s = block_s
         """How long :meth:`on_state` may wait for room in the writer's queue (0: never, drop instead)."""
-        """None when storage runs in its own process (:mod:`server.ingest_worker`)."""
+        self.count = count
+        """Count samples and seq gaps (off where another process owns the counters)."""
         self.live = live
         """Keep the newest state per UAV of each mission for :meth:`take_live`."""
         self._lock = threading.Lock()
@@ -56,16 +60,8 @@ class Ingest:
         now = time.time_ns()
         uav = state.uav_id
         with self._lock:
-            self.received += 1
-            last = self._last_seq.get(uav)
-            if last is None or state.seq > last:
-                if last is not None and state.seq > last + 1:
-                    self.gaps += state.seq - last - 1
-                self._last_seq[uav] = state.seq
-            else:
-                self.out_of_order += 1
-                if state.seq < last - 1000:  # an agent restarted: follow its new numbering
-                    self._last_seq[uav] = state.seq
+            if self.count:
+                self._count(uav, state.seq)
             mission = state.mission_id
             if mission is not None and self.live:
                 bucket = self._live.get(mission)
@@ -74,6 +70,18 @@ class Ingest:
                 bucket[uav] = state
         if self.writer is not None:
             self.writer.offer(state, mission_id=mission, received_ns=now, block_s=self.block_s)
+
+    def _count(self, uav: str, seq: int) -> None:
+        self.received += 1
+        last = self._last_seq.get(uav)
+        if last is None or seq > last:
+            if last is not None and seq > last + 1:
+                self.gaps += seq - last - 1
+            self._last_seq[uav] = seq
+        else:
+            self.out_of_order += 1
+            if seq < last - 1000:  # an agent restarted: follow its new numbering
+                self._last_seq[uav] = seq
 
     def take_live(self) -> dict[str, list[UavState]]:
         """The newest state per UAV of each mission since the last call."""

@@ -154,7 +154,7 @@ class Station:
             )
         # with storage in its own process this one needs only the newest state of each UAV
         self.bus = ZenohBus(self.session, self.keys, state_ring=100_000 if self.storage is not None else None)
-        self.ingest = Ingest(self.writer)
+        self.ingest = Ingest(self.writer, count=self.storage is None)  # else the worker counts
         self._ingest_reg = self.bus.on_state(self.ingest.on_state)
         self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
         self.inbox = BusInbox(self.bus)
@@ -295,29 +295,30 @@ class Station:
             return
         batch = self._pending_events
         try:
-            with writes(self.engine).begin() as conn:
-                records = [
-                    repo.append_event(
-                        conn,
-                        ev.type,
-                        mission_id=ev.mission_id,
-                        detail=ev.detail,
-                        actor=ACTOR,
-                        t_s=ev.t_s,
-                        stamp_ns=ev.stamp_ns,
-                    )
+            self._store_and_publish(
+                [
+                    {"type": ev.type, "mission_id": ev.mission_id, "detail": ev.detail, "t_s": ev.t_s,
+                     "stamp_ns": ev.stamp_ns}
                     for ev in batch
                 ]
+            )  # fmt: skip
         except Exception:
             log.exception("%d events not stored yet (retried at the next tick)", len(batch))
             return
         self._pending_events = []
+
+    def _store_and_publish(self, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Store events (``repo.append_event`` arguments; actor defaults to the ground station) in ONE
+        transaction, then send them to their missions' WebSocket subscribers; the stored events."""
+        with writes(self.engine).begin() as conn:
+            stored = [event_json(repo.append_event(conn, **{"actor": ACTOR, **ev})) for ev in events]
         by_mission: dict[str, list[dict[str, Any]]] = {}
-        for rec in records:
-            if rec.mission_id is not None:
-                by_mission.setdefault(rec.mission_id, []).append(event_json(rec))
-        for mission_id, events in by_mission.items():
-            self.hub.publish_events(mission_id, events)
+        for out in stored:
+            if out["mission_id"] is not None:
+                by_mission.setdefault(out["mission_id"], []).append(out)
+        for mission_id, items in by_mission.items():
+            self.hub.publish_events(mission_id, items)
+        return stored
 
     def record_event(
         self,
@@ -331,19 +332,13 @@ class Station:
         stamp_ns: int | None = None,
     ) -> dict[str, Any] | None:
         """Store one event and send it to the mission's WebSocket subscribers; the stored event (None if it failed)."""
+        event = {"type": type, "mission_id": mission_id, "detail": detail, "actor": actor, "result": result,
+                 "t_s": t_s, "stamp_ns": stamp_ns}  # fmt: skip
         try:
-            with writes(self.engine).begin() as conn:
-                rec = repo.append_event(
-                    conn, type, mission_id=mission_id, detail=detail, actor=actor, result=result, t_s=t_s,
-                    stamp_ns=stamp_ns,
-                )  # fmt: skip
+            return self._store_and_publish([event])[0]
         except Exception:
             log.exception("event %s of mission %s not stored", type, mission_id)
             return None
-        out = event_json(rec)
-        if mission_id is not None:
-            self.hub.publish_event(mission_id, out)
-        return out
 
     # -- live metrics -----------------------------------------------------------------------
     def _update_monitors(self) -> None:

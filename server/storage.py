@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import signal
 import subprocess
 import sys
@@ -20,6 +19,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any, Final
+
+from protocol.zenoh_config import endpoint_address
 
 __all__ = ["COUNTER_KEYS", "StorageProcess", "router_endpoint_for"]
 
@@ -44,13 +45,13 @@ def router_endpoint_for(listen: Sequence[str]) -> str | None:
 
     ``tcp/0.0.0.0:7447`` → ``tcp/127.0.0.1:7447``; a port 0 (chosen by the OS) cannot be known."""
     for ep in listen:
-        m = re.fullmatch(r"(tcp|udp|tls|quic|ws)/(\[[^\]]+\]|[^:/\[\]]+):(\d+)", ep.split("?")[0].split("#")[0])
-        if m is None or m.group(3) == "0":
+        address = endpoint_address(ep)
+        if address is None or address[2] == 0:
             continue
-        host = m.group(2)
-        if host in ("0.0.0.0", "[::]"):
-            host = "127.0.0.1" if host == "0.0.0.0" else "[::1]"
-        return f"{m.group(1)}/{host}:{m.group(3)}"
+        proto, host, port = address
+        if host in ("0.0.0.0", "::"):
+            host = "127.0.0.1" if host == "0.0.0.0" else "::1"
+        return f"{proto}/[{host}]:{port}" if ":" in host else f"{proto}/{host}:{port}"
     return None
 
 

@@ -44,15 +44,16 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def _ports_in_use(settings: Any) -> str | None:
     """Why the server could not listen (a port already taken), or None: checked before starting."""
-    import re
     import socket
+
+    from protocol.zenoh_config import endpoint_address
 
     wanted = [("HTTP", settings.host, settings.port)]
     if settings.embedded_router:
         for ep in settings.zenoh_listen:
-            m = re.fullmatch(r"tcp/(\[[^\]]+\]|[^:/\[\]]+):(\d+)", ep.split("?")[0].split("#")[0])
-            if m and int(m.group(2)) != 0:
-                wanted.append((f"Zenoh router ({ep})", m.group(1).strip("[]"), int(m.group(2))))
+            address = endpoint_address(ep)
+            if address is not None and address[0] == "tcp" and address[2] != 0:
+                wanted.append((f"Zenoh router ({ep})", address[1], address[2]))
     for what, host, port in wanted:
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         with socket.socket(family, socket.SOCK_STREAM) as sock:

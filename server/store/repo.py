@@ -22,7 +22,20 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import datetime
 from typing import Any, Final, NoReturn, TypeAlias, cast
 
-from sqlalchemy import ColumnElement, Connection, Table, case, delete, distinct, func, insert, or_, select, update
+from sqlalchemy import (
+    ColumnElement,
+    Connection,
+    Select,
+    Table,
+    case,
+    delete,
+    distinct,
+    func,
+    insert,
+    or_,
+    select,
+    update,
+)
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -759,6 +772,27 @@ def insert_telemetry(conn: Executor, rows: Sequence[Mapping[str, Any]]) -> int:
     return len(rows)
 
 
+def _telemetry_window(
+    mission_id: str | None, uav_id: str | None, since_s: float | None, until_s: float | None
+) -> list[ColumnElement[bool]]:
+    """The WHERE terms of a telemetry query: a mission (None: no mission), one UAV, a mission-time window."""
+    t = _telemetry
+    where = [_eq_or_null(t.c.mission_id, mission_id)]
+    if uav_id is not None:
+        where.append(t.c.uav_id == uav_id)
+    if since_s is not None:
+        where.append(t.c.t_s >= since_s)
+    if until_s is not None:
+        where.append(t.c.t_s <= until_s)
+    return where
+
+
+def _telemetry_in_order(where: list[ColumnElement[bool]]) -> Select[Any]:
+    """Every column of the matching samples, ordered by UAV, mission time, seq, arrival."""
+    t = _telemetry
+    return select(*(t.c[n] for n in TELEMETRY_COLUMNS)).where(*where).order_by(t.c.uav_id, t.c.t_s, t.c.seq, t.c.id)
+
+
 def telemetry_rows(
     conn: Executor,
     mission_id: str | None,
@@ -776,15 +810,9 @@ def telemetry_rows(
     last sample, so it returns at most ``max_points``. UAVs with fewer are returned whole.
     """
     t = _telemetry
-    where = [_eq_or_null(t.c.mission_id, mission_id)]
-    if uav_id is not None:
-        where.append(t.c.uav_id == uav_id)
-    if since_s is not None:
-        where.append(t.c.t_s >= since_s)
-    if until_s is not None:
-        where.append(t.c.t_s <= until_s)
+    where = _telemetry_window(mission_id, uav_id, since_s, until_s)
     if max_points is None:
-        stmt = select(*(t.c[n] for n in TELEMETRY_COLUMNS)).where(*where).order_by(t.c.uav_id, t.c.t_s, t.c.seq, t.c.id)
+        stmt = _telemetry_in_order(where)
     else:
         decimation_stride(0, max_points)  # validates max_points
         position = func.row_number().over(partition_by=t.c.uav_id, order_by=(t.c.t_s, t.c.seq, t.c.id))
@@ -813,15 +841,7 @@ def iter_telemetry(
     """Every sample of a mission as tuples of :data:`TELEMETRY_COLUMNS`, in the order of
     :func:`telemetry_rows`, streamed from the database ``chunk_rows`` at a time (a server-side
     cursor on PostgreSQL), so an export never holds the whole mission in memory."""
-    t = _telemetry
-    where = [_eq_or_null(t.c.mission_id, mission_id)]
-    if uav_id is not None:
-        where.append(t.c.uav_id == uav_id)
-    if since_s is not None:
-        where.append(t.c.t_s >= since_s)
-    if until_s is not None:
-        where.append(t.c.t_s <= until_s)
-    stmt = select(*(t.c[n] for n in TELEMETRY_COLUMNS)).where(*where).order_by(t.c.uav_id, t.c.t_s, t.c.seq, t.c.id)
+    stmt = _telemetry_in_order(_telemetry_window(mission_id, uav_id, since_s, until_s))
     result = conn.execution_options(yield_per=chunk_rows).execute(stmt)
     for row in result:
         yield tuple(row)

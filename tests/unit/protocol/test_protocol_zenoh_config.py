@@ -257,3 +257,13 @@ def test_free_loopback_port_is_bindable() -> None:
 def test_open_router_rejects_bad_ports(port: Any) -> None:
     with pytest.raises(ValueError, match=r"port must be an int in 1\.\.65535"):
         open_router(port)
+
+
+def test_endpoint_address_splits_host_endpoints() -> None:
+    from protocol.zenoh_config import endpoint_address
+
+    assert endpoint_address("tcp/127.0.0.1:7447") == ("tcp", "127.0.0.1", 7447)
+    assert endpoint_address("tcp/[::1]:0?iface=lo#x") == ("tcp", "::1", 0)
+    assert endpoint_address("unixsock-stream/tmp/z.sock") is None
+    with pytest.raises(ValueError, match="port"):
+        endpoint_address("tcp/host:http")
