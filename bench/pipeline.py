@@ -497,11 +497,12 @@ def small_spec(name: str) -> dict[str, Any]:
 
 
 def start_profiler(procs: Procs, server: Server, out: str | None, seconds: float) -> None:
-    """``py-spy record`` of the server over the window into ``out`` (collapsed stacks), if asked."""
+    """``py-spy record`` of the server and its storage worker over the window into ``out`` (raw stacks), if asked."""
     if out is None:
         return
     spy = Path(sys.executable).with_name("py-spy")
-    argv = [str(spy), "record", "--format", "raw", "--threads", "--rate", "200", "--nonblocking", "-o", out]
+    argv = [str(spy), "record", "--format", "raw", "--threads", "--rate", "200", "--nonblocking", "--subprocesses"]
+    argv += ["-o", out]
     procs.spawn("py-spy", [*argv, "-d", str(max(1, int(seconds) - 1)), "-p", str(server.proc.pid)])
 
 

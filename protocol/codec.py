@@ -86,6 +86,12 @@ _DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {
 }
 _KIND_OF: Final[dict[type[Any], str]] = {t: kind_of(t) for t in MESSAGE_TYPES}
 _KINDS: Final = frozenset(_KIND_OF.values())
+_CANONICAL_PREFIX: Final[dict[type[Any], bytes]] = {
+    t: b'{"kind":"' + _KIND_OF[t].encode() + b'","v":' + str(WIRE_VERSION).encode() + b","
+    for t in MESSAGE_TYPES
+}
+"""How :func:`encode` opens every message of a type; payloads that start so take :func:`decode`'s one-parse path.
+(A message without ``"v"`` or ``"kind"`` decodes into the type's defaults, so the envelope must be seen.)"""
 _REASON_MAX_CHARS: Final = 300
 _TOO_DEEP: Final = "JSON nested too deeply"
 
@@ -133,6 +139,15 @@ def decode(
     size = len(data) if type(data) is bytes else memoryview(data).nbytes
     if size > max_bytes:
         raise DecodeError(f"payload too large: {size} bytes > limit {max_bytes}")
+    if data[: len(prefix := _CANONICAL_PREFIX[expected_type])] == prefix:
+        # fast path: the envelope opens the object as our encoder writes it ({"kind":...,"v":1,),
+        # so one parse validates everything (the tag and v are checked by the type itself)
+        try:
+            msg: M = decoder.decode(data)
+        except (msgspec.ValidationError, msgspec.DecodeError, RecursionError):
+            pass  # parsed again below, to say why
+        else:
+            return msg
     try:
         probe = _PROBE.decode(data)
     except msgspec.ValidationError as e:
@@ -144,7 +159,7 @@ def decode(
     expected_kind = _KIND_OF[expected_type]
     _check_envelope(probe, expected_kind)
     try:
-        msg: M = decoder.decode(data)
+        msg = decoder.decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError) as e:
         raise DecodeError(f"invalid {expected_kind}: {_field_reason(str(e))}") from None
     except RecursionError:

@@ -10,6 +10,10 @@ state messages. Each has a link state:
   (a sample still in flight after a kill must not revive it); a UAV that never had a token
   seen is judged on its samples alone.
 
+When the ground station cannot hear states at all (its feed of them is down:
+:meth:`FleetRegistry.set_hearing`), links hold still, and the time spent deaf does not count in
+any UAV's age.
+
 Ages are measured on a monotonic clock (seconds), so a wall-clock step cannot lose a UAV;
 ``last_seen_ns`` is the wall time (UNIX ns) of the last receipt, for people and the API.
 The registry is pure logic: observations carry their receipt times (or take them from the
@@ -49,6 +53,7 @@ class UavRecord:
     last_seen_ns: int
     """Wall time of the last state receipt (of the token or the expectation before any state)."""
     last_seen_mono_s: float
+    """Monotonic time the age is counted from: the last receipt, moved forward by time spent deaf."""
     last_state: UavState | None = None
     token: bool | None = None
     """Liveliness token: True present, False deleted, None never seen."""
@@ -95,6 +100,8 @@ class FleetRegistry:
         self.lost_after_s = lost_after_s
         self._records: dict[str, UavRecord] = {}
         self._reported: set[str] = set()
+        self._hearing = True
+        self._deaf_since_mono_s = 0.0
 
     # -- observations -----------------------------------------------------------------------
     def observe_state(self, state: UavState, *, mono_s: float | None = None, wall_ns: int | None = None) -> UavRecord:
@@ -132,6 +139,29 @@ class FleetRegistry:
         rec.link, rec.reason = "stale", NOT_HEARD
         return rec
 
+    def set_hearing(self, hearing: bool, now_mono_s: float | None = None) -> None:
+        """Whether state samples can reach the registry now (the ground station's feed of them is up).
+
+        While not hearing, no link changes for want of samples (a deleted token still makes a UAV
+        lost): the silence of a feed that is down says nothing about the fleet. When hearing
+        resumes (at ``now_mono_s``, default the clock), the time spent deaf is taken out of every
+        UAV's age: ``last_seen_mono_s`` moves forward by it, so a UAV silent for 0.5 s before a
+        10 s outage is 0.5 s silent after it."""
+        now = self.clock.monotonic_s() if now_mono_s is None else now_mono_s
+        if hearing and not self._hearing:
+            start = self._deaf_since_mono_s
+            for rec in self._records.values():
+                if rec.last_seen_mono_s < now:
+                    rec.last_seen_mono_s += now - max(start, rec.last_seen_mono_s)
+        elif not hearing and self._hearing:
+            self._deaf_since_mono_s = now
+        self._hearing = hearing
+
+    @property
+    def hearing(self) -> bool:
+        """See :meth:`set_hearing`."""
+        return self._hearing
+
     # -- time -------------------------------------------------------------------------------
     def update(self, now_mono_s: float | None = None) -> list[LinkTransition]:
         """Re-judge every link at ``now_mono_s`` (default: the clock); the changes, by UAV id.
@@ -155,6 +185,8 @@ class FleetRegistry:
     def _judge(self, rec: UavRecord, now_mono_s: float) -> tuple[LinkState, str]:
         if rec.token is False:
             return "lost", TOKEN_DELETED
+        if not self._hearing:
+            return rec.link, rec.reason
         age = now_mono_s - rec.last_seen_mono_s
         heard = rec.last_state is not None
         if age > self.lost_after_s:

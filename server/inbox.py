@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -70,14 +71,19 @@ class BusInbox:
         self._registrations: list[Registration] = [bus.on_state(self._on_state), bus.on_liveliness(self._on_alive)]
 
     def _on_state(self, state: UavState) -> None:
+        self.on_states((state,))
+
+    def on_states(self, states: Sequence[UavState]) -> None:
+        """States received together (one lock, one receipt time): the bus's callback, or the ground
+        station's reader of the states the storage worker relays (:mod:`server.state_relay`)."""
         clock = self.clock
-        item = _Stamped(state, clock.monotonic_s(), clock.wall_ns())
-        uav = state.uav_id
+        mono_s, wall_ns = clock.monotonic_s(), clock.wall_ns()
         with self._lock:
-            states = self._states  # read under the lock: drain_into swaps it
-            if uav in states:
-                self.coalesced += 1
-            states[uav] = item
+            pending = self._states  # read under the lock: drain_into swaps it
+            before = len(pending)
+            for state in states:
+                pending[state.uav_id] = _Stamped(state, mono_s, wall_ns)
+            self.coalesced += len(states) - (len(pending) - before)
 
     def _on_alive(self, uav_id: str, alive: bool) -> None:
         item = _Alive(uav_id, alive, self.clock.monotonic_s(), self.clock.wall_ns())

@@ -1,14 +1,16 @@
 """Telemetry ingest: every decoded UAV state → the batch writer, loss counting, live fan-out buffer (DESIGN §1, §6).
 
 :meth:`Ingest.on_state` is registered on the bus (:meth:`server.bus.Bus.on_state`) and runs on
-Zenoh's callback thread, so it does the least it can, under one lock:
+Zenoh's callback thread (:meth:`Ingest.on_states` takes a batch: the storage worker's drain, the
+ground station's relay reader), so it does the least it can, under one lock:
 
 * counts the sample (``received``) and checks its ``seq`` against the UAV's previous one:
   a jump forward by k > 1 adds k - 1 to ``gaps`` (samples the network lost before they
   reached the ground station); a ``seq`` at or below the previous one is counted as
   ``out_of_order`` (a duplicate or a restarted agent, which starts again at 0);
-* offers the sample to the :class:`~server.store.TelemetryWriter` (never blocks: a full
-  queue is counted there as dropped) under the mission the sample names;
+* offers the sample to the :class:`~server.store.TelemetryWriter` under the mission the sample
+  names: never blocking by default (a full queue is counted there as dropped), or waiting up
+  to ``block_s`` for room (the storage worker: back-pressure instead of loss);
 * keeps the newest sample per UAV of each mission for the live fan-out
   (:meth:`take_live`, drained every ~100 ms by the WebSocket hub's feeder).
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import msgspec
@@ -57,19 +60,24 @@ class Ingest:
 
     def on_state(self, state: UavState) -> None:
         """One decoded state (bus thread)."""
+        self.on_states((state,))
+
+    def on_states(self, states: Sequence[UavState]) -> None:
+        """Decoded states received together (one lock for all; the writer gets them as one offer)."""
         now = time.time_ns()
-        uav = state.uav_id
         with self._lock:
-            if self.count:
-                self._count(uav, state.seq)
-            mission = state.mission_id
-            if mission is not None and self.live:
-                bucket = self._live.get(mission)
-                if bucket is None:
-                    bucket = self._live[mission] = {}
-                bucket[uav] = state
+            count, live = self.count, self.live
+            for state in states:
+                if count:
+                    self._count(state.uav_id, state.seq)
+                mission = state.mission_id
+                if mission is not None and live:
+                    bucket = self._live.get(mission)
+                    if bucket is None:
+                        bucket = self._live[mission] = {}
+                    bucket[state.uav_id] = state
         if self.writer is not None:
-            self.writer.offer(state, mission_id=mission, received_ns=now, block_s=self.block_s)
+            self.writer.offer_many(states, received_ns=now, block_s=self.block_s)
 
     def _count(self, uav: str, seq: int) -> None:
         self.received += 1

@@ -10,16 +10,21 @@ samples from ~20-30 k samples/s (bench/pipeline.py). Here the worker has its own
 
 It opens a Zenoh *client* session to the router (the embedded one or SKYRING_ZENOH_CONNECT),
 declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel (no Python
-callback per sample on Zenoh's thread), and one thread drains it: decode with
+callback per sample on Zenoh's thread), and one thread drains it in batches: decode with
 :func:`protocol.decode`, count malformed payloads and ``seq`` gaps (:class:`server.ingest.Ingest`),
-offer each sample to a :class:`~server.store.TelemetryWriter`, *waiting* for room when its queue
+offer the batch to a :class:`~server.store.TelemetryWriter`, *waiting* for room when its queue
 is full. Nothing is dropped for speed: when storage falls behind, the FIFO fills, Zenoh stops
 reading, and BLOCK publishers are slowed down (back-pressure) instead.
+
+With ``--relay-fd N`` the decoded states also go to the ground station on that pipe, the newest
+per UAV every 10 ms (:mod:`server.state_relay`): the station does not subscribe to every sample
+and decode it a second time.
 
 Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the
 subscriber is declared, then every ``--report-s`` the counters (``received``, ``decoded``,
 ``malformed``, ``gaps``, ``out_of_order``, and the writer's ``written``, ``dropped``,
-``queue_depth``, ``batches``, ``write_errors``, ``max_lag_s``, ...). SIGTERM (or stdin closing:
+``queue_depth``, ``batches``, ``write_errors``, ``max_lag_s``, ...; ``linked``: the session reaches
+a router or peer; with a relay ``relay_frames`` and ``relay_states``). SIGTERM (or stdin closing:
 the parent is gone) stops it: subscriber undeclared, queue written, a last report, exit 0.
 Errors in arguments exit 2 with one line on stderr.
 """
@@ -30,6 +35,7 @@ import argparse
 import contextlib
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -41,6 +47,9 @@ from typing import Any
 __all__ = ["main"]
 
 log = logging.getLogger("skyring.server.ingest_worker")
+
+_DRAIN_BATCH = 1000
+"""Samples taken from the Zenoh channel at a time (decoded, counted and queued together)."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -54,6 +63,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--queue-size", type=int, default=100_000)
     p.add_argument("--report-s", type=float, default=0.2)
     p.add_argument("--channel-size", type=int, default=20_000, help="Zenoh FIFO channel capacity (samples)")
+    p.add_argument("--relay-fd", type=int, help="write the newest decoded states to this pipe (server.state_relay)")
     return p
 
 
@@ -67,6 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from protocol import Keys, MalformedCounter
     from protocol.zenoh_config import build_config
     from server.ingest import Ingest
+    from server.state_relay import RelaySender
     from server.store import TelemetryWriter, make_engine
     from server.zenoh_bus import decode_state_sample
 
@@ -89,11 +100,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     malformed = MalformedCounter()
     ingest = Ingest(writer, live=False, block_s=10.0)  # a store stalled longer than this drops (counted)
     stop = threading.Event()
+    relay: RelaySender | None = None
+    if args.relay_fd is not None:
+        try:
+            os.fstat(args.relay_fd)
+        except OSError as e:
+            sys.stderr.write(f"ingest worker: error: --relay-fd {args.relay_fd}: {e.strerror}\n")
+            writer.close(timeout=5.0)
+            return 2
+        relay = RelaySender(args.relay_fd)
 
-    def handle(sample: zenoh.Sample) -> None:
-        state = decode_state_sample(sample, keys, malformed)
-        if state is not None:
-            ingest.on_state(state)
+    def handle(samples: list[zenoh.Sample]) -> None:
+        states = [s for sample in samples if (s := decode_state_sample(sample, keys, malformed)) is not None]
+        if states:
+            ingest.on_states(states)
+            if relay is not None:
+                relay.put(states)
 
     def report(**extra: Any) -> None:
         c = ingest.counters()
@@ -106,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "gaps": c["gaps"],
             "out_of_order": c["out_of_order"],
             "uavs": c["uavs"],
+            "linked": linked(),
+            **({"relay_frames": relay.frames, "relay_states": relay.states} if relay is not None else {}),
             **extra,
         }
         sys.stdout.write(json.dumps(line) + "\n")
@@ -126,21 +150,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     session = zenoh.open(conf)
     sub = session.declare_subscriber(keys.all_uav_states, zenoh.handlers.FifoChannel(args.channel_size))
 
-    def drain() -> None:
-        while not stop.is_set():
-            sample = sub.try_recv()
-            if sample is None:
+    def linked() -> bool:
+        """Whether the session reaches a router or a peer (else nothing can arrive)."""
+        try:
+            return bool(session.info.routers_zid() or session.info.peers_zid())
+        except zenoh.ZError:
+            return False
+
+    def drain() -> None:  # batches of what the channel holds, until stopped and empty
+        while True:
+            samples = []
+            for _ in range(_DRAIN_BATCH):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                samples.append(sample)
+            if samples:
+                handle(samples)
+            elif stop.is_set():
+                return
+            else:
                 stop.wait(0.002)
-                continue
-            handle(sample)
-        while (sample := sub.try_recv()) is not None:  # what arrived before the stop
-            handle(sample)
 
     drainer = threading.Thread(target=drain, name="skyring-ingest-drain", daemon=True)
     drainer.start()
     try:
         sys.stdout.write(json.dumps({"ready": True}) + "\n")
-        sys.stdout.flush()
+        report()  # at once: the parent trusts the relay only once it has a report
         while not stop.wait(args.report_s):
             report()
     except BrokenPipeError:
@@ -150,6 +186,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         drainer.join(30.0)
         sub.undeclare()  # type: ignore[no-untyped-call]
         writer.close(timeout=30.0)
+        if relay is not None:
+            relay.close()
         session.close()  # type: ignore[no-untyped-call]
         engine.dispose()
         with contextlib.suppress(BrokenPipeError, ValueError):

@@ -67,6 +67,11 @@ class Settings(BaseSettings):
     ws_max_rate_hz: float = Field(10.0, gt=0, le=10, description="frames per second per client, at most 10")
     ws_queue_size: int = Field(256, ge=1, le=100_000)
     ws_max_message_bytes: int = Field(64 * 1024, ge=256, le=16 * 1024 * 1024)
+    ws_compression: bool = Field(
+        False,
+        description="permessage-deflate on WebSocket frames: a few times fewer bytes for remote clients, "
+        "but ~10 ms of CPU per MB of frames (a 2000-UAV state frame is ~0.7 MB, 10 of them a second per client)",
+    )
 
     @field_validator("*", mode="after")
     @classmethod

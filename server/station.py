@@ -12,8 +12,10 @@
   ``tcp/127.0.0.1:7447``), or a client of the routers in ``SKYRING_ZENOH_CONNECT`` / the
   Zenoh config file; on it the :class:`~server.zenoh_bus.ZenohBus`;
 * the ingest (:class:`~server.ingest.Ingest`: bus thread → live buffer, and the writer when storage
-  is in-process); with the storage worker the bus reads states from a ring channel and decodes
-  only the newest per UAV (:class:`~server.zenoh_bus.ZenohBus` ``state_ring``);
+  is in-process); with the storage worker this process does not subscribe to states at all: the
+  worker, which decodes every sample anyway, relays the newest per UAV every 10 ms on a pipe
+  (:mod:`server.state_relay`), and while that feed is down the fleet registry holds its links
+  (:meth:`~server.fleet.FleetRegistry.set_hearing`: a storage restart must not lose the fleet);
 * the fleet registry, the formation manager and the fleet supervisor, all owned by one
   :class:`~server.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
   and between them a 10 Hz tick drains the inbox, judges links, re-plans, updates the live
@@ -26,7 +28,9 @@ Every event (the manager's, the monitors' alerts, the API's audits) is stored in
 published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocket subscribers.
 
 Restart recovery: the first job loads every stored mission, listens until every UAV of a
-running mission has been heard (at most ``lost_after_s``; agents retry their router link every
+running mission has been heard (on a state subscriber of its own while it listens, since the
+storage worker may not relay yet: :meth:`ZenohBus.hearing_states
+<server.zenoh_bus.ZenohBus.hearing_states>`; at most ``lost_after_s``; agents retry their router link every
 second, :data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.recover
 <server.formation.FormationManager.recover>`, which continues running missions without
 re-assigning UAVs that already fly them. :attr:`recovered` turns True when that is done.
@@ -46,7 +50,7 @@ from typing import Any, TypeVar
 import zenoh
 from sqlalchemy import text
 
-from protocol import GcsEvent, Keys
+from protocol import GcsEvent, Keys, UavState
 from protocol.zenoh_config import build_config
 from server.auth import Authenticator
 from server.commands import CommandPolicy
@@ -113,6 +117,30 @@ class Station:
         self.started_ns = time.time_ns()
         upgrade(s.database_url)
         self.engine = make_engine(s.database_url)
+        self.storage: StorageProcess | None = None
+        self.writer: TelemetryWriter | None = None
+        endpoint = router_endpoint_for(s.zenoh_listen) if s.embedded_router else None
+        if s.ingest_process and (endpoint is not None or not s.embedded_router):
+            self.storage = StorageProcess(
+                database_url=s.database_url,
+                prefix=s.key_prefix,
+                connect=[endpoint] if endpoint is not None else s.zenoh_connect,
+                zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
+                batch_size=s.writer_batch_size,
+                max_delay_s=s.writer_max_delay_s,
+                queue_size=s.writer_queue_size,
+                on_states=self._on_relayed_states,
+            )
+            self.storage.start(wait=False)  # first: its imports take ~1 s; it connects once the router is up
+        else:
+            if s.ingest_process:
+                log.warning("the router's port is chosen by the OS: telemetry is stored in this process")
+            self.writer = TelemetryWriter(
+                self.engine,
+                maxsize=s.writer_queue_size,
+                batch_size=s.writer_batch_size,
+                max_delay_s=s.writer_max_delay_s,
+            )
         self.auth = Authenticator(self.engine, enabled=s.auth_enabled)
         secret = s.admin_token.get_secret_value() if s.admin_token is not None else None
         created = self.auth.bootstrap_admin(secret)
@@ -129,35 +157,14 @@ class Station:
             mission_exists=self._mission_exists,
         )
         self.session = zenoh.open(self._zenoh_config())
-        self.storage: StorageProcess | None = None
-        self.writer: TelemetryWriter | None = None
-        endpoint = router_endpoint_for(s.zenoh_listen) if s.embedded_router else None
-        if s.ingest_process and (endpoint is not None or not s.embedded_router):
-            self.storage = StorageProcess(
-                database_url=s.database_url,
-                prefix=s.key_prefix,
-                connect=[endpoint] if endpoint is not None else s.zenoh_connect,
-                zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
-                batch_size=s.writer_batch_size,
-                max_delay_s=s.writer_max_delay_s,
-                queue_size=s.writer_queue_size,
-            )
-            self.storage.start(wait=False)  # /readyz waits for it; recovery need not
-        else:
-            if s.ingest_process:
-                log.warning("the router's port is chosen by the OS: telemetry is stored in this process")
-            self.writer = TelemetryWriter(
-                self.engine,
-                maxsize=s.writer_queue_size,
-                batch_size=s.writer_batch_size,
-                max_delay_s=s.writer_max_delay_s,
-            )
-        # with storage in its own process this one needs only the newest state of each UAV
-        self.bus = ZenohBus(self.session, self.keys, state_ring=100_000 if self.storage is not None else None)
+        # with storage in its own process, states come from it, decoded once (server.state_relay)
+        self.bus = ZenohBus(self.session, self.keys, subscribe_states=self.storage is None)
         self.ingest = Ingest(self.writer, count=self.storage is None)  # else the worker counts
         self._ingest_reg = self.bus.on_state(self.ingest.on_state)
         self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
         self.inbox = BusInbox(self.bus)
+        if self.storage is not None:
+            self.registry.set_hearing(False)  # until the worker relays states (/readyz waits for it too)
         self.manager = FormationManager(
             self.bus,
             self.registry,
@@ -231,7 +238,8 @@ class Station:
         try:
             missions = self.persister.load_all()
             expected = {u for m in missions if m.state == "running" for u in m.slot_ids}
-            self._listen_for(expected)
+            with self.bus.hearing_states():  # the storage worker may not relay states yet
+                self._listen_for(expected)
             self.manager.recover(missions)
             running = [m.id for m in missions if m.state == "running"]
             if running:
@@ -243,6 +251,14 @@ class Station:
             self.recovered = True
             self._persist()
             self._flush_events()
+
+    def _on_relayed_states(self, states: list[UavState]) -> None:
+        """States relayed by the storage worker (its reader thread): the live feed and the fleet watch.
+        (The worker starts before them: a batch that comes first is dropped, the next one has news.)"""
+        inbox = getattr(self, "inbox", None)
+        if inbox is not None:
+            self.ingest.on_states(states)
+            inbox.on_states(states)
 
     def _listen_for(self, expected: set[str]) -> None:
         """Hear the fleet before recovery: until every UAV of a running mission has sent a state,
@@ -268,6 +284,7 @@ class Station:
     def _tick(self) -> None:
         if self.storage is not None:
             self.storage.check()  # restarts a dead storage worker
+            self.registry.set_hearing(self.storage.feeding)
         if not self.recovered:
             return
         self.supervisor.step()

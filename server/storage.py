@@ -5,24 +5,31 @@
 Counters stay monotonic across a restart of the worker: those of previous workers are added
 to the current one's. Its stdin is a pipe the worker watches, so it never outlives the
 ground station, even after a SIGKILL of the parent.
+
+With ``on_states`` the worker also relays the states it decodes (:mod:`server.state_relay`) on a
+pipe of its own (``--relay-fd``); a reader thread per worker hands every batch to ``on_states``,
+and :attr:`StorageProcess.feeding` says whether that feed can be trusted now.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO, Any, Final
+from typing import IO, Any, BinaryIO, Final
 
+from protocol import UavState
 from protocol.zenoh_config import endpoint_address
+from server.state_relay import RelayError, read_frames, widen_pipe
 
-__all__ = ["COUNTER_KEYS", "StorageProcess", "router_endpoint_for"]
+__all__ = ["COUNTER_KEYS", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
 
 log = logging.getLogger("skyring.server.storage")
 
@@ -38,6 +45,8 @@ COUNTER_KEYS: Final = (
     "write_errors",
 )
 """Monotonic counters summed over worker restarts; the rest (queue depth, lag) are the current worker's."""
+FEED_REPORT_AGE_S: Final = 1.0
+"""A worker silent longer than this (it reports every 0.2 s) is not trusted to relay states."""
 
 
 def router_endpoint_for(listen: Sequence[str]) -> str | None:
@@ -69,7 +78,10 @@ class StorageProcess:
         max_delay_s: float = 0.2,
         queue_size: int = 100_000,
         report_s: float = 0.2,
+        on_states: Callable[[list[UavState]], None] | None = None,
     ) -> None:
+        self.on_states = on_states
+        """Called on the relay reader thread with every batch of relayed states (None: no relay)."""
         self.argv = [sys.executable, "-m", "server.ingest_worker", "--database-url", database_url, "--prefix", prefix]
         for ep in connect:
             self.argv += ["--connect", ep]
@@ -94,12 +106,34 @@ class StorageProcess:
         Without ``wait`` it returns at once (the ground station's start is not delayed by the
         worker's imports); :attr:`ready` tells when samples are being stored."""
         self._ready.clear()
-        proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        argv = list(self.argv)
+        pass_fds: tuple[int, ...] = ()
+        relay_r = relay_w = None
+        if self.on_states is not None:
+            relay_r, relay_w = os.pipe()
+            widen_pipe(relay_w)
+            argv += ["--relay-fd", str(relay_w)]
+            pass_fds = (relay_w,)
+        try:
+            proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=pass_fds)
+        except BaseException:
+            if relay_r is not None:
+                os.close(relay_r)
+            raise
+        finally:
+            if relay_w is not None:
+                os.close(relay_w)  # the child holds it now: its exit ends our reading
         assert proc.stdout is not None
         reader = threading.Thread(target=self._read, args=(proc.stdout,), name="skyring-storage-reports", daemon=True)
         with self._lock:
             self._proc, self._reader = proc, reader
+            self._latest_mono_s = 0.0
         reader.start()
+        if relay_r is not None:
+            threading.Thread(
+                target=self._read_relay, args=(proc, os.fdopen(relay_r, "rb", buffering=2**20)),
+                name="skyring-storage-relay", daemon=True,
+            ).start()  # fmt: skip
         if not wait:
             return
         end = time.monotonic() + timeout_s
@@ -160,6 +194,18 @@ class StorageProcess:
         with self._lock:
             return self._proc.pid if self._proc is not None else None
 
+    @property
+    def feeding(self) -> bool:
+        """Whether relayed states can be trusted to arrive now: the worker is running and ready, it
+        reported within :data:`FEED_REPORT_AGE_S`, and its session reaches the Zenoh network.
+        While it is not, silence is no news about the fleet (:meth:`FleetRegistry.set_hearing
+        <server.fleet.FleetRegistry.set_hearing>`)."""
+        with self._lock:
+            linked = bool(self._latest.get("linked", False))
+            fresh = self._latest_mono_s > 0 and time.monotonic() - self._latest_mono_s <= FEED_REPORT_AGE_S
+            running = self._proc is not None and self._proc.poll() is None
+        return running and self._ready.is_set() and fresh and linked
+
     def report_age_s(self) -> float:
         """Seconds since the last report line."""
         with self._lock:
@@ -182,6 +228,25 @@ class StorageProcess:
             for k in COUNTER_KEYS:
                 self._base[k] += float(self._latest.get(k, 0))
             self._latest = {}
+
+    def _read_relay(self, proc: subprocess.Popen[bytes], stream: BinaryIO) -> None:
+        """Relay reader thread of one worker: every frame to :attr:`on_states` until the worker's end."""
+        on_states = self.on_states
+        assert on_states is not None
+
+        def deliver(states: list[UavState]) -> None:
+            try:
+                on_states(states)
+            except Exception:  # a consumer's bug must not stop the feed
+                log.exception("relayed states: consumer failed")
+
+        with stream:
+            try:
+                read_frames(stream, deliver)
+            except (RelayError, OSError) as e:
+                if proc.poll() is None:
+                    log.error("storage worker relay broken (%s); restarting the worker", e)
+                    proc.kill()
 
     def _read(self, stream: IO[bytes]) -> None:
         for raw in stream:

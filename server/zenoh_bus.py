@@ -9,13 +9,11 @@
   taken.
 * Events: one publisher on ``keys.gcs_events`` declared with encoding ``application/json``
   and congestion control BLOCK.
-* States: ONE wildcard subscriber on ``keys.all_uav_states`` — a callback, or with
-  ``state_ring=N`` a ring channel of N samples drained every few ms by a bus thread that decodes
-  only the newest sample of each UAV (the ground station's fleet watch and live feed need no
-  more, and a ring never slows the publishers; storage has its own lossless subscriber in
-  :mod:`server.ingest_worker`). Each payload is decoded with
-  :func:`protocol.decode`; a payload that does not decode, or whose ``uav_id`` differs from
-  its key, is counted in a :class:`~protocol.MalformedCounter` and dropped (never fatal).
+* States: ONE wildcard subscriber on ``keys.all_uav_states`` with a callback; each payload is
+  decoded with :func:`protocol.decode`; a payload that does not decode, or whose ``uav_id``
+  differs from its key, is counted in a :class:`~protocol.MalformedCounter` and dropped (never
+  fatal). With ``subscribe_states=False`` there is no state subscriber: the ground station gets
+  states from its storage worker instead, decoded once (:mod:`server.state_relay`).
 * Liveliness: ``session.liveliness().declare_subscriber(keys.all_alive_uavs, cb,
   history=True)``: tokens that exist already are reported at once, later ones as they
   appear (PUT) and go (DELETE).
@@ -30,6 +28,7 @@ import contextlib
 import logging
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import zenoh
@@ -72,10 +71,8 @@ class ZenohBus:
         keys: Keys,
         *,
         malformed: MalformedCounter | None = None,
-        state_ring: int | None = None,
+        subscribe_states: bool = True,
     ) -> None:
-        if state_ring is not None and not 1 <= state_ring <= 10_000_000:
-            raise ValueError(f"state_ring must be in 1..10000000, got {state_ring}")
         self.session = session
         self.keys = keys
         self.malformed = malformed if malformed is not None else MalformedCounter()
@@ -87,16 +84,9 @@ class ZenohBus:
         self._events_pub = session.declare_publisher(
             keys.gcs_events, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._stop = threading.Event()
-        self._drainer: threading.Thread | None = None
-        self._ring_sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self._state_sub: zenoh.Subscriber[None] | None = None
-        if state_ring is None:
+        if subscribe_states:
             self._state_sub = session.declare_subscriber(keys.all_uav_states, self._on_state_sample)
-        else:
-            self._ring_sub = session.declare_subscriber(keys.all_uav_states, zenoh.handlers.RingChannel(state_ring))
-            self._drainer = threading.Thread(target=self._drain_states, name="skyring-bus-states", daemon=True)
-            self._drainer.start()
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive_uavs, self._on_alive_sample, history=True
         )
@@ -141,8 +131,24 @@ class ZenohBus:
 
     # -- callbacks --------------------------------------------------------------------------
     def on_state(self, callback: StateCallback) -> Registration:
-        """``callback(state)`` on Zenoh's thread for every valid state from now on."""
+        """``callback(state)`` on Zenoh's thread for every valid state from now on (never called
+        with ``subscribe_states=False``)."""
         return self._states.add(callback)
+
+    @contextlib.contextmanager
+    def hearing_states(self) -> Iterator[None]:
+        """A state subscriber of its own for the duration of the block, when the bus has none
+        (``subscribe_states=False``): the ground station's restart recovery hears the fleet at once
+        instead of waiting for its storage worker to start relaying (a no-op otherwise)."""
+        if self._state_sub is not None:
+            yield
+            return
+        sub = self.session.declare_subscriber(self.keys.all_uav_states, self._on_state_sample)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()  # type: ignore[no-untyped-call]
 
     def on_liveliness(self, callback: LivelinessCallback) -> Registration:
         """``callback(uav_id, alive)``: first for every UAV alive now, then for every change."""
@@ -164,22 +170,6 @@ class ZenohBus:
         if state is not None:
             self._states.call(state)
 
-    def _drain_states(self) -> None:
-        """Ring-channel mode: every few ms, the newest sample of each UAV key is decoded and delivered."""
-        sub = self._ring_sub
-        assert sub is not None
-        while not self._stop.is_set():
-            newest: dict[str, zenoh.Sample] = {}
-            for _ in range(100_000):
-                sample = sub.try_recv()
-                if sample is None:
-                    break
-                newest[str(sample.key_expr)] = sample
-            for sample in newest.values():
-                self._on_state_sample(sample)
-            if not newest:
-                self._stop.wait(0.005)
-
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         uav_id = self.keys.parse_alive_uav(sample.key_expr)
         if uav_id is None:
@@ -199,10 +189,7 @@ class ZenohBus:
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        if self._drainer is not None:
-            self._drainer.join(5.0)
-        entities: list[Any] = [self._alive_sub, self._ring_sub or self._state_sub, self._events_pub]
+        entities: list[Any] = [self._alive_sub, self._state_sub, self._events_pub]
         for entity in entities:
             if entity is None:
                 continue

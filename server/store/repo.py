@@ -498,8 +498,12 @@ def append_event(
         "stamp_ns": _check_stamp_ns(time.time_ns() if stamp_ns is None else stamp_ns, "stamp_ns"),
         "created_at": utc_now(),
     }
-    new_id = conn.execute(insert(_events).values(**values).returning(_events.c.id)).scalar_one()
+    new_id = conn.execute(_INSERT_EVENT, values).scalar_one()
     return EventRecord(id=new_id, **values)
+
+
+_INSERT_EVENT: Final = insert(_events).returning(_events.c.id)
+"""One statement for every event (values as parameters): compiled once, not once per event."""
 
 
 def list_events(conn: Executor, mission_id: str | None, *, limit: int = 100, offset: int = 0) -> list[EventRecord]:

@@ -139,25 +139,44 @@ class TelemetryWriter:
         False, and counts the sample as dropped, when there is no room or the writer is closed.
         """
         item: _Item = (state, time.time_ns() if received_ns is None else received_ns, mission_id)
+        return self._offer_items([item], block_s) == 1
+
+    def offer_many(
+        self, states: Sequence[UavState], *, received_ns: int | None = None, block_s: float = 0.0
+    ) -> int:
+        """Queue decoded states, each under its own ``mission_id``, all received at ``received_ns``
+        (default now): :meth:`offer` for a batch, one lock for all. ``block_s`` bounds each wait for
+        room; what finds none is dropped (counted). Returns how many were queued."""
+        rx = time.time_ns() if received_ns is None else received_ns
+        return self._offer_items([(state, rx, state.mission_id) for state in states], block_s)
+
+    def _offer_items(self, batch: list[_Item], block_s: float) -> int:
+        items = self._items
+        n = len(batch)
+        i = 0
         with self._lock:
-            self._received += 1
-            if self._closing:
-                self._dropped_closed += 1
-                return False
-            if len(self._items) >= self._maxsize and block_s > 0:
-                self._work.notify()
-                self._space.wait_for(lambda: len(self._items) < self._maxsize or self._closing, block_s)
+            self._received += n
+            while i < n:
                 if self._closing:
-                    self._dropped_closed += 1
-                    return False
-            if len(self._items) >= self._maxsize:
-                self._dropped_queue_full += 1
-                return False
-            self._items.append(item)
-            self._accepted += 1
-            if self._writer_idle or (self._writer_filling and len(self._items) >= self._batch_size):
-                self._work.notify()
-        return True
+                    self._dropped_closed += n - i
+                    break
+                room = self._maxsize - len(items)
+                if room <= 0 and block_s > 0:
+                    self._work.notify()
+                    self._space.wait_for(lambda: len(items) < self._maxsize or self._closing, block_s)
+                    if self._closing:
+                        continue
+                    room = self._maxsize - len(items)
+                if room <= 0:
+                    self._dropped_queue_full += n - i
+                    break
+                take = min(room, n - i)
+                items.extend(batch if take == n else batch[i : i + take])
+                i += take
+                self._accepted += take
+                if self._writer_idle or (self._writer_filling and len(items) >= self._batch_size):
+                    self._work.notify()
+        return i
 
     def flush(self, timeout: float | None = None) -> bool:
         """Wait until every sample accepted before this call is written or dropped.

@@ -370,10 +370,9 @@ def spec_ids(spec: MissionSpec) -> list[str]:
     return [u.id for u in spec.uavs]
 
 
-@pytest.mark.parametrize("state_ring", [None, 1000], ids=["callback", "ring"])
-def test_bad_state_payloads_are_counted_and_good_ones_delivered(state_ring: int | None) -> None:
+def test_bad_state_payloads_are_counted_and_good_ones_delivered() -> None:
     port = free_loopback_port()
-    with open_router(port) as router, ZenohBus(router, Keys(), state_ring=state_ring) as bus:
+    with open_router(port) as router, ZenohBus(router, Keys()) as bus:
         got: list[str] = []
         bus.on_state(lambda s: got.append(s.uav_id))
         peer = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
@@ -384,7 +383,6 @@ def test_bad_state_payloads_are_counted_and_good_ones_delivered(state_ring: int 
                 uav_id="uav-1", seq=0, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
                 airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
             )  # fmt: skip
-            # spaced out: the ring mode decodes only the newest sample per key in each drain
             for key, payload in [
                 ("uav-1", b"{not json"),
                 ("uav-1", encode(good).replace(b'"v":1', b'"v":2')),
@@ -399,27 +397,35 @@ def test_bad_state_payloads_are_counted_and_good_ones_delivered(state_ring: int 
             peer.close()  # type: ignore[no-untyped-call]
 
 
-def test_ring_mode_delivers_the_newest_state_of_each_uav() -> None:
-    """state_ring: a burst of 200 states of one UAV is delivered at least once, ending with the newest."""
+def test_without_a_state_subscriber_states_are_not_heard_but_liveliness_is() -> None:
+    """subscribe_states=False (the ground station with a storage worker relaying states): the bus
+    declares no state subscriber, so a published state reaches no callback; liveliness still works."""
     port = free_loopback_port()
-    with open_router(port) as router, ZenohBus(router, Keys(), state_ring=10_000) as bus:
+    with open_router(port) as router, ZenohBus(router, Keys(), subscribe_states=False) as bus:
         got: list[int] = []
+        alive: list[tuple[str, bool]] = []
         bus.on_state(lambda s: got.append(s.seq))
+        bus.on_liveliness(lambda u, a: alive.append((u, a)))
         peer = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
         try:
             pub = peer.declare_publisher("skyring/uav/uav-7/state", encoding=ENCODING)
+            probe = router.declare_subscriber("skyring/uav/*/state", lambda s: None)  # something to match
             assert _poll(lambda: has_match(pub), 5.0)
-            for seq in range(200):
+            probe.undeclare()  # type: ignore[no-untyped-call]
+            time.sleep(0.3)
+            assert not has_match(pub), "the bus declared a state subscriber"
+            token = peer.liveliness().declare_token("skyring/alive/uav/uav-7")
+            assert _poll(lambda: ("uav-7", True) in alive, 5.0), alive
+            for seq in range(20):
                 pub.put(encode(UavState(
                     uav_id="uav-7", seq=seq, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
                     airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
                 )))  # fmt: skip
-            assert _poll(lambda: bool(got) and got[-1] == 199, 5.0), got[-5:]
-            assert got == sorted(got) and len(got) <= 200
+            time.sleep(0.3)
+            assert got == []
+            token.undeclare()  # type: ignore[no-untyped-call]
         finally:
             peer.close()  # type: ignore[no-untyped-call]
-    with pytest.raises(ValueError, match="state_ring"):
-        ZenohBus(router, Keys(), state_ring=0)
 
 
 def test_a_command_to_nobody_ends_at_once_with_a_reason() -> None:

@@ -102,6 +102,59 @@ def test_a_killed_worker_is_restarted_and_counters_stay_monotonic(setup: tuple[s
         storage.stop()
 
 
+def test_the_worker_relays_the_newest_state_of_each_uav(setup: tuple[str, str, zenoh.Session]) -> None:
+    """on_states: what the worker decodes reaches the station on the relay pipe, newest per UAV;
+    every sample is still stored; the feed is trusted only while the worker runs, and again after a
+    restart on a new pipe."""
+    endpoint, url, _ = setup
+    relayed: list[UavState] = []
+    storage = StorageProcess(
+        database_url=url, prefix="skyring", connect=[endpoint], max_delay_s=0.05, on_states=relayed.extend
+    )
+    assert not storage.feeding
+    storage.start()
+    assert _wait(lambda: storage.feeding), storage.counters()
+    peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    try:
+        pubs = {u: peer.declare_publisher(Keys().uav_state(u), encoding=ENCODING,
+                                          congestion_control=zenoh.CongestionControl.BLOCK)
+                for u in ("uav-1", "uav-2")}  # fmt: skip
+        assert _wait(lambda: all(has_match(p) for p in pubs.values()))
+        for seq in range(500):
+            for u, pub in pubs.items():
+                pub.put(_state(u, seq))
+        pubs["uav-1"].put(b"{garbage")
+        assert _wait(lambda: storage.counters()["written"] == 1000), storage.counters()
+
+        def newest() -> dict[str, int]:
+            out: dict[str, int] = {}
+            for st in relayed:
+                out[st.uav_id] = st.seq
+            return out
+
+        assert _wait(lambda: newest() == {"uav-1": 499, "uav-2": 499}), newest()
+        per_uav = {u: [st.seq for st in relayed if st.uav_id == u] for u in pubs}
+        for u, seqs in per_uav.items():
+            assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), (u, seqs[:20])
+            assert 1 <= len(seqs) <= 500  # coalesced, never more than published
+        assert all(isinstance(st, UavState) for st in relayed)
+
+        pid = storage.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        assert _wait(lambda: not storage.feeding)
+        assert storage.check() is True
+        assert _wait(lambda: storage.feeding and storage.pid != pid)
+        assert _wait(lambda: all(has_match(p) for p in pubs.values()))
+        before = len(relayed)
+        pubs["uav-2"].put(_state("uav-2", 500))
+        assert _wait(lambda: any(st.seq == 500 for st in relayed[before:])), relayed[before:]
+    finally:
+        peer.close()  # type: ignore[no-untyped-call]
+        storage.stop()
+    assert not storage.feeding
+
+
 def test_the_worker_does_not_outlive_its_parent(setup: tuple[str, str, zenoh.Session]) -> None:
     """stdin is the parent's pipe: when it closes (the parent died), the worker stops by itself."""
     endpoint, url, _ = setup
@@ -118,7 +171,7 @@ def test_the_worker_does_not_outlive_its_parent(setup: tuple[str, str, zenoh.Ses
 @pytest.mark.parametrize(
     ("args", "needle"),
     [(["--report-s", "0"], "--report-s"), (["--channel-size", "0"], "--channel-size"),
-     (["--connect", "nowhere"], "endpoint")],
+     (["--connect", "nowhere"], "endpoint"), (["--relay-fd", "987"], "--relay-fd 987")],
 )  # fmt: skip
 def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
     r = subprocess.run(

@@ -75,3 +75,19 @@ def test_state_sample_is_the_wire_fields(make_state: StateFactory) -> None:
     sample = state_sample(st)
     assert sample["uav_id"] == "uav-1" and sample["seq"] == 7 and sample["range_m"] == 300.0
     assert {"x_m", "y_m", "heading_rad", "airspeed_mps", "t_s", "mode", "mission_id"} <= set(sample)
+
+
+def test_a_batch_is_counted_buffered_and_stored_like_single_samples(
+    writer: TelemetryWriter, make_state: StateFactory
+) -> None:
+    ingest = Ingest(writer)
+    batch = [make_state("uav-1", seq=s, mission_id="m1", mode="tracking") for s in (0, 1, 4, 3)]
+    batch.append(make_state("uav-2", seq=0))
+    ingest.on_states(batch)
+    assert ingest.counters() == {"received": 5, "gaps": 2, "out_of_order": 1, "uavs": 2}
+    live = ingest.take_live()
+    assert list(live) == ["m1"] and [s.seq for s in live["m1"]] == [3]  # the last one received
+    assert writer.flush(timeout=10)
+    with writer._engine.connect() as conn:
+        assert repo.telemetry_count_by_uav(conn, "m1") == {"uav-1": 4}
+        assert repo.telemetry_count_by_uav(conn, None) == {"uav-2": 1}

@@ -192,3 +192,54 @@ def test_inbox_handover_from_other_threads(bus: InMemoryBus, registry: FleetRegi
     for u in states:
         rec = registry.get(u)
         assert rec is not None and rec.last_state is not None and rec.last_state.x_m == 699.0
+
+
+def test_while_not_hearing_links_hold_and_ages_count_from_when_hearing_resumes(
+    clock: ManualClock, registry: FleetRegistry, make_state: StateFactory
+) -> None:
+    """set_hearing(False): the state feed is down (the storage worker that relays states restarts):
+    silence is no news, so nobody goes stale or lost for it; a deleted token still counts."""
+    for u in ("uav-1", "uav-2", "uav-3"):
+        registry.observe_state(make_state(u))
+        registry.observe_liveliness(u, True)
+    registry.update()
+    clock.advance(1.5)
+    registry.observe_state(make_state("uav-3"))
+    assert [(t.uav_id, t.new) for t in registry.update()] == [("uav-1", "stale"), ("uav-2", "stale")]
+    registry.set_hearing(False)
+    assert not registry.hearing
+    clock.advance(30.0)  # far beyond lost_after_s
+    assert registry.update() == []
+    assert _links(registry) == {"uav-1": "stale", "uav-2": "stale", "uav-3": "active"}
+    registry.observe_liveliness("uav-2", False)  # a token deleted while deaf: lost at once
+    (t,) = registry.update()
+    assert (t.uav_id, t.new, t.reason) == ("uav-2", "lost", "liveliness token deleted")
+    registry.set_hearing(True)
+    assert registry.update() == []  # the 30 s deaf do not count
+    clock.advance(0.5)
+    registry.observe_state(make_state("uav-1"))
+    assert [(t.uav_id, t.new) for t in registry.update()] == [("uav-1", "active")]
+    clock.advance(0.4)  # uav-3 (last sample when the feed went down): 0.9 s of heard silence
+    assert registry.update() == []
+    clock.advance(0.2)
+    assert [(t.uav_id, t.old, t.new) for t in registry.update()] == [("uav-3", "active", "stale")]
+    clock.advance(2.0)  # uav-3: 3.1 s of heard silence, uav-1: 2.6 s
+    assert [(t.uav_id, t.new, t.reason) for t in registry.update()] == [
+        ("uav-1", "stale", "no state for 2.6 s"),
+        ("uav-3", "lost", "no state for 3.1 s"),
+    ]
+
+
+def test_inbox_takes_a_batch_with_one_receipt_time(
+    clock: ManualClock, bus: InMemoryBus, registry: FleetRegistry, make_state: StateFactory
+) -> None:
+    inbox = BusInbox(bus, clock=clock)
+    batch = [make_state("uav-1"), make_state("uav-2"), make_state("uav-1")]
+    inbox.on_states(batch)
+    assert inbox.coalesced == 1
+    clock.advance(2.0)
+    assert inbox.drain_into(registry).states == 2
+    rec1, rec2 = registry.get("uav-1"), registry.get("uav-2")
+    assert rec1 is not None and rec2 is not None
+    assert rec1.last_state is batch[2] and rec2.last_state is batch[1]
+    assert rec1.last_seen_mono_s == rec2.last_seen_mono_s == clock.monotonic_s() - 2.0

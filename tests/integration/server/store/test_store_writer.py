@@ -115,6 +115,35 @@ def test_a_blocking_offer_gives_up_after_block_s(engine: Engine, make_state: Sta
     assert results.count(False) == stats["dropped_queue_full"] > 0
 
 
+def test_offer_many_blocks_in_pieces_and_stores_every_state_under_its_mission(
+    engine: Engine, make_state: StateFactory
+) -> None:
+    """A batch bigger than the queue is queued piece by piece as room appears (block_s), each state
+    under the mission it names; without block_s what finds no room is dropped and counted."""
+    batch = [make_state("uav-1", seq, mission_id="m-1") for seq in range(40)]
+    batch += [make_state("uav-2", seq, mission_id=None) for seq in range(10)]  # no mission
+    SlowDbWriter.delay_s = 0.02
+    try:
+        with SlowDbWriter(engine, maxsize=10, batch_size=5, max_delay_s=0.01) as writer:
+            assert writer.offer_many(batch, block_s=5.0) == 50
+            assert writer.flush(timeout=30)
+            stats = writer.stats()
+            assert (stats["received"], stats["accepted"], stats["written"], stats["dropped"]) == (50, 50, 50, 0)
+        with SlowDbWriter(engine, maxsize=10, batch_size=5, max_delay_s=0.01) as writer:
+            more = [make_state("uav-3", seq, mission_id="m-1") for seq in range(30)]
+            queued = writer.offer_many(more)
+            assert writer.flush(timeout=30)
+            stats = writer.stats()
+    finally:
+        SlowDbWriter.delay_s = 0.2
+    assert 10 <= queued < 30
+    assert stats["dropped_queue_full"] == 30 - queued and stats["written"] == queued
+    assert _stored_seqs(engine, "m-1", "uav-1") == list(range(40))
+    with engine.connect() as conn:
+        assert repo.telemetry_count_by_uav(conn, None) == {"uav-2": 10}
+    assert _stored_seqs(engine, "m-1", "uav-3") == list(range(queued))
+
+
 def test_a_batch_is_retried_after_a_transient_lock(
     db_url: str, make_state: StateFactory, write_lock: Callable[[], AbstractContextManager[None]], wait_for: Waiter
 ) -> None:
