@@ -36,19 +36,25 @@ them all (one ``uav.discovered`` event each) before the paced window starts.
 
 Not a test: on this 2-core machine numbers move by +-30 % with other load.
 
-Measured here (2 cores, other CI jobs running at times; 10 s windows):
+Measured here (2 cores, nothing else running; 15 s windows; 2026-12-13, after the storage
+worker started relaying decoded states to the station and batches grew to 10000 rows):
 
-- server only, one WS client watching all UAVs: 20 k/s zero loss, on time. 30 k/s offered:
-  zero loss but BLOCK back-pressure accepts only 17 k/s (before the store fast path) /
-  20 k/s (after). 40 k/s: the writer's queue overflows (~90 k dropped in 15 s).
-- server only, no WS client: 30 k/s zero loss on time; 40 k/s offered: 22 k/s accepted,
-  zero loss (before: 15 k/s and 7000 dropped).
-- full system: 500 and 1000 UAVs (2 hosts) zero loss, publish -> WS p50 150-230 ms,
-  p99 470-830 ms; 2000 UAVs overloads the machine (hosts ~1.1 cores + server ~1 core).
-- What limits it: the GIL. The server's Python threads (Zenoh callback: decode + ingest +
-  inbox; the writer; the event loop's WS fan-out, which JSON-encodes every UAV's newest
-  state 10 times a second with the stdlib; the manager's single-row event transactions)
-  together need more than one core at 30-40 k/s.
+- server only, one WS client watching all UAVs, 4000 UAVs offered 40 k/s: zero loss, but BLOCK
+  back-pressure accepts 32.7-33.4 k/s (before: 17.7-27 k/s). CPU: storage worker 0.82-0.84 core,
+  station 0.51-0.53 (its embedded router included), publisher 0.21, WS client 0.13: the machine is
+  nearly full. The storage worker is the narrowest part: per sample ~5 us of JSON decode (two
+  regex-checked ids), ~3 us of Zenoh sample handling, ~2 us of row building, and ~12 us of
+  SQLite (outside the GIL), which grows with the table: the (mission, UAV, time) index puts every
+  UAV's newest row on a different leaf page, so each commit rewrites one page per UAV it touches
+  (on this disk raw inserts fall from ~70 k to ~33 k rows/s between 0 and 1 M rows; in tmpfs,
+  from ~92 k to ~63 k).
+- full system, 2 agent hosts: 1000 UAVs zero loss (see the closing notes for p50/p99); 2000 UAVs
+  does not start all its missions within the bench's limits: the two hosts need ~0.6 core each
+  for ~1400 flying UAVs, the storage worker ~0.5-0.9 (its table grows by millions of rows while
+  missions start), the station ~0.3, and half of the CPU time is the kernel's (loopback TCP of
+  every sample to the router, the storage worker and two neighbours, and SQLite's WAL writes).
+- WS latency: state frames are coalesced to <= 10/s per client, so a sample waits 0-100 ms for
+  its frame on top of the pipeline; p99 <= 100 ms cannot be met at 10 frames/s.
 """
 
 from __future__ import annotations

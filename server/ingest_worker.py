@@ -58,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config file instead of --connect")
     p.add_argument("--prefix", default="skyring")
     p.add_argument("--database-url", required=True)
-    p.add_argument("--batch-size", type=int, default=500)
+    p.add_argument("--batch-size", type=int, default=10_000)
     p.add_argument("--max-delay-s", type=float, default=0.2)
     p.add_argument("--queue-size", type=int, default=100_000)
     p.add_argument("--report-s", type=float, default=0.2)

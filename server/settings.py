@@ -61,7 +61,9 @@ class Settings(BaseSettings):
     separation_horizontal_m: float = Field(50.0, gt=0, le=10_000)
     separation_vertical_m: float = Field(30.0, gt=0, le=10_000)
     ingest_process: bool = Field(True, description="store telemetry in a separate process (server.ingest_worker)")
-    writer_batch_size: int = Field(500, ge=1, le=100_000)
+    writer_batch_size: int = Field(
+        10_000, ge=1, le=100_000, description="rows per transaction at most (a batch ends after writer_max_delay_s too)"
+    )
     writer_max_delay_s: float = Field(0.2, gt=0, le=10)
     writer_queue_size: int = Field(100_000, ge=10, le=10_000_000)
     ws_max_rate_hz: float = Field(10.0, gt=0, le=10, description="frames per second per client, at most 10")

@@ -74,7 +74,7 @@ class StorageProcess:
         prefix: str,
         connect: Sequence[str] = (),
         zenoh_config: Path | None = None,
-        batch_size: int = 500,
+        batch_size: int = 10_000,
         max_delay_s: float = 0.2,
         queue_size: int = 100_000,
         report_s: float = 0.2,

@@ -40,6 +40,10 @@ __all__ = [
 
 SUPPORTED_SCHEMES: Final = ("sqlite", "sqlite+pysqlite", "postgresql", "postgresql+psycopg")
 DEFAULT_SQLITE_BUSY_TIMEOUT_S: Final = 5.0
+SQLITE_CACHE_KIB: Final = 65536
+"""Page cache per SQLite connection, at most (KiB; SQLite's default is 2 MiB). The telemetry index
+(mission, UAV, time) takes every UAV's newest rows at a different leaf page: with thousands of
+UAVs the pages a batch touches outgrow a small cache, and inserts slow down as the table grows."""
 WRITE_OPTION: Final = "skyring_write"
 """Execution option marking write transactions (see :func:`writes`)."""
 """How long an SQLite connection waits for another writer's lock before failing (s)."""
@@ -128,6 +132,7 @@ def _sqlite_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Eng
             # checkpoint the WAL every ~40 MB instead of ~4 MB: fewer, larger checkpoints roughly
             # doubled the telemetry writer's rows/s at fleet rates (bench/pipeline.py)
             cursor.execute("PRAGMA wal_autocheckpoint = 10000")
+            cursor.execute(f"PRAGMA cache_size = -{SQLITE_CACHE_KIB}")
             cursor.execute("PRAGMA foreign_keys = ON")
         finally:
             cursor.close()

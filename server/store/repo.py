@@ -20,6 +20,7 @@ import time
 import uuid
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import datetime
+from itertools import chain
 from typing import Any, Final, NoReturn, TypeAlias, cast
 
 from sqlalchemy import (
@@ -764,7 +765,7 @@ def insert_telemetry_values(conn: Connection, rows: Sequence[tuple[Any, ...]]) -
         left = n - i
         size = SQLITE_ROWS_PER_INSERT if left >= SQLITE_ROWS_PER_INSERT else 1 << (left.bit_length() - 1)
         chunk = rows[i : i + size]
-        conn.exec_driver_sql(_telemetry_insert_sql(conn, size), tuple(v for row in chunk for v in row))
+        conn.exec_driver_sql(_telemetry_insert_sql(conn, size), tuple(chain.from_iterable(chunk)))
         i += size
     return n
 

@@ -9,7 +9,7 @@ never-blocking offer, but one lock per sample instead of the Queue's lock plus c
 variables, about 1 µs per sample on the producer's thread instead of 2.5–3.4 µs on this
 machine, and the writer is woken only when it is waiting.
 
-The writer thread takes up to ``batch_size`` samples (default 500), waiting at most
+The writer thread takes up to ``batch_size`` samples (default 10000), waiting at most
 ``max_delay_s`` (default 0.2 s) after the first one of a batch for more, and inserts the
 batch with one ``INSERT`` executemany of plain tuples through the driver
 (:func:`server.store.repo.insert_telemetry_values`) in ONE transaction. A batch that fails (a lost
@@ -52,7 +52,10 @@ __all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_DELAY_S", "DEFAULT_QUEUE_SIZE", "T
 
 log = logging.getLogger(__name__)
 
-DEFAULT_BATCH_SIZE: Final = 500
+DEFAULT_BATCH_SIZE: Final = 10_000
+"""Large enough that at fleet rates ``max_delay_s`` ends a batch: every transaction rewrites the
+index leaf page of each UAV it touches (bench/pipeline.py: 500-row batches of 4000 UAVs stored
+~27 k samples/s on SQLite, 10000-row ones ~33 k/s)."""
 DEFAULT_MAX_DELAY_S: Final = 0.2
 DEFAULT_QUEUE_SIZE: Final = 100_000
 """About 2 s of a 5000-UAV fleet at 10 Hz."""

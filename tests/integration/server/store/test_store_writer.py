@@ -57,7 +57,7 @@ def test_every_one_of_20000_samples_from_100_uavs_is_stored_in_batches(
     assert stats["received"] == stats["accepted"] == stats["written"] == 20_000
     assert stats["dropped"] == 0 and stats["write_errors"] == 0
     assert stats["batches"] == commits  # one transaction per batch, never one per sample
-    assert stats["batches"] >= 40  # at most 500 rows each
+    assert stats["batches"] >= 2  # at most DEFAULT_BATCH_SIZE (10000) rows each
     assert stats["written"] / stats["batches"] > 20
     assert 0 < stats["max_lag_s"] < 60 and stats["last_batch_s"] > 0
     with engine.connect() as conn:
