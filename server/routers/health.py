@@ -72,6 +72,15 @@ class StationCollector(Collector):
         yield CounterMetricFamily(
             "skyring_ws_dropped", "WebSocket messages dropped for slow clients", value=float(hub.get("dropped", 0))
         )
+        if st.storage is not None:
+            yield CounterMetricFamily(
+                "skyring_storage_worker_restarts", "storage worker restarts", value=float(st.storage.restarts)
+            )
+            yield GaugeMetricFamily(
+                "skyring_storage_feeding",
+                "1 while the storage worker relays states to the fleet watch (0: links are held)",
+                value=1.0 if st.storage.feeding else 0.0,
+            )
         yield CounterMetricFamily("skyring_manager_ticks", "fleet watch ticks", value=float(st.worker.ticks))
         yield GaugeMetricFamily(
             "skyring_manager_tick_max_seconds", "longest fleet watch tick", value=float(st.worker.max_tick_s)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import sqlite3
 import time
 from pathlib import Path
@@ -254,3 +256,62 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
         assert wait_until(lambda: _converged(system, mission_id, 4) is not None, 120, 0.5), system.all_logs()
     finally:
         observer.close()
+
+
+def _storage_worker_pid(server_pid: int) -> int | None:
+    """The server's storage worker process (python -m server.ingest_worker), from /proc."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if ppid == server_pid and b"server.ingest_worker" in cmdline:
+            return int(entry.name)
+    return None
+
+
+def test_a_killed_storage_worker_is_replaced_and_no_uav_is_lost_for_it(system: System, ring_spec: Path) -> None:
+    """SIGKILL the storage worker mid-mission: it relays the states the fleet watch uses, so while it
+    restarts the station hears nothing — and must not call the fleet stale or lost for that. The new
+    worker stores what comes next; the mission runs on untouched."""
+    mission_id = _start_mission(system, ring_spec, {"host-a": ["uav-1", "uav-2"], "host-b": ["uav-3", "uav-4"]})
+    system.api("POST", f"/api/v1/missions/{mission_id}/start", {"time_scale": TIME_SCALE})
+    assert wait_until(lambda: all(
+        system.api("GET", f"/api/v1/uavs/{u}")["mode"] == "tracking" for u in UAVS), 10)  # fmt: skip
+    server_pid = system.procs["server"].pid
+    worker = _storage_worker_pid(server_pid)
+    assert worker is not None
+
+    def metric(name: str) -> float:
+        return next(float(line.split()[1]) for line in _metrics(system) if line.startswith(name + " "))
+
+    assert metric("skyring_storage_feeding") == 1.0
+    written_before = metric("skyring_telemetry_written_total")
+    os.kill(worker, signal.SIGKILL)
+    killed_ns = time.time_ns()
+    assert wait_until(lambda: (p := _storage_worker_pid(server_pid)) is not None and p != worker, 20), system.all_logs()
+    assert wait_until(lambda: metric("skyring_storage_feeding") == 1.0, 20), system.all_logs()
+    fed_again_s = (time.time_ns() - killed_ns) * 1e-9
+    print(f"storage worker replaced and relaying again {fed_again_s:.2f} s after the kill")
+    time.sleep(4.0)  # longer than lost_after_s (3 s) after the feed came back
+
+    link_events = [
+        e for e in system.events(mission_id)
+        if e["type"] in ("uav.stale", "uav.lost") and e["stamp_ns"] >= killed_ns
+    ]  # fmt: skip
+    assert link_events == [], (link_events, system.log("server"))
+    fleet = {u["uav_id"]: u["link"] for u in system.api("GET", "/api/v1/uavs")["uavs"]}
+    assert all(fleet[u] == "active" for u in UAVS), fleet
+    mission = system.api("GET", f"/api/v1/missions/{mission_id}")
+    assert mission["state"] == "running" and sorted(u["uav_id"] for u in mission["uavs"]) == UAVS, mission
+    assert metric("skyring_storage_worker_restarts_total") == 1.0
+    assert metric("skyring_telemetry_written_total") > written_before + 4 * 10 * 3  # 4 UAVs, 10 Hz, >= 3 s
+    with sqlite3.connect(system.workdir / "skyring.db") as db:
+        after = dict(db.execute(
+            "SELECT uav_id, COUNT(*) FROM telemetry WHERE received_ns > ? GROUP BY uav_id",
+            (killed_ns + int(fed_again_s * 1e9),),
+        ).fetchall())  # fmt: skip
+    assert all(after.get(u, 0) >= 30 for u in UAVS), after  # stored by the new worker
