@@ -143,10 +143,11 @@ class FleetRegistry:
         """Whether state samples can reach the registry now (the ground station's feed of them is up).
 
         While not hearing, no link changes for want of samples (a deleted token still makes a UAV
-        lost): the silence of a feed that is down says nothing about the fleet. When hearing
-        resumes (at ``now_mono_s``, default the clock), the time spent deaf is taken out of every
-        UAV's age: ``last_seen_mono_s`` moves forward by it, so a UAV silent for 0.5 s before a
-        10 s outage is 0.5 s silent after it."""
+        lost): the silence of a feed that is down says nothing about the fleet. ``now_mono_s``
+        (default the clock) is when the feed went down or came back: a feed noticed dead late may
+        be declared deaf since its last sign of life. When hearing resumes, the time spent deaf is
+        taken out of every UAV's age: ``last_seen_mono_s`` moves forward by it, so a UAV silent for
+        0.5 s before a 10 s outage is 0.5 s silent after it."""
         now = self.clock.monotonic_s() if now_mono_s is None else now_mono_s
         if hearing and not self._hearing:
             start = self._deaf_since_mono_s

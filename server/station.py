@@ -284,7 +284,8 @@ class Station:
     def _tick(self) -> None:
         if self.storage is not None:
             self.storage.check()  # restarts a dead storage worker
-            self.registry.set_hearing(self.storage.feeding)
+            feeding = self.storage.feeding  # deaf since the last sign of a working feed, not since now:
+            self.registry.set_hearing(feeding, None if feeding else self.storage.fed_until_mono_s)
         if not self.recovered:
             return
         self.supervisor.step()

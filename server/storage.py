@@ -95,6 +95,7 @@ class StorageProcess:
         self._ready = threading.Event()
         self._latest: dict[str, Any] = {}
         self._latest_mono_s = 0.0
+        self._fed_until_mono_s = 0.0
         self._base = dict.fromkeys(COUNTER_KEYS, 0.0)
         self._stopping = False
         self.restarts = 0
@@ -206,6 +207,13 @@ class StorageProcess:
             running = self._proc is not None and self._proc.poll() is None
         return running and self._ready.is_set() and fresh and linked
 
+    @property
+    def fed_until_mono_s(self) -> float:
+        """Monotonic time of the last report of a linked worker: since then, for all we know, states
+        may have stopped (a dead worker is noticed only at the next check)."""
+        with self._lock:
+            return self._fed_until_mono_s
+
     def report_age_s(self) -> float:
         """Seconds since the last report line."""
         with self._lock:
@@ -263,3 +271,5 @@ class StorageProcess:
             with self._lock:
                 self._latest = line
                 self._latest_mono_s = time.monotonic()
+                if line.get("linked"):
+                    self._fed_until_mono_s = self._latest_mono_s

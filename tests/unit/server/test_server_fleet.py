@@ -243,3 +243,23 @@ def test_inbox_takes_a_batch_with_one_receipt_time(
     assert rec1 is not None and rec2 is not None
     assert rec1.last_state is batch[2] and rec2.last_state is batch[1]
     assert rec1.last_seen_mono_s == rec2.last_seen_mono_s == clock.monotonic_s() - 2.0
+
+
+def test_deafness_can_start_at_the_feeds_last_sign_of_life(
+    clock: ManualClock, registry: FleetRegistry, make_state: StateFactory
+) -> None:
+    """A dead feed noticed late (0.9 s after its last report) is deaf since that report: the 0.6 s
+    between the report and the notice do not count in the ages either."""
+    registry.observe_state(make_state("uav-1"))
+    registry.update()
+    clock.advance(0.3)
+    last_report = clock.monotonic_s()
+    clock.advance(0.6)
+    registry.set_hearing(False, last_report)
+    clock.advance(4.1)
+    registry.set_hearing(True)  # 4.7 s deaf in all: uav-1's age is 0.3 s again
+    clock.advance(0.6)
+    assert registry.update() == []  # 0.9 s of heard silence
+    clock.advance(0.2)
+    (t,) = registry.update()
+    assert (t.uav_id, t.new, t.reason) == ("uav-1", "stale", "no state for 1.1 s")
