@@ -144,9 +144,7 @@ class TelemetryWriter:
         item: _Item = (state, time.time_ns() if received_ns is None else received_ns, mission_id)
         return self._offer_items([item], block_s) == 1
 
-    def offer_many(
-        self, states: Sequence[UavState], *, received_ns: int | None = None, block_s: float = 0.0
-    ) -> int:
+    def offer_many(self, states: Sequence[UavState], *, received_ns: int | None = None, block_s: float = 0.0) -> int:
         """Queue decoded states, each under its own ``mission_id``, all received at ``received_ns``
         (default now): :meth:`offer` for a batch, one lock for all. ``block_s`` bounds each wait for
         room; what finds none is dropped (counted). Returns how many were queued."""
