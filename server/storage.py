@@ -29,7 +29,7 @@ from protocol import UavState
 from protocol.zenoh_config import endpoint_address
 from server.state_relay import RelayError, read_frames, widen_pipe
 
-__all__ = ["COUNTER_KEYS", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
+__all__ = ["COUNTER_KEYS", "FEED_GRACE_S", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
 
 log = logging.getLogger("skyring.server.storage")
 
@@ -47,6 +47,8 @@ COUNTER_KEYS: Final = (
 """Monotonic counters summed over worker restarts; the rest (queue depth, lag) are the current worker's."""
 FEED_REPORT_AGE_S: Final = 1.0
 """A worker silent longer than this (it reports every 0.2 s) is not trusted to relay states."""
+FEED_GRACE_S: Final = 1.0
+"""A new worker that has relayed nothing is trusted after this long (its subscriber is routed by then)."""
 
 
 def router_endpoint_for(listen: Sequence[str]) -> str | None:
@@ -96,6 +98,9 @@ class StorageProcess:
         self._latest: dict[str, Any] = {}
         self._latest_mono_s = 0.0
         self._fed_until_mono_s = 0.0
+        self._ready_mono_s = 0.0
+        self._relayed_frames = 0
+        """Relay frames of the current worker."""
         self._base = dict.fromkeys(COUNTER_KEYS, 0.0)
         self._stopping = False
         self.restarts = 0
@@ -129,6 +134,8 @@ class StorageProcess:
         with self._lock:
             self._proc, self._reader = proc, reader
             self._latest_mono_s = 0.0
+            self._ready_mono_s = 0.0
+            self._relayed_frames = 0
         reader.start()
         if relay_r is not None:
             threading.Thread(
@@ -198,14 +205,18 @@ class StorageProcess:
     @property
     def feeding(self) -> bool:
         """Whether relayed states can be trusted to arrive now: the worker is running and ready, it
-        reported within :data:`FEED_REPORT_AGE_S`, and its session reaches the Zenoh network.
-        While it is not, silence is no news about the fleet (:meth:`FleetRegistry.set_hearing
+        reported within :data:`FEED_REPORT_AGE_S`, its session reaches the Zenoh network, and it has
+        relayed states already or been ready for :data:`FEED_GRACE_S` (a new subscriber may take a
+        moment to be routed samples; after that, silence is the fleet's). While it is not, silence
+        is no news about the fleet (:meth:`FleetRegistry.set_hearing
         <server.fleet.FleetRegistry.set_hearing>`)."""
+        now = time.monotonic()
         with self._lock:
             linked = bool(self._latest.get("linked", False))
-            fresh = self._latest_mono_s > 0 and time.monotonic() - self._latest_mono_s <= FEED_REPORT_AGE_S
+            fresh = self._latest_mono_s > 0 and now - self._latest_mono_s <= FEED_REPORT_AGE_S
             running = self._proc is not None and self._proc.poll() is None
-        return running and self._ready.is_set() and fresh and linked
+            flowing = self._relayed_frames > 0 or (self._ready_mono_s > 0 and now - self._ready_mono_s >= FEED_GRACE_S)
+        return running and self._ready.is_set() and fresh and linked and flowing
 
     @property
     def fed_until_mono_s(self) -> float:
@@ -243,6 +254,9 @@ class StorageProcess:
         assert on_states is not None
 
         def deliver(states: list[UavState]) -> None:
+            with self._lock:
+                if self._proc is proc:
+                    self._relayed_frames += 1
             try:
                 on_states(states)
             except Exception:  # a consumer's bug must not stop the feed
@@ -266,6 +280,8 @@ class StorageProcess:
             if not isinstance(line, dict):
                 continue
             if line.get("ready"):
+                with self._lock:
+                    self._ready_mono_s = time.monotonic()
                 self._ready.set()
                 continue
             with self._lock:
