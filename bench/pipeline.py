@@ -693,11 +693,22 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
             log(f"full mode: {n} UAVs active in {time.monotonic() - t:.1f} s")
             missions = []
             t = time.monotonic()
+            procs.mark()  # CPU while missions start (reported if a start fails; marked again for the window)
             for s in specs:
                 mid = server.api("POST", "/api/v1/missions", s)["id"]
-                server.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1})
+                t_start = time.monotonic()
+                try:
+                    server.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1})
+                except Exception as e:
+                    flying = sum(len(x["uavs"]) for x in specs[: len(missions)])
+                    raise RuntimeError(
+                        f"starting mission {len(missions) + 1} of {len(specs)} ({len(s['uavs'])} UAVs) failed after "
+                        f"{time.monotonic() - t_start:.1f} s: {e}; {flying} UAVs flying; "
+                        f"CPU shares since the first start: {procs.cpu_shares()}"
+                    ) from e
                 missions.append(mid)
-                log(f"started {mid} ({len(s['uavs'])} UAVs) at {time.monotonic() - t:.1f} s")
+                log(f"started {mid} ({len(s['uavs'])} UAVs) in {time.monotonic() - t_start:.1f} s, "
+                    f"{time.monotonic() - t:.1f} s since the first")  # fmt: skip
             start_s = time.monotonic() - t
             ws = WsClient(server.ws_url, missions)
             ws.subscribed.wait(20)

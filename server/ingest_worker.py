@@ -113,9 +113,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     def handle(samples: list[zenoh.Sample]) -> None:
         states = [s for sample in samples if (s := decode_state_sample(sample, keys, malformed)) is not None]
         if states:
-            ingest.on_states(states)
-            if relay is not None:
+            if relay is not None:  # first: the station's live view must not wait for a slow store
                 relay.put(states)
+            ingest.on_states(states)  # may wait for room in the writer's queue (back-pressure)
 
     def report(**extra: Any) -> None:
         c = ingest.counters()
