@@ -48,11 +48,18 @@ worker started relaying decoded states to the station and batches grew to 10000 
   UAV's newest row on a different leaf page, so each commit rewrites one page per UAV it touches
   (on this disk raw inserts fall from ~70 k to ~33 k rows/s between 0 and 1 M rows; in tmpfs,
   from ~92 k to ~63 k).
-- full system, 2 agent hosts: 1000 UAVs zero loss (see the closing notes for p50/p99); 2000 UAVs
-  does not start all its missions within the bench's limits: the two hosts need ~0.6 core each
-  for ~1400 flying UAVs, the storage worker ~0.5-0.9 (its table grows by millions of rows while
-  missions start), the station ~0.3, and half of the CPU time is the kernel's (loopback TCP of
-  every sample to the router, the storage worker and two neighbours, and SQLite's WAL writes).
+- server only, 20 k/s offered (2000 UAVs): on time, zero loss, WS p50 94 / p99 263 ms (the same
+  run of the previous design, same machine and hour: 19.1 k/s, ingest lag 8 s, p50 491 / p99 855).
+- full system, 2 agent hosts: 1000 UAVs zero loss, ~10 k/s, WS p50 147 / p99 413 ms, hosts
+  0.5-0.6 core each (they miss ticks). 1500 UAVs: zero loss (1.24 M samples), but the hosts miss
+  most ticks and WS latency is seconds (p50 5.2 s); mission starts take 1-6 s each until ~1300 UAVs
+  fly, then 31 s and more. 2000 UAVs does not start all its missions (a start exceeds the client's
+  120 s): the hosts need ~0.6 core each for ~1400 flying UAVs, the storage worker ~0.5-0.9 (its
+  table grows by millions of rows while missions start), the station ~0.3, and half of the CPU
+  time is the kernel's (loopback TCP of every sample to the router, the storage worker and two
+  neighbours, and SQLite's WAL writes).
+- The synthetic publishers' stale/active events before the window are the bench's own doing
+  (UAVs discovered early wait > 1 s for the "go"), not the pipeline's.
 - WS latency: state frames are coalesced to <= 10/s per client, so a sample waits 0-100 ms for
   its frame on top of the pipeline; p99 <= 100 ms cannot be met at 10 frames/s.
 """
