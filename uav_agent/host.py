@@ -191,27 +191,38 @@ class AgentHost:
 
         Subscriptions use Zenoh ring channels (bounded, oldest dropped), so delivery never
         runs Python on Zenoh's threads and never blocks them; each sample is decoded,
-        validated and counted here, and the newest one per source is kept.
+        validated and counted here, and the newest one per source is kept. A payload is decoded
+        once per pass however many vehicles here subscribe to its key (a state is heard by both
+        ring neighbours, a target by every vehicle of its mission).
         """
+        decoded: dict[tuple[str, bytes], Sample | DecodeError] = {}
         for uid, links in self._links.items():
             v = self.vehicles[uid]
             for key, (sub, who) in links.subscribers.items():
                 while (sample := sub.try_recv()) is not None:
-                    self._take(v, key, who, sample.payload.to_bytes(), mono_s)
+                    data = sample.payload.to_bytes()
+                    got = decoded.get((who, data))
+                    if got is None:
+                        got = decoded[(who, data)] = self._decode(who, data, mono_s)
+                    self._take(v, key, who, got)
 
-    def _take(self, v: Vehicle, key: str, who: str, data: bytes, mono_s: float) -> None:
+    def _decode(self, who: str, data: bytes, mono_s: float) -> Sample | DecodeError:
+        """The sample in a payload from ``who`` (a neighbour's id or "target"), or why it is not one."""
         try:
             if who == "target":
                 t = decode(data, TargetState)
-                s = Sample(t.x_m, t.y_m, t.vx_mps, t.vy_mps, t.t_s, t.seq, mono_s)
-            else:
-                u = decode(data, UavState)
-                if u.uav_id != who:
-                    raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
-                self.latency_ns.append(time.time_ns() - u.stamp_ns)
-                s = Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, mono_s)
+                return Sample(t.x_m, t.y_m, t.vx_mps, t.vy_mps, t.t_s, t.seq, mono_s)
+            u = decode(data, UavState)
+            if u.uav_id != who:
+                raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
+            self.latency_ns.append(time.time_ns() - u.stamp_ns)
+            return Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, mono_s)
         except DecodeError as e:
-            self.malformed.record(f"{v.uav_id}<-{key}", e.reason)
+            return e
+
+    def _take(self, v: Vehicle, key: str, who: str, s: Sample | DecodeError) -> None:
+        if isinstance(s, DecodeError):
+            self.malformed.record(f"{v.uav_id}<-{key}", s.reason)
             return
         v.received[key] += 1
         if who == "target":
