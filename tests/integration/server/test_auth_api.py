@@ -180,8 +180,9 @@ def test_list_shows_every_token_without_secrets(api: Api) -> None:
     assert by_name["admin"]["last_used_at"] is not None  # it just authenticated this request
     assert by_name["viewer"]["last_used_at"] is None
     assert by_name["operator"] == {**by_name["operator"], "id": api.ids["operator"], "role": "operator"}
-    for secret in api.plain.values():
-        assert secret.split("_")[2] not in r.text
+    for token in api.plain.values():
+        parts = parse_token(token)  # a secret may itself contain "_": never split by hand
+        assert parts is not None and parts.secret not in r.text
     assert "sha256$" not in r.text
 
 
