@@ -27,7 +27,7 @@ from typing import IO, Any, BinaryIO, Final
 
 from protocol import UavState
 from protocol.zenoh_config import endpoint_address
-from server.state_relay import RelayError, read_frames, widen_pipe
+from server.state_relay import RelayError, read_frames
 
 __all__ = ["COUNTER_KEYS", "FEED_GRACE_S", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
 
@@ -116,8 +116,7 @@ class StorageProcess:
         pass_fds: tuple[int, ...] = ()
         relay_r = relay_w = None
         if self.on_states is not None:
-            relay_r, relay_w = os.pipe()
-            widen_pipe(relay_w)
+            relay_r, relay_w = os.pipe()  # the worker's RelaySender widens it
             argv += ["--relay-fd", str(relay_w)]
             pass_fds = (relay_w,)
         try:

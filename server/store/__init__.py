@@ -4,7 +4,8 @@ repository functions and the batched telemetry writer, on SQLite (default) or Po
 Modules: :mod:`~server.store.models` (schema), :mod:`~server.store.db` (engines),
 :mod:`~server.store.migrate` (``upgrade``/``current_revision``), :mod:`~server.store.repo`
 (queries; records in :mod:`~server.store.records`; the telemetry ones in
-:mod:`~server.store.telemetry`, re-exported by ``repo``), :mod:`~server.store.writer`
+:mod:`~server.store.telemetry`, re-exported by ``repo``; what both share in
+:mod:`~server.store.sql`), :mod:`~server.store.writer`
 (:class:`TelemetryWriter`), :mod:`~server.store.tokens` (API token format and hashing),
 :mod:`~server.store.decimate` (the telemetry decimation rule), :mod:`~server.store.errors`,
 :mod:`~server.store.scratch` (throwaway PostgreSQL databases for tests and benchmarks).

@@ -23,10 +23,9 @@ import time
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
 from datetime import datetime
-from typing import Any, Final, NoReturn, TypeAlias, cast
+from typing import Any, Final, NoReturn, cast
 
 from sqlalchemy import (
-    Connection,
     Table,
     delete,
     func,
@@ -60,10 +59,10 @@ from server.store.records import (
     UavRecord,
     UavSeen,
 )
+from server.store.sql import Executor, eq_or_null
 from server.store.telemetry import (
     SQLITE_ROWS_PER_INSERT,
     TELEMETRY_COLUMNS,
-    eq_or_null,
     insert_telemetry,
     insert_telemetry_values,
     iter_telemetry,
@@ -124,9 +123,6 @@ __all__ = [
     "upsert_uavs",
     "verify_token",
 ]
-
-Executor: TypeAlias = Session | Connection
-"""Where a repository function runs its statements."""
 
 DEFAULT_TARGET_ID: Final = "target-1"
 """Target id of a mission created without one (the id ``skyring swarm`` gives its target)."""

@@ -8,20 +8,19 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from itertools import chain
-from typing import Any, Final, TypeAlias, cast
+from typing import Any, Final, cast
 
 from sqlalchemy import ColumnElement, Connection, Select, Table, case, distinct, func, insert, or_, select
-from sqlalchemy.orm import Session
 
 from protocol.messages import UavState
 from server.store.decimate import decimation_stride
 from server.store.models import Telemetry
 from server.store.records import SeqCoverage, TelemetrySample
+from server.store.sql import Executor, eq_or_null
 
 __all__ = [
     "SQLITE_ROWS_PER_INSERT",
     "TELEMETRY_COLUMNS",
-    "eq_or_null",
     "insert_telemetry",
     "insert_telemetry_values",
     "iter_telemetry",
@@ -32,17 +31,10 @@ __all__ = [
     "telemetry_values",
 ]
 
-_Executor: TypeAlias = Session | Connection
-
 _telemetry = cast(Table, Telemetry.__table__)
 
 TELEMETRY_COLUMNS: Final[tuple[str, ...]] = tuple(c.name for c in _telemetry.columns if c.name != "id")
 """Columns of a telemetry row as written (every column but the surrogate ``id``)."""
-
-
-def eq_or_null(column: Any, value: str | None) -> ColumnElement[bool]:
-    """``column = value``, or ``column IS NULL`` for None (e.g. telemetry of no mission)."""
-    return cast(ColumnElement[bool], column.is_(None) if value is None else column == value)
 
 
 def telemetry_row(state: UavState, *, received_ns: int, mission_id: str | None) -> dict[str, Any]:
@@ -144,7 +136,7 @@ def insert_telemetry_values(conn: Connection, rows: Sequence[tuple[Any, ...]]) -
     return n
 
 
-def insert_telemetry(conn: _Executor, rows: Sequence[Mapping[str, Any]]) -> int:
+def insert_telemetry(conn: Executor, rows: Sequence[Mapping[str, Any]]) -> int:
     """Insert telemetry rows (from :func:`telemetry_row`) as one executemany; returns the count."""
     if rows:
         conn.execute(insert(_telemetry), list(rows))
@@ -173,7 +165,7 @@ def _telemetry_in_order(where: list[ColumnElement[bool]]) -> Select[Any]:
 
 
 def telemetry_rows(
-    conn: _Executor,
+    conn: Executor,
     mission_id: str | None,
     uav_id: str | None = None,
     since_s: float | None = None,
@@ -226,14 +218,14 @@ def iter_telemetry(
         yield tuple(row)
 
 
-def telemetry_count_by_uav(conn: _Executor, mission_id: str | None) -> dict[str, int]:
+def telemetry_count_by_uav(conn: Executor, mission_id: str | None) -> dict[str, int]:
     """Number of stored samples (duplicates included) per UAV of a mission."""
     t = _telemetry
     stmt = select(t.c.uav_id, func.count()).where(eq_or_null(t.c.mission_id, mission_id)).group_by(t.c.uav_id)
     return {uav: int(n) for uav, n in conn.execute(stmt)}
 
 
-def seq_coverage(conn: _Executor, mission_id: str | None, uav_id: str) -> SeqCoverage:
+def seq_coverage(conn: Executor, mission_id: str | None, uav_id: str) -> SeqCoverage:
     """(min seq, max seq, rows, distinct seqs) stored for one UAV in a mission, so a caller
     can check that every sample arrived (:attr:`SeqCoverage.complete`)."""
     t = _telemetry

@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ from protocol.zenoh_config import build_config, free_loopback_port
 from server.app import create_app
 from server.settings import load_settings
 from server.store.scratch import DEFAULT_ADMIN_URL, create_schema, postgres_unavailable, scratch_database
+from tests.waiting import wait_until as wait_until
 
 ADMIN_TOKEN = "skyring-test-admin-0123456789abcdef"
 _schemas = itertools.count()
@@ -96,15 +97,6 @@ class Station:
 
     def call(self, method: str, path: str, role: str | None = "admin", **kw: Any) -> Any:
         return self.client.request(method, path, headers=self.auth(role), **kw)
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 10.0, every_s: float = 0.05) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(every_s)
-    return cond()
 
 
 def open_station(database_url: str) -> Iterator[Station]:

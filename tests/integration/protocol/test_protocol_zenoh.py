@@ -31,6 +31,7 @@ from protocol import (
     has_match,
     open_router,
 )
+from tests.waiting import wait_until as poll
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -40,12 +41,7 @@ STAMP = 1_765_000_000_000_000_000
 
 def wait_until(condition: Callable[[], bool], *, timeout_s: float, step_s: float = 0.005) -> bool:
     """Poll ``condition`` until true or ``timeout_s`` elapsed; returns the last result."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(step_s)
-    return condition()
+    return poll(condition, timeout_s, step_s)
 
 
 def open_peer(router_port: int) -> zenoh.Session:

@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +39,7 @@ from server.zenoh_bus import ZenohBus
 from sim_core.angles import TWO_PI
 from sim_core.mission import MissionSpec
 from sim_core.presets import load_preset
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -47,15 +48,6 @@ KILL_AFTER_WALL_S = 12.0
 CONVERGE_WITHIN_MISSION_S = 600.0
 HOSTS = {"host-a": ["uav-1", "uav-2", "uav-3"], "host-b": ["uav-4"]}
 SURVIVORS_IN_SLOT_ORDER = ["uav-1", "uav-3", "uav-2"]  # ring slots 1, 3, 2, 4 without uav-4
-
-
-def _poll(cond: Callable[[], bool], timeout_s: float, every_s: float = 0.02) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(every_s)
-    return cond()
 
 
 @dataclass
@@ -192,9 +184,9 @@ def test_ring_mission_survives_a_killed_host(station: Station) -> None:
             recs = [reg.get(u) for u in spec_ids(spec)]
             return all(r is not None and r.link == "active" and r.last_state is not None for r in recs)
 
-        assert _poll(all_active, 45.0, 0.05), f"agents not heard\n{station.logs()}"
+        assert wait_until(all_active, 45.0, 0.05), f"agents not heard\n{station.logs()}"
         print(f"\nfleet heard (4 UAVs active, token + state) {time.monotonic() - t_spawn:.2f} s after spawning")
-        assert _poll(station.bus.has_event_subscribers, 5.0)
+        assert wait_until(station.bus.has_event_subscribers, 5.0)
 
         now = time.time_ns()
         t0 = now + 1_000_000_000
@@ -220,12 +212,12 @@ def test_ring_mission_survives_a_killed_host(station: Station) -> None:
                 for r in recs
             )
 
-        assert _poll(tracking_all, 10.0, 0.05), [reg.get(u) for u in spec_ids(spec)]
+        assert wait_until(tracking_all, 10.0, 0.05), [reg.get(u) for u in spec_ids(spec)]
 
         def mission_s() -> float:
             return (time.time_ns() - t0) * 1e-9 * TIME_SCALE
 
-        assert _poll(lambda: sup.step() is not None and mission_s() >= KILL_AFTER_WALL_S * TIME_SCALE, 20.0, 0.05)
+        assert wait_until(lambda: sup.step() is not None and mission_s() >= KILL_AFTER_WALL_S * TIME_SCALE, 20.0, 0.05)
         last_before = recorder.aligned(["uav-1", "uav-3", "uav-2", "uav-4"], 0.0)[-1]
         print(
             f"before the kill (t = {last_before[0]:.1f} s): gaps {[round(g, 1) for g in _gaps_deg(last_before[1])]} deg"
@@ -243,7 +235,7 @@ def test_ring_mission_survives_a_killed_host(station: Station) -> None:
             step_s.append(time.monotonic() - t)
             return bool(losses)
 
-        assert _poll(lost_seen, 3.0, 0.02), f"uav-4 not lost within 3 s: {reg.get('uav-4')}"
+        assert wait_until(lost_seen, 3.0, 0.02), f"uav-4 not lost within 3 s: {reg.get('uav-4')}"
         detected_s = time.monotonic() - t_kill
         rec4 = reg.get("uav-4")
         assert rec4 is not None and rec4.link == "lost"
@@ -281,7 +273,7 @@ def test_ring_mission_survives_a_killed_host(station: Station) -> None:
                     return True
             return False
 
-        assert _poll(even_gaps, CONVERGE_WITHIN_MISSION_S / TIME_SCALE + 5.0, 0.1), (
+        assert wait_until(even_gaps, CONVERGE_WITHIN_MISSION_S / TIME_SCALE + 5.0, 0.1), (
             f"no even 120 deg ring after the re-plan:\n{_trace(recorder, SURVIVORS_IN_SLOT_ORDER, t_kill_s - 5.0)}"
         )
         assert converged[0] - t_kill_s <= CONVERGE_WITHIN_MISSION_S
@@ -321,7 +313,7 @@ def test_a_frozen_host_goes_stale_then_lost_by_age_and_the_chain_is_relinked(sta
         sup.step()
         return all((r := reg.get(u)) is not None and r.link == "active" and r.last_state is not None for u in ids)
 
-    assert _poll(lambda: active(spec_ids(spec)), 45.0, 0.05), station.logs()
+    assert wait_until(lambda: active(spec_ids(spec)), 45.0, 0.05), station.logs()
     started = station.manager.start(mission.id, time.time_ns(), time_scale=TIME_SCALE, lead_s=0.5)
     assert all(r.ok for r in started.results.values()), started.results
     assert mission.slot_ids == ["uav-1", "uav-2", "uav-3", "uav-4"]  # uav-4 leads
@@ -337,7 +329,7 @@ def test_a_frozen_host_goes_stale_then_lost_by_age_and_the_chain_is_relinked(sta
                     seen.setdefault(ev.type, time.monotonic() - t_stop)
             return "uav.lost" in seen
 
-        assert _poll(lost_by_age, 5.0, 0.02), (seen, reg.get("uav-4"))
+        assert wait_until(lost_by_age, 5.0, 0.02), (seen, reg.get("uav-4"))
         print(f"\nfrozen host: uav-4 stale after {seen['uav.stale']:.2f} s, lost after {seen['uav.lost']:.2f} s")
         assert 1.0 < seen["uav.stale"] < 1.5 and 3.0 < seen["uav.lost"] < 3.5
         rec = reg.get("uav-4")
@@ -352,7 +344,7 @@ def test_a_frozen_host_goes_stale_then_lost_by_age_and_the_chain_is_relinked(sta
             st = [reg.get(u) for u in mission.slot_ids]
             return all(r is not None and r.last_state is not None and r.last_state.slot == k for k, r in enumerate(st))
 
-        assert _poll(relinked, 5.0, 0.05), [reg.get(u) for u in mission.slot_ids]
+        assert wait_until(relinked, 5.0, 0.05), [reg.get(u) for u in mission.slot_ids]
     finally:
         os.kill(leader.pid, signal.SIGCONT)
     # the thawed UAV is heard again, but is not put back into the formation by itself
@@ -362,7 +354,7 @@ def test_a_frozen_host_goes_stale_then_lost_by_age_and_the_chain_is_relinked(sta
         came_back.extend(e.type for e in sup.step().events if e.detail.get("uav_id") == "uav-4")
         return "uav.active" in came_back
 
-    assert _poll(back, 5.0, 0.05), came_back
+    assert wait_until(back, 5.0, 0.05), came_back
     assert mission.slot_ids == ["uav-1", "uav-2", "uav-3"] and "uav-4" in mission.removed
 
 
@@ -378,7 +370,7 @@ def test_bad_state_payloads_are_counted_and_good_ones_delivered() -> None:
         peer = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
         try:
             pubs = {u: peer.declare_publisher(f"skyring/uav/{u}/state", encoding=ENCODING) for u in ("uav-1", "uav-2")}
-            assert _poll(lambda: all(has_match(p) for p in pubs.values()), 5.0)
+            assert wait_until(lambda: all(has_match(p) for p in pubs.values()), 5.0)
             good = UavState(
                 uav_id="uav-1", seq=0, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
                 airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
@@ -391,7 +383,7 @@ def test_bad_state_payloads_are_counted_and_good_ones_delivered() -> None:
             ]:
                 pubs[key].put(payload)
                 time.sleep(0.1)
-            assert _poll(lambda: bus.malformed.total == 3 and got == ["uav-1"], 5.0), (bus.malformed.counts(), got)
+            assert wait_until(lambda: bus.malformed.total == 3 and got == ["uav-1"], 5.0), (bus.malformed.counts(), got)
             assert bus.malformed.count("skyring/uav/uav-2/state") == 1
         finally:
             peer.close()  # type: ignore[no-untyped-call]
@@ -410,12 +402,12 @@ def test_without_a_state_subscriber_states_are_not_heard_but_liveliness_is() -> 
         try:
             pub = peer.declare_publisher("skyring/uav/uav-7/state", encoding=ENCODING)
             probe = router.declare_subscriber("skyring/uav/*/state", lambda s: None)  # something to match
-            assert _poll(lambda: has_match(pub), 5.0)
+            assert wait_until(lambda: has_match(pub), 5.0)
             probe.undeclare()  # type: ignore[no-untyped-call]
             time.sleep(0.3)
             assert not has_match(pub), "the bus declared a state subscriber"
             token = peer.liveliness().declare_token("skyring/alive/uav/uav-7")
-            assert _poll(lambda: ("uav-7", True) in alive, 5.0), alive
+            assert wait_until(lambda: ("uav-7", True) in alive, 5.0), alive
             for seq in range(20):
                 pub.put(encode(UavState(
                     uav_id="uav-7", seq=seq, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,

@@ -19,17 +19,13 @@ from protocol import ENCODING, Keys, UavState, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
 from server.storage import StorageProcess, router_endpoint_for
 from server.store import make_engine, repo, upgrade
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.timeout(120)
 
 
 def _wait(cond: Callable[[], bool], timeout_s: float = 15.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
+    return wait_until(cond, timeout_s)
 
 
 def _state(uav: str, seq: int) -> bytes:

@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import pytest
 
 from server.worker import ManagerWorker, WorkerStopped
+from tests.waiting import wait_until
 
 
-def _wait(cond: object, timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():  # type: ignore[operator]
-            return True
-        time.sleep(0.005)
-    return False
+def _wait(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    return wait_until(cond, timeout_s, 0.005)
 
 
 def test_jobs_run_in_order_on_one_thread_and_ticks_run_between() -> None:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import sqlite3
-import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 
@@ -17,6 +16,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.pool import NullPool
 
 from protocol.messages import UavState
+from tests.waiting import wait_until as poll
 
 StateFactory = Callable[..., UavState]
 
@@ -86,12 +86,7 @@ def write_lock(db_url: str) -> Callable[[], AbstractContextManager[None]]:
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
     """Poll ``predicate`` every 5 ms until it holds or ``timeout_s`` passes."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
+    return poll(predicate, timeout_s, 0.005)
 
 
 @pytest.fixture
