@@ -36,8 +36,17 @@ them all (one ``uav.discovered`` event each) before the paced window starts.
 
 Not a test: on this 2-core machine numbers move by +-30 % with other load.
 
-Measured here (2 cores, nothing else running; 15 s windows; 2026-12-13, after the storage
-worker started relaying decoded states to the station and batches grew to 10000 rows):
+Measured here (2 cores, nothing else running; 15 s windows; 2026-12-13, after telemetry was
+indexed by (mission, time, UAV), migration 0002):
+
+- server only, one WS client watching all UAVs, 40 k/s offered (4000 UAVs): 40.3 k/s accepted,
+  zero loss, no ``uav.stale`` in the window, ingest lag <= 0.93 s, WS p50 130 / p99 356 ms. CPU:
+  storage worker 0.80 core, station 0.61, publisher 0.35, WS client 0.11: the machine is full.
+  45 k/s offered: 45.3 k/s accepted and stored with zero loss, but the station's fleet view falls
+  behind (2953 ``uav.stale`` in the window, manager tick up to 1.8 s): the ceiling is ~45 k/s.
+
+Before that (same machine, after the storage worker started relaying decoded states to the
+station and batches grew to 10000 rows):
 
 - server only, one WS client watching all UAVs, 4000 UAVs offered 40 k/s: zero loss, but BLOCK
   back-pressure accepts 32.7-33.4 k/s (before: 17.7-27 k/s). CPU: storage worker 0.82-0.84 core,
@@ -318,10 +327,14 @@ class Server:
             con.close()
         return {str(m): int(n) for m, n in rows}
 
-    def event_counts(self) -> dict[str, int]:
+    def event_counts(self, since_ns: int | None = None, until_ns: int | None = None) -> dict[str, int]:
+        """Stored events by type; only those stamped in ``[since_ns, until_ns]`` (UNIX ns) if given."""
+        lo, hi = since_ns if since_ns is not None else 0, until_ns if until_ns is not None else 2**63 - 1
         con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
         try:
-            rows = con.execute("SELECT type, count(*) FROM events GROUP BY type").fetchall()
+            rows = con.execute(
+                "SELECT type, count(*) FROM events WHERE stamp_ns BETWEEN ? AND ? GROUP BY type", (lo, hi)
+            ).fetchall()
         finally:
             con.close()
         return {str(t): int(n) for t, n in rows}
@@ -555,6 +568,7 @@ def run_server(
             log(f"server mode: {rate}/s from {uavs_total} UAVs in {publishers} publisher(s) for {seconds} s")
             start_profiler(procs, server, profile, seconds)
             procs.mark()
+            window_ns = time.time_ns()
             if ws is not None:
                 ws.recording = True
             for k in range(publishers):
@@ -575,6 +589,7 @@ def run_server(
                     raise RuntimeError(f"publisher-{k} printed nothing: {procs.log_tail(f'publisher-{k}')}")
                 outs.append(json.loads(lines[-1]))
             window = time.monotonic() - procs.t0
+            window_end_ns = time.time_ns()
             cpu = procs.cpu_shares()
             for k, o in enumerate(outs):  # gone by now: their own account of their CPU
                 cpu[f"publisher-{k}"] = o["cpu_share_of_one_core"]
@@ -597,6 +612,7 @@ def run_server(
                 "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
                 "websocket": ws.summary(window) if ws is not None else None,
                 "events_stored": server.event_counts(),
+                "events_in_window": server.event_counts(window_ns, window_end_ns),
             }
         except Exception as e:
             raise RuntimeError(f"{e}\n--- server log ---\n{procs.log_tail('server', 6000)}") from e
@@ -725,12 +741,14 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
             m_a = server.metrics()
             stored_a = server.stored_rows()
             procs.mark()
+            window_ns = time.time_ns()
             ws.recording = True
             peak_rss = 0.0
             while time.monotonic() - procs.t0 < seconds:
                 peak_rss = max(peak_rss, rss_mb(server.proc.pid))
                 time.sleep(0.5)
             window = time.monotonic() - procs.t0
+            window_end_ns = time.time_ns()
             cpu = procs.cpu_shares()
             m_b = server.metrics()
             b = {h: agent_stats(session, h) for h in a}
@@ -766,6 +784,7 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
                 "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
                 "websocket": ws.summary(window),
                 "events_stored": server.event_counts(),
+                "events_in_window": server.event_counts(window_ns, window_end_ns),
                 "api_5xx_retried": server.api_5xx,
                 "stored_before_window": sum(stored_a.values()),
             }
@@ -800,6 +819,8 @@ def _window_delta(a: dict[str, Any] | None, b: dict[str, Any] | None, key: str) 
 
 def meets(row: dict[str, Any]) -> bool:
     ok = row.get("lost") == 0 and row.get("dropped") == 0 and row.get("gaps") == 0
+    in_window = row.get("events_in_window") or {}
+    ok = ok and not in_window.get("uav.stale") and not in_window.get("uav.lost")  # the fleet view kept up
     if row["mode"] == "full":
         p99 = row["websocket"].get("latency_ms_p99")
         ok = ok and p99 is not None and p99 <= 100.0

@@ -151,9 +151,12 @@ class Telemetry(Base):
     ground station's wall clock (UNIX ns) when the sample arrived.
 
     Duplicates (same uav_id, seq, stamp_ns) are stored and counted: there is no unique
-    constraint, so ingest never pays for one. ``mission_id`` is indexed through the leading
-    column of ``ix_telemetry_mission_id_uav_id_t_s`` (mission_id, uav_id, t_s), which serves
-    every query of the store; a separate single-column index would only slow inserts.
+    constraint, so ingest never pays for one. One index, ``ix_telemetry_mission_id_t_s_uav_id``
+    (mission_id, t_s, uav_id), serves every query of the store: a mission-time window is a
+    range of it, one UAV is that range filtered on its third column. It leads with the time
+    because samples arrive in time order across the fleet, so inserts append at its right
+    edge; led by the UAV, each commit rewrote one leaf page per UAV (migration 0002 has the
+    numbers). A separate single-column index would only slow inserts.
     """
 
     __tablename__ = "telemetry"
@@ -181,7 +184,7 @@ class Telemetry(Base):
     range_m: Mapped[float | None]
     bearing_rad: Mapped[float | None]
 
-    __table_args__ = (Index(None, "mission_id", "uav_id", "t_s"),)
+    __table_args__ = (Index(None, "mission_id", "t_s", "uav_id"),)
 
 
 class Event(Base):

@@ -17,6 +17,7 @@ from server.store.db import make_engine
 from server.store.migrate import alembic_config, current_revision, head_revision, upgrade
 from server.store.models import Base
 from sim_core.presets import load_preset
+from tests.integration.server.store.conftest import StateFactory
 
 MODEL_TABLES = {"missions", "mission_uavs", "uavs", "telemetry", "events", "api_tokens"}
 
@@ -143,8 +144,57 @@ def test_migrations_ship_with_the_package() -> None:
 
     assert (MIGRATIONS_DIR / "env.py").is_file()
     assert (MIGRATIONS_DIR / "script.py.mako").is_file()
-    assert list((MIGRATIONS_DIR / "versions").glob("0001_*.py"))
-    assert head_revision() == "0001"
+    assert [p.name[:4] for p in sorted((MIGRATIONS_DIR / "versions").glob("000*_*.py"))] == ["0001", "0002"]
+    assert head_revision() == "0002"
+
+
+def telemetry_indexes(url: str) -> dict[str, tuple[str, ...]]:
+    engine = make_engine(url)
+    try:
+        return {ix["name"]: tuple(ix["column_names"]) for ix in inspect(engine).get_indexes("telemetry")}
+    finally:
+        engine.dispose()
+
+
+def test_0002_reindexes_stored_telemetry_by_time_and_keeps_every_row(
+    empty_db_url: str, make_state: StateFactory
+) -> None:
+    upgrade(empty_db_url, "0001")
+    assert telemetry_indexes(empty_db_url) == {"ix_telemetry_mission_id_uav_id_t_s": ("mission_id", "uav_id", "t_s")}
+    states = [make_state(f"uav-{u}", seq) for seq in range(5) for u in range(3)]
+    engine = make_engine(empty_db_url)
+    try:
+        with engine.begin() as conn:
+            repo.create_mission(conn, load_preset("paper-4uav-ring"), mission_id="m-old")
+            repo.insert_telemetry(conn, [repo.telemetry_row(s, received_ns=7, mission_id="m-old") for s in states])
+    finally:
+        engine.dispose()
+
+    upgrade(empty_db_url)
+
+    assert current_revision(empty_db_url) == "0002"
+    assert telemetry_indexes(empty_db_url) == {"ix_telemetry_mission_id_t_s_uav_id": ("mission_id", "t_s", "uav_id")}
+    engine = make_engine(empty_db_url)
+    try:
+        with engine.connect() as conn:
+            assert repo.telemetry_count_by_uav(conn, "m-old") == {"uav-0": 5, "uav-1": 5, "uav-2": 5}
+            rows = repo.telemetry_rows(conn, "m-old", "uav-1", since_s=0.05, until_s=0.35)
+            assert [(r.uav_id, r.seq) for r in rows] == [("uav-1", 1), ("uav-1", 2), ("uav-1", 3)]
+    finally:
+        engine.dispose()
+
+
+def test_downgrade_from_0002_restores_the_uav_first_index(db_url: str) -> None:
+    engine = make_engine(db_url)
+    try:
+        with engine.begin() as conn:
+            cfg = alembic_config()
+            cfg.attributes["connection"] = conn
+            command.downgrade(cfg, "0001")
+    finally:
+        engine.dispose()
+    assert current_revision(db_url) == "0001"
+    assert telemetry_indexes(db_url) == {"ix_telemetry_mission_id_uav_id_t_s": ("mission_id", "uav_id", "t_s")}
 
 
 @pytest.mark.parametrize("bad", ["mysql://u@h/db", "sqlite://", "postgresql+psycopg2://u@h/db"])
