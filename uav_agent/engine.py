@@ -56,13 +56,10 @@ class EngineStats:
 
 
 def _sample_track(samples: list[Sample | None], fallback: tuple[float, float]) -> Track:
-    k = len(samples)
-    arr = np.zeros((5, k))
-    for i, s in enumerate(samples):
-        if s is None:
-            arr[0, i], arr[1, i] = fallback
-        else:
-            arr[:, i] = (s.x_m, s.y_m, s.vx_mps, s.vy_mps, s.t_s)
+    """The samples as a Track (5 x k); a missing one is ``fallback`` at rest at t = 0."""
+    none = (*fallback, 0.0, 0.0, 0.0)
+    rows = [none if s is None else (s.x_m, s.y_m, s.vx_mps, s.vy_mps, s.t_s) for s in samples]
+    arr = np.array(rows, dtype=float).reshape(len(rows), 5).T  # one conversion, not k row writes
     return Track(arr[0], arr[1], arr[2], arr[3], arr[4])
 
 

@@ -2,10 +2,12 @@
 
 Per vehicle: a liveliness token ``{prefix}/alive/uav/{id}``, a command queryable
 ``{prefix}/uav/{id}/cmd``, its state published on ``{prefix}/uav/{id}/state`` (congestion
-control BLOCK), and subscriptions to exactly its neighbours' state keys and its mission's
-target key — the information architecture *is* the set of subscriptions, even when a
-neighbour lives in the same process. Zenoh callbacks only decode and store (they run on
-Zenoh threads); the control loop thread applies commands, steps the vehicles
+control BLOCK), and the keys it reads: exactly its neighbours' state keys and its mission's
+target key — the information architecture *is* the set of keys each vehicle reads, even when
+a neighbour lives in the same process. The host declares one Zenoh subscriber per key that
+any of its vehicles reads (a ring neighbour's state is read by two vehicles, the target by a
+whole mission), so each sample crosses the session once and is decoded once; it goes to
+exactly the vehicles that read its key. The control loop thread applies commands, steps the vehicles
 (:mod:`uav_agent.engine`) and publishes. A bad payload is counted and logged at most once per
 second per source, never fatal. ``{prefix}/agent/{host_id}/stats`` answers with counters.
 """
@@ -63,15 +65,24 @@ class HostStats:
 
 
 class _Links:
-    """One vehicle's Zenoh entities."""
+    """One vehicle's Zenoh entities and the keys it reads."""
 
     def __init__(self) -> None:
         self.token: Any = None
         self.queryable: Any = None
         self.publisher: Any = None
-        self.subscribers: dict[str, tuple[Any, str]] = {}
-        """key -> (subscriber with a ring channel, neighbour id or "target")."""
+        self.reads: dict[str, str] = {}
+        """key -> neighbour id or "target": the keys this vehicle reads (its information architecture)."""
         self.replies: OrderedDict[str, CommandReply] = OrderedDict()
+
+
+@dataclass
+class _Subscription:
+    """The host's one subscriber on a key (ring channel) and the vehicles that read it, in order."""
+
+    subscriber: Any
+    who: str
+    readers: list[Vehicle]
 
 
 class AgentHost:
@@ -96,6 +107,7 @@ class AgentHost:
         self.stats = HostStats()
         self.malformed = MalformedCounter(logger=log)
         self._links = {uid: _Links() for uid in self.vehicles}
+        self._subs: dict[str, _Subscription] = {}
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
@@ -122,10 +134,11 @@ class AgentHost:
 
     def close(self) -> None:
         """Withdraw tokens and undeclare everything (clean shutdown)."""
+        for sub in self._subs.values():
+            _undeclare(sub.subscriber)
+        self._subs.clear()
         for links in self._links.values():
-            for sub, _ in links.subscribers.values():
-                _undeclare(sub)
-            links.subscribers.clear()
+            links.reads.clear()
             for ent in (links.queryable, links.token, links.publisher):
                 _undeclare(ent)
             links.queryable = links.token = links.publisher = None
@@ -172,38 +185,43 @@ class AgentHost:
 
     # -- subscriptions follow the assignment -----------------------------------------------
     def _sync_subscriptions(self, v: Vehicle) -> None:
+        """Make the keys ``v`` reads those of its assignment; declare a key's subscriber when
+        its first reader comes, undeclare it when its last one goes."""
         links = self._links[v.uav_id]
         want: dict[str, str] = {}
         if v.mission is not None:
             for nb in v.mission.neighbour_ids:
                 want[self.keys.uav_state(nb)] = nb
             want[self.keys.target_state(v.mission.target_id)] = "target"
-        for key in list(links.subscribers):
-            if key not in want:
-                _undeclare(links.subscribers.pop(key)[0])
+        for key in [k for k in links.reads if k not in want]:
+            del links.reads[key]
+            sub = self._subs[key]
+            sub.readers = [r for r in sub.readers if r is not v]
+            if not sub.readers:
+                _undeclare(self._subs.pop(key).subscriber)
         for key, who in want.items():
-            if key not in links.subscribers:
-                sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(SUBSCRIBER_QUEUE))
-                links.subscribers[key] = (sub, who)
+            if key in links.reads:
+                continue
+            links.reads[key] = who
+            if key in self._subs:
+                self._subs[key].readers.append(v)
+            else:
+                ring: zenoh.handlers.RingChannel[zenoh.Sample] = zenoh.handlers.RingChannel(SUBSCRIBER_QUEUE)
+                self._subs[key] = _Subscription(self.session.declare_subscriber(key, ring), who, [v])
 
     def _drain(self, mono_s: float) -> None:
-        """Take every queued sample from every vehicle's subscriptions (loop thread only).
+        """Take every queued sample from the host's subscriptions (loop thread only).
 
         Subscriptions use Zenoh ring channels (bounded, oldest dropped), so delivery never
-        runs Python on Zenoh's threads and never blocks them; each sample is decoded,
-        validated and counted here, and the newest one per source is kept. A payload is decoded
-        once per pass however many vehicles here subscribe to its key (a state is heard by both
-        ring neighbours, a target by every vehicle of its mission).
+        runs Python on Zenoh's threads and never blocks them; each sample is decoded and
+        validated once here, then counted by and kept (the newest per source) for every vehicle
+        that reads its key.
         """
-        decoded: dict[tuple[str, bytes], Sample | DecodeError] = {}
-        for uid, links in self._links.items():
-            v = self.vehicles[uid]
-            for key, (sub, who) in links.subscribers.items():
-                while (sample := sub.try_recv()) is not None:
-                    data = sample.payload.to_bytes()
-                    got = decoded.get((who, data))
-                    if got is None:
-                        got = decoded[(who, data)] = self._decode(who, data, mono_s)
+        for key, sub in self._subs.items():
+            who, readers = sub.who, sub.readers
+            while (sample := sub.subscriber.try_recv()) is not None:
+                got = self._decode(who, sample.payload.to_bytes(), mono_s)
+                for v in readers:
                     self._take(v, key, who, got)
 
     def _decode(self, who: str, data: bytes, mono_s: float) -> Sample | DecodeError:
@@ -335,7 +353,7 @@ class AgentHost:
                     "mode": v.mode,
                     "degraded": v.degraded,
                     "received": dict(v.received),
-                    "subscriptions": sorted(self._links[uid].subscribers),
+                    "subscriptions": sorted(self._links[uid].reads),
                     "seq": v.seq,
                     "t_s": v.t_s,
                     "spacing_error_rad": None if v.spacing_error_rad != v.spacing_error_rad else v.spacing_error_rad,
