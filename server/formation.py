@@ -167,6 +167,15 @@ class FormationManager:
         """Running missions whose formation holds ``uav_id``."""
         return [m for m in self._missions.values() if m.state == "running" and uav_id in m.slot_ids]
 
+    def running_by_uav(self) -> dict[str, list[Mission]]:
+        """:meth:`missions_of` for every UAV at once (one pass over the missions; UAVs in none are absent)."""
+        out: dict[str, list[Mission]] = {}
+        for m in self._missions.values():
+            if m.state == "running":
+                for uav_id in m.slot_ids:
+                    out.setdefault(uav_id, []).append(m)
+        return out
+
     # -- start ------------------------------------------------------------------------------
     def start(self, mission_id: str, now_ns: int, time_scale: float = 1.0, lead_s: float = 1.0) -> OperationResult:
         """Assign and start every UAV of a draft (or assigned) mission; t0 = now_ns + lead_s (module docstring)."""

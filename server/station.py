@@ -329,7 +329,7 @@ class Station:
         """Store events (``repo.append_event`` arguments; actor defaults to the ground station) in ONE
         transaction, then send them to their missions' WebSocket subscribers; the stored events."""
         with writes(self.engine).begin() as conn:
-            stored = [event_json(repo.append_event(conn, **{"actor": ACTOR, **ev})) for ev in events]
+            stored = [event_json(r) for r in repo.append_events(conn, [{"actor": ACTOR, **ev} for ev in events])]
         by_mission: dict[str, list[dict[str, Any]]] = {}
         for out in stored:
             if out["mission_id"] is not None:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from protocol import GcsEvent
 from server.formation import FormationManager, OperationResult
 from server.inbox import BusInbox
+from server.mission import Mission
 
 __all__ = ["FleetSupervisor", "StepReport"]
 
@@ -50,15 +51,19 @@ class FleetSupervisor:
         registry = self.manager.registry
         self.inbox.drain_into(registry)
         report = StepReport()
+        flying: dict[str, list[Mission]] | None = None  # built once, when a link changes (a re-plan rebuilds it)
         for t in registry.update(now_mono_s):
             if t.new == "lost":
                 for result in self.manager.on_lost(t.uav_id, t.reason):
                     report.losses.append(result)
                     report.events.extend(result.all_events())
+                flying = None
                 continue
             kind = "discovered" if t.old is None else t.new
             detail = {"uav_id": t.uav_id, "link": t.new, "previous": t.old, "reason": t.reason}
-            flown = self.manager.missions_of(t.uav_id)
+            if flying is None:
+                flying = self.manager.running_by_uav()
+            flown = flying.get(t.uav_id, [])
             report.events.append(self.manager.emit(f"uav.{kind}", flown[0] if flown else None, detail))
         report.refreshes = self.manager.poll(now_mono_s)
         for result in report.refreshes:

@@ -92,6 +92,7 @@ __all__ = [
     "TELEMETRY_COLUMNS",
     "Executor",
     "append_event",
+    "append_events",
     "count_active_admins",
     "create_mission",
     "create_static_token",
@@ -477,14 +478,46 @@ def append_event(
     (finite numbers only); ``actor``: who caused it; ``result``: the outcome; ``t_s``:
     mission time (s); ``stamp_ns``: when it happened (UNIX ns, default now).
     """
-    if not _EVENT_TYPE_RE.match(type):
+    values = _event_values(type, mission_id, detail, actor, result, t_s, stamp_ns)
+    new_id = conn.execute(_INSERT_EVENT, values).scalar_one()
+    return EventRecord(id=new_id, **values)
+
+
+def append_events(conn: Executor, events: Sequence[Mapping[str, Any]]) -> list[EventRecord]:
+    """Append many events (each a mapping of :func:`append_event`'s arguments) with ONE
+    executemany; returns them with their ids, in the given order. Every event is checked
+    before any is written: one bad event raises ``ValueError`` and nothing is stored."""
+    rows = [
+        _event_values(
+            ev["type"], ev.get("mission_id"), ev.get("detail"), ev.get("actor"), ev.get("result"),
+            ev.get("t_s"), ev.get("stamp_ns"),
+        )
+        for ev in events
+    ]  # fmt: skip
+    if not rows:
+        return []
+    ids = conn.execute(_INSERT_EVENTS, rows).scalars().all()
+    return [EventRecord(id=i, **values) for i, values in zip(ids, rows, strict=True)]
+
+
+def _event_values(
+    type: str,
+    mission_id: str | None,
+    detail: Mapping[str, Any] | None,
+    actor: str | None,
+    result: str | None,
+    t_s: float | None,
+    stamp_ns: int | None,
+) -> dict[str, Any]:
+    """An events row, validated (:func:`append_event`)."""
+    if not isinstance(type, str) or not _EVENT_TYPE_RE.match(type):
         raise ValueError(f"event type {type!r} must match ^[a-z][a-z0-9_.-]{{0,63}}$")
     if mission_id is not None:
         validate_id(mission_id, what="mission id")
     if t_s is not None and not math.isfinite(t_s):
         raise ValueError(f"t_s must be finite, got {t_s}")
     _check_json_finite(detail or {}, "detail")
-    values: dict[str, Any] = {
+    return {
         "mission_id": mission_id,
         "type": type,
         "detail": dict(detail or {}),
@@ -494,12 +527,12 @@ def append_event(
         "stamp_ns": _check_stamp_ns(time.time_ns() if stamp_ns is None else stamp_ns, "stamp_ns"),
         "created_at": utc_now(),
     }
-    new_id = conn.execute(_INSERT_EVENT, values).scalar_one()
-    return EventRecord(id=new_id, **values)
 
 
 _INSERT_EVENT: Final = insert(_events).returning(_events.c.id)
 """One statement for every event (values as parameters): compiled once, not once per event."""
+_INSERT_EVENTS: Final = insert(_events).returning(_events.c.id, sort_by_parameter_order=True)
+"""Many events in one executemany ("insertmanyvalues"); the ids come back in parameter order."""
 
 
 def list_events(conn: Executor, mission_id: str | None, *, limit: int = 100, offset: int = 0) -> list[EventRecord]:

@@ -257,6 +257,18 @@ def test_loss_outside_any_mission_is_only_an_event(manager: FormationManager, bu
     assert [(e.type, e.mission_id, e.detail["uav_id"]) for e in r.events] == [("uav.lost", None, "uav-9")]
 
 
+def test_running_by_uav_answers_missions_of_for_every_uav_at_once(
+    manager: FormationManager, clock: ManualClock
+) -> None:
+    ring = _start(manager, clock, "paper-4uav-ring", "m1")
+    manager.create(load_preset("paper-4uav-chain"), "m2")  # a draft flies nothing
+    manager.on_lost("uav-2")
+    by_uav = manager.running_by_uav()
+    assert by_uav == {u: [ring] for u in ring.slot_ids} and set(by_uav) == {"uav-1", "uav-3", "uav-4"}
+    for u in ("uav-1", "uav-2", "uav-3", "uav-4", "uav-9"):
+        assert by_uav.get(u, []) == manager.missions_of(u)
+
+
 def test_losing_every_uav_aborts_the_mission(manager: FormationManager, clock: ManualClock) -> None:
     m = _start(manager, clock, "paper-4uav-chain")
     for u in CHAIN_ORDER[:3]:

@@ -39,6 +39,41 @@ def test_events_are_listed_by_stamp_then_insertion(engine: Engine) -> None:
     assert len({e.id for e in made}) == 5
 
 
+def test_append_events_stores_a_batch_in_order_with_the_ids_of_single_appends(engine: Engine) -> None:
+    batch = [
+        {"type": "uav.stale", "mission_id": "m-1", "detail": {"i": i}, "t_s": 0.5 * i, "stamp_ns": 100 + i % 3,
+         "actor": "formation-manager"}
+        for i in range(1200)
+    ]  # fmt: skip
+    with engine.begin() as conn:
+        before = repo.append_event(conn, "server.started", stamp_ns=1)
+        made = repo.append_events(conn, batch)
+        after = repo.append_event(conn, "server.stopped", stamp_ns=2)
+        assert repo.append_events(conn, []) == []
+    assert [e.detail["i"] for e in made] == list(range(1200))  # ids in the given order
+    assert [e.id for e in made] == list(range(before.id + 1, before.id + 1201))
+    assert after.id == before.id + 1201
+    with engine.connect() as conn:
+        got = repo.list_events(conn, "m-1", limit=2000)
+    assert sorted(got, key=lambda e: e.id) == made  # every field as returned
+    assert [e.detail["i"] for e in got[:4]] == [0, 3, 6, 9]  # stamp order, equal stamps by id
+    assert {(e.actor, e.type) for e in got} == {("formation-manager", "uav.stale")}
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [({"type": "Bad Type"}, "event type"), ({"type": "uav.lost", "t_s": math.inf}, "t_s must be finite"),
+     ({"type": "uav.lost", "detail": {"x": math.nan}}, "detail.x"),
+     ({"type": "uav.lost", "mission_id": "no/slash"}, "mission id .* must not contain")],
+)  # fmt: skip
+def test_append_events_with_one_bad_event_stores_none(engine: Engine, bad: dict[str, object], match: str) -> None:
+    good = {"type": "uav.active", "mission_id": "m-1", "stamp_ns": 5}
+    with pytest.raises(ValueError, match=match), engine.begin() as conn:
+        repo.append_events(conn, [good, good, bad, good])
+    with engine.connect() as conn:
+        assert repo.list_events(conn, "m-1") == [] and repo.list_events(conn, None) == []
+
+
 def test_event_fields_round_trip(engine: Engine) -> None:
     detail = {"uav_id": "uav-3", "reason": "no state for 3 s", "gaps_rad": [1.5, 2.0], "nested": {"ok": True}}
     with engine.begin() as conn:
