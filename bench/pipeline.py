@@ -327,6 +327,18 @@ class Server:
             con.close()
         return {str(m): int(n) for m, n in rows}
 
+    def stale_span_s(self, since_ns: int, until_ns: int) -> list[float] | None:
+        """[first, last] ``uav.stale`` event of the window, in seconds after ``since_ns``; None if none."""
+        con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
+        try:
+            lo, hi = con.execute(
+                "SELECT min(stamp_ns), max(stamp_ns) FROM events WHERE type = 'uav.stale' AND stamp_ns BETWEEN ? AND ?",
+                (since_ns, until_ns),
+            ).fetchone()
+        finally:
+            con.close()
+        return None if lo is None else [round((lo - since_ns) * 1e-9, 2), round((hi - since_ns) * 1e-9, 2)]
+
     def event_counts(self, since_ns: int | None = None, until_ns: int | None = None) -> dict[str, int]:
         """Stored events by type; only those stamped in ``[since_ns, until_ns]`` (UNIX ns) if given."""
         lo, hi = since_ns if since_ns is not None else 0, until_ns if until_ns is not None else 2**63 - 1
@@ -613,6 +625,7 @@ def run_server(
                 "websocket": ws.summary(window) if ws is not None else None,
                 "events_stored": server.event_counts(),
                 "events_in_window": server.event_counts(window_ns, window_end_ns),
+                "stale_in_window_s": server.stale_span_s(window_ns, window_end_ns),
             }
         except Exception as e:
             raise RuntimeError(f"{e}\n--- server log ---\n{procs.log_tail('server', 6000)}") from e
@@ -785,6 +798,7 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
                 "websocket": ws.summary(window),
                 "events_stored": server.event_counts(),
                 "events_in_window": server.event_counts(window_ns, window_end_ns),
+                "stale_in_window_s": server.stale_span_s(window_ns, window_end_ns),
                 "api_5xx_retried": server.api_5xx,
                 "stored_before_window": sum(stored_a.values()),
             }
