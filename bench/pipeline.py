@@ -45,6 +45,14 @@ indexed by (mission, time, UAV), migration 0002):
   45 k/s offered: 45.3 k/s accepted and stored with zero loss, but the station's fleet view falls
   behind (2953 ``uav.stale`` in the window, manager tick up to 1.8 s): the ceiling is ~45 k/s.
 
+- full system, 2 agent hosts, after manager events were stored with one executemany (a 2000-UAV
+  run had spent 55 % of the manager thread storing them one by one, which starved the station's
+  relay reader of the GIL: every UAV flapped stale/active three times in 20 s): 2000 UAVs start
+  all 10 missions and fly with **zero loss** (2.14 M samples sent = stored, 22 k/s in the window as
+  the hosts catch up), no ``uav.stale`` in the window, but the machine is full (hosts 0.60-0.62
+  core each and missing most ticks, storage worker 0.42, station 0.25) and WS latency is p50 3.1 /
+  p99 5.0 s. 1000 UAVs: zero loss, zero missed ticks, WS p50 90 / p99 160 ms.
+
 Before that (same machine, after the storage worker started relaying decoded states to the
 station and batches grew to 10000 rows):
 
