@@ -13,6 +13,7 @@ import math
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -119,24 +120,36 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
     rx, ry = y2[0] - (px + tvx * t1), y2[1] - (py + tvy * t1)
     range1 = np.hypot(rx, ry)
     bearing1 = out.bearing_rad + wrap(np.arctan2(ry, rx) - out.bearing_rad)
+    # write back through Python lists (one conversion per array, not one numpy scalar per field)
+    xs, ys, psis = y2[0].tolist(), y2[1].tolist(), y2[2].tolist()
+    est = y2[3:].T.tolist() if rows > 3 else None
+    adapting, phase = mode2.adapting.tolist(), mode2.loiter_phase.tolist()
+    sign, theta1 = mode2.loiter_sign.tolist(), mode2.theta_ref_rad.tolist()
+    u1, u2 = out.airspeed_mps.tolist(), out.turn_rate_radps.tolist()
+    ex, ey = out.estimate_x_mps.tolist(), out.estimate_y_mps.tolist()
+    ranges, bearings, errs = range1.tolist(), bearing1.tolist(), err.tolist()
+    active = spacing.active.tolist()
+    degraded = (needs & ~spacing.active).tolist()
+    ring = first.spec.architecture == "ring"
+    gp, gn = spacing.gap_prev_rad.tolist(), spacing.gap_next_rad.tolist()
     for i, v in enumerate(vs):
-        v.x_m, v.y_m, v.heading_rad = float(y2[0, i]), float(y2[1, i]), float(y2[2, i])
-        if rows > 3:
-            v.estimator = [float(q) for q in y2[3:, i]]
-        v.adapting = bool(mode2.adapting[i])
-        v.loiter_phase = int(mode2.loiter_phase[i])
-        v.loiter_sign = float(mode2.loiter_sign[i])
-        v.theta_ref_rad = float(mode2.theta_ref_rad[i])
-        v.airspeed_mps = float(out.airspeed_mps[i])
-        v.turn_rate_radps = float(out.turn_rate_radps[i])
-        v.estimate_mps = (float(out.estimate_x_mps[i]), float(out.estimate_y_mps[i]))
-        v.range_m, v.bearing_rad = float(range1[i]), float(bearing1[i])
-        v.degraded = bool(needs[i] and not spacing.active[i])
-        v.spacing_error_rad = float(err[i])
-        if first.spec.architecture == "ring" and spacing.active[i]:
+        v.x_m, v.y_m, v.heading_rad = xs[i], ys[i], psis[i]
+        if est is not None:
+            v.estimator = est[i]
+        v.adapting = adapting[i]
+        v.loiter_phase = phase[i]
+        v.loiter_sign = sign[i]
+        v.theta_ref_rad = theta1[i]
+        v.airspeed_mps = u1[i]
+        v.turn_rate_radps = u2[i]
+        v.estimate_mps = (ex[i], ey[i])
+        v.range_m, v.bearing_rad = ranges[i], bearings[i]
+        v.degraded = degraded[i]
+        v.spacing_error_rad = errs[i]
+        if ring and active[i]:
             # only initialised gaps are kept: a vehicle that has not heard both neighbours yet
             # keeps NaN, so it adopts the assignment's representatives once it does (§9.2)
-            v.gap_prev_rad, v.gap_next_rad = float(spacing.gap_prev_rad[i]), float(spacing.gap_next_rad[i])
+            v.gap_prev_rad, v.gap_next_rad = gp[i], gn[i]
 
 
 def _local_spacing(
@@ -157,16 +170,25 @@ def _local_spacing(
         return LocalSpacing(p, "chain", active=active, ahead=track), needs
     prev_s: list[Sample | None] = []
     next_s: list[Sample | None] = []
-    for v in vs:
+    needs_l: list[bool] = []
+    active_l: list[bool] = []
+    gp_l: list[float] = []
+    gn_l: list[float] = []
+    for v in vs:  # one pass over the vehicles
         ids = v.mission.ring_ids if v.mission else None
-        prev_s.append(v.neighbours.get(ids[0]) if ids else None)
-        next_s.append(v.neighbours.get(ids[1]) if ids else None)
-    needs = np.array([bool(v.mission and v.mission.ring_ids) for v in vs])
-    active = np.array([_fresh(a, mono_s, cfg) and _fresh(b, mono_s, cfg) for a, b in zip(prev_s, next_s, strict=True)])
-    active &= needs
+        a = v.neighbours.get(ids[0]) if ids else None
+        b = v.neighbours.get(ids[1]) if ids else None
+        prev_s.append(a)
+        next_s.append(b)
+        needs_l.append(ids is not None)
+        active_l.append(ids is not None and _fresh(a, mono_s, cfg) and _fresh(b, mono_s, cfg))
+        gp_l.append(v.gap_prev_rad)
+        gn_l.append(v.gap_next_rad)
+    needs = np.array(needs_l, dtype=bool)
+    active = np.array(active_l, dtype=bool)
     prev, nxt = _sample_track(prev_s, (0.0, 0.0)), _sample_track(next_s, (0.0, 0.0))
-    gp = np.array([v.gap_prev_rad for v in vs])
-    gn = np.array([v.gap_next_rad for v in vs])
+    gp = np.array(gp_l, dtype=float)
+    gn = np.array(gn_l, dtype=float)
     sp = LocalSpacing(p, "ring", active=active, prev=prev, nxt=nxt, gap_prev_rad=np.zeros(k), gap_next_rad=np.zeros(k))
     init = np.isnan(gp) | np.isnan(gn)
     if init.any():
@@ -186,8 +208,8 @@ def _local_spacing(
     sp.gap_prev_rad = np.nan_to_num(gp)
     sp.gap_next_rad = np.nan_to_num(gn)
     sp.active = active & ~np.isnan(gp) & ~np.isnan(gn)
-    for i, v in enumerate(vs):
-        v.gap_prev_rad, v.gap_next_rad = float(gp[i]), float(gn[i])
+    for v, p_rad, n_rad in zip(vs, gp.tolist(), gn.tolist(), strict=True):
+        v.gap_prev_rad, v.gap_next_rad = p_rad, n_rad
     return sp, needs
 
 
@@ -245,7 +267,7 @@ def advance(
     as it is at that grid time.
     """
     dt = cfg.control_dt_s
-    due: dict[str, int] = {}
+    pending: list[list[Any]] = []  # [vehicle, ticks it still has to run], in the vehicles' order
     for v in vehicles:
         # publish instants sit on the k * publish_dt_s grid of each vehicle's clock
         v.next_publish_t_s = math.ceil(v.next_publish_t_s / cfg.publish_dt_s - 1e-9) * cfg.publish_dt_s
@@ -266,30 +288,29 @@ def advance(
             v.t_s += (n - MAX_CATCH_UP_TICKS) * dt
             n = MAX_CATCH_UP_TICKS
         if n > 0:
-            due[v.uav_id] = n
-    by_id = {v.uav_id: v for v in vehicles}
-    while due:
-        groups: dict[tuple[object, ...], list[Vehicle]] = defaultdict(list)
-        for uid in list(due):
-            v = by_id[uid]
-            tracking = v.mode == "tracking" and v.mission is not None and v.t_s >= 0.0
-            key: tuple[object, ...] = (
-                ("track", v.mission.mission_id, round(v.t_s / dt)) if tracking and v.mission else ("free",)
-            )
-            groups[key].append(v)
-        for key, vs in groups.items():
+            pending.append([v, n])
+    while pending:
+        groups: dict[tuple[object, ...], list[list[Any]]] = defaultdict(list)
+        for item in pending:
+            v = item[0]
+            m = v.mission
+            tracking = v.mode == "tracking" and m is not None and v.t_s >= 0.0
+            key: tuple[object, ...] = ("track", m.mission_id, round(v.t_s / dt)) if tracking and m else ("free",)
+            groups[key].append(item)
+        for key, items in groups.items():
+            vs = [item[0] for item in items]
             if key[0] == "track":
                 _tick_tracking(vs, vs[0].t_s, mono_s, cfg)
             else:
                 _tick_free(vs, dt)
             stats.batches += 1
-            for v in vs:
+            stats.ticks += len(items)
+            for item in items:
+                v = item[0]
                 v.t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
-                stats.ticks += 1
-                due[v.uav_id] -= 1
-                if due[v.uav_id] == 0:
-                    del due[v.uav_id]
+                item[1] -= 1
                 _maybe_publish(v, cfg, on_due)
+        pending = [item for item in pending if item[1] > 0]
     for v in vehicles:
         if v.parked:
             _maybe_publish(v, cfg, on_due)

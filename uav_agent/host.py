@@ -47,6 +47,8 @@ __all__ = ["AgentHost", "HostStats"]
 log = logging.getLogger("skyring.agent")
 SUBSCRIBER_QUEUE = 64
 """Samples a subscription buffers between two loop iterations (oldest dropped beyond)."""
+WAKE_MARGIN_S = 0.0005
+"""How long after a tick is due the loop wakes for it (wall s)."""
 REPLY_MEMORY = 64
 """Replies remembered per vehicle, so a retried command_id is answered without acting twice."""
 
@@ -175,13 +177,18 @@ class AgentHost:
             self._wake.clear()
 
     def _sleep_s(self, vehicles: list[Vehicle]) -> float:
-        """Wall seconds until the earliest next controller tick (bounded to [0, 50 ms])."""
+        """Wall seconds until just after the earliest next controller tick (bounded to [0, 50 ms]).
+
+        The wait ends :data:`WAKE_MARGIN_S` after the tick is due: a timed wait may return a little
+        early, and a loop pass that finds no tick due still walks every vehicle (measured with 1000
+        vehicles: 1.8 passes per tick without the margin)."""
         now = time.time_ns()
         best = 0.05
+        dt = self.cfg.control_dt_s
         for v in vehicles:
-            due_ns = v.t0_ns + (v.t_s + self.cfg.control_dt_s) / v.time_scale * 1e9
+            due_ns = v.t0_ns + (v.t_s + dt) / v.time_scale * 1e9
             best = min(best, (due_ns - now) * 1e-9)
-        return max(0.0, best)
+        return min(0.05, best + WAKE_MARGIN_S) if best > 0.0 else 0.0
 
     # -- subscriptions follow the assignment -----------------------------------------------
     def _sync_subscriptions(self, v: Vehicle) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cached_property
 
 from protocol.messages import Command
 from sim_core.closed_loop import LoopParams
@@ -65,12 +66,12 @@ class Assignment:
     gap_prev_rad: float | None = None
     gap_next_rad: float | None = None
 
-    @property
+    @cached_property  # an Assignment is never changed: a re-plan is a new one
     def ahead_id(self) -> str | None:
         """Chain: the UAV this one follows (None for the leader)."""
         return self.neighbour_ids[0] if self.spec.architecture == "chain" and self.neighbour_ids else None
 
-    @property
+    @cached_property
     def ring_ids(self) -> tuple[str, str] | None:
         """Ring: (previous, next) neighbour ids; for n = 2 both are the other UAV."""
         if self.spec.architecture != "ring" or not self.neighbour_ids:
