@@ -32,7 +32,8 @@ Options: ``--no-ws`` (server mode without the WebSocket client: the ingest path 
 ``--profile FILE`` (``py-spy record --format raw`` of the server over the window; py-spy is
 not a project dependency), ``--batch-size`` (the server's ``SKYRING_WRITER_BATCH_SIZE``).
 Synthetic publishers first send seq 0 of every UAV and wait until the server has discovered
-them all (one ``uav.discovered`` event each) before the paced window starts.
+them all (one ``uav.discovered`` event each), then 1.5 s more (every UAV is judged stale before
+the window, so one judged stale in it counts against the target), before the paced window starts.
 
 Not a test: on this 2-core machine numbers move by +-30 % with other load.
 
@@ -542,6 +543,10 @@ def small_spec(name: str) -> dict[str, Any]:
     return spec
 
 
+STALE_SETTLE_S = 1.5
+"""Server mode: wait between discovering the synthetic fleet and the window (> the 1 s stale limit)."""
+
+
 def start_profiler(procs: Procs, server: Server, out: str | None, seconds: float) -> None:
     """``py-spy record`` of the server and its storage worker over the window into ``out`` (raw stacks), if asked."""
     if out is None:
@@ -585,6 +590,9 @@ def run_server(
                 if not p.stdout.readline():
                     raise RuntimeError(f"publisher-{k} failed: {procs.log_tail(f'publisher-{k}')}")
             server.wait_uavs(uavs_total, 120.0)
+            # Every UAV has been silent since its seq 0: let the server judge them all stale now, so
+            # a uav.stale in the window is the pipeline's doing, not a UAV discovered just before it.
+            time.sleep(STALE_SETTLE_S)
             log(f"server mode: {rate}/s from {uavs_total} UAVs in {publishers} publisher(s) for {seconds} s")
             start_profiler(procs, server, profile, seconds)
             procs.mark()
