@@ -54,6 +54,13 @@ indexed by (mission, time, UAV), migration 0002):
   core each and missing most ticks, storage worker 0.42, station 0.25) and WS latency is p50 3.1 /
   p99 5.0 s. 1000 UAVs: zero loss, zero missed ticks, WS p50 90 / p99 160 ms.
 
+- full system after one subscriber per key in the hosts and the engine's write-back through
+  lists (00:05 UTC, 2026-12-14): 2000 UAVs, all missions started in 13.6 s, 20.3 k/s, zero loss
+  (782 k samples), no ``uav.stale`` in the window, hosts 0.56 core each and missing ~20 % of their
+  ticks, WS p50 119 / p99 338 ms; 1500 UAVs: zero loss, p50 120 / p99 237 ms. With the hub's rate
+  cap lifted to 100 Hz for one experiment (not a setting: the cap is 10), 1000 UAVs showed the
+  pipeline itself: p50 45 / p99 80 ms from the agent's stamp to the WS client.
+
 Before that (same machine, after the storage worker started relaying decoded states to the
 station and batches grew to 10000 rows):
 
