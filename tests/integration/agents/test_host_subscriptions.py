@@ -1,0 +1,117 @@
+"""The agent host's subscriptions over a real Zenoh router: one subscriber per key its vehicles
+read, each sample handed to exactly the vehicles that read its key, a key's subscriber gone
+with its last reader."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from protocol import Command, Keys, TargetState, UavState, encode
+from protocol.zenoh_config import build_config, free_loopback_port, open_router
+from sim_core.presets import load_preset
+from uav_agent.host import AgentHost
+from uav_agent.swarm import plan_assignments
+from uav_agent.vehicle import Vehicle
+
+pytestmark = pytest.mark.timeout(60)
+
+KEYS = Keys("subs-test")
+RING = ["uav-1", "uav-2", "uav-3", "uav-4"]
+
+
+@pytest.fixture
+def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    port = free_loopback_port()
+    router = open_router(port)
+    conf = build_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])
+    host_session, peer = zenoh.open(conf), zenoh.open(conf)
+    yield host_session, peer
+    for s in (host_session, peer, router):
+        s.close()  # type: ignore[no-untyped-call]
+
+
+def _state(uav_id: str, seq: int) -> UavState:
+    return UavState(
+        uav_id=uav_id, seq=seq, t_s=0.1 * seq, stamp_ns=time.time_ns(), x_m=100.0 + seq, y_m=0.0, z_m=120.0,
+        heading_rad=0.0, airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="tracking",
+    )  # fmt: skip
+
+
+def _drain_until(host: AgentHost, done: object, timeout_s: float = 5.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        host._drain(time.monotonic())
+        if callable(done) and done():
+            return
+        time.sleep(0.02)
+    raise AssertionError("samples did not arrive")
+
+
+def test_one_subscriber_per_key_each_sample_to_exactly_its_readers(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    host_session, peer = sessions
+    spec = load_preset("paper-4uav-ring")
+    vehicles = [Vehicle(u.id, u.position_m[0], u.position_m[1], u.heading_rad) for u in spec.uavs]
+    host = AgentHost(host_session, vehicles[:3], keys=KEYS)  # uav-4 flies elsewhere
+    cmds = dict(plan_assignments(spec, mission_id="m-1", t0_ns=time.time_ns(), time_scale=1.0, target_id="t-1"))
+    nbs = {}
+    for v in vehicles[:3]:
+        ok, why = v.handle(cmds[v.uav_id], time.time_ns(), dt_s=0.05)
+        assert ok, why
+        assert v.mission is not None
+        nbs[v.uav_id] = set(v.mission.neighbour_ids)
+        host._sync_subscriptions(v)
+    try:
+        target_key = KEYS.target_state("t-1")
+        readers = {key: sorted(r.uav_id for r in sub.readers) for key, sub in host._subs.items()}
+        expected: dict[str, list[str]] = {target_key: ["uav-1", "uav-2", "uav-3"]}
+        for uid, ids in nbs.items():
+            for nb in ids:
+                expected.setdefault(KEYS.uav_state(nb), []).append(uid)
+        assert readers == {k: sorted(v) for k, v in expected.items()}
+        assert len(host._subs) == len(expected) < sum(len(ids) + 1 for ids in nbs.values())  # shared keys
+        time.sleep(0.5)  # routes to the new subscribers
+
+        pubs = {u: peer.declare_publisher(KEYS.uav_state(u)) for u in RING}
+        for seq in range(3):
+            for u in RING:
+                pubs[u].put(encode(_state(u, seq)))
+        peer.put(target_key, encode(TargetState(target_id="t-1", seq=0, t_s=0.0, stamp_ns=1, x_m=5.0, y_m=6.0,
+                                                vx_mps=0.0, vy_mps=0.0)))  # fmt: skip
+        peer.put(KEYS.uav_state("uav-1"), b"not json")
+
+        def everyone_heard() -> bool:
+            return all(
+                v.target is not None and all(n in v.neighbours and v.neighbours[n].seq == 2 for n in nbs[v.uav_id])
+                for v in vehicles[:3]
+            )
+
+        _drain_until(host, everyone_heard)
+        for v in vehicles[:3]:
+            assert set(v.neighbours) == nbs[v.uav_id]  # only its own neighbours, however many read a key
+            assert set(v.received) == {KEYS.uav_state(n) for n in nbs[v.uav_id]} | {target_key}
+            assert all(v.received[KEYS.uav_state(n)] == 3 for n in nbs[v.uav_id])
+        sources = set(host.malformed.counts())
+        assert sources == {f"{uid}<-{KEYS.uav_state('uav-1')}" for uid, ids in nbs.items() if "uav-1" in ids}
+
+        # the last reader of a key leaves: its subscriber goes; a key still read stays
+        leaving = vehicles[0]
+        ok, why = leaving.handle(
+            Command(op="release", command_id="rel", stamp_ns=time.time_ns(), t_s=0.0, mission_id="m-1"),
+            time.time_ns(),
+            dt_s=0.05,
+        )
+        assert ok, why
+        host._sync_subscriptions(leaving)
+        still = {KEYS.uav_state(n) for v in vehicles[1:3] for n in nbs[v.uav_id]} | {target_key}
+        assert set(host._subs) == still
+        assert all(leaving not in sub.readers for sub in host._subs.values())
+        assert host.snapshot()["vehicles"][leaving.uav_id]["subscriptions"] == []
+    finally:
+        host.close()
+    assert host._subs == {}
