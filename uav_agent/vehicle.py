@@ -66,7 +66,7 @@ class Assignment:
     gap_prev_rad: float | None = None
     gap_next_rad: float | None = None
 
-    @cached_property  # an Assignment is never changed: a re-plan is a new one
+    @cached_property  # spec and neighbours never change (a re-plan is a new Assignment; start may move the clock)
     def ahead_id(self) -> str | None:
         """Chain: the UAV this one follows (None for the leader)."""
         return self.neighbour_ids[0] if self.spec.architecture == "chain" and self.neighbour_ids else None
