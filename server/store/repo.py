@@ -487,6 +487,9 @@ def append_events(conn: Executor, events: Sequence[Mapping[str, Any]]) -> list[E
     """Append many events (each a mapping of :func:`append_event`'s arguments) with ONE
     executemany; returns them with their ids, in the given order. Every event is checked
     before any is written: one bad event raises ``ValueError`` and nothing is stored."""
+    for ev in events:
+        if unknown := set(ev) - _EVENT_ARGS:
+            raise ValueError(f"unknown event argument(s): {', '.join(sorted(unknown))}")
     rows = [
         _event_values(
             ev["type"], ev.get("mission_id"), ev.get("detail"), ev.get("actor"), ev.get("result"),
@@ -531,6 +534,7 @@ def _event_values(
 
 _INSERT_EVENT: Final = insert(_events).returning(_events.c.id)
 """One statement for every event (values as parameters): compiled once, not once per event."""
+_EVENT_ARGS: Final = frozenset({"type", "mission_id", "detail", "actor", "result", "t_s", "stamp_ns"})
 _INSERT_EVENTS: Final = insert(_events).returning(_events.c.id, sort_by_parameter_order=True)
 """Many events in one executemany ("insertmanyvalues"); the ids come back in parameter order."""
 

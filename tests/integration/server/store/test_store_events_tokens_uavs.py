@@ -64,7 +64,8 @@ def test_append_events_stores_a_batch_in_order_with_the_ids_of_single_appends(en
     ("bad", "match"),
     [({"type": "Bad Type"}, "event type"), ({"type": "uav.lost", "t_s": math.inf}, "t_s must be finite"),
      ({"type": "uav.lost", "detail": {"x": math.nan}}, "detail.x"),
-     ({"type": "uav.lost", "mission_id": "no/slash"}, "mission id .* must not contain")],
+     ({"type": "uav.lost", "mission_id": "no/slash"}, "mission id .* must not contain"),
+     ({"type": "uav.lost", "stamp": 5}, "unknown event argument.*: stamp")],
 )  # fmt: skip
 def test_append_events_with_one_bad_event_stores_none(engine: Engine, bad: dict[str, object], match: str) -> None:
     good = {"type": "uav.active", "mission_id": "m-1", "stamp_ns": 5}
