@@ -4,7 +4,7 @@ For each backend and each of ``--rounds`` rounds (median reported), on a freshly
 database (a new SQLite file in a temporary directory; a new schema in a scratch PostgreSQL
 database created through ``--postgres-url`` and dropped at the end):
 
-- ``writer``: ``--rows`` UavState samples from 100 UAVs offered to a :class:`TelemetryWriter`
+- ``writer``: ``--rows`` UavState samples from ``--uavs`` UAVs (default 100) offered to a :class:`TelemetryWriter`
   (batches of ``--batch-size``, a queue big enough to drop nothing), timed from the first
   ``offer`` until ``flush`` returns: the end-to-end rate of the ground station's ingest path,
   row building and queueing included;
@@ -12,9 +12,11 @@ database created through ``--postgres-url`` and dropped at the end):
   executemany, one transaction per batch of ``--batch-size``: the database path alone.
 
 Not a test: on this 2-core machine numbers move by ±30 % with other load (DESIGN §9 measured
-SQLite ≈ 100–120 k rows/s and PostgreSQL ≈ 41 k rows/s through Core).
+SQLite ≈ 100–120 k rows/s and PostgreSQL ≈ 41 k rows/s through Core). Many UAVs and many rows are
+the hard case for an index that leads with the UAV (each commit touches one leaf page per UAV):
+``--uavs 4000 --rows 1000000`` is the server benchmark's shape (migration 0002 has the numbers).
 
-    python bench/store.py [--rows 100000] [--batch-size 500] [--rounds 3] [--postgres-url URL]
+    python bench/store.py [--rows 100000] [--uavs 100] [--batch-size 10000] [--rounds 3] [--postgres-url URL]
 """
 
 from __future__ import annotations
@@ -39,16 +41,14 @@ from server.store import repo
 from server.store.db import make_engine
 from server.store.migrate import upgrade
 from server.store.scratch import DEFAULT_ADMIN_URL, create_schema, postgres_unavailable, scratch_database
-from server.store.writer import TelemetryWriter
-
-N_UAVS = 100
+from server.store.writer import DEFAULT_BATCH_SIZE, TelemetryWriter
 
 
-def make_samples(n_rows: int) -> list[UavState]:
-    """``n_rows`` states from 100 UAVs, interleaved as they would arrive."""
+def make_samples(n_rows: int, n_uavs: int = 100) -> list[UavState]:
+    """``n_rows`` states from ``n_uavs`` UAVs, interleaved as they would arrive."""
     out = []
     for i in range(n_rows):
-        seq, u = divmod(i, N_UAVS)
+        seq, u = divmod(i, n_uavs)
         t = seq * 0.1
         out.append(
             UavState(
@@ -136,15 +136,19 @@ def measure(fresh_url: Callable[[], str], samples: list[UavState], batch_size: i
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=100_000)
-    parser.add_argument("--batch-size", type=int, default=500)
+    parser.add_argument("--uavs", type=int, default=100)
+    parser.add_argument("--batch-size", type=int, default=DEFAULT_BATCH_SIZE)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--postgres-url", default=os.environ.get("SKYRING_TEST_POSTGRES_URL", DEFAULT_ADMIN_URL))
     args = parser.parse_args(argv)
+    for name in ("rows", "uavs", "batch_size", "rounds"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
 
-    samples = make_samples(args.rows)
+    samples = make_samples(args.rows, args.uavs)
     out: dict[str, Any] = {
         "rows": args.rows,
-        "uavs": N_UAVS,
+        "uavs": args.uavs,
         "batch_size": args.batch_size,
         "rounds": args.rounds,
         "python": sys.version.split()[0],
