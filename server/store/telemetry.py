@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from itertools import chain
-from typing import Any, Final, cast
+from typing import TYPE_CHECKING, Any, Final, cast
 
 from sqlalchemy import ColumnElement, Connection, Select, Table, case, distinct, func, insert, or_, select
 
@@ -17,6 +17,9 @@ from server.store.decimate import decimation_stride
 from server.store.models import Telemetry
 from server.store.records import SeqCoverage, TelemetrySample
 from server.store.sql import Executor, eq_or_null
+
+if TYPE_CHECKING:
+    import psycopg
 
 __all__ = [
     "SQLITE_ROWS_PER_INSERT",
@@ -117,10 +120,15 @@ def insert_telemetry_values(conn: Connection, rows: Sequence[tuple[Any, ...]]) -
       around every statement step, so an ``executemany`` of 500 rows hands the GIL away 500
       times, and on a busy server each time can cost a thread switch interval (5 ms). One
       statement per 256 rows hands it away once.
-    * PostgreSQL (psycopg): the driver's ``executemany`` of one prepared statement (pipelined).
+    * PostgreSQL (psycopg 3): ``COPY telemetry (...) FROM STDIN`` on the transaction's own
+      connection — one stream instead of one bound statement per row (bench/store.py, 4000 UAVs:
+      28 k rows/s with the driver's executemany).
     """
     if not rows:
         return 0
+    if conn.dialect.name == "postgresql":
+        _copy_telemetry(conn, rows)
+        return len(rows)
     if conn.dialect.name != "sqlite":
         conn.exec_driver_sql(_telemetry_insert_sql(conn, 1), list(rows))
         return len(rows)
@@ -134,6 +142,16 @@ def insert_telemetry_values(conn: Connection, rows: Sequence[tuple[Any, ...]]) -
         conn.exec_driver_sql(_telemetry_insert_sql(conn, size), tuple(chain.from_iterable(chunk)))
         i += size
     return n
+
+
+def _copy_telemetry(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
+    """Stream ``rows`` into ``telemetry`` with COPY, inside the caller's transaction (psycopg 3)."""
+    quote = conn.dialect.identifier_preparer.quote
+    sql = f"COPY {quote(_telemetry.name)} ({', '.join(quote(c) for c in _TELEMETRY_VALUES_ORDER)}) FROM STDIN"
+    driver = cast("psycopg.Connection[Any]", conn.connection.driver_connection)
+    with driver.cursor() as cur, cur.copy(sql) as copy:
+        for row in rows:
+            copy.write_row(row)
 
 
 def insert_telemetry(conn: Executor, rows: Sequence[Mapping[str, Any]]) -> int:

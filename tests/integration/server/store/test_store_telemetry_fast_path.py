@@ -57,7 +57,7 @@ def test_fast_path_inserts_nothing_for_no_rows(engine: Engine) -> None:
 
 def test_sqlite_uses_few_multi_row_statements(engine: Engine, make_state: StateFactory) -> None:
     if engine.dialect.name != "sqlite":
-        pytest.skip("SQLite only: PostgreSQL uses the driver's executemany")
+        pytest.skip("SQLite only: PostgreSQL streams the rows with COPY")
     statements: list[str] = []
 
     def on_execute(_conn: object, _cursor: object, statement: str, *_: object) -> None:
@@ -73,3 +73,18 @@ def test_sqlite_uses_few_multi_row_statements(engine: Engine, make_state: StateF
         event.remove(engine, "before_cursor_execute", on_execute)
     # 600 = 256 + 256 + 64 + 16 + 8: five statements, not 600 steps
     assert [s.count("(?") for s in statements] == [256, 256, 64, 16, 8]
+
+
+def test_a_bad_row_stores_nothing_of_its_transaction_and_the_store_goes_on(
+    engine: Engine, make_state: StateFactory
+) -> None:
+    good = [repo.telemetry_values(s, received_ns=1, mission_id="m-1") for s in _states(make_state, 300)]
+    bad = list(good[150])
+    bad[repo.TELEMETRY_COLUMNS.index("uav_id")] = None  # NOT NULL on both backends
+    with pytest.raises(Exception, match=r"(?i)not.null"), engine.begin() as conn:
+        repo.insert_telemetry_values(conn, good[:100])
+        repo.insert_telemetry_values(conn, [*good[100:150], tuple(bad), *good[151:]])
+    assert _stored(engine, "m-1") == []
+    with engine.begin() as conn:  # the pool's connection is usable again
+        assert repo.insert_telemetry_values(conn, good) == 300
+    assert len(_stored(engine, "m-1")) == 300
