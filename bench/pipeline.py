@@ -43,8 +43,9 @@ indexed by (mission, time, UAV), migration 0002):
 - server only, one WS client watching all UAVs, 40 k/s offered (4000 UAVs): 40.3 k/s accepted,
   zero loss, no ``uav.stale`` in the window, ingest lag <= 0.93 s, WS p50 130 / p99 356 ms. CPU:
   storage worker 0.80 core, station 0.61, publisher 0.35, WS client 0.11: the machine is full.
-  45 k/s offered: 45.3 k/s accepted and stored with zero loss, but the station's fleet view falls
-  behind (2953 ``uav.stale`` in the window, manager tick up to 1.8 s): the ceiling is ~45 k/s.
+  45 k/s offered: 45.3 k/s accepted and stored with zero loss; the first such run had 2953
+  ``uav.stale`` in the window, a later one (after the event batching below) none: the ceiling is
+  ~45 k/s, where the machine is full.
 
 - full system, 2 agent hosts, after manager events were stored with one executemany (a 2000-UAV
   run had spent 55 % of the manager thread storing them one by one, which starved the station's
@@ -335,36 +336,30 @@ class Server:
             time.sleep(0.5)
         raise RuntimeError(f"the server did not discover {n} UAVs within {timeout_s} s")
 
-    def stored_rows(self) -> dict[str, int]:
+    def _read(self, sql: str, params: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+        """Rows of one query on the server's SQLite file, opened read-only."""
         con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
         try:
-            rows = con.execute("SELECT mission_id, count(*) FROM telemetry GROUP BY mission_id").fetchall()
+            return con.execute(sql, params).fetchall()
         finally:
             con.close()
+
+    def stored_rows(self) -> dict[str, int]:
+        rows = self._read("SELECT mission_id, count(*) FROM telemetry GROUP BY mission_id")
         return {str(m): int(n) for m, n in rows}
 
     def stale_span_s(self, since_ns: int, until_ns: int) -> list[float] | None:
         """[first, last] ``uav.stale`` event of the window, in seconds after ``since_ns``; None if none."""
-        con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
-        try:
-            lo, hi = con.execute(
-                "SELECT min(stamp_ns), max(stamp_ns) FROM events WHERE type = 'uav.stale' AND stamp_ns BETWEEN ? AND ?",
-                (since_ns, until_ns),
-            ).fetchone()
-        finally:
-            con.close()
+        ((lo, hi),) = self._read(
+            "SELECT min(stamp_ns), max(stamp_ns) FROM events WHERE type = 'uav.stale' AND stamp_ns BETWEEN ? AND ?",
+            (since_ns, until_ns),
+        )
         return None if lo is None else [round((lo - since_ns) * 1e-9, 2), round((hi - since_ns) * 1e-9, 2)]
 
     def event_counts(self, since_ns: int | None = None, until_ns: int | None = None) -> dict[str, int]:
         """Stored events by type; only those stamped in ``[since_ns, until_ns]`` (UNIX ns) if given."""
         lo, hi = since_ns if since_ns is not None else 0, until_ns if until_ns is not None else 2**63 - 1
-        con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=30)
-        try:
-            rows = con.execute(
-                "SELECT type, count(*) FROM events WHERE stamp_ns BETWEEN ? AND ? GROUP BY type", (lo, hi)
-            ).fetchall()
-        finally:
-            con.close()
+        rows = self._read("SELECT type, count(*) FROM events WHERE stamp_ns BETWEEN ? AND ? GROUP BY type", (lo, hi))
         return {str(t): int(n) for t, n in rows}
 
 

@@ -13,7 +13,6 @@ import math
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -246,6 +245,14 @@ def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
         v.degraded = False
 
 
+@dataclass(slots=True)
+class _Due:
+    """A vehicle of one :func:`advance` call and the controller ticks it still has to run."""
+
+    vehicle: Vehicle
+    ticks_left: int
+
+
 def _maybe_publish(v: Vehicle, cfg: EngineConfig, on_due: Callable[[Vehicle], None]) -> None:
     if v.t_s + 1e-9 >= v.next_publish_t_s:
         on_due(v)
@@ -267,7 +274,7 @@ def advance(
     as it is at that grid time.
     """
     dt = cfg.control_dt_s
-    pending: list[list[Any]] = []  # [vehicle, ticks it still has to run], in the vehicles' order
+    pending: list[_Due] = []  # in the vehicles' order
     for v in vehicles:
         # publish instants sit on the k * publish_dt_s grid of each vehicle's clock
         v.next_publish_t_s = math.ceil(v.next_publish_t_s / cfg.publish_dt_s - 1e-9) * cfg.publish_dt_s
@@ -288,17 +295,17 @@ def advance(
             v.t_s += (n - MAX_CATCH_UP_TICKS) * dt
             n = MAX_CATCH_UP_TICKS
         if n > 0:
-            pending.append([v, n])
+            pending.append(_Due(v, n))
     while pending:
-        groups: dict[tuple[object, ...], list[list[Any]]] = defaultdict(list)
+        groups: dict[tuple[object, ...], list[_Due]] = defaultdict(list)
         for item in pending:
-            v = item[0]
+            v = item.vehicle
             m = v.mission
             tracking = v.mode == "tracking" and m is not None and v.t_s >= 0.0
             key: tuple[object, ...] = ("track", m.mission_id, round(v.t_s / dt)) if tracking and m else ("free",)
             groups[key].append(item)
         for key, items in groups.items():
-            vs = [item[0] for item in items]
+            vs = [item.vehicle for item in items]
             if key[0] == "track":
                 _tick_tracking(vs, vs[0].t_s, mono_s, cfg)
             else:
@@ -306,11 +313,11 @@ def advance(
             stats.batches += 1
             stats.ticks += len(items)
             for item in items:
-                v = item[0]
+                v = item.vehicle
                 v.t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
-                item[1] -= 1
+                item.ticks_left -= 1
                 _maybe_publish(v, cfg, on_due)
-        pending = [item for item in pending if item[1] > 0]
+        pending = [item for item in pending if item.ticks_left > 0]
     for v in vehicles:
         if v.parked:
             _maybe_publish(v, cfg, on_due)

@@ -126,15 +126,19 @@ def test_second_upgrade_is_a_no_op(db_url: str) -> None:
         engine.dispose()
 
 
-def test_downgrade_to_base_removes_every_table(db_url: str) -> None:
-    engine = make_engine(db_url)
+def downgrade(url: str, revision: str) -> None:
+    engine = make_engine(url)
     try:
         with engine.begin() as conn:
             cfg = alembic_config()
             cfg.attributes["connection"] = conn
-            command.downgrade(cfg, "base")
+            command.downgrade(cfg, revision)
     finally:
         engine.dispose()
+
+
+def test_downgrade_to_base_removes_every_table(db_url: str) -> None:
+    downgrade(db_url, "base")
     assert set(reflect(db_url).tables) <= {"alembic_version"}
     assert current_revision(db_url) is None
 
@@ -185,14 +189,7 @@ def test_0002_reindexes_stored_telemetry_by_time_and_keeps_every_row(
 
 
 def test_downgrade_from_0002_restores_the_uav_first_index(db_url: str) -> None:
-    engine = make_engine(db_url)
-    try:
-        with engine.begin() as conn:
-            cfg = alembic_config()
-            cfg.attributes["connection"] = conn
-            command.downgrade(cfg, "0001")
-    finally:
-        engine.dispose()
+    downgrade(db_url, "0001")
     assert current_revision(db_url) == "0001"
     assert telemetry_indexes(db_url) == {"ix_telemetry_mission_id_uav_id_t_s": ("mission_id", "uav_id", "t_s")}
 
