@@ -167,6 +167,9 @@ def test_command_flood_does_not_block_the_control_loop(
         op = "hold" if i % 2 == 0 else "resume"
         _ok(send_command(session, keys, "cmd-a", _cmd(op, f"flood-{i}")))
     elapsed = time.monotonic() - t0
+    # 150 round trips can take less than one 50 ms tick period on a fast run: measure over at
+    # least three periods, so "the loop ticked meanwhile" does not depend on the flood's speed
+    time.sleep(max(0.0, 0.15 - elapsed))
     after = host_stats(session, keys, "cmd-host")
     print(
         json.dumps(
