@@ -4,7 +4,9 @@ Producers â€” the ground station's manager thread and its asyncio fan-out task â
 :meth:`Hub.publish_states`, :meth:`Hub.publish_events` / :meth:`Hub.publish_event` and
 :meth:`Hub.publish_metrics` from any thread. They only take one short lock and update the
 coalescing buffers of the subscribed clients (:class:`server.hub_buffers.Subscription`): no
-I/O, no event-loop calls, never a wait on a client.
+I/O, never a wait on a client. Their one event-loop call: when an offer completes a round of a
+mission's states (:mod:`server.hub_buffers`), the client's ticker is woken with
+``call_soon_threadsafe`` so the frame leaves as soon as it is allowed.
 
 Each connection (:meth:`Hub.serve`) runs three tasks on the event loop:
 
@@ -25,6 +27,7 @@ that runs :meth:`Hub.serve`.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 import math
@@ -91,6 +94,7 @@ class _Client:
     stop: asyncio.Event = field(default_factory=asyncio.Event)
     finished: asyncio.Event = field(default_factory=asyncio.Event)
     recent_s: deque[float] = field(default_factory=deque)
+    loop: asyncio.AbstractEventLoop | None = None
     close_code: int | None = None
     close_reason: str = ""
     peer_closed: bool = False
@@ -161,9 +165,14 @@ class Hub:
             (uav_id, dict(sample) if isinstance(sample, Mapping) else sample)
             for uav_id, sample in zip(ids, samples, strict=True)
         ]
+        now_s = self._clock.monotonic_s()
+        completed: list[_Client] = []
         with self._lock:
-            for sub in self._by_mission.get(mission_id, {}).values():
-                sub.offer_states(items)
+            for client_id, sub in self._by_mission.get(mission_id, {}).items():
+                if sub.offer_states(items, now_s=now_s):
+                    completed.append(self._clients[client_id])  # indexed only while registered
+        for client in completed:
+            self._wake_ticker(client)
 
     def publish_event(self, mission_id: str, event: Mapping[str, Any]) -> None:
         """One event of ``mission_id``; delivered to every subscriber of ``events``, in order, never coalesced."""
@@ -188,6 +197,15 @@ class Hub:
             for sub in self._by_mission.get(mission_id, {}).values():
                 sub.offer_metrics(copy)
 
+    @staticmethod
+    def _wake_ticker(client: _Client) -> None:
+        """Wake a client's ticker from any thread (a round completed); a no-op once its loop is closed."""
+        loop = client.loop
+        if loop is None:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closed: the connection is gone anyway
+            loop.call_soon_threadsafe(client.wake_ticker.set)
+
     # -- introspection ----------------------------------------------------------------------
 
     def stats(self) -> dict[str, int]:
@@ -204,7 +222,12 @@ class Hub:
 
     async def serve(self, websocket: WebSocketLike, principal_name: str) -> None:
         """Run one accepted connection until it closes (module docstring); never raises for a client's doing."""
-        client = _Client(id=next(self._ids), principal=principal_name, queue=OutQueue(self.queue_size))
+        client = _Client(
+            id=next(self._ids),
+            principal=principal_name,
+            queue=OutQueue(self.queue_size),
+            loop=asyncio.get_running_loop(),
+        )
         with self._lock:
             closing = self._closing
             if not closing:
@@ -389,7 +412,7 @@ class Hub:
             with self._lock:
                 batches = [(sub.mission_id, sub.flush(now_s)) for sub in client.subs.values() if sub.due(now_s)]
                 event_drops = sum(sub.take_unreported_drops() for sub in client.subs.values())
-                next_due_s = min((sub.next_due_s for sub in client.subs.values()), default=now_s + _IDLE_TICK_S)
+                next_due_s = min((sub.wake_s() for sub in client.subs.values()), default=now_s + _IDLE_TICK_S)
             client.queue.add_drops(event_drops)
             queue_drops = 0
             for mission_id, messages in batches:

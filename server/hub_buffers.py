@@ -10,6 +10,25 @@ flush (by arrival), every event offered since (in order, never coalesced; at mos
 ``max_events`` held, the oldest dropped beyond that) and the latest metrics if they changed.
 Not thread-safe: the hub calls it under its lock.
 
+*Rounds.* A mission's UAVs publish on one grid of mission time (every 0.1 s of ``t_s``, DESIGN
+§4), so the samples of one instant — a *round* — arrive together, spread over a few tens of
+ms. A state frame waits for its round instead of leaving on a free-running timer (which made
+every sample wait 0-100 ms, on average half a period, and mixed two instants in one frame):
+once a period has passed since the previous flush, the frame goes out as soon as every UAV
+*expected* (one that offered a sample within the last :data:`EXPECT_WINDOW_S`) has offered the
+newest round — :meth:`Subscription.offer_states` says when a round completes, so the hub can
+wake its ticker. Bounds, so that a silent UAV or an irregular source never holds frames back
+for long:
+
+- an incomplete round is flushed as it is :data:`HOLD_PERIODS` of a period after the flush
+  became allowed;
+- a round that completed more than :data:`MAX_AGE_PERIODS` of a period before the flush became
+  allowed is old — flushing it then would keep every later frame that late (the frame times
+  would ratchet to the slowest round seen) — so the frame waits for the next round instead,
+  at most one more period;
+- samples without a finite ``t_s`` take no part in rounds; with nothing to wait for (no
+  expected UAV, no state channel) a flush is due as soon as the period allows.
+
 :class:`OutQueue` — what is waiting to go out on one socket: a small control lane (acks,
 errors, pongs; sent first) and a data lane of ``size`` frames. A full lane drops its oldest
 message; drops are counted and reported by :meth:`OutQueue.pop` as one ``dropped`` notice
@@ -18,6 +37,7 @@ ahead of the next message. Used from the event loop only.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any, TypeAlias
@@ -26,13 +46,20 @@ import msgspec
 
 from server import ws_messages as wm
 
-__all__ = ["CONTROL_LANE_SIZE", "OutQueue", "Subscription"]
+__all__ = ["CONTROL_LANE_SIZE", "EXPECT_WINDOW_S", "HOLD_PERIODS", "MAX_AGE_PERIODS", "OutQueue", "Subscription"]
 
 Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
 """A UAV state: a JSON-ready dict or a wire struct (:class:`protocol.UavState`)."""
 
 CONTROL_LANE_SIZE = 32
 """Acks, errors and pongs held for one client; a client that floods us is closed long before."""
+EXPECT_WINDOW_S = 0.5
+"""A UAV that offered a sample within this many seconds is expected in every round (states are 10 Hz)."""
+HOLD_PERIODS = 0.5
+"""How long (in periods) an incomplete round may hold a frame back once the frame is allowed."""
+MAX_AGE_PERIODS = 0.25
+"""A round completed more than this (in periods) before the frame was allowed is old: wait for the next."""
+_ROUND_KEYS_PER_S = 1000.0  # t_s values are grouped into rounds by the millisecond
 
 
 class Subscription:
@@ -56,6 +83,14 @@ class Subscription:
         self._events: deque[Mapping[str, Any]] = deque()
         self._max_events = max_events
         self._metrics: Mapping[str, Any] | None = None
+        self._seen_s: dict[str, float] = {}  # uav_id -> monotonic time of its latest offered sample
+        self._expected = 0  # UAVs expected in a round (counted at each flush)
+        self._round_key: int | None = None  # the newest round offered: t_s in ms
+        self._round_ids: set[str] = set()  # UAVs that offered it
+        self._round_done_s: float | None = None  # when it completed (None: not complete)
+        self._previous_done_s: float | None = None  # when the round before it completed
+        self._flushed_key: int | None = None  # the newest round at the last flush: late samples of it wait
+        self._round_every_s: float | None = None  # t_s between the last two rounds (wall s at time scale 1)
         self.update(channels, max_rate_hz=max_rate_hz)
 
     def update(self, channels: Iterable[str], *, max_rate_hz: float) -> None:
@@ -65,16 +100,36 @@ class Subscription:
         self.period_s = 1.0 / max_rate_hz
         if "state" not in self.channels:
             self._states.clear()
+            self._seen_s.clear()
+            self._expected = 0
         if "events" not in self.channels:
             self._events.clear()
         if "metrics" not in self.channels:
             self._metrics = None
 
-    def offer_states(self, samples: Iterable[tuple[str, Sample]]) -> None:
-        """``(uav_id, sample)`` pairs; a later sample of a UAV replaces the pending one."""
-        if "state" in self.channels:
-            for uav_id, sample in samples:
-                self._states[uav_id] = sample
+    def offer_states(self, samples: Iterable[tuple[str, Sample]], *, now_s: float) -> bool:
+        """``(uav_id, sample)`` pairs offered at monotonic ``now_s``; a later sample of a UAV replaces the
+        pending one. True when this offer completed the newest round (module docstring)."""
+        if "state" not in self.channels:
+            return False
+        completed = False
+        for uav_id, sample in samples:
+            self._states[uav_id] = sample
+            self._seen_s[uav_id] = now_s
+            key = _round_key(sample)
+            if key is None or (self._round_key is not None and key < self._round_key):
+                continue
+            if key != self._round_key:
+                if self._round_key is not None:
+                    self._round_every_s = (key - self._round_key) / _ROUND_KEYS_PER_S
+                self._round_key = key
+                self._round_ids = set()
+                self._previous_done_s, self._round_done_s = self._round_done_s, None
+            self._round_ids.add(uav_id)
+            if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
+                self._round_done_s = now_s
+                completed = True
+        return completed
 
     def offer_event(self, event: Mapping[str, Any]) -> int:
         """Hold ``event`` for the next flush; returns how many older events were dropped to make room (0 or 1)."""
@@ -94,18 +149,39 @@ class Subscription:
             self._metrics = metrics
 
     def due(self, now_s: float) -> bool:
-        """True when a flush is allowed at monotonic time ``now_s``."""
-        return now_s >= self.next_due_s
+        """True when a flush is due at monotonic time ``now_s`` (never before :attr:`next_due_s`)."""
+        return now_s >= self.wake_s()
+
+    def wake_s(self) -> float:
+        """The monotonic time the flush becomes due unless a round completes first (module docstring)."""
+        allowed_s = self.next_due_s
+        if self._expected == 0 or self._round_key is None:  # no UAV to wait for, or no rounds: the period
+            return allowed_s
+        period_s = self.period_s
+        if self._round_key == self._flushed_key:  # nothing new since the last flush but late samples of its
+            return allowed_s + period_s  # round, events or metrics: they ride with the next round
+        hold_s = HOLD_PERIODS * period_s
+        done_s = self._round_done_s if self._round_done_s is not None else self._previous_done_s
+        if done_s is None:  # no round complete since the last flush: wait a little for the newest one
+            return allowed_s + hold_s
+        if done_s >= allowed_s - MAX_AGE_PERIODS * period_s:  # complete and fresh: send it
+            return allowed_s
+        # complete but old: the next round is due at done_s + every; wait for it if it is that close
+        every_s = self._round_every_s
+        if every_s is None or done_s + every_s > allowed_s + period_s:
+            return allowed_s
+        return max(allowed_s, min(allowed_s + period_s, done_s + every_s + hold_s))
 
     def flush(self, now_s: float) -> list[dict[str, Any]]:
         """The messages due at ``now_s`` (state frame, events, metrics), or [] when not due or nothing pending.
 
-        A due flush moves the next due time to ``now_s + 1 / max_rate_hz`` whether or not it had
-        anything to send, so no two flushes are ever closer than one period.
+        A due flush moves the earliest next flush to ``now_s + 1 / max_rate_hz`` whether or not it
+        had anything to send, so no two flushes are ever closer than one period.
         """
         if not self.due(now_s):
             return []
         self.next_due_s = now_s + self.period_s
+        self._expect(now_s)
         out: list[dict[str, Any]] = []
         if self._states:
             out.append(wm.state_frame(self.mission_id, [self._states[k] for k in sorted(self._states)]))
@@ -121,6 +197,24 @@ class Subscription:
         """Events dropped since the last call (for the client's ``dropped`` notice)."""
         n, self.unreported_drops = self.unreported_drops, 0
         return n
+
+    def _expect(self, now_s: float) -> None:
+        """At a flush: count the UAVs expected in the next round, forget those silent too long."""
+        since_s = now_s - EXPECT_WINDOW_S
+        seen = self._seen_s
+        for uav_id in [u for u, t in seen.items() if t < since_s]:
+            del seen[uav_id]
+        self._expected = len(seen)
+        self._flushed_key = self._round_key
+        self._round_done_s = self._previous_done_s = None  # what completed before this flush is in its frame
+
+
+def _round_key(sample: Sample) -> int | None:
+    """The round of a sample: its ``t_s`` in whole milliseconds, or None without a finite ``t_s``."""
+    t_s = sample.get("t_s") if isinstance(sample, Mapping) else getattr(sample, "t_s", None)
+    if not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        return None
+    return round(t_s * _ROUND_KEYS_PER_S)
 
 
 class OutQueue:

@@ -76,7 +76,7 @@ log = logging.getLogger("skyring.server")
 T = TypeVar("T")
 
 ACTOR = "ground-station"
-_FANOUT_PERIOD_S = 0.02
+_FANOUT_PERIOD_S = 0.005
 """Newest states are handed to the hub this often (the hub batches frames to each client's rate)."""
 _MAX_PENDING_EVENTS = 100_000
 
@@ -402,7 +402,7 @@ class Station:
         self.mission_metrics = metrics
 
     async def _fanout(self) -> None:
-        """Every 20 ms: the newest state per UAV of each mission to the hub (if anyone listens)."""
+        """Every 5 ms: the newest state per UAV of each mission to the hub (if anyone listens)."""
         while True:
             await asyncio.sleep(_FANOUT_PERIOD_S)
             try:

@@ -130,7 +130,7 @@ def test_state_frames_coalesce_newest_per_uav_at_most_rate() -> None:
         if ms % 10 == 0:  # 100 Hz producer
             seq = ms // 10
             batch = [_sample(u, seq, now) for u in ("u-c", "u-a", "u-b")]
-            sub.offer_states((s["uav_id"], s) for s in batch)
+            sub.offer_states(((s["uav_id"], s) for s in batch), now_s=now)
             last = dict.fromkeys(("u-a", "u-b", "u-c"), seq)
         frames.extend((now, m) for m in sub.flush(now))
         clock.advance(0.001)
@@ -157,7 +157,7 @@ def test_events_all_in_order_metrics_latest_only() -> None:
     for i in range(50):
         sub.offer_event({"kind": "k", "n": i})
         sub.offer_metrics({"n": i})
-        sub.offer_states([("u-1", _sample("u-1", i, t))])  # not subscribed: ignored
+        sub.offer_states([("u-1", _sample("u-1", i, t))], now_s=t)  # not subscribed: ignored
         for m in sub.flush(t):
             assert m["op"] in ("event", "metrics")
             if m["op"] == "event":
@@ -187,11 +187,14 @@ def test_resubscribe_changes_channels_and_rate() -> None:
     sub.offer_event({"n": 1})
     sub.update(["state"], max_rate_hz=1.0)
     sub.offer_event({"n": 2})
-    sub.offer_states([("u-1", _sample("u-1", 0, 0.0))])
+    sub.offer_states([("u-1", _sample("u-1", 0, 0.0))], now_s=0.0)
     assert [m["op"] for m in sub.flush(0.0)] == ["state"]
-    sub.offer_states([("u-1", _sample("u-1", 1, 0.5))])
-    assert sub.flush(0.5) == []  # period now 1 s
-    assert [m["samples"][0]["seq"] for m in sub.flush(1.0)] == [1]
+    sub.offer_states([("u-1", _sample("u-1", 1, 0.5))], now_s=0.5)
+    assert sub.flush(0.5) == [] and sub.flush(0.999) == []  # period now 1 s
+    # the round of t = 0.5 s is half a period old at 1.0 s and the next one is expected then (samples
+    # every 0.5 s): the frame waits for it, half a period at most, and none comes
+    assert sub.wake_s() == pytest.approx(1.5)
+    assert [m["samples"][0]["seq"] for m in sub.flush(1.5)] == [1]
 
 
 def test_out_queue_drops_oldest_and_reports_once() -> None:

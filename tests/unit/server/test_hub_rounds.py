@@ -1,0 +1,220 @@
+"""State frames wait for their round (server.hub_buffers module docstring), on a simulated clock.
+
+A round is the samples of one instant of a mission (one ``t_s``); the fleets here publish every
+100 ms of mission time and their samples reach the hub spread over tens of ms, as from agent
+hosts that publish one vehicle after another. The simulated ticker behaves as the hub's: it
+flushes when woken by a completed round or at :meth:`Subscription.wake_s`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import random
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+
+from server import hub as hub_module
+from server.clock import ManualClock
+from server.hub import Hub
+from server.hub_buffers import EXPECT_WINDOW_S, HOLD_PERIODS, Subscription
+from tests.unit.server.test_hub import FakeSocket, _connect, _run, _until
+
+PERIOD_S = 0.1
+STEP_S = 0.001
+
+
+def _state(uav_id: str, k: int, *, t_s: float | None = None) -> dict[str, Any]:
+    return {"uav_id": uav_id, "seq": k, "t_s": round(k * PERIOD_S, 9) if t_s is None else t_s, "x_m": float(k)}
+
+
+Arrivals = dict[int, list[tuple[str, int]]]
+"""Simulation step (ms) -> the (uav_id, round k) samples arriving in it."""
+
+
+def _fleet(uavs: list[str], rounds: int, delay_ms: Callable[[int, int], int | None], *, start_ms: int = 0) -> Arrivals:
+    """Round k is stamped at start_ms + 100 k ms; UAV i's sample of it arrives delay_ms(i, k) later (None: never)."""
+    out: Arrivals = {}
+    for k in range(rounds):
+        for i, uav in enumerate(uavs):
+            d = delay_ms(i, k)
+            if d is not None:
+                out.setdefault(start_ms + 100 * k + d, []).append((uav, k))
+    return out
+
+
+def _simulate(sub: Subscription, arrivals: Arrivals, end_ms: int) -> list[tuple[float, list[dict[str, Any]]]]:
+    """Step a millisecond clock: offer what arrives, flush when woken by a completed round or when due."""
+    frames: list[tuple[float, list[dict[str, Any]]]] = []
+    for ms in range(end_ms):
+        now = ms * STEP_S
+        batch = [(uav, _state(uav, k)) for uav, k in arrivals.get(ms, [])]
+        woken = sub.offer_states(batch, now_s=now) if batch else False
+        if woken or sub.due(now):
+            for message in sub.flush(now):
+                if message["op"] == "state":
+                    frames.append((now, message["samples"]))
+    return frames
+
+
+def _waits_ms(frames: list[tuple[float, list[dict[str, Any]]]], arrivals: Arrivals) -> list[float]:
+    """For every sample delivered: frame time minus its arrival time (ms)."""
+    arrived = {(uav, k): ms for ms, items in arrivals.items() for uav, k in items}
+    return sorted((t / STEP_S - arrived[(s["uav_id"], s["seq"])]) for t, samples in frames for s in samples)
+
+
+def _p(values: list[float], q: float) -> float:
+    return values[min(len(values) - 1, int(len(values) * q))]
+
+
+def test_frames_leave_when_their_round_is_complete_never_faster_than_the_rate() -> None:
+    """20 UAVs, 50 rounds, each sample 20-60 ms late (seeded): frames are whole rounds, sent on the last arrival."""
+    rng = random.Random(7)
+    uavs = [f"u-{i:02d}" for i in range(20)]
+    delays = {(i, k): rng.randint(20, 60) for i in range(20) for k in range(50)}
+    arrivals = _fleet(uavs, 50, lambda i, k: delays[(i, k)], start_ms=3)
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames = _simulate(sub, arrivals, 5200)
+
+    times = [t for t, _ in frames]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - 1e-9  # never faster than 10/s
+    assert len(frames) >= 40  # of 50 rounds: a skipped round (its frame would be late) is rare
+    whole = [samples for _, samples in frames if len({s["seq"] for s in samples}) == 1 and len(samples) == 20]
+    assert len(whole) >= 0.9 * len(frames)  # one instant of the whole formation per frame
+    for t, samples in frames[1:]:
+        k = samples[0]["seq"]
+        last_ms = 3 + 100 * k + max(delays[(i, k)] for i in range(20))
+        assert t / STEP_S >= last_ms or len({s["seq"] for s in samples}) > 1
+    waits = _waits_ms(frames[1:], arrivals)
+    # a sample waits for the rest of its round (<= 40 ms here, ~20 on average), plus at most a quarter
+    # period when the previous frame left late; a free-running 10 Hz timer: 0-100 ms, mean 50 (below)
+    assert sum(waits) / len(waits) <= 30.0 and waits[-1] <= 40.0 + 25.0 + 1.0
+
+
+def test_a_free_running_timer_would_wait_half_a_period_on_average() -> None:
+    """The same fleet without t_s (no rounds): frames on the period grid, whatever the data's phase."""
+    rng = random.Random(7)
+    uavs = [f"u-{i:02d}" for i in range(20)]
+    delays = {(i, k): rng.randint(20, 60) for i in range(20) for k in range(50)}
+    arrivals = _fleet(uavs, 50, lambda i, k: delays[(i, k)], start_ms=3)
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames: list[tuple[float, list[dict[str, Any]]]] = []
+    for ms in range(5200):
+        now = ms * STEP_S
+        batch = [(uav, _state(uav, k, t_s=float("nan"))) for uav, k in arrivals.get(ms, [])]
+        if batch:
+            assert sub.offer_states(batch, now_s=now) is False  # no round to complete
+        frames.extend((now, m["samples"]) for m in sub.flush(now) if m["op"] == "state")
+    times = [t for t, _ in frames]
+    assert all(abs(b - a - PERIOD_S) <= STEP_S + 1e-9 for a, b in itertools.pairwise(times))
+    # each sample waits for the next tick of the 10 Hz grid: here 37-77 ms, whatever its round
+    waits = _waits_ms(frames, arrivals)
+    assert waits[0] >= 37.0 and sum(waits) / len(waits) >= 50.0
+
+
+def test_a_silent_uav_holds_frames_back_half_a_period_then_is_no_longer_expected() -> None:
+    uavs = [f"u-{i}" for i in range(5)]
+    arrivals = _fleet(uavs, 40, lambda i, k: None if i == 4 and k >= 10 else 10 + 2 * i)
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames = _simulate(sub, arrivals, 4100)
+    times = [t for t, _ in frames]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - 1e-9
+    # after u-4 goes silent (its last sample at 1.018 s) frames wait for it at most half a period ...
+    held = [b - a for a, b in itertools.pairwise(times) if 1.0 < a < 1.0 + EXPECT_WINDOW_S]
+    assert held and max(held) <= PERIOD_S * (1 + HOLD_PERIODS) + 0.002
+    assert any(gap > PERIOD_S + 0.02 for gap in held)
+    # ... until it is no longer expected: then every frame is a whole round of the four, sent when its
+    # last sample (u-3's, at +16 ms) came or at most a quarter period later, when the frame before left late
+    late = [(t, samples) for t, samples in frames if 1.018 + EXPECT_WINDOW_S + 2 * PERIOD_S < t < 3.9]
+    assert len(late) >= 15
+    for t, samples in late:
+        assert [s["uav_id"] for s in samples] == uavs[:4] and len({s["seq"] for s in samples}) == 1
+        assert -1e-9 <= t - (samples[0]["seq"] * PERIOD_S + 0.016) <= PERIOD_S / 4 + 0.0011
+
+
+def test_a_late_round_does_not_make_every_later_frame_late() -> None:
+    """One round arrives 90 ms late; the next ones 10 ms: frames go back to 10 ms after each round."""
+    uavs = [f"u-{i}" for i in range(4)]
+    arrivals = _fleet(uavs, 30, lambda i, k: 90 if k == 5 else 10)
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames = _simulate(sub, arrivals, 3100)
+    by_round = {samples[-1]["seq"]: t for t, samples in frames}
+    assert by_round[5] == pytest.approx(0.590)  # the late round, sent when it was complete
+    # round 6 (complete at 0.610) may not leave before 0.690; it is then 80 ms old, so the frame waits
+    # for round 7 (complete at 0.710) instead of sending it late, and the later frames follow their
+    # rounds again: sent as each completes, or at most a quarter period later (the ticker's own lateness
+    # — here the simulated clock's rounding — adds up, and a round that old is skipped once more)
+    assert 6 not in by_round and by_round[7] == pytest.approx(0.710)
+    assert len([k for k in range(7, 30) if k not in by_round]) <= 2
+    for k, t in by_round.items():
+        if k >= 7:
+            assert -1e-9 <= t - (k * PERIOD_S + 0.010) <= PERIOD_S / 4 + 0.0011
+
+
+def test_slow_client_rate_is_kept_with_rounds() -> None:
+    """A 2 Hz subscription to a 10 Hz fleet: one frame per 0.5 s, each with the newest whole round."""
+    uavs = [f"u-{i}" for i in range(6)]
+    arrivals = _fleet(uavs, 40, lambda i, k: 5 + 3 * i)
+    sub = Subscription("m-1", ["state"], max_rate_hz=2.0, max_events=16, now_s=0.0)
+    frames = _simulate(sub, arrivals, 4000)
+    times = [t for t, _ in frames]
+    assert 7 <= len(frames) <= 9 and min(b - a for a, b in itertools.pairwise(times)) >= 0.5 - 1e-9
+    for t, samples in frames[1:]:
+        assert len(samples) == 6 and len({s["seq"] for s in samples}) == 1
+        assert t - samples[0]["seq"] * PERIOD_S <= 0.1 + 0.02  # the newest round complete by then
+
+
+def test_events_and_metrics_ride_with_the_round_and_are_not_held_without_uavs() -> None:
+    sub = Subscription("m-1", ["state", "events"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    assert sub.flush(0.0) == []
+    sub.offer_event({"n": 1})
+    assert sub.due(0.1)  # nobody expected yet: events go on the period
+    assert [m["op"] for m in sub.flush(0.1)] == ["event"]
+    sub.offer_states([("u-1", _state("u-1", 2)), ("u-2", _state("u-2", 2))], now_s=0.2)
+    assert [m["op"] for m in sub.flush(0.2)] == ["state"]
+    sub.offer_event({"n": 2})
+    assert not sub.due(0.3) and sub.wake_s() == pytest.approx(0.4)  # waits for the next round, a period at most
+    assert sub.offer_states([("u-1", _state("u-1", 3))], now_s=0.31) is False
+    assert sub.offer_states([("u-2", _state("u-2", 3))], now_s=0.32) is True  # round 3 complete
+    assert [m["op"] for m in sub.flush(0.32)] == ["state", "event"]
+
+
+def _rounds(uavs: list[str], k0: int) -> Iterator[list[dict[str, Any]]]:
+    for k in itertools.count(k0):
+        yield [_state(u, k) for u in uavs]
+
+
+def test_hub_sends_a_completed_round_without_waiting_for_its_clock(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One frame per 10 s and a clock that only the test moves: the ticker sleeps for seconds, so only
+    the wake-up of a completed round can send the second frame within the test's 3 s."""
+    monkeypatch.setattr(hub_module, "_IDLE_TICK_S", 60.0)
+
+    async def main() -> None:
+        clock = ManualClock(monotonic_s=100.0)
+        hub = Hub(version="t", clock=clock)
+        sock = FakeSocket()
+        task = await _connect(hub, sock)
+        subscribe = {"op": "subscribe", "mission_id": "m-1", "channels": ["state"], "max_rate_hz": 0.1}
+        sock.send(subscribe)
+        await _until(lambda: "subscribed" in sock.ops())  # its first (empty) flush was at 100 s
+        rounds = _rounds(["u-1", "u-2", "u-3"], 1)
+        clock.advance(10.0)
+        hub.publish_states("m-1", next(rounds))
+        sock.send(subscribe)  # a repeated subscribe wakes the ticker: nobody was expected, so it is due
+        await _until(lambda: sock.ops().count("state") == 1)
+        clock.advance(10.5)  # 120.5 s: a frame is allowed since 120 s; from now on the clock stands still
+        second = next(rounds)
+        hub.publish_states("m-1", second[:2])
+        await asyncio.sleep(0.3)
+        assert sock.ops().count("state") == 1  # round incomplete: held (until 125 s, which never comes)
+        # the last sample of the round, from another thread, as the station's producers publish
+        await asyncio.to_thread(hub.publish_states, "m-1", second[2:])
+        await _until(lambda: sock.ops().count("state") == 2)
+        frame = [m for m in sock.sent if m["op"] == "state"][1]
+        assert [(s["uav_id"], s["seq"]) for s in frame["samples"]] == [("u-1", 2), ("u-2", 2), ("u-3", 2)]
+        sock.incoming.put_nowait({"type": "websocket.disconnect", "code": 1000})
+        await asyncio.wait_for(task, 3.0)
+
+    _run(main)
