@@ -37,7 +37,14 @@ PUBLIC = {
         "Hub",
         "WebSocketLike",
     ],
-    "server.hub_buffers": ["CONTROL_LANE_SIZE", "OutQueue", "Subscription"],
+    "server.hub_buffers": [
+        "CONTROL_LANE_SIZE",
+        "EXPECT_WINDOW_S",
+        "HOLD_PERIODS",
+        "MAX_AGE_PERIODS",
+        "OutQueue",
+        "Subscription",
+    ],
     "server.inbox": ["BusInbox", "DrainStats"],
     "server.memory_bus": ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"],
     "server.mission": [
