@@ -27,7 +27,10 @@ for long:
   would ratchet to the slowest round seen) — so the frame waits for the next round instead,
   at most one more period;
 - samples without a finite ``t_s`` take no part in rounds; with nothing to wait for (no
-  expected UAV, no state channel) a flush is due as soon as the period allows.
+  expected UAV, no state channel) a flush is due as soon as the period allows;
+- a source whose samples are not on a common grid (each UAV its own ``t_s``, as from vehicles
+  with their own clocks) has no rounds to wait for: when less than half of a frame's samples
+  were of its newest round, the next flushes go on the period alone (judged again at each one).
 
 :class:`OutQueue` — what is waiting to go out on one socket: a small control lane (acks,
 errors, pongs; sent first) and a data lane of ``size`` frames. A full lane drops its oldest
@@ -90,6 +93,7 @@ class Subscription:
         self._round_done_s: float | None = None  # when it completed (None: not complete)
         self._previous_done_s: float | None = None  # when the round before it completed
         self._flushed_key: int | None = None  # the newest round at the last flush: late samples of it wait
+        self._rounds_on = True  # whether the mission's samples come in rounds (judged at each flush)
         self._round_every_s: float | None = None  # t_s between the last two rounds (wall s at time scale 1)
         self.update(channels, max_rate_hz=max_rate_hz)
 
@@ -128,7 +132,7 @@ class Subscription:
             self._round_ids.add(uav_id)
             if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
                 self._round_done_s = now_s
-                completed = True
+                completed = self._rounds_on
         return completed
 
     def offer_event(self, event: Mapping[str, Any]) -> int:
@@ -155,8 +159,8 @@ class Subscription:
     def wake_s(self) -> float:
         """The monotonic time the flush becomes due unless a round completes first (module docstring)."""
         allowed_s = self.next_due_s
-        if self._expected == 0 or self._round_key is None:  # no UAV to wait for, or no rounds: the period
-            return allowed_s
+        if self._expected == 0 or self._round_key is None or not self._rounds_on:
+            return allowed_s  # no UAV to wait for, or samples not in rounds: the period alone
         period_s = self.period_s
         if self._round_key == self._flushed_key:  # nothing new since the last flush but late samples of its
             return allowed_s + period_s  # round, events or metrics: they ride with the next round
@@ -205,6 +209,8 @@ class Subscription:
         for uav_id in [u for u, t in seen.items() if t < since_s]:
             del seen[uav_id]
         self._expected = len(seen)
+        if self._states:  # rounds are worth waiting for when at least half of a frame is one instant
+            self._rounds_on = 2 * len(self._round_ids) >= len(self._states)
         self._flushed_key = self._round_key
         self._round_done_s = self._previous_done_s = None  # what completed before this flush is in its frame
 

@@ -114,6 +114,23 @@ def test_a_free_running_timer_would_wait_half_a_period_on_average() -> None:
     assert waits[0] >= 37.0 and sum(waits) / len(waits) >= 50.0
 
 
+def test_samples_off_any_common_grid_go_on_the_period() -> None:
+    """Each UAV stamps its own t_s (its own clock, 0-99 ms off the others'): no rounds, no holding."""
+    rng = random.Random(3)
+    offsets = {f"u-{i}": rng.randint(0, 99) for i in range(8)}
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    times: list[float] = []
+    for ms in range(3000):
+        now = ms * STEP_S
+        batch = [(u, _state(u, ms // 100, t_s=ms / 1000)) for u, off in offsets.items() if ms % 100 == off]
+        if batch:
+            sub.offer_states(batch, now_s=now)
+        if sub.due(now) and any(m["op"] == "state" for m in sub.flush(now)):
+            times.append(now)
+    assert len(times) >= 29
+    assert all(abs(b - a - PERIOD_S) <= STEP_S + 1e-9 for a, b in itertools.pairwise(times))
+
+
 def test_a_silent_uav_holds_frames_back_half_a_period_then_is_no_longer_expected() -> None:
     uavs = [f"u-{i}" for i in range(5)]
     arrivals = _fleet(uavs, 40, lambda i, k: None if i == 4 and k >= 10 else 10 + 2 * i)
