@@ -10,7 +10,6 @@ moves along its exact arc (sim_core.kinematics). Pure logic: the host does the I
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -245,14 +244,6 @@ def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
         v.degraded = False
 
 
-@dataclass(slots=True)
-class _Due:
-    """A vehicle of one :func:`advance` call and the controller ticks it still has to run."""
-
-    vehicle: Vehicle
-    ticks_left: int
-
-
 def _maybe_publish(v: Vehicle, cfg: EngineConfig, on_due: Callable[[Vehicle], None]) -> None:
     if v.t_s + 1e-9 >= v.next_publish_t_s:
         on_due(v)
@@ -271,53 +262,70 @@ def advance(
 
     ``on_due(v)`` is called whenever a vehicle's state is due for publishing (every
     ``publish_dt_s`` of mission time, on the grid, also while catching up), with the vehicle
-    as it is at that grid time.
+    as it is at that grid time — right after the tick that brought it there, so a host that
+    publishes from ``on_due`` sends each mission's states as soon as they are computed.
+
+    Vehicles are batched by what they have in common for the whole call: a tracking vehicle
+    by (mission, tick time, ticks to run), every other one by its ticks to run; a batch runs its
+    ticks one after another (one pass over the vehicles, not one per catch-up tick). Each
+    vehicle's numbers are computed elementwise, so the batching changes nothing but the order of
+    the ``on_due`` calls.
     """
     dt = cfg.control_dt_s
-    pending: list[_Due] = []  # in the vehicles' order
+    pdt = cfg.publish_dt_s
+    ceil, floor = math.ceil, math.floor
+    clocks: dict[tuple[int, float], float] = {}  # (t0_ns, time_scale) -> mission time at now_ns
+    batches: dict[tuple[str, str, int, int] | tuple[str, int], list[Vehicle]] = {}
     for v in vehicles:
         # publish instants sit on the k * publish_dt_s grid of each vehicle's clock
-        v.next_publish_t_s = math.ceil(v.next_publish_t_s / cfg.publish_dt_s - 1e-9) * cfg.publish_dt_s
-        _maybe_publish(v, cfg, on_due)
-        t_now = v.mission_time(now_ns)
+        next_pub = ceil(v.next_publish_t_s / pdt - 1e-9) * pdt
+        v.next_publish_t_s = next_pub
+        if v.t_s + 1e-9 >= next_pub:
+            on_due(v)
+            v.next_publish_t_s = (floor(v.t_s / pdt + 1e-9) + 1) * pdt
+        clock = (v.t0_ns, v.time_scale)
+        t_now = clocks.get(clock)
+        if t_now is None:
+            t_now = clocks[clock] = v.mission_time(now_ns)
         if v.parked:
             if v.mode == "tracking" and t_now >= 0.0:
                 v.parked = False
                 v.t_s = 0.0
             else:
-                v.t_s = max(v.t_s, math.floor(t_now / dt) * dt)
+                v.t_s = max(v.t_s, floor(t_now / dt) * dt)
                 continue
-        n = math.floor((t_now - v.t_s) / dt + 1e-9)
+        n = floor((t_now - v.t_s) / dt + 1e-9)
+        if n <= 0:
+            continue
         if n > 1:
             stats.missed_ticks += n - 1  # these ticks could not run within their own period
         if n > MAX_CATCH_UP_TICKS:
             stats.skipped_ticks += n - MAX_CATCH_UP_TICKS
             v.t_s += (n - MAX_CATCH_UP_TICKS) * dt
             n = MAX_CATCH_UP_TICKS
-        if n > 0:
-            pending.append(_Due(v, n))
-    while pending:
-        groups: dict[tuple[object, ...], list[_Due]] = defaultdict(list)
-        for item in pending:
-            v = item.vehicle
-            m = v.mission
-            tracking = v.mode == "tracking" and m is not None and v.t_s >= 0.0
-            key: tuple[object, ...] = ("track", m.mission_id, round(v.t_s / dt)) if tracking and m else ("free",)
-            groups[key].append(item)
-        for key, items in groups.items():
-            vs = [item.vehicle for item in items]
-            if key[0] == "track":
+        m = v.mission
+        key: tuple[str, str, int, int] | tuple[str, int] = (
+            ("track", m.mission_id, round(v.t_s / dt), n) if v.mode == "tracking" and m is not None else ("free", n)
+        )
+        batch = batches.get(key)
+        if batch is None:
+            batches[key] = [v]
+        else:
+            batch.append(v)
+    for key, vs in batches.items():
+        for _ in range(key[-1]):
+            # a tracking batch shares one tick time; before its mission time 0 it flies free
+            if key[0] == "track" and vs[0].t_s >= 0.0:
                 _tick_tracking(vs, vs[0].t_s, mono_s, cfg)
             else:
                 _tick_free(vs, dt)
             stats.batches += 1
-            stats.ticks += len(items)
-            for item in items:
-                v = item.vehicle
-                v.t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
-                item.ticks_left -= 1
-                _maybe_publish(v, cfg, on_due)
-        pending = [item for item in pending if item.ticks_left > 0]
+            stats.ticks += len(vs)
+            for v in vs:
+                v.t_s = t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
+                if t_s + 1e-9 >= v.next_publish_t_s:
+                    on_due(v)
+                    v.next_publish_t_s = (floor(t_s / pdt + 1e-9) + 1) * pdt
     for v in vehicles:
         if v.parked:
             _maybe_publish(v, cfg, on_due)

@@ -161,13 +161,12 @@ class AgentHost:
                 break
             self._apply_commands()
             now = time.time_ns()
-            due: list[UavState] = []
+            published = self.stats.published + self.stats.publish_errors
             with self._lock:
                 self._drain(start)
-                advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._collect, due, now))
-            for state in due:
-                self._publish(state)
-            if due:
+                # each state goes out as soon as its mission's tick computed it (not after every mission's)
+                advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._publish_state_of, now))
+            if self.stats.published + self.stats.publish_errors != published:
                 with self._lock:  # same-host neighbours' samples are already queued: take them now
                     self._drain(time.monotonic())
             busy = time.monotonic() - start
@@ -339,8 +338,8 @@ class AgentHost:
             bearing_rad=v.bearing_rad if v.mode == "tracking" else None,
         )
 
-    def _collect(self, out: list[UavState], now_ns: int, v: Vehicle) -> None:
-        out.append(self.state_of(v, now_ns))
+    def _publish_state_of(self, now_ns: int, v: Vehicle) -> None:
+        self._publish(self.state_of(v, now_ns))
 
     def _publish(self, state: UavState) -> None:
         try:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -134,6 +136,57 @@ def test_catch_up_counts_missed_ticks_and_publishes_on_the_grid() -> None:
     advance([v], int(1.0e9), 0.0, CFG, stats, lambda vv: pub.append(vv.t_s))
     assert stats.ticks == 20 and stats.missed_ticks == 19
     assert pub == pytest.approx([0.1 * k for k in range(11)])  # t = 0 and every 0.1 s, none off the grid
+
+
+def _started_fleet(t0_ns: int) -> list[Vehicle]:
+    """paper-4uav-ring assigned and started on a clock whose mission time 0 is at wall t0_ns."""
+    spec = load_preset("paper-4uav-ring")
+    vs = []
+    for uid, cmd in plan_assignments(spec, mission_id="m", t0_ns=t0_ns, time_scale=1.0, target_id="t"):
+        u = next(u for u in spec.uavs if u.id == uid)
+        v = Vehicle(uid, u.position_m[0] + 50.0, u.position_m[1], 0.3)  # flying, not parked at its start point
+        assert v.handle(cmd, 0, dt_s=CFG.control_dt_s) == (True, "")
+        assert v.handle(_cmd("start", "s"), 0, dt_s=CFG.control_dt_s) == (True, "")
+        vs.append(v)
+    return vs
+
+
+def test_catching_up_in_one_call_equals_ticking_on_time_across_mission_time_zero() -> None:
+    """Mission time 0 is 0.5 s after the start: the vehicles loiter until then, then track. One call
+    that catches up 0.8 s at a time gives the states, ticks and publishes of 50 ms calls, exactly."""
+    on_time, late = _started_fleet(int(0.5e9)), _started_fleet(int(0.5e9))
+    assert all(v.mode == "tracking" and not v.parked and v.t_s < 0.0 for v in on_time)
+    pubs: dict[str, list[tuple[str, float, float, float]]] = {"on_time": [], "late": []}
+    stats = {"on_time": EngineStats(), "late": EngineStats()}
+
+    def record(name: str) -> Callable[[Vehicle], None]:
+        return lambda v: pubs[name].append((v.uav_id, v.t_s, v.x_m, v.heading_rad))
+
+    for k in range(1, 81):  # 4 s
+        advance(on_time, int(k * 0.05e9), k * 0.05, CFG, stats["on_time"], record("on_time"))
+        if k % 16 == 0:
+            advance(late, int(k * 0.05e9), k * 0.05, CFG, stats["late"], record("late"))
+    for a, b in zip(on_time, late, strict=True):
+        assert (a.t_s, a.x_m, a.y_m, a.heading_rad, a.airspeed_mps) == (
+            b.t_s,
+            b.x_m,
+            b.y_m,
+            b.heading_rad,
+            b.airspeed_mps,
+        )
+        assert a.t_s == pytest.approx(3.5)
+    assert sorted(pubs["on_time"]) == sorted(pubs["late"]) and len(pubs["late"]) == 4 * 41  # t = -0.5, -0.4, ..., 3.5
+    assert stats["on_time"].ticks == stats["late"].ticks == 4 * 80
+    assert stats["on_time"].missed_ticks == 0 and stats["late"].missed_ticks == 4 * 15 * 5
+    # before mission time 0: the idle loiter (turn-rate limit), after it the guidance law's command
+    early = [p for p in pubs["on_time"] if p[1] < 0.0]
+    assert len(early) == 4 * 5 and {round(p[1], 9) for p in early} == {-0.5, -0.4, -0.3, -0.2, -0.1}
+    w_max = on_time[0].turn_rate_max_radps
+    for uid in ("uav-1", "uav-2", "uav-3", "uav-4"):
+        heading = [p[3] for p in pubs["on_time"] if p[0] == uid]
+        turns = [b - a for a, b in itertools.pairwise(heading)]
+        assert turns[:5] == pytest.approx([w_max * 0.1] * 5)  # loitering up to t = 0
+    assert all(v.range_m is not None and math.isfinite(v.range_m) for v in late)  # then the tracking law
 
 
 def test_engine_config_validation() -> None:
