@@ -37,8 +37,25 @@ the window, so one judged stale in it counts against the target), before the pac
 
 Not a test: on this 2-core machine numbers move by +-30 % with other load.
 
-Measured here (2 cores, nothing else running; 15 s windows; 2026-12-13, after telemetry was
-indexed by (mission, time, UAV), migration 0002):
+Measured here (2 cores, nothing else running; 20 s windows; 2026-12-14, after state frames
+started waiting for their round — every UAV of the mission has sent the newest ``t_s`` — instead
+of leaving on a free-running 10 Hz timer, see server/hub_buffers.py):
+
+- full system, 2 agent hosts, 1000 UAVs (5 missions): zero loss, zero missed ticks, WS p50 39-46 /
+  p99 66 ms (the same run before: p50 90 / p99 160 ms): **meets the target**. 1250 UAVs: zero
+  loss, p50 47 / p99 155-193 ms: the host with 4 of the 7 missions (0.54-0.58 core) starts to
+  miss ticks, so its rounds come late. 1500: p50 85 / p99 604 ms (both hosts miss ticks). 2000:
+  zero loss but p50 2.7 / p99 5.0 s — hosts 0.51-0.54 core each missing most ticks, storage
+  worker 0.36, station 0.38: the machine is full (the missions took 42-108 s to start that day,
+  13.6 s the day before: the machine's speed moves). The ceiling of the full system on this
+  machine is ~1000-1100 UAVs, and what limits it is the agent hosts' CPU: ~0.55-0.6 core per
+  1000 vehicles at 20 Hz control (per call of the engine ~10 us of Python per vehicle around
+  ~2 us of numerics, then ~10 us to publish and ~10 us to receive its neighbours' states).
+- server only: unchanged (the synthetic publishers' ``t_s`` are not on a common grid, so the
+  hub sends their frames on the period as before).
+
+Measured on 2026-12-13, after telemetry was indexed by (mission, time, UAV), migration 0002
+(15 s windows):
 
 - server only, one WS client watching all UAVs, 40 k/s offered (4000 UAVs): 40.3 k/s accepted,
   zero loss, no ``uav.stale`` in the window, ingest lag <= 0.93 s, WS p50 130 / p99 356 ms. CPU:
