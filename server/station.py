@@ -417,6 +417,7 @@ class Station:
     # -- read-only views --------------------------------------------------------------------
     def _fleet_view(self) -> list[dict[str, Any]]:
         out = []
+        flying = self.manager.running_by_uav()  # one pass over the missions, not one per UAV
         for rec in self.registry.records():
             st = rec.last_state
             out.append(
@@ -433,7 +434,7 @@ class Station:
                     "slot": st.slot if st is not None else None,
                     "degraded": st.degraded if st is not None else None,
                     "last_state": st,  # immutable; turned into JSON when served
-                    "missions": [m.id for m in self.manager.missions_of(rec.uav_id)],
+                    "missions": [m.id for m in flying.get(rec.uav_id, ())],
                 }
             )
         return out

@@ -198,6 +198,14 @@ def test_full_lifecycle_with_a_scripted_fleet(station: Station, fleet: ScriptedF
     m2 = station.call("GET", f"/api/v1/missions/{mid}", "viewer").json()
     assert [u["uav_id"] for u in m2["uavs"]] == ["uav-l1", "uav-l2"]
     assert all(math.isclose(u["spacing_deg"], 180.0) for u in m2["uavs"])
+
+    # the fleet view (rebuilt every manager tick) names the running missions each UAV flies
+    def missions_flown() -> dict[str, list[str]]:
+        view = station.call("GET", "/api/v1/uavs", "viewer").json()["uavs"]
+        return {u["uav_id"]: u["missions"] for u in view if u["uav_id"] in ("uav-l1", "uav-l2", "uav-l3")}
+
+    want = {"uav-l1": [mid], "uav-l2": [mid], "uav-l3": []}  # released: in no formation
+    assert wait_until(lambda: missions_flown() == want, 5, 0.05), missions_flown()
     types = [e["type"] for e in station.call("GET", f"/api/v1/missions/{mid}/events", "viewer").json()["events"]]
     assert "uav.removed" in types and "mission.replanned" in types
 
