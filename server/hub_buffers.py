@@ -49,7 +49,15 @@ import msgspec
 
 from server import ws_messages as wm
 
-__all__ = ["CONTROL_LANE_SIZE", "EXPECT_WINDOW_S", "HOLD_PERIODS", "MAX_AGE_PERIODS", "OutQueue", "Subscription"]
+__all__ = [
+    "CONTROL_LANE_SIZE",
+    "EXPECT_WINDOW_S",
+    "FLUSH_SLACK_S",
+    "HOLD_PERIODS",
+    "MAX_AGE_PERIODS",
+    "OutQueue",
+    "Subscription",
+]
 
 Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
 """A UAV state: a JSON-ready dict or a wire struct (:class:`protocol.UavState`)."""
@@ -62,6 +70,8 @@ HOLD_PERIODS = 0.5
 """How long (in periods) an incomplete round may hold a frame back once the frame is allowed."""
 MAX_AGE_PERIODS = 0.25
 """A round completed more than this (in periods) before the frame was allowed is old: wait for the next."""
+FLUSH_SLACK_S = 0.002
+"""A flush that leaves at most this long after it became due keeps the schedule (see :meth:`Subscription.flush`)."""
 _ROUND_KEYS_PER_S = 1000.0  # t_s values are grouped into rounds by the millisecond
 
 
@@ -179,12 +189,18 @@ class Subscription:
     def flush(self, now_s: float) -> list[dict[str, Any]]:
         """The messages due at ``now_s`` (state frame, events, metrics), or [] when not due or nothing pending.
 
-        A due flush moves the earliest next flush to ``now_s + 1 / max_rate_hz`` whether or not it
-        had anything to send, so no two flushes are ever closer than one period.
+        A due flush moves the earliest next flush one period (``1 / max_rate_hz``) past the moment
+        it became due — or past ``now_s`` if it leaves more than :data:`FLUSH_SLACK_S` after that —
+        whether or not it had anything to send: so the ticker's own lateness does not push every
+        later frame later (frames would drift behind their rounds by it, ~1 ms a frame), and no
+        two flushes are ever closer than one period minus :data:`FLUSH_SLACK_S`.
         """
-        if not self.due(now_s):
+        became_due_s = self.wake_s()
+        if now_s < became_due_s:
             return []
-        self.next_due_s = now_s + self.period_s
+        if self._round_done_s is not None and self._round_done_s > became_due_s:
+            became_due_s = self._round_done_s  # sent on its round's completion, after it was allowed
+        self.next_due_s = (became_due_s if now_s - became_due_s <= FLUSH_SLACK_S else now_s) + self.period_s
         self._expect(now_s)
         out: list[dict[str, Any]] = []
         if self._states:

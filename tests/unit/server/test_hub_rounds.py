@@ -19,7 +19,7 @@ import pytest
 from server import hub as hub_module
 from server.clock import ManualClock
 from server.hub import Hub
-from server.hub_buffers import EXPECT_WINDOW_S, HOLD_PERIODS, Subscription
+from server.hub_buffers import EXPECT_WINDOW_S, FLUSH_SLACK_S, HOLD_PERIODS, MAX_AGE_PERIODS, Subscription
 from tests.unit.server.test_hub import FakeSocket, _connect, _run, _until
 
 PERIOD_S = 0.1
@@ -79,7 +79,7 @@ def test_frames_leave_when_their_round_is_complete_never_faster_than_the_rate() 
     frames = _simulate(sub, arrivals, 5200)
 
     times = [t for t, _ in frames]
-    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - 1e-9  # never faster than 10/s
+    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9  # never faster than 10/s
     assert len(frames) >= 40  # of 50 rounds: a skipped round (its frame would be late) is rare
     whole = [samples for _, samples in frames if len({s["seq"] for s in samples}) == 1 and len(samples) == 20]
     assert len(whole) >= 0.9 * len(frames)  # one instant of the whole formation per frame
@@ -137,18 +137,19 @@ def test_a_silent_uav_holds_frames_back_half_a_period_then_is_no_longer_expected
     sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
     frames = _simulate(sub, arrivals, 4100)
     times = [t for t, _ in frames]
-    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - 1e-9
+    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9
     # after u-4 goes silent (its last sample at 1.018 s) frames wait for it at most half a period ...
     held = [b - a for a, b in itertools.pairwise(times) if 1.0 < a < 1.0 + EXPECT_WINDOW_S]
     assert held and max(held) <= PERIOD_S * (1 + HOLD_PERIODS) + 0.002
     assert any(gap > PERIOD_S + 0.02 for gap in held)
     # ... until it is no longer expected: then every frame is a whole round of the four, sent when its
-    # last sample (u-3's, at +16 ms) came or at most a quarter period later, when the frame before left late
+    # last sample (u-3's, at +16 ms) comes or, when a held frame set the schedule a little later than
+    # that, on the schedule: at most a quarter period later (here 3 ms)
     late = [(t, samples) for t, samples in frames if 1.018 + EXPECT_WINDOW_S + 2 * PERIOD_S < t < 3.9]
     assert len(late) >= 15
     for t, samples in late:
         assert [s["uav_id"] for s in samples] == uavs[:4] and len({s["seq"] for s in samples}) == 1
-        assert -1e-9 <= t - (samples[0]["seq"] * PERIOD_S + 0.016) <= PERIOD_S / 4 + 0.0011
+        assert -1e-9 <= t - (samples[0]["seq"] * PERIOD_S + 0.016) <= MAX_AGE_PERIODS * PERIOD_S + STEP_S
 
 
 def test_a_late_round_does_not_make_every_later_frame_late() -> None:
@@ -160,14 +161,12 @@ def test_a_late_round_does_not_make_every_later_frame_late() -> None:
     by_round = {samples[-1]["seq"]: t for t, samples in frames}
     assert by_round[5] == pytest.approx(0.590)  # the late round, sent when it was complete
     # round 6 (complete at 0.610) may not leave before 0.690; it is then 80 ms old, so the frame waits
-    # for round 7 (complete at 0.710) instead of sending it late, and the later frames follow their
-    # rounds again: sent as each completes, or at most a quarter period later (the ticker's own lateness
-    # — here the simulated clock's rounding — adds up, and a round that old is skipped once more)
+    # for round 7 (complete at 0.710) instead of sending it late, and every later frame follows its
+    # round again, sent as it completes (within the simulated clock's 1 ms step: that lateness is not
+    # carried into the next frame's schedule, so it does not add up)
     assert 6 not in by_round and by_round[7] == pytest.approx(0.710)
-    assert len([k for k in range(7, 30) if k not in by_round]) <= 2
-    for k, t in by_round.items():
-        if k >= 7:
-            assert -1e-9 <= t - (k * PERIOD_S + 0.010) <= PERIOD_S / 4 + 0.0011
+    for k in range(7, 30):
+        assert -1e-9 <= by_round[k] - (k * PERIOD_S + 0.010) <= STEP_S + 1e-9
 
 
 def test_slow_client_rate_is_kept_with_rounds() -> None:

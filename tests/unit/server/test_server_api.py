@@ -40,6 +40,7 @@ PUBLIC = {
     "server.hub_buffers": [
         "CONTROL_LANE_SIZE",
         "EXPECT_WINDOW_S",
+        "FLUSH_SLACK_S",
         "HOLD_PERIODS",
         "MAX_AGE_PERIODS",
         "OutQueue",
