@@ -28,6 +28,9 @@ for long:
   at most one more period;
 - samples without a finite ``t_s`` take no part in rounds; with nothing to wait for (no
   expected UAV, no state channel) a flush is due as soon as the period allows;
+- a newest round that goes silent for :data:`EXPECT_WINDOW_S` (one UAV's ``t_s`` far ahead of
+  the others', or the mission clock set back) is forgotten: rounds start again from the next
+  sample;
 - a source whose samples are not on a common grid (each UAV its own ``t_s``, as from vehicles
   with their own clocks) has no rounds to wait for: when less than half of a frame's samples
   were of its newest round, the next flushes go on the period alone (judged again at each one).
@@ -100,6 +103,7 @@ class Subscription:
         self._expected = 0  # UAVs expected in a round (counted at each flush)
         self._round_key: int | None = None  # the newest round offered: t_s in ms
         self._round_ids: set[str] = set()  # UAVs that offered it
+        self._round_seen_s = 0.0  # when its latest sample came
         self._round_done_s: float | None = None  # when it completed (None: not complete)
         self._previous_done_s: float | None = None  # when the round before it completed
         self._flushed_key: int | None = None  # the newest round at the last flush: late samples of it wait
@@ -131,14 +135,22 @@ class Subscription:
             self._states[uav_id] = sample
             self._seen_s[uav_id] = now_s
             key = _round_key(sample)
-            if key is None or (self._round_key is not None and key < self._round_key):
+            if key is None:
                 continue
-            if key != self._round_key:
-                if self._round_key is not None:
-                    self._round_every_s = (key - self._round_key) / _ROUND_KEYS_PER_S
+            newest = self._round_key
+            if newest is not None and key < newest:
+                if now_s - self._round_seen_s <= EXPECT_WINDOW_S:
+                    continue  # a late sample of an older round
+                # the newest round has gone silent (its one UAV far ahead stopped, or the clock went
+                # back): the rounds start again from this sample's
+                newest = self._flushed_key = self._round_every_s = None
+            if key != newest:
+                if newest is not None:
+                    self._round_every_s = (key - newest) / _ROUND_KEYS_PER_S
                 self._round_key = key
                 self._round_ids = set()
                 self._previous_done_s, self._round_done_s = self._round_done_s, None
+            self._round_seen_s = now_s
             self._round_ids.add(uav_id)
             if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
                 self._round_done_s = now_s

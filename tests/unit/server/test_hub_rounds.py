@@ -131,6 +131,32 @@ def test_samples_off_any_common_grid_go_on_the_period() -> None:
     assert all(abs(b - a - PERIOD_S) <= STEP_S + 1e-9 for a, b in itertools.pairwise(times))
 
 
+def test_one_uav_far_ahead_in_time_sends_frames_on_the_period_until_it_stops() -> None:
+    """u-x stamps t_s 1000 s ahead of its mission for 1 s: the others' rounds can never be newest.
+    Frames then go on the period (none held back); 0.5 s after u-x stops, rounds work again."""
+    uavs = [f"u-{i}" for i in range(6)]
+    arrivals = _fleet(uavs, 40, lambda i, k: 10 + 2 * i)
+    rogue = {ms: [("u-x", k)] for k in range(10, 20) for ms in [100 * k + 5]}
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames: list[tuple[float, list[dict[str, Any]]]] = []
+    for ms in range(4100):
+        now = ms * STEP_S
+        batch = [(uav, _state(uav, k)) for uav, k in arrivals.get(ms, [])]
+        batch += [(uav, _state(uav, k, t_s=1000.0 + k * PERIOD_S)) for uav, k in rogue.get(ms, [])]
+        woken = sub.offer_states(batch, now_s=now) if batch else False
+        if woken or sub.due(now):
+            frames.extend((now, m["samples"]) for m in sub.flush(now) if m["op"] == "state")
+    times = [t for t, _ in frames]
+    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9
+    during = [b - a for a, b in itertools.pairwise(times) if 1.2 < a < 2.0]
+    assert during and max(during) <= PERIOD_S + FLUSH_SLACK_S + STEP_S  # on the period, never held
+    after = [(t, samples) for t, samples in frames if 1.905 + EXPECT_WINDOW_S + 2 * PERIOD_S < t < 3.9]
+    assert len(after) >= 10
+    for t, samples in after:  # whole rounds of the six again, each sent as its last sample (+20 ms) came
+        assert [s["uav_id"] for s in samples] == uavs and len({s["seq"] for s in samples}) == 1
+        assert -1e-9 <= t - (samples[0]["seq"] * PERIOD_S + 0.020) <= MAX_AGE_PERIODS * PERIOD_S + STEP_S
+
+
 def test_a_silent_uav_holds_frames_back_half_a_period_then_is_no_longer_expected() -> None:
     uavs = [f"u-{i}" for i in range(5)]
     arrivals = _fleet(uavs, 40, lambda i, k: None if i == 4 and k >= 10 else 10 + 2 * i)
