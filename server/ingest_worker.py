@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import logging
 import os
@@ -172,6 +173,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             else:
                 stop.wait(0.002)
 
+    # what exists now lives as long as the worker: keep full collections from walking it again
+    # (measured: 40 ms pauses of the whole worker every few seconds at 10 k states/s without this)
+    gc.collect()
+    gc.freeze()
     drainer = threading.Thread(target=drain, name="skyring-ingest-drain", daemon=True)
     drainer.start()
     try:

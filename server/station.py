@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import math
 import sys
@@ -76,6 +77,8 @@ log = logging.getLogger("skyring.server")
 T = TypeVar("T")
 
 ACTOR = "ground-station"
+_FREEZE_EVERY_S = 10.0
+"""Long-lived objects are frozen (``gc.freeze``) at most this often, when the fleet or missions change."""
 _FANOUT_PERIOD_S = 0.005
 """Newest states are handed to the hub this often (the hub batches frames to each client's rate)."""
 _MAX_PENDING_EVENTS = 100_000
@@ -172,6 +175,9 @@ class Station:
             on_event=self._on_event,
         )
         self.supervisor = FleetSupervisor(self.manager, self.inbox)
+        self._frozen_shape: tuple[int, int, int] = (-1, -1, -1)
+        self._frozen_at_s = -math.inf
+        gc.freeze()  # the imports, the app and the store's metadata live as long as the station
         self.worker = ManagerWorker(self._tick)
         self.worker.start()
         self.worker.submit(self._recover)
@@ -295,6 +301,18 @@ class Station:
         self._ticks += 1
         if len(self.registry) <= 200 or self._ticks % 5 == 0:
             self.fleet = tuple(self._fleet_view())
+        self._freeze_long_lived()
+
+    def _freeze_long_lived(self) -> None:
+        """Move what the station holds for long (the app, the fleet's records, the missions and their
+        monitors) out of the collector's reach once the fleet or the missions change, at most every
+        :data:`_FREEZE_EVERY_S`: a full collection otherwise walks all of it (measured: ~100 ms
+        pauses of the whole station, GIL held, every 10-14 s with 1000 UAVs)."""
+        shape = (len(self.registry), len(self._monitors), len(self.manager.missions()))
+        now_s = time.monotonic()
+        if shape != self._frozen_shape and now_s - self._frozen_at_s >= _FREEZE_EVERY_S:
+            gc.freeze()
+            self._frozen_shape, self._frozen_at_s = shape, now_s
 
     # -- events -----------------------------------------------------------------------------
     def _on_event(self, ev: GcsEvent) -> None:

@@ -15,6 +15,7 @@ second per source, never fatal. ``{prefix}/agent/{host_id}/stats`` answers with 
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import threading
@@ -155,6 +156,10 @@ class AgentHost:
         """The control loop: commands, engine step, publish; sleeps to the next tick."""
         deadline = None if max_wall_s is None else time.monotonic() + max_wall_s
         vehicles = list(self.vehicles.values())
+        # what exists now (vehicles, Zenoh entities, imports) lives as long as the host: keep full
+        # collections from walking it again (measured with 1000 vehicles: ~20 ms pauses of the
+        # control loop every ~3.5 s without this, none with it)
+        gc.freeze()
         while not self._stop.is_set():
             start = time.monotonic()
             if deadline is not None and start > deadline:
@@ -277,6 +282,7 @@ class AgentHost:
         return on_query
 
     def _apply_commands(self) -> None:
+        reassigned = False
         while self._commands:
             uid, query, cmd = self._commands.popleft()
             v = self.vehicles[uid]
@@ -290,6 +296,7 @@ class AgentHost:
                 self.stats.refused += not ok
                 if ok and cmd.op in ("assign", "release", "abort"):
                     self._sync_subscriptions(v)
+                    reassigned = True
                 reply = CommandReply(
                     command_id=cmd.command_id,
                     uav_id=uid,
@@ -309,6 +316,8 @@ class AgentHost:
             except zenoh.ZError as e:  # the querier went away: nothing to tell
                 log.debug("reply to %s failed: %s", uid, e)
             del query
+        if reassigned:  # the new assignments (specs, subscriptions) live as long as the missions
+            gc.freeze()
 
     # -- state out --------------------------------------------------------------------------
     def state_of(self, v: Vehicle, now_ns: int) -> UavState:
