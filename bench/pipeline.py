@@ -53,6 +53,15 @@ of leaving on a free-running 10 Hz timer, see server/hub_buffers.py):
   ~2 us of numerics, then ~10 us to publish and ~10 us to receive its neighbours' states).
 - server only: unchanged (the synthetic publishers' ``t_s`` are not on a common grid, so the
   hub sends their frames on the period as before).
+- later the same day, after frames kept their schedule (no ~1 ms/frame drift behind the rounds)
+  and the long-lived objects of the station, storage worker and hosts were ``gc.freeze``-d (full
+  collections had paused the station ~100 ms every 10-14 s, the worker ~40 ms, each host ~20 ms
+  every ~3.5 s): 1000 UAVs p50 36-39 / p99 56-67 ms, max 80 ms (was 150-207); 1500 UAVs p50 48 /
+  p99 206 ms in a good hour; 2000 UAVs once p50 38 / p99 131 ms (all missions started in 9 s,
+  hosts 0.47 core each, 0.3 % of ticks missed: 1.7 cores in use), but in most runs the machine is
+  slower (missions take 20-100 s to start, the hosts then miss a quarter of their ticks and
+  latency is seconds). Between runs minutes apart the same host alone measures 0.45-0.62 core
+  per 1000 vehicles: whether 2000 UAVs fit depends on the hour.
 
 Measured on 2026-12-13, after telemetry was indexed by (mission, time, UAV), migration 0002
 (15 s windows):
