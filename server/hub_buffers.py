@@ -4,7 +4,8 @@ Pure data structures, no I/O and no clock of their own (times are monotonic seco
 so the rate and drop rules are tested with a fake clock.
 
 :class:`Subscription` — one client's interest in one mission. Producers *offer* data; the
-hub's ticker *flushes* it when due: at most one flush every ``1 / max_rate_hz`` seconds, each
+hub's ticker *flushes* it when due: at most one flush a period (``1 / max_rate_hz`` seconds, less
+at most :data:`FLUSH_SLACK_S` of scheduling slack, see :meth:`Subscription.flush`), each
 giving at most one ``state`` frame with the newest sample per UAV offered since the previous
 flush (by arrival), every event offered since (in order, never coalesced; at most
 ``max_events`` held, the oldest dropped beyond that) and the latest metrics if they changed.
