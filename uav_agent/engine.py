@@ -272,29 +272,20 @@ def advance(
     the ``on_due`` calls.
     """
     dt = cfg.control_dt_s
-    pdt = cfg.publish_dt_s
-    ceil, floor = math.ceil, math.floor
-    clocks: dict[tuple[int, float], float] = {}  # (t0_ns, time_scale) -> mission time at now_ns
     batches: dict[tuple[str, str, int, int] | tuple[str, int], list[Vehicle]] = {}
     for v in vehicles:
         # publish instants sit on the k * publish_dt_s grid of each vehicle's clock
-        next_pub = ceil(v.next_publish_t_s / pdt - 1e-9) * pdt
-        v.next_publish_t_s = next_pub
-        if v.t_s + 1e-9 >= next_pub:
-            on_due(v)
-            v.next_publish_t_s = (floor(v.t_s / pdt + 1e-9) + 1) * pdt
-        clock = (v.t0_ns, v.time_scale)
-        t_now = clocks.get(clock)
-        if t_now is None:
-            t_now = clocks[clock] = v.mission_time(now_ns)
+        v.next_publish_t_s = math.ceil(v.next_publish_t_s / cfg.publish_dt_s - 1e-9) * cfg.publish_dt_s
+        _maybe_publish(v, cfg, on_due)
+        t_now = v.mission_time(now_ns)
         if v.parked:
             if v.mode == "tracking" and t_now >= 0.0:
                 v.parked = False
                 v.t_s = 0.0
             else:
-                v.t_s = max(v.t_s, floor(t_now / dt) * dt)
+                v.t_s = max(v.t_s, math.floor(t_now / dt) * dt)
                 continue
-        n = floor((t_now - v.t_s) / dt + 1e-9)
+        n = math.floor((t_now - v.t_s) / dt + 1e-9)
         if n <= 0:
             continue
         if n > 1:
@@ -322,10 +313,8 @@ def advance(
             stats.batches += 1
             stats.ticks += len(vs)
             for v in vs:
-                v.t_s = t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
-                if t_s + 1e-9 >= v.next_publish_t_s:
-                    on_due(v)
-                    v.next_publish_t_s = (floor(t_s / pdt + 1e-9) + 1) * pdt
+                v.t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
+                _maybe_publish(v, cfg, on_due)
     for v in vehicles:
         if v.parked:
             _maybe_publish(v, cfg, on_due)

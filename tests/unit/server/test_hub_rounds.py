@@ -69,12 +69,17 @@ def _p(values: list[float], q: float) -> float:
     return values[min(len(values) - 1, int(len(values) * q))]
 
 
-def test_frames_leave_when_their_round_is_complete_never_faster_than_the_rate() -> None:
-    """20 UAVs, 50 rounds, each sample 20-60 ms late (seeded): frames are whole rounds, sent on the last arrival."""
+def _jittered_fleet() -> tuple[dict[tuple[int, int], int], Arrivals]:
+    """20 UAVs, 50 rounds from 3 ms on, each sample 20-60 ms late (seeded): (delays by (UAV, round), arrivals)."""
     rng = random.Random(7)
     uavs = [f"u-{i:02d}" for i in range(20)]
     delays = {(i, k): rng.randint(20, 60) for i in range(20) for k in range(50)}
-    arrivals = _fleet(uavs, 50, lambda i, k: delays[(i, k)], start_ms=3)
+    return delays, _fleet(uavs, 50, lambda i, k: delays[(i, k)], start_ms=3)
+
+
+def test_frames_leave_when_their_round_is_complete_never_faster_than_the_rate() -> None:
+    """20 UAVs, 50 rounds, each sample 20-60 ms late (seeded): frames are whole rounds, sent on the last arrival."""
+    delays, arrivals = _jittered_fleet()
     sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
     frames = _simulate(sub, arrivals, 5200)
 
@@ -95,10 +100,7 @@ def test_frames_leave_when_their_round_is_complete_never_faster_than_the_rate() 
 
 def test_a_free_running_timer_would_wait_half_a_period_on_average() -> None:
     """The same fleet without t_s (no rounds): frames on the period grid, whatever the data's phase."""
-    rng = random.Random(7)
-    uavs = [f"u-{i:02d}" for i in range(20)]
-    delays = {(i, k): rng.randint(20, 60) for i in range(20) for k in range(50)}
-    arrivals = _fleet(uavs, 50, lambda i, k: delays[(i, k)], start_ms=3)
+    _, arrivals = _jittered_fleet()
     sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
     frames: list[tuple[float, list[dict[str, Any]]]] = []
     for ms in range(5200):
