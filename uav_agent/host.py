@@ -7,7 +7,11 @@ target key — the information architecture *is* the set of keys each vehicle re
 a neighbour lives in the same process. The host declares one Zenoh subscriber per key that
 any of its vehicles reads (a ring neighbour's state is read by two vehicles, the target by a
 whole mission), so each sample crosses the session once and is decoded once; it goes to
-exactly the vehicles that read its key. The control loop thread applies commands, steps the vehicles
+exactly the vehicles that read that key. A state one of the host's own vehicles publishes goes
+out over Zenoh to other sessions only, and to the host's readers of its key directly, as the
+sample they would have decoded (same numbers, no loopback and no second decode); the host's
+subscribers take samples from other sessions only (``Locality.REMOTE``), so nothing is
+delivered twice. The control loop thread applies commands, steps the vehicles
 (:mod:`uav_agent.engine`) and publishes. A bad payload is counted and logged at most once per
 second per source, never fatal. ``{prefix}/agent/{host_id}/stats`` answers with counters.
 """
@@ -70,7 +74,8 @@ class HostStats:
 class _Links:
     """One vehicle's Zenoh entities and the keys it reads."""
 
-    def __init__(self) -> None:
+    def __init__(self, state_key: str) -> None:
+        self.state_key = state_key
         self.token: Any = None
         self.queryable: Any = None
         self.publisher: Any = None
@@ -109,7 +114,7 @@ class AgentHost:
             raise ValueError("vehicle ids must be unique in a host")
         self.stats = HostStats()
         self.malformed = MalformedCounter(logger=log)
-        self._links = {uid: _Links() for uid in self.vehicles}
+        self._links = {uid: _Links(self.keys.uav_state(uid)) for uid in self.vehicles}
         self._subs: dict[str, _Subscription] = {}
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
@@ -117,7 +122,8 @@ class AgentHost:
         self._lock = threading.Lock()  # guards vehicles against the stats queryable's reader thread
         self._stats_q: Any = None
         self.latency_ns: deque[int] = deque(maxlen=50_000)
-        """Recent neighbour-state latencies: receive wall time minus the sender's stamp_ns."""
+        """Recent neighbour-state latencies: receive wall time minus the sender's stamp_ns (for a
+        neighbour in this host: the time from the loop pass's stamp to the hand-over)."""
 
     # -- lifecycle --------------------------------------------------------------------------
     def declare(self) -> None:
@@ -128,7 +134,10 @@ class AgentHost:
             # a declared publisher caches its route: session.put re-resolves it against every
             # declared queryable and token (zenoh 1.10: ~150 us per put with 1000 of each)
             links.publisher = self.session.declare_publisher(
-                self.keys.uav_state(uid), encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
+                links.state_key,
+                encoding=ENCODING,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                allowed_destination=zenoh.Locality.REMOTE,  # this host's readers get it in _publish_state_of
             )
             links.token = self.session.liveliness().declare_token(self.keys.alive_uav(uid))
         self._stats_q = self.session.declare_queryable(
@@ -166,14 +175,11 @@ class AgentHost:
                 break
             self._apply_commands()
             now = time.time_ns()
-            published = self.stats.published + self.stats.publish_errors
             with self._lock:
                 self._drain(start)
-                # each state goes out as soon as its mission's tick computed it (not after every mission's)
-                advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._publish_state_of, now))
-            if self.stats.published + self.stats.publish_errors != published:
-                with self._lock:  # same-host neighbours' samples are already queued: take them now
-                    self._drain(time.monotonic())
+                # each state goes out as soon as its mission's tick computed it (not after every
+                # mission's), and to this host's readers of its key at once
+                advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._publish_state_of, now, start))
             busy = time.monotonic() - start
             self.stats.loop_iterations += 1
             self.stats.max_loop_busy_s = max(self.stats.max_loop_busy_s, busy)
@@ -218,7 +224,9 @@ class AgentHost:
                 self._subs[key].readers.append(v)
             else:
                 ring: zenoh.handlers.RingChannel[zenoh.Sample] = zenoh.handlers.RingChannel(SUBSCRIBER_QUEUE)
-                self._subs[key] = _Subscription(self.session.declare_subscriber(key, ring), who, [v])
+                # samples from other sessions only: this host's own states reach their readers directly
+                zsub = self.session.declare_subscriber(key, ring, allowed_origin=zenoh.Locality.REMOTE)
+                self._subs[key] = _Subscription(zsub, who, [v])
 
     def _drain(self, mono_s: float) -> None:
         """Take every queued sample from the host's subscriptions (loop thread only).
@@ -347,17 +355,29 @@ class AgentHost:
             bearing_rad=v.bearing_rad if v.mode == "tracking" else None,
         )
 
-    def _publish_state_of(self, now_ns: int, v: Vehicle) -> None:
-        self._publish(self.state_of(v, now_ns))
+    def _publish_state_of(self, now_ns: int, mono_s: float, v: Vehicle) -> None:
+        """Publish ``v``'s state; once it is out, hand it to this host's vehicles that read its key."""
+        state = self.state_of(v, now_ns)
+        if not self._publish(state):
+            return
+        links = self._links[v.uav_id]
+        sub = self._subs.get(links.state_key)
+        if sub is None:
+            return
+        sample = Sample(state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.t_s, state.seq, mono_s)
+        self.latency_ns.append(time.time_ns() - now_ns)
+        for r in sub.readers:
+            self._take(r, links.state_key, sub.who, sample)
 
-    def _publish(self, state: UavState) -> None:
+    def _publish(self, state: UavState) -> bool:
         try:
             self._links[state.uav_id].publisher.put(encode(state))
         except (ValueError, zenoh.ZError) as e:
             self.stats.publish_errors += 1
             log.warning("state of %s not published: %s", state.uav_id, e)
-            return
+            return False
         self.stats.published += 1
+        return True
 
     # -- diagnostics ------------------------------------------------------------------------
     def snapshot(self) -> dict[str, Any]:

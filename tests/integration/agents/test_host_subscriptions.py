@@ -4,13 +4,14 @@ with its last reader."""
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 
 import pytest
 import zenoh
 
-from protocol import Command, Keys, TargetState, UavState, encode
+from protocol import Command, Keys, TargetState, UavState, decode, encode
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
 from sim_core.presets import load_preset
 from uav_agent.host import AgentHost
@@ -115,3 +116,55 @@ def test_one_subscriber_per_key_each_sample_to_exactly_its_readers(
     finally:
         host.close()
     assert host._subs == {}
+
+
+def test_same_host_neighbours_get_each_published_state_once_with_the_numbers_sent(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    """A ring flown inside one host: each state a vehicle publishes reaches its two readers in
+    the host exactly once (not a second time back from the router) with the numbers an outside
+    subscriber decodes, and outside subscribers still get every state."""
+    host_session, peer = sessions
+    spec = load_preset("paper-4uav-ring")
+    vehicles = [Vehicle(u.id, u.position_m[0], u.position_m[1], u.heading_rad) for u in spec.uavs]
+    host = AgentHost(host_session, vehicles, keys=KEYS)
+    host.declare()
+    seen: dict[str, list[UavState]] = {u: [] for u in RING}
+    lock = threading.Lock()
+
+    def on_state(sample: zenoh.Sample) -> None:
+        st = decode(sample.payload.to_bytes(), UavState)
+        with lock:
+            seen[st.uav_id].append(st)
+
+    outside = peer.declare_subscriber(KEYS.all_uav_states, on_state)
+    now = time.time_ns()
+    for uid, cmd in plan_assignments(spec, mission_id="m-1", t0_ns=now, time_scale=1.0, target_id="t-1"):
+        v = host.vehicles[uid]
+        v.t0_ns = now
+        for c in (cmd, Command(op="start", command_id=f"s-{uid}", stamp_ns=now, t_s=0.0)):
+            ok, why = v.handle(c, now, dt_s=0.05)
+            assert ok, why
+        host._sync_subscriptions(v)
+    try:
+        time.sleep(0.5)  # routes to the subscribers
+        host.run(max_wall_s=1.5)
+        time.sleep(0.3)  # the last states reach the outside subscriber
+        with lock:
+            sent = {u: list(s) for u, s in seen.items()}
+        for v in vehicles:
+            assert v.seq >= 12 and len(sent[v.uav_id]) == v.seq  # ~15 states in 1.5 s, every one outside
+            assert v.mission is not None
+            for nb in v.mission.neighbour_ids:
+                key = KEYS.uav_state(nb)
+                assert v.received[key] == host.vehicles[nb].seq  # each state once, none echoed back
+                last, got = sent[nb][-1], v.neighbours[nb]
+                assert (got.x_m, got.y_m, got.vx_mps, got.vy_mps, got.t_s, got.seq) == (
+                    last.x_m, last.y_m, last.vx_mps, last.vy_mps, last.t_s, last.seq,
+                )  # fmt: skip
+        assert not any(v.degraded for v in vehicles)
+        assert len(host.latency_ns) == sum(v.seq for v in vehicles)  # one hand-over per state
+        assert host.malformed.total == 0
+    finally:
+        outside.undeclare()
+        host.close()
