@@ -20,7 +20,7 @@ from server.mission import MISSION_STATES
 from server.schemas import HealthOut, ReadyOut
 from server.station import Station
 
-__all__ = ["StationCollector", "router"]
+__all__ = ["METRICS_EXAMPLE", "StationCollector", "router"]
 
 router = APIRouter(tags=["health"])
 
@@ -105,11 +105,33 @@ def readyz(station: StationDep) -> JSONResponse:
     return JSONResponse(r, status_code=200 if r["ready"] else 503)
 
 
+METRICS_EXAMPLE = """\
+# HELP skyring_telemetry_received_total UAV state payloads received on the bus (malformed included)
+# TYPE skyring_telemetry_received_total counter
+skyring_telemetry_received_total 48213.0
+# HELP skyring_telemetry_written_total telemetry samples committed to the store
+# TYPE skyring_telemetry_written_total counter
+skyring_telemetry_written_total 48209.0
+# HELP skyring_telemetry_queue_depth samples waiting for the writer
+# TYPE skyring_telemetry_queue_depth gauge
+skyring_telemetry_queue_depth 4.0
+# HELP skyring_uavs UAVs known to the fleet registry by link state
+# TYPE skyring_uavs gauge
+skyring_uavs{link="active"} 4.0
+skyring_uavs{link="stale"} 0.0
+skyring_uavs{link="lost"} 0.0
+# HELP skyring_missions missions managed by state
+# TYPE skyring_missions gauge
+skyring_missions{state="running"} 1.0
+"""
+"""An excerpt of a scrape (OpenAPI example; every line of it is in a real scrape, tests check)."""
+
+
 @router.get(
     "/metrics",
     summary="Prometheus metrics (text format)",
     response_class=Response,
-    responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}},
+    responses={200: {"content": {CONTENT_TYPE_LATEST: {"example": METRICS_EXAMPLE}}}},
 )
 @router.get("/api/v1/metrics", include_in_schema=False)
 def metrics(request: Request, station: StationDep) -> Response:

@@ -11,6 +11,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
+from protocol import UavState
 from server.auth import Viewer
 from server.deps import StationDep
 from server.errors import ERROR_RESPONSES, ApiError
@@ -30,6 +31,24 @@ router = APIRouter(
 
 MAX_POINTS_LIMIT = 100_000
 FiniteS = Annotated[float | None, Query(allow_inf_nan=False, ge=-1e12, le=1e12, description="mission seconds")]
+
+
+def _csv_example() -> str:
+    """The export's header and one row, written the way the export writes them (OpenAPI example)."""
+    state = UavState(
+        uav_id="uav-1", seq=1201, t_s=120.1, stamp_ns=1_765_700_000_000_000_000, x_m=291.4, y_m=-72.6, z_m=120.0,
+        heading_rad=1.82, airspeed_mps=21.3, turn_rate_radps=0.067, vx_mps=-5.2, vy_mps=20.6, mode="tracking",
+        mission_id="m-3f2a", slot=0, range_m=300.3, bearing_rad=-0.244,
+    )  # fmt: skip
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow(repo.TELEMETRY_COLUMNS)
+    row = repo.telemetry_values(state, received_ns=state.stamp_ns + 4_000_000, mission_id=state.mission_id)
+    out.writerow(["" if v is None else v for v in row])
+    return buf.getvalue()
+
+
+CSV_EXAMPLE = _csv_example()
 
 
 def _window(since_s: float | None, until_s: float | None) -> None:
@@ -74,7 +93,9 @@ def get_telemetry(
     "/{mission_id}/telemetry.csv",
     summary="Every stored sample as CSV (streamed)",
     response_class=StreamingResponse,
-    responses={200: {"content": {"text/csv": {}}, "description": "one row per sample, header first"}},
+    responses={
+        200: {"content": {"text/csv": {"example": CSV_EXAMPLE}}, "description": "one row per sample, header first"}
+    },
 )
 def get_telemetry_csv(
     station: StationDep,

@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from server.routers.health import METRICS_EXAMPLE
+from server.routers.mission_data import CSV_EXAMPLE
 from tests.integration.api.conftest import ScriptedFleet, Station, wait_until
 
 RING: dict[str, Any] = {
@@ -285,6 +287,13 @@ def test_stored_telemetry_is_decimated_and_exported(station: Station, fleet: Scr
     assert win["count"] == 10 and win["samples"][0]["x_m"] == 310.0
     rows = station.call("GET", f"/api/v1/missions/{m['id']}/telemetry.csv", "viewer").text.splitlines()
     assert len(rows) == 51
+    # the OpenAPI example is the export's own header and a row of the same shape
+    example = CSV_EXAMPLE.splitlines()
+    assert example[0] == rows[0] and len(example) == 2
+    got, shown = rows[1].split(","), example[1].split(",")
+    assert len(got) == len(shown) == len(rows[0].split(","))
+    degraded = rows[0].split(",").index("degraded")
+    assert got[degraded] == shown[degraded] == "False"
     metrics = station.call("GET", f"/api/v1/missions/{m['id']}/metrics", "viewer").json()
     assert metrics["stored_samples"] == {"uav-tm2": 50} and metrics["live"] is False
 
@@ -296,6 +305,10 @@ def test_prometheus_counters_follow_the_ingest(station: Station, fleet: Scripted
                 return float(line.split()[1])
         raise AssertionError(f"{name} not in /metrics")
 
+    scrape = station.call("GET", "/metrics", None).text
+    for line in METRICS_EXAMPLE.splitlines():  # the OpenAPI example: real names, labels, help and types
+        head = line if line.startswith("#") else line.rsplit(" ", 1)[0] + " "
+        assert head in scrape, line
     before_rx, before_gaps = value("skyring_telemetry_received_total"), value("skyring_telemetry_gaps_total")
     before_bad = value("skyring_telemetry_malformed_total")
     for _ in range(5):
@@ -333,7 +346,23 @@ def test_health_readiness_and_openapi(station: Station) -> None:
               "/api/v1/missions/{mission_id}/telemetry.csv", "/api/v1/uavs/{uav_id}/commands", "/api/v1/feasibility",
               "/api/v1/tokens", "/healthz", "/readyz", "/metrics"]:  # fmt: skip
         assert p in paths, p
+    comps = schema["components"]["schemas"]
+
+    def has_example(node: Any, depth: int = 0) -> bool:
+        if isinstance(node, dict):
+            if "example" in node or "examples" in node:
+                return True
+            if "$ref" in node and depth < 3:
+                return has_example(comps.get(node["$ref"].rsplit("/", 1)[-1], {}), depth + 1)
+            return any(has_example(v, depth) for v in node.values())
+        return isinstance(node, list) and any(has_example(v, depth) for v in node)
+
     for path, ops in paths.items():
-        for op in ops.values():
-            assert "200" in op["responses"] or "201" in op["responses"] or "204" in op["responses"], path
+        for method, op in ops.items():
+            ok = {code: r for code, r in op["responses"].items() if code in ("200", "201", "204")}
+            assert ok, path
+            for code, r in ok.items():  # every success with a body shows an example of it
+                assert code == "204" or has_example(r.get("content")), (method, path, code)
+            if "requestBody" in op:
+                assert has_example(op["requestBody"]), (method, path, "body")
     assert "bearer" in str(schema["components"].get("securitySchemes", {})).lower()
