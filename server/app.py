@@ -20,6 +20,7 @@ from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 
 from server.audit import AuditMiddleware
+from server.auth import route_refusal
 from server.errors import install_error_handlers
 from server.routers.feasibility import router as feasibility_router
 from server.routers.health import router as health_router
@@ -90,7 +91,7 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
     )
     app.state.station = None
     app.state.settings = cfg
-    install_error_handlers(app)
+    install_error_handlers(app, refusal=route_refusal)  # 401/403 before a body's 422
     app.add_middleware(AuditMiddleware)
     for router in (
         missions_router,

@@ -28,12 +28,12 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, Final, cast
+from typing import Annotated, Any, Final, cast
 
 from fastapi import Depends
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import Engine
-from starlette.requests import HTTPConnection
+from starlette.requests import HTTPConnection, Request
 
 from server.errors import ApiError
 from server.store import repo
@@ -54,6 +54,7 @@ __all__ = [
     "bearer_token",
     "require",
     "role_allows",
+    "route_refusal",
     "token_from",
 ]
 
@@ -290,7 +291,34 @@ def require(role: ApiRole) -> Callable[..., Principal]:
 
     dependency.__name__ = f"require_{role}"
     dependency.__qualname__ = dependency.__name__
+    dependency.required_role = role  # type: ignore[attr-defined]  # found by route_refusal
     return dependency
+
+
+def _role_dependency(dependant: Any) -> Callable[..., Principal] | None:
+    """The :func:`require` dependency somewhere in a route's dependency tree, if any."""
+    for dep in getattr(dependant, "dependencies", ()):
+        if getattr(dep.call, "required_role", None) is not None:
+            return cast(Callable[..., Principal], dep.call)
+        found = _role_dependency(dep)
+        if found is not None:
+            return found
+    return None
+
+
+async def route_refusal(request: Request) -> ApiError | None:
+    """The 401/403 the matched route's role check gives this request, or None if it passes.
+
+    For requests that failed validation (see :func:`server.errors.install_error_handlers`): the
+    caller is judged before its body, and the audit learns who it was."""
+    check = _role_dependency(getattr(request.scope.get("route"), "dependant", None))
+    if check is None:
+        return None
+    try:
+        check(request, await _BEARER(request))
+    except ApiError as e:
+        return e
+    return None
 
 
 Viewer = Annotated[Principal, Depends(require("viewer"))]

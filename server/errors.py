@@ -11,7 +11,7 @@ shape. Extra keys (e.g. ``results`` of a failed start) may follow the two.
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -93,8 +93,15 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 """``responses=`` for routes: the error statuses they may answer, with the shared body model."""
 
 
-def install_error_handlers(app: FastAPI) -> None:
-    """Route every error through the one shape (module docstring)."""
+def install_error_handlers(
+    app: FastAPI, *, refusal: Callable[[Request], Awaitable[ApiError | None]] | None = None
+) -> None:
+    """Route every error through the one shape (module docstring).
+
+    ``refusal``, when given, is asked first about a request whose parameters or body did not
+    validate: FastAPI parses the body before any dependency runs, so without it a caller with no
+    token or too low a role would be told about its body (422) instead of being refused (401/403).
+    """
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -102,6 +109,9 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        refused = await refusal(request) if refusal is not None else None
+        if refused is not None:
+            return refused.response()
         errors = list(exc.errors())
         body_problem = any(tuple(e.get("loc", ()))[:1] == ("body",) for e in errors)
         code = "invalid_body" if body_problem else "invalid_parameter"

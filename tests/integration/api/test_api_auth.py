@@ -7,9 +7,11 @@ metrics are public. Every write is audited as an event with who, what and the re
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
+from fastapi.routing import APIRoute, APIWebSocketRoute
 
 from tests.integration.api.conftest import Station
 
@@ -48,7 +50,16 @@ ROUTES: list[tuple[str, str, Any, str]] = [
     ("POST", "/api/v1/tokens", {"name": "matrix", "role": "viewer"}, "admin"),
     ("DELETE", "/api/v1/tokens/tok-unknown", None, "admin"),
 ]
-PUBLIC = [("GET", "/healthz"), ("GET", "/readyz"), ("GET", "/metrics"), ("GET", "/api/v1/healthz")]
+PUBLIC = [
+    ("GET", "/healthz"),
+    ("GET", "/readyz"),
+    ("GET", "/metrics"),
+    ("GET", "/api/v1/healthz"),
+    ("GET", "/api/v1/readyz"),
+    ("GET", "/api/v1/metrics"),
+    ("GET", "/"),  # the dashboard, or a redirect to /docs when none is built
+]
+NOT_API = {"/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}  # FastAPI's own pages
 
 
 def _draft(station: Station) -> str:
@@ -75,6 +86,61 @@ def test_route_access(station: Station, method: str, path: str, body: Any, least
     else:
         assert r.status_code not in (401, 403), r.text
         assert r.status_code < 500, r.text
+
+
+def _served(routes: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """Every route of the app with its full path (FastAPI keeps included routers as nodes)."""
+    for route in routes:
+        ctx = getattr(route, "include_context", None)
+        if ctx is not None:
+            yield from _served(ctx.included_router.routes, prefix + ctx.prefix)
+        else:
+            yield prefix + route.path, route
+
+
+def test_the_matrix_covers_every_route_of_the_app(station: Station) -> None:
+    """A route added to the app without a line in ROUTES or PUBLIC fails here."""
+    tabled = {(m, p.replace("{m}", "{mission_id}").replace("{u}", "{uav_id}")) for m, p, _, _ in ROUTES}
+    tabled = {(m, "/api/v1/tokens/{token_id}" if p.startswith("/api/v1/tokens/") else p) for m, p in tabled}
+    tabled |= set(PUBLIC)
+    served: set[tuple[str, str]] = set()
+    for path, route in _served(station.client.app.routes):
+        if isinstance(route, APIRoute):
+            served |= {(m, path) for m in route.methods - {"HEAD"}}
+        elif isinstance(route, APIWebSocketRoute):
+            served.add(("WS", path))
+        else:
+            assert path in NOT_API or getattr(route, "name", None) == "dashboard", path
+    assert served == tabled | {("WS", "/api/v1/ws")}  # the WebSocket's auth: tests below
+
+
+@pytest.mark.parametrize(("method", "path", "body", "least"), [r for r in ROUTES if r[2] is not None])
+@pytest.mark.parametrize("payload", [b"{not json", b"[1, 2]"], ids=["unparsable", "wrong-shape"])
+@pytest.mark.parametrize("role", [None, *ROLES], ids=["no-token", *ROLES])
+def test_a_bad_body_is_judged_after_the_caller(
+    station: Station, method: str, path: str, body: Any, least: str, payload: bytes, role: str | None
+) -> None:
+    """FastAPI parses a body before any dependency runs: the caller must still get 401/403 first,
+    and the audit must name who sent it."""
+    url = path.format(m=_draft(station), u="uav-never-heard")
+    headers = {**station.auth(role), "Content-Type": "application/json"}
+    r = station.client.request(method, url, content=payload, headers=headers)
+    want = 401 if role is None else 403 if RANK[role] < RANK[least] else 422
+    assert r.status_code == want, r.text
+    assert r.json()["code"] == {401: "unauthorized", 403: "forbidden", 422: "invalid_body"}[want]
+    if want == 403:
+        assert f"role {role} may not {method} {url}; needs {least}" == r.json()["detail"]
+
+
+def test_a_bad_body_is_audited_with_its_sender(station: Station) -> None:
+    mission_id = _draft(station)
+    url = f"/api/v1/missions/{mission_id}/start"
+    for role in ("viewer", "operator"):
+        headers = {**station.auth(role), "Content-Type": "application/json"}
+        station.client.post(url, content=b"{not json", headers=headers)
+    events = station.call("GET", f"/api/v1/missions/{mission_id}/events?type=audit.", "viewer").json()["events"]
+    got = [(e["actor"], e["detail"]["role"], e["result"]) for e in events if e["detail"]["route"].endswith("/start")]
+    assert got == [("test viewer", "viewer", "403 forbidden"), ("test operator", "operator", "422 invalid_body")]
 
 
 @pytest.mark.parametrize(("method", "path"), PUBLIC)
