@@ -1,6 +1,8 @@
 """Ground-station settings (issue "Ground station", DESIGN §4–§6), from the environment.
 
-Every field reads ``SKYRING_<NAME>`` (and a ``.env`` file when one is given); build the
+Every field reads ``SKYRING_<NAME>`` from the environment, else from an env file (the one named,
+or ``./.env`` when there is one; only its ``SKYRING_*`` keys — it may hold other programs'
+settings — and a misspelt one is refused like an unknown variable); build the
 settings in the app factory — never at import time — with :func:`load_settings`. Values are
 validated at start, so a service never runs half-configured: non-finite or impossible numbers,
 unsupported database URLs and malformed Zenoh endpoints are refused with the reason, and so
@@ -12,10 +14,11 @@ from __future__ import annotations
 import ipaddress
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic.fields import FieldInfo
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from protocol import validate_endpoint, validate_prefix
 from server.store.db import normalize_url
@@ -40,10 +43,38 @@ def is_loopback_host(host: str) -> bool:
         return False
 
 
+class _OwnKeysOnly(PydanticBaseSettingsSource):
+    """An env-file source that passes on only the settings' fields and ``SKYRING_*`` keys (with
+    ``extra="forbid"`` the stock one refuses any other key of the file)."""
+
+    def __init__(self, inner: PydanticBaseSettingsSource, prefix: str) -> None:
+        super().__init__(inner.settings_cls)
+        self.inner, self.prefix = inner, prefix.lower()
+
+    def get_field_value(self, field: FieldInfo, field_name: str) -> tuple[Any, str, bool]:
+        return self.inner.get_field_value(field, field_name)
+
+    def __call__(self) -> dict[str, Any]:
+        fields = self.settings_cls.model_fields
+        return {k: v for k, v in self.inner().items() if k in fields or k.lower().startswith(self.prefix)}
+
+
 class Settings(BaseSettings):
     """All knobs of ``skyring serve`` (units in the names; wall-clock seconds unless stated)."""
 
     model_config = SettingsConfigDict(env_prefix="SKYRING_", extra="forbid", frozen=True, validate_default=True)
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """Flags, then the environment, then the env file's own keys (module docstring)."""
+        return init_settings, env_settings, _OwnKeysOnly(dotenv_settings, "SKYRING_"), file_secret_settings
 
     host: str = Field("127.0.0.1", min_length=1, description="HTTP bind address")
     port: int = Field(8000, ge=1, le=65535)
@@ -124,13 +155,22 @@ class Settings(BaseSettings):
         return not self.zenoh_connect and self.zenoh_config_file is None
 
 
+DEFAULT_ENV_FILE: Final = Path(".env")
+"""Read when no env file is named and it exists (in the working directory)."""
+
+
 def load_settings(env_file: Path | None = None, **overrides: Any) -> Settings:
-    """Settings from the environment (+ ``env_file``) and explicit overrides; SettingsError if invalid."""
+    """Settings from explicit overrides, the environment, then ``env_file`` (default ``./.env``
+    when there is one), in that order of precedence; SettingsError if invalid."""
+    if env_file is None and DEFAULT_ENV_FILE.is_file():
+        env_file = DEFAULT_ENV_FILE
     try:
         return Settings(_env_file=env_file, **overrides)
     except ValidationError as e:
         first = e.errors()[0]
         name = ".".join(str(p) for p in first["loc"])
-        var = f"SKYRING_{name.upper()}" if name else "settings"
+        var = (
+            (name.upper() if name.upper().startswith("SKYRING_") else f"SKYRING_{name.upper()}") if name else "settings"
+        )
         more = f" (+{e.error_count() - 1} more)" if e.error_count() > 1 else ""
         raise SettingsError(f"{var}: {str(first['msg']).removeprefix('Value error, ')}{more}") from None

@@ -1,6 +1,7 @@
 """``skyring db upgrade|current``: apply the store's Alembic migrations (issue "Ground station").
 
-The database is ``--url`` or ``SKYRING_DATABASE_URL`` (default ``sqlite:///var/skyring.db``).
+The database is ``--url``, else ``SKYRING_DATABASE_URL`` from the environment or the env file
+(``--env-file``, default ``./.env`` when there is one), else ``sqlite:///var/skyring.db``.
 Exit status 2 with one line for a bad URL or an unreachable database.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 from skyring.runtime import fail
@@ -18,6 +20,7 @@ def add_parser(sub: Any, name: str) -> None:
     p = sub.add_parser(name, help="database migrations of the ground-station store")
     p.add_argument("action", choices=["upgrade", "current"], help="upgrade to head, or show the revision")
     p.add_argument("--url", help="database URL (default: SKYRING_DATABASE_URL or sqlite:///var/skyring.db)")
+    p.add_argument("--env-file", type=Path, help="read SKYRING_* settings from this file (default ./.env if present)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,8 +29,10 @@ def run(args: argparse.Namespace) -> int:
     from server.settings import SettingsError, load_settings
     from server.store.migrate import current_revision, head_revision, upgrade
 
+    if args.env_file is not None and not args.env_file.is_file():
+        return fail("db", f"--env-file {args.env_file}: no such file")
     try:
-        url = args.url or load_settings().database_url
+        url = args.url or load_settings(args.env_file).database_url
         if args.action == "upgrade":
             upgrade(url)
         rev = current_revision(url)

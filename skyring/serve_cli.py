@@ -1,6 +1,7 @@
 """``skyring serve``: the ground station (REST + WebSocket API, Zenoh router, store) until SIGINT/SIGTERM.
 
-Settings come from ``SKYRING_*`` environment variables (and ``--env-file``); the flags here
+Settings come from ``SKYRING_*`` environment variables and an env file (``--env-file``, default
+``./.env`` when there is one; the environment wins over the file); the flags here
 override them. Invalid settings exit with status 2 and one line naming the variable.
 """
 
@@ -22,7 +23,7 @@ def add_parser(sub: Any, name: str) -> None:
     p.add_argument("--database-url", help="sqlite:///PATH or postgresql+psycopg://... (SKYRING_DATABASE_URL)")
     p.add_argument("--zenoh-listen", action="append", help="embedded router endpoint (repeatable)")
     p.add_argument("--zenoh-connect", action="append", help="join this router instead of embedding one")
-    p.add_argument("--env-file", type=Path, help="read SKYRING_* settings from this file too")
+    p.add_argument("--env-file", type=Path, help="read SKYRING_* settings from this file (default ./.env if present)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import subprocess
 import sys
@@ -47,3 +48,32 @@ def test_unreachable_postgres_exits_2(tmp_path: Path) -> None:
     assert proc.returncode == 2, proc.stdout
     assert "skyring db: error: database error:" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_upgrade_takes_the_url_from_the_environment_or_an_env_file(empty_db_url: str, tmp_path: Path) -> None:
+    """On SQLite and PostgreSQL (a schema of this run's scratch database): SKYRING_DATABASE_URL in
+    the environment, in ``--env-file``, or in ``./.env`` of the working directory."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("SKYRING_")}
+    up = _db("upgrade", env={**base, "SKYRING_DATABASE_URL": empty_db_url})
+    assert up.returncode == 0, up.stderr
+    assert json.loads(up.stdout)["up_to_date"] is True
+    env_file = tmp_path / "store.env"
+    env_file.write_text(f"SKYRING_DATABASE_URL={empty_db_url}\n")
+    cur = _db("current", "--env-file", str(env_file), env=base)
+    assert cur.returncode == 0, cur.stderr
+    assert json.loads(cur.stdout)["up_to_date"] is True
+    workdir = tmp_path / "work"
+    workdir.mkdir()
+    (workdir / ".env").write_text(f"SKYRING_DATABASE_URL={empty_db_url}\n")
+    here = subprocess.run(
+        [sys.executable, "-m", "skyring.cli", "db", "current"],
+        capture_output=True, text=True, timeout=120, env={**base, "PYTHONPATH": str(Path.cwd())}, cwd=workdir,
+    )  # fmt: skip
+    assert here.returncode == 0, here.stderr
+    assert json.loads(here.stdout)["up_to_date"] is True  # not the default var/skyring.db
+    assert not (workdir / "var").exists()
+    missing = _db("current", "--env-file", str(tmp_path / "nope.env"), env=base)
+    assert (
+        missing.returncode == 2
+        and missing.stderr.strip() == f"skyring db: error: --env-file {tmp_path / 'nope.env'}: no such file"
+    )

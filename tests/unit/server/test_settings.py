@@ -40,6 +40,25 @@ def test_environment_and_env_file(monkeypatch: pytest.MonkeyPatch, tmp_path: Pat
     assert "aaaa" not in repr(s)  # the secret is not printed
 
 
+def test_a_dot_env_in_the_working_directory_is_read_and_the_environment_wins(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert load_settings().port == 8000  # no .env here: the defaults
+    (tmp_path / ".env").write_text("# the operator's file\nSKYRING_PORT=9123\nSKYRING_STALE_AFTER_S=1.5\nOTHER_APP=1\n")
+    s = load_settings()
+    assert (s.port, s.stale_after_s) == (9123, 1.5)  # keys of other programs are left alone
+    monkeypatch.setenv("SKYRING_PORT", "9200")
+    assert load_settings().port == 9200  # the environment wins over the file
+    assert load_settings(port=9300).port == 9300  # and flags over both
+    named = tmp_path / "other.env"
+    named.write_text("SKYRING_STALE_AFTER_S=2.0\n")
+    assert load_settings(env_file=named).stale_after_s == 2.0  # a named file replaces ./.env
+    (tmp_path / ".env").write_text("SKYRING_PROT=9123\n")  # misspelt: refused, named
+    with pytest.raises(SettingsError, match=r"^SKYRING_PROT: Extra inputs are not permitted$"):
+        load_settings()
+
+
 @pytest.mark.parametrize(
     ("env", "message"),
     [
