@@ -43,7 +43,8 @@ Alerts, one per (kind, set of UAVs), raised and cleared with hysteresis so a 10 
 ``constraint``, ``link`` and ``degraded`` clear once their condition has been observed absent for
 ``clear_after_s`` mission seconds. An alert whose UAV sends nothing (no state; no link entry) keeps
 its status: nothing is observed, nothing changes. While an alert stays raised its ``detail`` may be
-updated (e.g. link stale -> lost) without an event.
+updated without an event (a constraint's numbers), except a link alert whose link changes (stale ->
+lost, lost -> stale): that is an ``alert.updated`` event, so a lost link is announced as such.
 
 The separation search is vectorised: UAVs are sorted along the axis of larger extent and compared
 with the k-th next UAV for growing blocks of k until the gap along that axis exceeds both the
@@ -266,15 +267,30 @@ class MissionMonitor:
         self._hold_start: float | None = None
         self._converged_at: float | None = None
 
-    def replan(self, spec: MissionSpec, slot_ids: Sequence[str], plans: Sequence[SlotPlan]) -> None:
+    def replan(
+        self,
+        spec: MissionSpec,
+        slot_ids: Sequence[str],
+        plans: Sequence[SlotPlan],
+        *,
+        links: Mapping[str, LinkState] | None = None,
+    ) -> None:
         """The formation changed (a UAV lost or joined): re-arm convergence, drop others' alerts.
 
         Alerts naming a UAV no longer in the formation are cleared; their ``alert.cleared``
-        events come with the next :meth:`update`.
+        events come with the next :meth:`update`. ``links``: the link states at the re-plan; a
+        UAV that leaves because its link is lost gets its link alert updated to ``lost`` first
+        (an ``alert.updated`` event), so the loss is announced even though the re-plan came
+        before the next :meth:`update` could see it.
         """
         self._set_formation(spec, slot_ids, plans)
         t = self._last_t_s if self._last_t_s is not None else 0.0
         for key in [k for k in self._alerts if any(u not in self._index for u in k[1])]:
+            alert = self._alerts[key]
+            (uid,) = key[1] if key[0] == "link" else ("",)
+            if key[0] == "link" and (links or {}).get(uid) == "lost" and alert.get("link") != "lost":
+                alert.update(detail="link lost", link="lost")
+                self._pending.append(("alert.updated", {**alert, "uav_ids": [uid], "t_s": t}))
             self._clear(key, t, "left the formation", self._pending)
 
     # --- alerts -------------------------------------------------------------------------------
@@ -530,4 +546,8 @@ class MissionMonitor:
             key: _AlertKey = ("link", (uid,))
             if link is None or (link == "active" and key not in self._alerts):
                 continue
+            before = self._alerts.get(key)
             self._observe(key, link != "active", t_s, f"link {link}", {"link": link}, events)
+            after = self._alerts.get(key)
+            if before is not None and after is not None and after["link"] != before["link"]:
+                events.append(("alert.updated", {**after, "uav_ids": [uid], "t_s": t_s}))

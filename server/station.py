@@ -396,7 +396,8 @@ class Station:
                     )
                 else:
                     monitor = entry[2]
-                    monitor.replan(m.spec, m.slot_ids, m.plans)
+                    was = {u: rec.link for u in monitor.slot_ids if (rec := self.registry.get(u)) is not None}
+                    monitor.replan(m.spec, m.slot_ids, m.plans, links=was)
                 self._monitors[m.id] = entry = (m.version, len(m.slot_ids), monitor)
             monitor = entry[2]
             states = {}

@@ -99,12 +99,12 @@ class Station:
         return self.client.request(method, path, headers=self.auth(role), **kw)
 
 
-def open_station(database_url: str) -> Iterator[Station]:
+def open_station(database_url: str, **settings_: Any) -> Iterator[Station]:
     port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     settings = load_settings(
         database_url=database_url, zenoh_listen=[endpoint], admin_token=ADMIN_TOKEN, command_timeout_s=0.5,
-        command_attempts=2,
+        command_attempts=2, **settings_,
     )  # fmt: skip
     app = create_app(settings)
     with TestClient(app) as client:

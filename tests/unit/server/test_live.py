@@ -261,6 +261,23 @@ def test_replan_rearms_convergence_and_clears_alerts_of_removed_uavs(make_state:
     assert again.metrics["converged"] is False and again.metrics["converged_at_s"] is None
 
 
+def test_a_replan_on_loss_announces_the_lost_link_before_clearing(make_state: StateFactory) -> None:
+    """The re-plan comes before any update sees the lost link: the alert says lost, then clears."""
+    for links_at_replan, want in (
+        ({"uav-4": "lost"}, [("alert.updated", "link lost"), ("alert.cleared", "left the formation")]),
+        ({"uav-4": "stale"}, [("alert.cleared", "left the formation")]),  # left for another reason
+        (None, [("alert.cleared", "left the formation")]),
+    ):
+        mon = _monitor()
+        up = mon.update(_states(make_state, SQUARE, t_s=0.0), {**_active(), "uav-4": "stale"}, 0.0)
+        assert [(e[0], e[1]["detail"]) for e in up.events] == [("alert.raised", "link stale")]
+        ids3 = IDS[:3]
+        mon.replan(_spec("ring", ids3), ids3, plan_formation("ring", ids3, [0.0, 2.1, 4.2]), links=links_at_replan)
+        up = mon.update(_states(make_state, [0.0, 120.0, 240.0], t_s=0.1, ids=ids3), _active(), 0.1)
+        assert [(e[0], e[1]["detail"]) for e in up.events] == want
+        assert all(e[1]["uav_ids"] == ["uav-4"] and e[1]["kind"] == "link" for e in up.events)
+
+
 # --- alerts --------------------------------------------------------------------------------
 
 
@@ -358,14 +375,16 @@ def test_link_alert_for_stale_uav(make_state: StateFactory) -> None:
         ("alert.raised", "link", ["uav-3"], "stale")
     ]
     assert "stale" in upd.events[0][1]["detail"]
-    upd = mon.update(states, {**_active(), "uav-3": "lost"}, 0.1)  # escalates: detail, no event
-    assert upd.events == [] and upd.metrics["alerts"][0]["link"] == "lost"
-    assert "lost" in upd.metrics["alerts"][0]["detail"]
+    upd = mon.update(states, {**_active(), "uav-3": "lost"}, 0.1)  # escalates: announced once
+    assert [(e[0], e[1]["kind"], e[1]["uav_ids"], e[1]["link"], e[1]["detail"], e[1]["raised_at_s"], e[1]["t_s"])
+            for e in upd.events] == [("alert.updated", "link", ["uav-3"], "lost", "link lost", 0.0, 0.1)]  # fmt: skip
+    assert upd.metrics["alerts"][0]["link"] == "lost" and upd.metrics["alerts"][0]["detail"] == "link lost"
+    assert mon.update(states, {**_active(), "uav-3": "lost"}, 0.2).events == []  # still lost: nothing new
     assert mon.update(states, _active(), 0.5).events == []
-    upd = mon.update(states, _active(), 1.1)
+    upd = mon.update(states, _active(), 1.2)  # 1 s after it was last seen lost
     assert [(e[0], e[1]["kind"]) for e in upd.events] == [("alert.cleared", "link")]
     # a UAV the registry does not know: no information, no alert
-    assert mon.update(states, {}, 1.2).events == []
+    assert mon.update(states, {}, 1.3).events == []
 
 
 def test_degraded_alert(make_state: StateFactory) -> None:

@@ -22,6 +22,7 @@ PUBLIC = {
         "bearer_token",
         "require",
         "role_allows",
+        "route_refusal",
         "token_from",
     ],
     "server.bus": ["Bus", "BusError", "CallbackList", "LivelinessCallback", "Registration", "StateCallback"],
