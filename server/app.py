@@ -15,13 +15,15 @@ import importlib.metadata
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 
 from server.audit import AuditMiddleware
 from server.auth import route_refusal
-from server.errors import install_error_handlers
+from server.errors import ErrorBody, install_error_handlers
+from server.routers.audit import router as audit_router
 from server.routers.feasibility import router as feasibility_router
 from server.routers.health import router as health_router
 from server.routers.mission_data import router as mission_data_router
@@ -86,6 +88,7 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
             {"name": "uavs", "description": "the fleet and its commands"},
             {"name": "feasibility", "description": "validate a MissionSpec without creating it"},
             {"name": "tokens", "description": "API tokens (admin)"},
+            {"name": "audit", "description": "the audit trail of every write (admin)"},
             {"name": "health", "description": "liveness, readiness, Prometheus metrics"},
         ],
     )
@@ -99,12 +102,43 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
         uavs_router,
         feasibility_router,
         tokens_router,
+        audit_router,
         health_router,
         ws_router,
     ):
         app.include_router(router)
+    _one_error_shape_in_openapi(app)
     _mount_dashboard(app, web_dir)
     return app
+
+
+def _one_error_shape_in_openapi(app: FastAPI) -> None:
+    """Document every 422 with the body it really has (ErrorBody), not FastAPI's default
+    ``HTTPValidationError``: validation errors go through the one error shape (server.errors)."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = build()
+        ref = "#/components/schemas/ErrorBody"
+        for ops in schema.get("paths", {}).values():
+            for op in ops.values():
+                r422 = op.get("responses", {}).get("422")
+                if r422 is not None and "HTTPValidationError" in str(r422):
+                    op["responses"]["422"] = {
+                        "description": "invalid body or parameter",
+                        "content": {"application/json": {"schema": {"$ref": ref}}},
+                    }
+        components = schema.get("components", {}).get("schemas", {})
+        if "ErrorBody" not in components:
+            components["ErrorBody"] = ErrorBody.model_json_schema()
+        for name in ("HTTPValidationError", "ValidationError"):
+            components.pop(name, None)
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _mount_dashboard(app: FastAPI, web_dir: Path | None) -> None:

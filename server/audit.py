@@ -4,7 +4,10 @@
 (POST, PUT, PATCH, DELETE) it records, once the response has been sent, an event of type
 ``audit.<method>`` with ``actor`` the token's name (``anonymous`` when the request carried no
 valid token), ``result`` ``ok`` (2xx) or ``<status> <code>`` (the error's code), and
-``detail`` the method, path, route template, status and, for errors, the detail. The mission
+``detail`` the method, path, route template, status, the caller's role and token id
+(``actor_token_id``; names need not be unique), for errors the detail, and what the route
+itself said the write was (:func:`note`: a command's ``op``, a new token's id, name and role —
+never its secret). The mission
 concerned (path parameter ``mission_id``, or the ``id`` of a mission just created) becomes
 the event's ``mission_id``, so a mission's events hold its audit trail. The principal is left
 in the request state by :func:`server.auth.require`.
@@ -18,16 +21,24 @@ import logging
 import time
 from typing import Any
 
+from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from protocol import validate_id
 
-__all__ = ["AuditMiddleware"]
+__all__ = ["AuditMiddleware", "note"]
 
 log = logging.getLogger("skyring.server.audit")
 
 _WRITES = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _MAX_CAPTURE = 64 * 1024
+_NOTE_KEY = "skyring_audit_note"
+
+
+def note(request: Request, **what: Any) -> None:
+    """Add JSON-ready facts about this write to its audit event (e.g. ``op="hold"``)."""
+    noted: dict[str, Any] = request.scope.setdefault("state", {}).setdefault(_NOTE_KEY, {})
+    noted.update(what)
 
 
 class AuditMiddleware:
@@ -92,7 +103,9 @@ class AuditMiddleware:
             "route": template,
             "status": status,
             "role": getattr(principal, "role", None),
+            "actor_token_id": getattr(principal, "token_id", None),
         }
+        detail.update(scope.get("state", {}).get(_NOTE_KEY, {}))
         for key in ("uav_id", "token_id"):
             if key in path_params:
                 detail[key] = path_params[key]

@@ -163,6 +163,6 @@ def get_events(
 ) -> EventsOut:
     stored_mission(station, mission_id)
     with station.engine.connect() as conn:
-        records = repo.list_events(conn, mission_id, limit=limit, offset=offset)
-    events = [EventOut(**event_json(r)) for r in records if type_prefix is None or r.type.startswith(type_prefix)]
+        records = repo.list_events(conn, mission_id, limit=limit, offset=offset, type_prefix=type_prefix)
+    events = [EventOut(**event_json(r)) for r in records]
     return EventsOut(mission_id=mission_id, events=events, count=len(events))

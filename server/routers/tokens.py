@@ -16,6 +16,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from sqlalchemy import Engine
 
+from server.audit import note
 from server.auth import Authenticator, require
 from server.errors import ERROR_RESPONSES, ApiError
 from server.store import TokenRecord, repo, writes
@@ -101,8 +102,10 @@ def list_tokens(request: Request) -> list[TokenPublic]:
 @router.post("", status_code=201, summary="Create an API token", responses={422: ERROR_RESPONSES[422]})
 def create_token(body: TokenCreate, request: Request) -> TokenCreated:
     """Create a token; the answer holds its plaintext, shown this once."""
+    note(request, name=body.name, new_role=body.role)
     with writes(_engine(request)).begin() as conn:
         new = repo.create_token(conn, body.name, body.role)
+    note(request, new_token_id=new.record.id)
     return TokenCreated(**TokenPublic.of(new.record).model_dump(), token=new.plaintext)
 
 

@@ -6,9 +6,10 @@ import time
 import uuid
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from protocol import Command
+from server.audit import note
 from server.auth import Operator, Viewer
 from server.deps import StationDep, checked_id, raise_api_error
 from server.errors import ERROR_RESPONSES, ApiError
@@ -88,7 +89,10 @@ def get_uav(station: StationDep, principal: Viewer, uav_id: str) -> UavOut:
         504: {"model": ERROR_RESPONSES[409]["model"], "description": "no reply from the UAV"},
     },
 )
-async def command_uav(station: StationDep, principal: Operator, uav_id: str, body: CommandBody) -> CommandResultOut:
+async def command_uav(
+    station: StationDep, principal: Operator, uav_id: str, body: CommandBody, request: Request
+) -> CommandResultOut:
+    note(request, op=body.op)
     checked_id(uav_id, "uav id")
     if station.uav_view(uav_id) is None:
         raise ApiError(404, f"no uav {uav_id!r}: not heard since the ground station started", "not_found")

@@ -106,6 +106,7 @@ __all__ = [
     "insert_telemetry_values",
     "iter_telemetry",
     "list_events",
+    "list_events_of_type",
     "list_mission_uavs",
     "list_missions",
     "list_tokens",
@@ -539,13 +540,27 @@ _INSERT_EVENTS: Final = insert(_events).returning(_events.c.id, sort_by_paramete
 """Many events in one executemany ("insertmanyvalues"); the ids come back in parameter order."""
 
 
-def list_events(conn: Executor, mission_id: str | None, *, limit: int = 100, offset: int = 0) -> list[EventRecord]:
+def list_events(
+    conn: Executor, mission_id: str | None, *, limit: int = 100, offset: int = 0, type_prefix: str | None = None
+) -> list[EventRecord]:
     """A mission's events (``None``: events of no mission) in (stamp_ns, id) order: the time
-    they happened, ties in the order they were stored."""
+    they happened, ties in the order they were stored; only types starting with ``type_prefix``
+    when given (filtered before the page is cut)."""
+    _check_page(limit, offset)
+    stmt = select(*_events.c).where(eq_or_null(_events.c.mission_id, mission_id))
+    if type_prefix:
+        stmt = stmt.where(_events.c.type.startswith(type_prefix, autoescape=True))
+    stmt = stmt.order_by(_events.c.stamp_ns, _events.c.id).limit(limit).offset(offset)
+    return [EventRecord(**r._asdict()) for r in conn.execute(stmt)]
+
+
+def list_events_of_type(conn: Executor, type_prefix: str, *, limit: int = 100, offset: int = 0) -> list[EventRecord]:
+    """Events of every mission and of none whose type starts with ``type_prefix`` (e.g. the audit
+    trail, ``audit.``), in (stamp_ns, id) order."""
     _check_page(limit, offset)
     stmt = (
         select(*_events.c)
-        .where(eq_or_null(_events.c.mission_id, mission_id))
+        .where(_events.c.type.startswith(type_prefix, autoescape=True))
         .order_by(_events.c.stamp_ns, _events.c.id)
         .limit(limit)
         .offset(offset)

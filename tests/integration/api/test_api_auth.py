@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from fastapi.routing import APIRoute, APIWebSocketRoute
 
-from tests.integration.api.conftest import Station
+from tests.integration.api.conftest import ScriptedFleet, Station, wait_until
 
 ROLES = ("viewer", "operator", "admin")
 RANK = {r: i for i, r in enumerate(ROLES)}
@@ -49,6 +49,7 @@ ROUTES: list[tuple[str, str, Any, str]] = [
     ("GET", "/api/v1/tokens", None, "admin"),
     ("POST", "/api/v1/tokens", {"name": "matrix", "role": "viewer"}, "admin"),
     ("DELETE", "/api/v1/tokens/tok-unknown", None, "admin"),
+    ("GET", "/api/v1/audit", None, "admin"),
 ]
 PUBLIC = [
     ("GET", "/healthz"),
@@ -187,3 +188,35 @@ def test_every_write_is_audited_with_who_what_and_result(station: Station) -> No
         ("test operator", "/api/v1/missions/{mission_id}/abort", "409 invalid_state"),
     ]
     assert all(e["type"] == "audit.post" and e["stamp_ns"] > 0 for e in events)
+
+
+def test_the_audit_trail_says_who_did_what_with_which_token(station: Station, fleet: ScriptedFleet) -> None:
+    """Token management and commands (writes of no mission) are in GET /api/v1/audit, with the
+    caller's token id, the command's op and the new token's id, name and role — never a secret."""
+    before = station.call("GET", "/api/v1/audit?limit=10000", "admin").json()["count"]
+    made = station.call("POST", "/api/v1/tokens", "admin", json={"name": "audited", "role": "operator"}).json()
+    assert station.call("DELETE", f"/api/v1/tokens/{made['id']}", "admin").status_code == 204
+    fleet.add("uav-au")
+    assert wait_until(lambda: (fleet.publish("uav-au", 900.0, 0.0), station.call(
+        "GET", "/api/v1/uavs/uav-au", "viewer").status_code == 200)[1], 10, 0.2)  # fmt: skip
+    assert station.call("POST", "/api/v1/uavs/uav-au/commands", "operator", json={"op": "return"}).status_code == 200
+    assert station.call("POST", "/api/v1/tokens", "operator", json={"name": "x", "role": "admin"}).status_code == 403
+    page = station.call("GET", f"/api/v1/audit?offset={before}", "admin").json()
+    got = [(e["actor"], e["type"], e["result"], e["mission_id"], e["detail"]) for e in page["events"]]
+    tokens = {r["name"]: r["id"] for r in station.call("GET", "/api/v1/tokens", "admin").json()}
+    admin_id = next(t["id"] for t in station.call("GET", "/api/v1/tokens", "admin").json() if t["role"] == "admin")
+    assert [(a, t, r, m) for a, t, r, m, _ in got] == [
+        ("SKYRING_ADMIN_TOKEN", "audit.post", "ok", None),
+        ("SKYRING_ADMIN_TOKEN", "audit.delete", "ok", None),
+        ("test operator", "audit.post", "ok", None),
+        ("test operator", "audit.post", "403 forbidden", None),
+    ]
+    create, revoke, command, refused = (d for *_, d in got)
+    assert create["actor_token_id"] == admin_id and create["role"] == "admin"
+    assert (create["name"], create["new_role"], create["new_token_id"]) == ("audited", "operator", made["id"])
+    assert made["token"] not in str(page)  # the secret is never audited
+    assert revoke["token_id"] == made["id"] and revoke["route"] == "/api/v1/tokens/{token_id}"
+    assert command["op"] == "return" and command["uav_id"] == "uav-au"
+    assert command["actor_token_id"] == tokens["test operator"] and command["role"] == "operator"
+    assert refused["actor_token_id"] == tokens["test operator"] and "new_token_id" not in refused
+    assert page["count"] == len(page["events"]) == 4

@@ -366,3 +366,56 @@ def test_health_readiness_and_openapi(station: Station) -> None:
             if "requestBody" in op:
                 assert has_example(op["requestBody"]), (method, path, "body")
     assert "bearer" in str(schema["components"].get("securitySchemes", {})).lower()
+    # a 422 is documented with the body it has (the one error shape), never FastAPI's default
+    assert "HTTPValidationError" not in str(schema)
+    with_422 = [(p, m) for p, ops in paths.items() for m, op in ops.items() if "422" in op["responses"]]
+    assert len(with_422) >= 15
+    for p, m in with_422:
+        assert paths[p][m]["responses"]["422"]["content"]["application/json"]["schema"] == {
+            "$ref": "#/components/schemas/ErrorBody"
+        }, (m, p)
+
+
+# (method, path, body, status, code, exact detail); {m} is a fresh draft mission
+EXACT_ERRORS: list[tuple[str, str, Any, int, str, str]] = [
+    ("POST", "/api/v1/missions/m-nope/complete", None, 404, "not_found", "no mission 'm-nope'"),
+    ("POST", "/api/v1/missions/{m}/complete", None, 409, "invalid_state",
+     "cannot complete mission '{m}': it is draft (needs running)"),
+    ("POST", "/api/v1/missions/m-nope/uavs", {"uav_id": "uav-x"}, 404, "not_found", "no mission 'm-nope'"),
+    ("POST", "/api/v1/missions/{m}/uavs", {"uav_id": "uav-x"}, 409, "join_refused",
+     "uav-x has not reported a state: its position is unknown"),
+    ("GET", "/api/v1/missions/m-nope/telemetry.csv", None, 404, "not_found", "no mission 'm-nope'"),
+    ("GET", "/api/v1/missions/{m}/telemetry.csv?since_s=5&until_s=1", None, 422, "invalid_parameter",
+     "since_s (5.0) is after until_s (1.0)"),
+    ("GET", "/api/v1/missions/{m}/telemetry.csv?since_s=inf", None, 422, "invalid_parameter",
+     "query.since_s: Input should be a finite number"),
+    ("GET", "/api/v1/missions/m-nope/events", None, 404, "not_found", "no mission 'm-nope'"),
+    ("GET", "/api/v1/missions/{m}/events?limit=0", None, 422, "invalid_parameter",
+     "query.limit: Input should be greater than or equal to 1"),
+    ("GET", "/api/v1/missions/{m}/events?offset=-1", None, 422, "invalid_parameter",
+     "query.offset: Input should be greater than or equal to 0"),
+    ("GET", "/api/v1/missions/{m}/events?type=" + "x" * 65, None, 422, "invalid_parameter",
+     "query.type: String should have at most 64 characters"),
+    ("GET", "/api/v1/audit?limit=0", None, 422, "invalid_parameter",
+     "query.limit: Input should be greater than or equal to 1"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("method", "path", "body", "status", "code", "detail"), EXACT_ERRORS,
+                         ids=[f"{m} {p} {s}" for m, p, _, s, _, _ in EXACT_ERRORS])  # fmt: skip
+def test_exact_error_details(
+    station: Station, method: str, path: str, body: Any, status: int, code: str, detail: str
+) -> None:
+    m = _create(station)["id"]
+    r = station.call(method, path.format(m=m), "admin", json=body)
+    assert (r.status_code, r.json()) == (status, {"detail": detail.format(m=m), "code": code})
+
+
+def test_aborting_twice_is_409_with_the_state_named(station: Station) -> None:
+    m = _create(station)["id"]
+    assert station.call("POST", f"/api/v1/missions/{m}/abort", "operator").status_code == 200
+    r = station.call("POST", f"/api/v1/missions/{m}/abort", "operator")
+    assert (r.status_code, r.json()) == (409, {
+        "detail": f"cannot abort mission '{m}': it is aborted (needs draft or assigned or running)",
+        "code": "invalid_state",
+    })  # fmt: skip

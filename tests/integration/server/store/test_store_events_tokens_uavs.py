@@ -39,6 +39,25 @@ def test_events_are_listed_by_stamp_then_insertion(engine: Engine) -> None:
     assert len({e.id for e in made}) == 5
 
 
+def test_events_filtered_by_type_prefix_before_the_page_is_cut(engine: Engine) -> None:
+    with engine.begin() as conn:
+        for i in range(30):
+            repo.append_event(conn, "uav.stale" if i % 3 else "alert.raised", mission_id="m-1", stamp_ns=i)
+        repo.append_event(conn, "alert-raised", mission_id="m-1", stamp_ns=99)  # not of the "alert." prefix
+        repo.append_event(conn, "audit.post", mission_id="m-1", stamp_ns=100)
+        repo.append_event(conn, "audit.delete", stamp_ns=101)  # of no mission
+        repo.append_event(conn, "audit_post", stamp_ns=102)
+    with engine.connect() as conn:
+        alerts = repo.list_events(conn, "m-1", type_prefix="alert.", limit=4)
+        rest = repo.list_events(conn, "m-1", type_prefix="alert.", limit=100, offset=4)
+        audit = repo.list_events_of_type(conn, "audit.")
+        like = repo.list_events_of_type(conn, "audit_")
+    assert [e.stamp_ns for e in alerts] == [0, 3, 6, 9]  # a full page of alerts, not 4 rows of which 2 match
+    assert [e.stamp_ns for e in rest] == [12, 15, 18, 21, 24, 27]
+    assert [(e.type, e.mission_id) for e in audit] == [("audit.post", "m-1"), ("audit.delete", None)]
+    assert [e.type for e in like] == ["audit_post"]  # the prefix is literal, not a LIKE pattern
+
+
 def test_append_events_stores_a_batch_in_order_with_the_ids_of_single_appends(engine: Engine) -> None:
     batch = [
         {"type": "uav.stale", "mission_id": "m-1", "detail": {"i": i}, "t_s": 0.5 * i, "stamp_ns": 100 + i % 3,
