@@ -187,6 +187,17 @@ class Observer:
         with self.lock:
             return [st for t, st in self.states if t0 <= t <= t1]
 
+    def host_commands(self, host: str) -> int:
+        """How many commands the agent host has applied (its own stats queryable)."""
+        import json
+
+        for _ in range(5):
+            for r in self.session.get(f"skyring/agent/{host}/stats", timeout=5.0):
+                if r.ok is not None:
+                    return int(json.loads(r.ok.payload.to_bytes())["commands"])
+            time.sleep(0.2)
+        raise AssertionError(f"no stats from {host}")
+
     def close(self) -> None:
         self.sub.undeclare()
         self.session.close()  # type: ignore[no-untyped-call]
@@ -210,6 +221,7 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
             system.api("GET", f"/api/v1/uavs/{u}")["mode"] == "tracking" for u in UAVS), 10)  # fmt: skip
         time.sleep(5.0)  # ~100 s of mission time: spacing far from converged (it settles at 257 s)
         before = {u: system.api("GET", f"/api/v1/uavs/{u}")["last_state"] for u in UAVS}
+        commands_before = {h: observer.host_commands(h) for h in ("host-a", "host-b")}
         system.kill("server")
         killed = time.monotonic()
         down_s = 4.0
@@ -232,7 +244,7 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
         print(f"running again {took_s:.2f} s after the restart (API answering after {api_s:.2f} s)")
         assert took_s < 5.0, f"running again after {took_s:.1f} s"
         assert sorted(ev["detail"]["flying"]) == UAVS and ev["detail"]["restarted"] == [], ev
-        assert ev["detail"]["results"] == {}  # no UAV was re-assigned
+        assert ev["detail"]["results"] == {}  # no UAV was re-assigned: the server says so ...
 
         # while the server was down the agents kept flying the mission on their own, with spacing control
         down = observer.between(killed + 0.5, restart)
@@ -253,6 +265,14 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
             assert after["mission_id"] == mission_id and after["mode"] == "tracking"
             assert after["seq"] > before[u]["seq"] + down_s * 10 * 0.8
             assert after["t_s"] - before[u]["t_s"] > down_s * TIME_SCALE * 0.8
+        # ... and the agents too: not one command reached them since before the kill
+        assert {h: observer.host_commands(h) for h in commands_before} == commands_before
+        # the new server stores the telemetry that comes after its start, for every UAV
+        with sqlite3.connect(system.workdir / "skyring.db") as db:
+            stored_after = dict(db.execute(
+                "SELECT uav_id, COUNT(*) FROM telemetry WHERE received_ns > ? AND mission_id = ? GROUP BY uav_id",
+                (restart_ns, mission_id)).fetchall())  # fmt: skip
+        assert set(stored_after) == set(UAVS) and min(stored_after.values()) >= 10, stored_after
         assert wait_until(lambda: _converged(system, mission_id, 4) is not None, 120, 0.5), system.all_logs()
     finally:
         observer.close()
