@@ -136,12 +136,13 @@ def any_station(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stat
         return
     import os
 
-    reason = postgres_unavailable(DEFAULT_ADMIN_URL)
+    admin_url = os.environ.get("SKYRING_TEST_POSTGRES_URL", DEFAULT_ADMIN_URL)
+    reason = postgres_unavailable(admin_url)
     if reason is not None:
         if os.environ.get("SKYRING_REQUIRE_POSTGRES") == "1":
             pytest.fail(f"SKYRING_REQUIRE_POSTGRES=1 but PostgreSQL is unreachable: {reason}")
         pytest.skip(f"PostgreSQL unreachable: {reason}")
-    with scratch_database(DEFAULT_ADMIN_URL) as url:
+    with scratch_database(admin_url) as url:
         yield from open_station(create_schema(url, f"api{next(_schemas)}"))
 
 
