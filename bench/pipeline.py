@@ -42,13 +42,14 @@ state of its own vehicles to its own readers of that key instead of through the 
 second decode (uav_agent/host.py; the same morning before it: 2000 UAVs p50 49 / p99 178 ms,
 hosts 0.51 core each, 3-7 % of ticks missed):
 
-- full system, 2 agent hosts, **2000 UAVs (10 missions): meets the target in 4 runs of 4** —
-  zero loss, WS p50 36-40 / p99 62-73 ms (20 s windows), and over a 60 s window 1.50 M samples
-  sent = stored, p50 39 / p99 70.5 ms, max 174 ms; hosts 0.42-0.48 core each, 0.1-0.2 % of ticks
-  missed, storage worker 0.30-0.33, station 0.37-0.41, missions started in 9-10 s. 2500 UAVs:
-  zero loss, p50 45 / p99 121 ms (one host 0.55 core missing 4 % of its ticks): the ceiling is
-  between 2000 and 2500 UAVs, where the two cores are full (hosts ~0.45 core per 1000 vehicles,
-  storage worker and station ~0.7 core together at 20 k states/s).
+- full system, 2 agent hosts, **2000 UAVs (10 missions): meets the target in 6 runs of 6** (over
+  two hours) — zero loss, WS p50 36-40 / p99 62-73 ms (20 s windows), and over a 60 s window
+  1.50 M samples sent = stored, p50 39 / p99 70.5 ms, max 174 ms; hosts 0.42-0.48 core each,
+  0.1-0.2 % of ticks missed, storage worker 0.30-0.33, station 0.37-0.41, missions started in
+  9-11 s. 2250 UAVs: zero loss, p50 43 / p99 88 ms (hosts 0.50 core, 1.5 % of ticks missed):
+  meets it too. 2500 UAVs: zero loss, p50 45 / p99 121 ms (one host 0.55 core missing 4 % of its
+  ticks): the ceiling is between 2250 and 2500 UAVs, where the two cores are full (hosts ~0.45 core
+  per 1000 vehicles, storage worker and station ~0.7 core together at 20 k states/s).
 
 Measured here (2 cores, nothing else running; 20 s windows; 2026-12-14, after state frames
 started waiting for their round — every UAV of the mission has sent the newest ``t_s`` — instead
