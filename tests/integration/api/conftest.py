@@ -146,6 +146,21 @@ def any_station(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stat
         yield from open_station(create_schema(url, f"api{next(_schemas)}"))
 
 
+def fly(station: Station, fleet: ScriptedFleet, spec: dict[str, Any]) -> None:
+    """Scripted UAVs for the spec's ids that answer commands and report their spec positions,
+    until the station calls every one of them active."""
+    for u in spec["uavs"]:
+        fleet.add(u["id"])
+
+    def seen() -> bool:
+        for u in spec["uavs"]:
+            fleet.publish(u["id"], *u["position_m"])
+        got = station.call("GET", "/api/v1/uavs", "viewer").json()["uavs"]
+        return {u["id"] for u in spec["uavs"]} <= {g["uav_id"] for g in got if g["link"] == "active"}
+
+    assert wait_until(seen, 10, 0.2)
+
+
 @pytest.fixture
 def fleet(station: Station) -> Iterator[ScriptedFleet]:
     yield from _fleet(station)

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from tests.integration.api.conftest import ScriptedFleet, Station, _fleet, open_station, wait_until
+from tests.integration.api.conftest import ScriptedFleet, Station, _fleet, fly, open_station, wait_until
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -43,21 +43,12 @@ def _alerts(station: Station, mission_id: str) -> list[dict[str, Any]]:
 
 
 def test_alerts_of_a_running_mission_are_events(station: Station, fleet: ScriptedFleet) -> None:
-    for u in SPEC["uavs"]:
-        fleet.add(u["id"])
-
-    def all_active() -> bool:
-        for u in SPEC["uavs"]:
-            fleet.publish(u["id"], *u["position_m"])
-        uavs = station.call("GET", "/api/v1/uavs", "viewer").json()["uavs"]
-        return {u["uav_id"] for u in uavs if u["link"] == "active"} >= {"uav-s1", "uav-s2", "uav-s3"}
-
-    assert wait_until(all_active, 10, 0.2)
+    fly(station, fleet, SPEC)
     m = station.call("POST", "/api/v1/missions", "operator", json=SPEC).json()
     r = station.call("POST", f"/api/v1/missions/{m['id']}/start", "operator", json={"time_scale": 1})
     assert r.status_code == 200, r.text
 
-    def fly(k: int, *, with_s3: bool = True) -> None:
+    def report(k: int, *, with_s3: bool = True) -> None:
         common = {"mission_id": m["id"], "mode": "tracking", "t_s": 0.1 * k}
         # 100 m apart horizontally, 20 m vertically: an alert at 150 / 50 m, none at the default 50 / 30
         fleet.publish("uav-s1", 300.0, 0.0, z_m=120.0, slot=0, **common)
@@ -70,7 +61,7 @@ def test_alerts_of_a_running_mission_are_events(station: Station, fleet: Scripte
     def raised() -> set[tuple[str, ...]]:
         nonlocal k
         k += 1
-        fly(k)
+        report(k)
         return {(a["kind"], *a["uav_ids"]) for a in _alerts(station, m["id"]) if a["type"] == "alert.raised"}
 
     want = {("separation", "uav-s1", "uav-s2"), ("constraint", "uav-s3"), ("degraded", "uav-s3")}
@@ -85,7 +76,7 @@ def test_alerts_of_a_running_mission_are_events(station: Station, fleet: Scripte
     def link_alerts() -> list[tuple[str, str]]:
         nonlocal k
         k += 1
-        fly(k, with_s3=False)
+        report(k, with_s3=False)
         return [(a["type"], a["detail"]) for a in _alerts(station, m["id"]) if a["kind"] == "link"]
 
     assert wait_until(lambda: len(link_alerts()) >= 3, 10, 0.1), link_alerts()

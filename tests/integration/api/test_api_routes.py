@@ -15,7 +15,7 @@ import pytest
 
 from server.routers.health import METRICS_EXAMPLE
 from server.routers.mission_data import CSV_EXAMPLE
-from tests.integration.api.conftest import ScriptedFleet, Station, wait_until
+from tests.integration.api.conftest import ScriptedFleet, Station, fly, wait_until
 
 RING: dict[str, Any] = {
     "name": "api-ring",
@@ -48,20 +48,6 @@ def _create(station: Station, spec: dict[str, Any] | None = None) -> dict[str, A
     assert r.status_code == 201, r.text
     out: dict[str, Any] = r.json()
     return out
-
-
-def _fly(station: Station, fleet: ScriptedFleet, spec: dict[str, Any]) -> None:
-    """Scripted UAVs that answer commands and report their spec positions."""
-    for u in spec["uavs"]:
-        fleet.add(u["id"])
-
-    def seen() -> bool:
-        for u in spec["uavs"]:
-            fleet.publish(u["id"], *u["position_m"])
-        got = station.call("GET", "/api/v1/uavs", "viewer").json()["uavs"]
-        return {u["id"] for u in spec["uavs"]} <= {g["uav_id"] for g in got if g["link"] == "active"}
-
-    assert wait_until(seen, 10, 0.2)
 
 
 # -- missions: create / read ------------------------------------------------------------------
@@ -163,7 +149,7 @@ def test_bad_start_bodies_are_422(station: Station, body: Any, needle: str) -> N
 
 def test_full_lifecycle_with_a_scripted_fleet(station: Station, fleet: ScriptedFleet) -> None:
     spec = _spec(name="lifecycle", uavs=[{**u, "id": u["id"].replace("r", "l")} for u in RING["uavs"]])
-    _fly(station, fleet, spec)
+    fly(station, fleet, spec)
     m = _create(station, spec)
     mid = m["id"]
     r = station.call("POST", f"/api/v1/missions/{mid}/start", "operator", json={"time_scale": 10, "lead_s": 0.5})
