@@ -417,6 +417,7 @@ class WsClient:
         self.missions = missions
         self.latencies_ms: list[float] = []
         self.frames = 0
+        self.frames_by_mission: dict[str, int] = {}
         self.samples = 0
         self.dropped = 0
         self.errors: list[str] = []
@@ -447,8 +448,10 @@ class WsClient:
                     msg = decoder.decode(raw)
                     op = msg.get("op")
                     if op == "state":
-                        self.frames += 1
-                        if self.recording:
+                        if self.recording:  # frames of the window only, like the samples
+                            self.frames += 1
+                            mission = str(msg.get("mission_id"))
+                            self.frames_by_mission[mission] = self.frames_by_mission.get(mission, 0) + 1
                             samples = msg["samples"]
                             self.samples += len(samples)
                             self.latencies_ms.extend((now - s["stamp_ns"]) * 1e-6 for s in samples)
@@ -470,6 +473,11 @@ class WsClient:
         return {
             "frames": self.frames,
             "frames_per_s": round(self.frames / window_s, 1) if window_s > 0 else None,
+            "frames_per_s_per_subscription_max": (
+                round(max(self.frames_by_mission.values()) / window_s, 1)
+                if window_s > 0 and self.frames_by_mission
+                else None
+            ),
             "samples": self.samples,
             "latency_ms_p50": _pct(lat, 0.50),
             "latency_ms_p99": _pct(lat, 0.99),
