@@ -18,9 +18,8 @@ from their stats queryable, synthetic publishers' JSON), stored (rows in the SQL
 ``/metrics`` ``written`` stopped growing), lost = sent - stored, the server's received /
 dropped / malformed / gaps counters and the writer's max lag, the state frames the WebSocket client
 got in the window (in all, and for its busiest subscription: at most 10 a second each), publish ->
-WebSocket latency
-(receipt time of each ``state`` frame minus each sample's ``stamp_ns``) p50/p99, CPU of every
-process (``/proc/PID/stat`` utime + stime over the window, as a share of one core) and the
+WebSocket latency (receipt time of each ``state`` frame minus each sample's ``stamp_ns``) p50/p99,
+CPU of every process (``/proc/PID/stat`` utime + stime over the window, as a share of one core) and the
 server's peak RSS.
 
 ``--sweep`` runs bounded steps of increasing load (server: ``--rates``; full: ``--sizes``) and
