@@ -7,10 +7,10 @@ valid token), ``result`` ``ok`` (2xx) or ``<status> <code>`` (the error's code),
 ``detail`` the method, path, route template, status, the caller's role and token id
 (``actor_token_id``; names need not be unique), for errors the detail, and what the route
 itself said the write was (:func:`note`: a command's ``op``, a new token's id, name and role —
-never its secret). The mission
-concerned (path parameter ``mission_id``, or the ``id`` of a mission just created) becomes
-the event's ``mission_id``, so a mission's events hold its audit trail. The principal is left
-in the request state by :func:`server.auth.require`.
+never its secret). The mission concerned (path parameter ``mission_id``, or the ``id`` of a
+mission just created) becomes the event's ``mission_id``, so a mission's events hold its audit
+trail; ``GET /api/v1/audit`` lists them all. The principal is left in the request state by
+:func:`server.auth.require`.
 """
 
 from __future__ import annotations
