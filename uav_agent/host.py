@@ -130,7 +130,10 @@ class AgentHost:
         """Declare every vehicle's token and queryable, and the stats queryable."""
         for uid in self.vehicles:
             links = self._links[uid]
-            links.queryable = self.session.declare_queryable(self.keys.uav_cmd(uid), self._on_query_for(uid))
+            # run on Zenoh's own thread (it only decodes and queues the command): a plain callable
+            # would get a Python thread of its own, one per vehicle (1000 idle threads per host)
+            on_query = zenoh.handlers.Callback(self._on_query_for(uid), indirect=False)
+            links.queryable = self.session.declare_queryable(self.keys.uav_cmd(uid), on_query)
             # a declared publisher caches its route: session.put re-resolves it against every
             # declared queryable and token (zenoh 1.10: ~150 us per put with 1000 of each)
             links.publisher = self.session.declare_publisher(
@@ -140,7 +143,7 @@ class AgentHost:
                 allowed_destination=zenoh.Locality.REMOTE,  # this host's readers get it in _publish_state_of
             )
             links.token = self.session.liveliness().declare_token(self.keys.alive_uav(uid))
-        self._stats_q = self.session.declare_queryable(
+        self._stats_q = self.session.declare_queryable(  # a thread of its own: the snapshot takes a while
             f"{self.keys.prefix}/agent/{self.host_id}/stats", self._on_stats_query
         )
 

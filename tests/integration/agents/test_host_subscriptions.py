@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from protocol import Command, Keys, TargetState, UavState, decode, encode
+from protocol import Command, CommandReply, Keys, TargetState, UavState, decode, encode
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
 from sim_core.presets import load_preset
 from uav_agent.host import AgentHost
@@ -167,4 +167,31 @@ def test_same_host_neighbours_get_each_published_state_once_with_the_numbers_sen
         assert host.malformed.total == 0
     finally:
         outside.undeclare()
+        host.close()
+
+
+def test_a_host_does_not_start_a_thread_per_vehicle(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """Command queryables run on Zenoh's threads: 200 vehicles add no Python threads (a plain
+    callable would get one each: 200 more), and each vehicle still answers its own commands."""
+    import os
+
+    host_session, peer = sessions
+    vehicles = [Vehicle(f"t-{i}", 1000.0, 150.0 * i, 0.0) for i in range(200)]
+    host = AgentHost(host_session, vehicles, keys=KEYS)
+    before = len(os.listdir("/proc/self/task"))
+    host.declare()
+    loop = threading.Thread(target=host.run, kwargs={"max_wall_s": 20.0}, daemon=True)
+    loop.start()
+    try:
+        assert len(os.listdir("/proc/self/task")) - before <= 2  # the loop and the stats queryable's thread
+        time.sleep(0.3)
+        for uid in ("t-0", "t-150", "t-199"):
+            cmd = Command(op="hold", command_id=f"h-{uid}", stamp_ns=time.time_ns(), t_s=0.0)
+            replies = [r for r in peer.get(KEYS.uav_cmd(uid), payload=encode(cmd), timeout=5.0) if r.ok is not None]
+            assert len(replies) == 1, uid
+            reply = decode(replies[0].ok.payload.to_bytes(), CommandReply)
+            assert (reply.uav_id, reply.ok, reply.reason) == (uid, False, "hold needs mode 'tracking', not 'idle'")
+    finally:
+        host.stop()
+        loop.join(10)
         host.close()
