@@ -36,7 +36,7 @@ HOME_LOITER_FACTOR = 4.0
 """Return-home circle radius = this x minimum turn radius (rd >= 4 rho_min: flyable from any start, §4)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class Sample:
     """Latest sample of a neighbour UAV or the target: ENU position m, ground velocity m/s at mission t_s."""
 
@@ -81,7 +81,7 @@ class Assignment:
         return self.neighbour_ids[0], self.neighbour_ids[1]
 
 
-@dataclass
+@dataclass(slots=True)
 class Vehicle:
     """State of one simulated UAV. Plant: inertial ENU (m), heading (rad), airspeed/turn-rate commands."""
 
