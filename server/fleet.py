@@ -40,7 +40,7 @@ NOT_HEARD: Final = "expected, not heard yet"
 TOKEN_DELETED: Final = "liveliness token deleted"
 
 
-@dataclass
+@dataclass(slots=True)
 class UavRecord:
     """What the ground station knows about one UAV. Times: wall UNIX ns and monotonic s."""
 
