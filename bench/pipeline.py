@@ -43,8 +43,8 @@ state of its own vehicles to its own readers of that key instead of through the 
 second decode (uav_agent/host.py; the same morning before it: 2000 UAVs p50 49 / p99 178 ms,
 hosts 0.51 core each, 3-7 % of ticks missed):
 
-- full system, 2 agent hosts, **2000 UAVs (10 missions): met the target in 9 of 14 runs** — all
-  6 from 04:00 to 05:00 and the 3 after 05:25 (p99 76-86 ms), none of the 5 between 05:05 and
+- full system, 2 agent hosts, **2000 UAVs (10 missions): met the target in 11 of 16 runs** — all
+  6 from 04:00 to 05:00 and the 5 after 05:25 (p99 68-86 ms), none of the 5 between 05:05 and
   05:20, when the same code gave p99 147-360 ms with hosts at 0.48-0.52 core instead of 0.42-0.45
   (single-process numbers of that spell matched the others: it is the machine under a full
   two-core load). Passing runs: zero loss, WS p50 36-40 / p99 62-86 ms (20 s windows), and over a 60 s window
