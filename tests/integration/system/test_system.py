@@ -127,35 +127,44 @@ def _metrics(system: System) -> list[str]:
     return httpx.get(system.base + "/metrics", timeout=5).text.splitlines()
 
 
-@pytest.mark.parametrize(("preset", "spacing_deg"), [("paper-4uav-ring", 120.0), ("paper-4uav-chain", 120.0)])
+@pytest.mark.parametrize(
+    ("preset", "killed", "spacing_deg"),
+    [
+        ("paper-4uav-ring", ["uav-4"], 120.0),
+        ("paper-4uav-chain", ["uav-4"], 120.0),
+        ("paper-4uav-ring", ["uav-3", "uav-4"], 180.0),  # a host with two UAVs: both lost
+    ],
+    ids=["ring", "chain", "ring-two-lost"],
+)
 def test_a_killed_agent_host_is_lost_within_3_s_and_the_survivors_reconverge(
-    system: System, tmp_path: Path, preset: str, spacing_deg: float
+    system: System, tmp_path: Path, preset: str, killed: list[str], spacing_deg: float
 ) -> None:
     spec_path = tmp_path / f"{preset}.json"
     spec_path.write_text(load_preset(preset).model_dump_json())
-    mission_id = _start_mission(system, spec_path, {"host-a": ["uav-1", "uav-2", "uav-3"], "host-b": ["uav-4"]})
+    survivors = [u for u in UAVS if u not in killed]
+    mission_id = _start_mission(system, spec_path, {"host-a": survivors, "host-b": killed})
     system.api("POST", f"/api/v1/missions/{mission_id}/start", {"time_scale": TIME_SCALE})
     time.sleep(5.0)  # ~100 s of mission time: not converged yet
     killed_ns = time.time_ns()
     system.kill("host-b")
 
-    def lost() -> dict[str, Any] | None:
-        return next((e for e in system.events(mission_id) if e["type"] == "uav.lost"), None)
+    def lost() -> dict[str, dict[str, Any]]:
+        return {e["detail"]["uav_id"]: e for e in system.events(mission_id) if e["type"] == "uav.lost"}
 
-    assert wait_until(lambda: lost() is not None, 10), system.all_logs()
-    ev = lost()
-    assert ev is not None and ev["detail"]["uav_id"] == "uav-4"
-    print(f"{preset}: uav-4 lost {(ev['stamp_ns'] - killed_ns) * 1e-9:.3f} s after the kill")
-    assert (ev["stamp_ns"] - killed_ns) * 1e-9 < 3.0, ev
+    assert wait_until(lambda: set(lost()) == set(killed), 10), system.all_logs()
+    for u, ev in lost().items():  # every UAV of the killed host
+        print(f"{preset}: {u} lost {(ev['stamp_ns'] - killed_ns) * 1e-9:.3f} s after the kill")
+        assert (ev["stamp_ns"] - killed_ns) * 1e-9 < 3.0, ev
     replans = [e for e in system.events(mission_id) if e["type"] == "mission.replanned"]
-    assert replans and sorted(replans[-1]["detail"]["slot_ids"]) == ["uav-1", "uav-2", "uav-3"]
+    assert replans and sorted(replans[-1]["detail"]["slot_ids"]) == survivors
     assert math.isclose(replans[-1]["detail"]["spacing_deg"], spacing_deg)
 
     m = system.api("GET", f"/api/v1/missions/{mission_id}")
-    assert m["state"] == "running" and len(m["uavs"]) == 3
+    assert m["state"] == "running" and len(m["uavs"]) == len(survivors)
     assert all(math.isclose(u["spacing_deg"], spacing_deg) for u in m["uavs"])
-    assert wait_until(lambda: _converged(system, mission_id, 3) is not None, 150, 0.5), system.all_logs()
-    conv = _converged(system, mission_id, 3)
+    n = len(survivors)
+    assert wait_until(lambda: _converged(system, mission_id, n) is not None, 150, 0.5), system.all_logs()
+    conv = _converged(system, mission_id, n)
     assert conv is not None and conv["detail"]["spacing_error_max_deg"] < 1.0
     assert conv["detail"]["slot_ids"] == replans[-1]["detail"]["slot_ids"]
 
