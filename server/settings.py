@@ -21,6 +21,7 @@ from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from protocol import validate_endpoint, validate_prefix
+from protocol.zenoh_config import endpoint_address
 from server.store.db import normalize_url
 
 __all__ = ["Settings", "SettingsError", "is_loopback_host", "load_settings"]
@@ -148,6 +149,20 @@ class Settings(BaseSettings):
         if self.admin_token is not None and len(self.admin_token.get_secret_value()) < 16:
             raise ValueError("admin_token must be at least 16 characters")
         return self
+
+    @property
+    def exposed_zenoh_listen(self) -> list[str]:
+        """The embedded router's endpoints reachable from other machines (not loopback, not a
+        socket path): Zenoh authenticates no one here, so whoever reaches them can publish UAV
+        states and command the agents (docs/operations.md)."""
+        if not self.embedded_router:
+            return []
+        out = []
+        for e in self.zenoh_listen:
+            addr = endpoint_address(e)
+            if addr is not None and not is_loopback_host(addr[1]):
+                out.append(e)
+        return out
 
     @property
     def embedded_router(self) -> bool:

@@ -185,6 +185,13 @@ class Station:
     def _zenoh_config(self) -> zenoh.Config:
         s = self.settings
         if s.embedded_router:
+            for e in s.exposed_zenoh_listen:
+                log.warning(
+                    "the Zenoh router listens on %s, beyond this machine: Zenoh authenticates no one, so "
+                    "anyone who reaches it can publish UAV states and command the agents (keep it on a "
+                    "trusted network, or set TLS and access control in SKYRING_ZENOH_CONFIG_FILE)",
+                    e,
+                )
             return build_config(mode="router", listen=s.zenoh_listen, multicast_scouting=False)
         return build_config(
             mode="client" if s.zenoh_connect else None,

@@ -101,3 +101,21 @@ def test_settings_are_frozen() -> None:
     s = Settings()
     with pytest.raises(Exception, match="frozen"):
         s.port = 1  # type: ignore[misc]
+
+
+def test_router_endpoints_beyond_this_machine_are_named_and_warned_about(
+    caplog: pytest.LogCaptureFixture, tmp_path: Path
+) -> None:
+    listen = ["tcp/127.0.0.1:7447", "tcp/0.0.0.0:7448", "tcp/[::1]:7449", "udp/10.1.2.3:7450",
+              "unixsock-stream/" + str(tmp_path / "z.sock"), "tcp/localhost:7451"]  # fmt: skip
+    s = load_settings(zenoh_listen=listen)
+    assert s.exposed_zenoh_listen == ["tcp/0.0.0.0:7448", "udp/10.1.2.3:7450"]
+    assert load_settings().exposed_zenoh_listen == []  # the default: loopback only
+    assert load_settings(zenoh_listen=listen, zenoh_connect=["tcp/10.0.0.1:7447"]).exposed_zenoh_listen == []
+
+    from server.station import Station
+
+    with caplog.at_level("WARNING", logger="skyring.server"):
+        Station(s, version="test")._zenoh_config()
+    warned = [r.getMessage() for r in caplog.records if "authenticates no one" in r.getMessage()]
+    assert [w.split(" listens on ")[1].split(",")[0] for w in warned] == ["tcp/0.0.0.0:7448", "udp/10.1.2.3:7450"]
