@@ -287,10 +287,9 @@ class MissionMonitor:
         t = self._last_t_s if self._last_t_s is not None else 0.0
         for key in [k for k in self._alerts if any(u not in self._index for u in k[1])]:
             alert = self._alerts[key]
-            (uid,) = key[1] if key[0] == "link" else ("",)
-            if key[0] == "link" and (links or {}).get(uid) == "lost" and alert.get("link") != "lost":
+            if key[0] == "link" and links is not None and links.get(key[1][0]) == "lost" and alert["link"] != "lost":
                 alert.update(detail="link lost", link="lost")
-                self._pending.append(("alert.updated", {**alert, "uav_ids": [uid], "t_s": t}))
+                self._pending.append(("alert.updated", {**alert, "uav_ids": list(key[1]), "t_s": t}))
             self._clear(key, t, "left the formation", self._pending)
 
     # --- alerts -------------------------------------------------------------------------------

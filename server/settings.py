@@ -157,12 +157,7 @@ class Settings(BaseSettings):
         states and command the agents (docs/operations.md)."""
         if not self.embedded_router:
             return []
-        out = []
-        for e in self.zenoh_listen:
-            addr = endpoint_address(e)
-            if addr is not None and not is_loopback_host(addr[1]):
-                out.append(e)
-        return out
+        return [e for e in self.zenoh_listen if (a := endpoint_address(e)) is not None and not is_loopback_host(a[1])]
 
     @property
     def embedded_router(self) -> bool:
@@ -184,8 +179,7 @@ def load_settings(env_file: Path | None = None, **overrides: Any) -> Settings:
     except ValidationError as e:
         first = e.errors()[0]
         name = ".".join(str(p) for p in first["loc"])
-        var = (
-            (name.upper() if name.upper().startswith("SKYRING_") else f"SKYRING_{name.upper()}") if name else "settings"
-        )
+        upper = name.upper()  # a field's name, or an env file's own (prefixed) key
+        var = "settings" if not name else upper if upper.startswith("SKYRING_") else f"SKYRING_{upper}"
         more = f" (+{e.error_count() - 1} more)" if e.error_count() > 1 else ""
         raise SettingsError(f"{var}: {str(first['msg']).removeprefix('Value error, ')}{more}") from None

@@ -546,25 +546,23 @@ def list_events(
     """A mission's events (``None``: events of no mission) in (stamp_ns, id) order: the time
     they happened, ties in the order they were stored; only types starting with ``type_prefix``
     when given (filtered before the page is cut)."""
-    _check_page(limit, offset)
     stmt = select(*_events.c).where(eq_or_null(_events.c.mission_id, mission_id))
     if type_prefix:
         stmt = stmt.where(_events.c.type.startswith(type_prefix, autoescape=True))
-    stmt = stmt.order_by(_events.c.stamp_ns, _events.c.id).limit(limit).offset(offset)
-    return [EventRecord(**r._asdict()) for r in conn.execute(stmt)]
+    return _events_page(conn, stmt, limit, offset)
 
 
 def list_events_of_type(conn: Executor, type_prefix: str, *, limit: int = 100, offset: int = 0) -> list[EventRecord]:
     """Events of every mission and of none whose type starts with ``type_prefix`` (e.g. the audit
     trail, ``audit.``), in (stamp_ns, id) order."""
+    stmt = select(*_events.c).where(_events.c.type.startswith(type_prefix, autoescape=True))
+    return _events_page(conn, stmt, limit, offset)
+
+
+def _events_page(conn: Executor, stmt: Any, limit: int, offset: int) -> list[EventRecord]:
+    """One page of the events ``stmt`` selects, in (stamp_ns, id) order."""
     _check_page(limit, offset)
-    stmt = (
-        select(*_events.c)
-        .where(_events.c.type.startswith(type_prefix, autoescape=True))
-        .order_by(_events.c.stamp_ns, _events.c.id)
-        .limit(limit)
-        .offset(offset)
-    )
+    stmt = stmt.order_by(_events.c.stamp_ns, _events.c.id).limit(limit).offset(offset)
     return [EventRecord(**r._asdict()) for r in conn.execute(stmt)]
 
 
