@@ -1,4 +1,4 @@
-"""Benchmark of the live mission monitor (server.live): one update's time vs fleet size. Prints one JSON object.
+"""Benchmark of the live mission monitor (server.live.monitor): one update's time vs fleet size. Prints one JSON object.
 
 For n = 4, 100, 1000, 2000 (``--sizes``) and two layouts, the median and p90 wall time of
 :meth:`MissionMonitor.update` over ``--updates`` calls (new states every call, as at 10 Hz):
@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from protocol.messages import UavState
-from server.fleet import LinkState
-from server.live import MissionMonitor
+from server.fleet.registry import LinkState
+from server.live.monitor import MissionMonitor
 from sim_core.formation import plan_formation
 from sim_core.mission import MissionSpec
 
@@ -119,7 +119,11 @@ def main() -> None:
     results = [run(n, layout, args.updates) for layout in ("orbit", "crowded") for n in args.sizes]
     print(
         json.dumps(
-            {"benchmark": "server.live.MissionMonitor.update", "python": platform.python_version(), "results": results},
+            {
+                "benchmark": "server.live.monitor.MissionMonitor.update",
+                "python": platform.python_version(),
+                "results": results,
+            },
             indent=2,
         )
     )

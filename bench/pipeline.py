@@ -57,7 +57,7 @@ hosts 0.51 core each, 3-7 % of ticks missed):
 
 Measured here (2 cores, nothing else running; 20 s windows; 2026-12-14, after state frames
 started waiting for their round — every UAV of the mission has sent the newest ``t_s`` — instead
-of leaving on a free-running 10 Hz timer, see server/hub_buffers.py):
+of leaving on a free-running 10 Hz timer, see server/hub/buffers.py):
 
 - full system, 2 agent hosts, 1000 UAVs (5 missions): zero loss, zero missed ticks, WS p50 39-46 /
   p99 66 ms (the same run before: p50 90 / p99 160 ms): **meets the target**. 1250 UAVs: zero

@@ -87,8 +87,7 @@ _DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {
 _KIND_OF: Final[dict[type[Any], str]] = {t: kind_of(t) for t in MESSAGE_TYPES}
 _KINDS: Final = frozenset(_KIND_OF.values())
 _CANONICAL_PREFIX: Final[dict[type[Any], bytes]] = {
-    t: b'{"kind":"' + _KIND_OF[t].encode() + b'","v":' + str(WIRE_VERSION).encode() + b","
-    for t in MESSAGE_TYPES
+    t: b'{"kind":"' + _KIND_OF[t].encode() + b'","v":' + str(WIRE_VERSION).encode() + b"," for t in MESSAGE_TYPES
 }
 """How :func:`encode` opens every message of a type; payloads that start so take :func:`decode`'s one-parse path.
 (A message without ``"v"`` or ``"kind"`` decodes into the type's defaults, so the envelope must be seen.)"""

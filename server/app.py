@@ -20,17 +20,17 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 
-from server.audit import AuditMiddleware
-from server.auth import route_refusal
-from server.errors import ErrorBody, install_error_handlers
-from server.routers.audit import router as audit_router
-from server.routers.feasibility import router as feasibility_router
-from server.routers.health import router as health_router
-from server.routers.mission_data import router as mission_data_router
-from server.routers.missions import router as missions_router
-from server.routers.tokens import router as tokens_router
-from server.routers.uavs import router as uavs_router
-from server.routers.ws import router as ws_router
+from server.api.audit import AuditMiddleware
+from server.api.auth import route_refusal
+from server.api.errors import ErrorBody, install_error_handlers
+from server.api.routes.audit import router as audit_router
+from server.api.routes.feasibility import router as feasibility_router
+from server.api.routes.health import router as health_router
+from server.api.routes.mission_data import router as mission_data_router
+from server.api.routes.missions import router as missions_router
+from server.api.routes.tokens import router as tokens_router
+from server.api.routes.uavs import router as uavs_router
+from server.api.routes.ws import router as ws_router
 from server.settings import Settings, load_settings
 from server.station import Station
 
@@ -114,7 +114,7 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
 
 def _one_error_shape_in_openapi(app: FastAPI) -> None:
     """Document every 422 with the body it really has (ErrorBody), not FastAPI's default
-    ``HTTPValidationError``: validation errors go through the one error shape (server.errors)."""
+    ``HTTPValidationError``: validation errors go through the one error shape (server.api.errors)."""
     build = app.openapi
 
     def openapi() -> dict[str, Any]:

@@ -3,26 +3,26 @@
 :class:`Station` is built by the app factory's lifespan (:mod:`server.app`) from validated
 :class:`~server.settings.Settings` and owns:
 
-* the store: Alembic ``upgrade`` at start, one engine and the :class:`~server.persist.MissionPersister`;
-  telemetry is stored by a separate process (:mod:`server.ingest_worker`, managed by
-  :class:`~server.storage.StorageProcess`; ``SKYRING_INGEST_PROCESS=false`` keeps a
+* the store: Alembic ``upgrade`` at start, one engine and the :class:`~server.formation.persist.MissionPersister`;
+  telemetry is stored by a separate process (:mod:`server.ingest.worker`, managed by
+  :class:`~server.ingest.storage_process.StorageProcess`; ``SKYRING_INGEST_PROCESS=false`` keeps a
   :class:`~server.store.TelemetryWriter` thread in this process instead), so that storing every
   sample never competes for this interpreter's GIL with the API and the fleet watch;
 * one Zenoh session: an embedded router on ``settings.zenoh_listen`` (default
   ``tcp/127.0.0.1:7447``), or a client of the routers in ``SKYRING_ZENOH_CONNECT`` / the
-  Zenoh config file; on it the :class:`~server.zenoh_bus.ZenohBus`;
-* the ingest (:class:`~server.ingest.Ingest`: bus thread → live buffer, and the writer when storage
+  Zenoh config file; on it the :class:`~server.bus.zenoh_bus.ZenohBus`;
+* the ingest (:class:`~server.ingest.states.Ingest`: bus thread → live buffer, and the writer when storage
   is in-process); with the storage worker this process does not subscribe to states at all: the
   worker, which decodes every sample anyway, relays the newest per UAV every 10 ms on a pipe
-  (:mod:`server.state_relay`), and while that feed is down the fleet registry holds its links
-  (:meth:`~server.fleet.FleetRegistry.set_hearing`: a storage restart must not lose the fleet);
+  (:mod:`server.ingest.relay`), and while that feed is down the fleet registry holds its links
+  (:meth:`~server.fleet.registry.FleetRegistry.set_hearing`: a storage restart must not lose the fleet);
 * the fleet registry, the formation manager and the fleet supervisor, all owned by one
-  :class:`~server.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
+  :class:`~server.formation.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
   and between them a 10 Hz tick drains the inbox, judges links, re-plans, updates the live
-  mission monitors (:mod:`server.live`), persists changed missions and refreshes the
+  mission monitors (:mod:`server.live.monitor`), persists changed missions and refreshes the
   read-only snapshots the API serves (:attr:`fleet`, :attr:`mission_metrics`);
-* the token :class:`~server.auth.Authenticator` (first admin token from ``SKYRING_ADMIN_TOKEN``,
-  or created and announced once) and the WebSocket :class:`~server.hub.Hub`.
+* the token :class:`~server.api.auth.Authenticator` (first admin token from ``SKYRING_ADMIN_TOKEN``,
+  or created and announced once) and the WebSocket :class:`~server.hub.fanout.Hub`.
 
 Every event (the manager's, the monitors' alerts, the API's audits) is stored in ``events``,
 published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocket subscribers.
@@ -30,9 +30,9 @@ published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocke
 Restart recovery: the first job loads every stored mission, listens until every UAV of a
 running mission has been heard (on a state subscriber of its own while it listens, since the
 storage worker may not relay yet: :meth:`ZenohBus.hearing_states
-<server.zenoh_bus.ZenohBus.hearing_states>`; at most ``lost_after_s``; agents retry their router link every
+<server.bus.zenoh_bus.ZenohBus.hearing_states>`; at most ``lost_after_s``; agents retry their router link every
 second, :data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.recover
-<server.formation.FormationManager.recover>`, which continues running missions without
+<server.formation.manager.FormationManager.recover>`, which continues running missions without
 re-assigning UAVs that already fly them. :attr:`recovered` turns True when that is done.
 """
 
@@ -53,22 +53,22 @@ from sqlalchemy import text
 
 from protocol import GcsEvent, Keys, UavState
 from protocol.zenoh_config import build_config
-from server.auth import Authenticator
-from server.commands import CommandPolicy
-from server.fleet import FleetRegistry
-from server.formation import FormationManager
-from server.hub import Hub
-from server.inbox import BusInbox
-from server.ingest import Ingest
-from server.live import MissionMonitor
-from server.mission import Mission
-from server.persist import MissionPersister
+from server.api.auth import Authenticator
+from server.bus.zenoh_bus import ZenohBus
+from server.fleet.commands import CommandPolicy
+from server.fleet.inbox import BusInbox
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager
+from server.formation.mission import Mission
+from server.formation.persist import MissionPersister
+from server.formation.supervisor import FleetSupervisor
+from server.formation.worker import ManagerWorker
+from server.hub.fanout import Hub
+from server.ingest.states import Ingest
+from server.ingest.storage_process import StorageProcess, router_endpoint_for
+from server.live.monitor import MissionMonitor
 from server.settings import Settings
-from server.storage import StorageProcess, router_endpoint_for
 from server.store import TelemetryWriter, make_engine, repo, upgrade, writes
-from server.supervisor import FleetSupervisor
-from server.worker import ManagerWorker
-from server.zenoh_bus import ZenohBus
 
 __all__ = ["Station"]
 
@@ -104,7 +104,7 @@ class Station:
         """Snapshot of the fleet registry (one dict per UAV, by id; ``last_state`` a UavState), refreshed
         every tick for small fleets and every 0.5 s beyond 200 UAVs."""
         self.mission_metrics: dict[str, dict[str, Any]] = {}
-        """Latest live metrics per running mission (:mod:`server.live`), refreshed every tick."""
+        """Latest live metrics per running mission (:mod:`server.live.monitor`), refreshed every tick."""
         self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
         self._fanout_task: asyncio.Task[None] | None = None
         self._closed = False
@@ -160,7 +160,7 @@ class Station:
             mission_exists=self._mission_exists,
         )
         self.session = zenoh.open(self._zenoh_config())
-        # with storage in its own process, states come from it, decoded once (server.state_relay)
+        # with storage in its own process, states come from it, decoded once (server.ingest.relay)
         self.bus = ZenohBus(self.session, self.keys, subscribe_states=self.storage is None)
         self.ingest = Ingest(self.writer, count=self.storage is None)  # else the worker counts
         self._ingest_reg = self.bus.on_state(self.ingest.on_state)

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from server.routers.health import METRICS_EXAMPLE
-from server.routers.mission_data import CSV_EXAMPLE
+from server.api.routes.health import METRICS_EXAMPLE
+from server.api.routes.mission_data import CSV_EXAMPLE
 from tests.integration.api.conftest import ScriptedFleet, Station, fly, wait_until
 
 RING: dict[str, Any] = {

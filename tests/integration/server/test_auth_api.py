@@ -14,9 +14,9 @@ from fastapi import FastAPI, Request
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine
 
-from server.auth import BOOTSTRAP_ADMIN_NAME, ENV_ADMIN_NAME, Authenticator, Operator, Principal, Viewer
-from server.errors import install_error_handlers
-from server.routers import tokens
+from server.api.auth import BOOTSTRAP_ADMIN_NAME, ENV_ADMIN_NAME, Authenticator, Operator, Principal, Viewer
+from server.api.errors import install_error_handlers
+from server.api.routes import tokens
 from server.store import repo
 from server.store.tokens import parse_token
 

@@ -30,12 +30,12 @@ import zenoh
 
 from protocol import ENCODING, Command, GcsEvent, Keys, UavState, decode, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
-from server.bus import BusError
-from server.fleet import FleetRegistry
-from server.formation import FormationManager
-from server.inbox import BusInbox
-from server.supervisor import FleetSupervisor
-from server.zenoh_bus import ZenohBus
+from server.bus.base import BusError
+from server.bus.zenoh_bus import ZenohBus
+from server.fleet.inbox import BusInbox
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager
+from server.formation.supervisor import FleetSupervisor
 from sim_core.angles import TWO_PI
 from sim_core.mission import MissionSpec
 from sim_core.presets import load_preset

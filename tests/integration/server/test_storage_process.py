@@ -1,4 +1,4 @@
-"""The telemetry storage process (server.ingest_worker via server.storage.StorageProcess) over a
+"""The telemetry storage process (server.ingest.worker via server.ingest.storage_process.StorageProcess) over a
 real Zenoh router and a real SQLite file: every sample stored, counters, back-pressure instead
 of loss, monotonic counters across a restart after SIGKILL, clean stop, bad arguments."""
 
@@ -17,7 +17,7 @@ import zenoh
 
 from protocol import ENCODING, Keys, UavState, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
-from server.storage import StorageProcess, router_endpoint_for
+from server.ingest.storage_process import StorageProcess, router_endpoint_for
 from server.store import make_engine, repo, upgrade
 from tests.waiting import wait_until
 
@@ -155,7 +155,7 @@ def test_the_worker_does_not_outlive_its_parent(setup: tuple[str, str, zenoh.Ses
     """stdin is the parent's pipe: when it closes (the parent died), the worker stops by itself."""
     endpoint, url, _ = setup
     proc = subprocess.Popen(
-        [sys.executable, "-m", "server.ingest_worker", "--database-url", url, "--connect", endpoint],
+        [sys.executable, "-m", "server.ingest.worker", "--database-url", url, "--connect", endpoint],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE,
     )  # fmt: skip
     assert proc.stdout is not None and proc.stdin is not None
@@ -171,7 +171,7 @@ def test_the_worker_does_not_outlive_its_parent(setup: tuple[str, str, zenoh.Ses
 )  # fmt: skip
 def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "server.ingest_worker", "--database-url", f"sqlite:///{tmp_path / 'x.db'}", *args],
+        [sys.executable, "-m", "server.ingest.worker", "--database-url", f"sqlite:///{tmp_path / 'x.db'}", *args],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert r.returncode == 2 and needle in r.stderr, r.stderr

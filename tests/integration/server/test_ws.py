@@ -1,7 +1,7 @@
 """``WS /api/v1/ws`` over a REAL uvicorn server with REAL ``websockets`` clients (DESIGN §5).
 
 Each test starts uvicorn in a thread on a free loopback port (port 0) with a minimal FastAPI
-app: the route of :mod:`server.routers.ws` and ``app.state.station`` holding a :class:`Hub`
+app: the route of :mod:`server.api.routes.ws` and ``app.state.station`` holding a :class:`Hub`
 and a fake auth that accepts only ``good-token``. Producers call the hub from plain threads,
 as the ground station's manager thread does. Every wait is bounded in time and count.
 """
@@ -26,8 +26,8 @@ from fastapi import FastAPI
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
-from server.hub import Hub
-from server.routers.ws import router
+from server.api.routes.ws import router
+from server.hub.fanout import Hub
 
 T = TypeVar("T")
 MISSIONS = {"m-1", "m-2"}

@@ -288,7 +288,7 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
 
 
 def _storage_worker_pid(server_pid: int) -> int | None:
-    """The server's storage worker process (python -m server.ingest_worker), from /proc."""
+    """The server's storage worker process (python -m server.ingest.worker), from /proc."""
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -297,7 +297,7 @@ def _storage_worker_pid(server_pid: int) -> int | None:
             cmdline = (entry / "cmdline").read_bytes()
         except OSError:
             continue
-        if ppid == server_pid and b"server.ingest_worker" in cmdline:
+        if ppid == server_pid and b"server.ingest.worker" in cmdline:
             return int(entry.name)
     return None
 

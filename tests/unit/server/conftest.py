@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 
 from protocol import UavState
+from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
-from server.fleet import FleetRegistry
-from server.memory_bus import InMemoryBus
+from server.fleet.registry import FleetRegistry
 
 StateFactory = Callable[..., UavState]
 

@@ -1,4 +1,4 @@
-"""server.auth logic: role order, the TTL cache (fake clock), revocation, disabled auth, header parsing.
+"""server.api.auth logic: role order, the TTL cache (fake clock), revocation, disabled auth, header parsing.
 
 The Authenticator runs over a real (SQLite file) store; the database look-ups are counted by
 wrapping ``repo.lookup_token``. Both backends: tests/integration/server/test_auth_api.py.
@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from sqlalchemy import Engine
 
-from server.auth import (
+from server.api.auth import (
     ANONYMOUS_ADMIN,
     Authenticator,
     Principal,
@@ -23,7 +23,7 @@ from server.auth import (
     role_allows,
     token_from,
 )
-from server.errors import ApiError
+from server.api.errors import ApiError
 from server.store import make_engine, repo, upgrade
 from server.store.errors import LastAdmin
 from server.store.records import NewToken

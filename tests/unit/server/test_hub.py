@@ -15,11 +15,11 @@ from typing import Any
 
 import pytest
 
-from server import ws_messages as wm
+from server.api.routes.ws import bearer_token
 from server.clock import ManualClock
-from server.hub import Hub
-from server.hub_buffers import OutQueue, Subscription
-from server.routers.ws import bearer_token
+from server.hub import messages as wm
+from server.hub.buffers import OutQueue, Subscription
+from server.hub.fanout import Hub
 
 # -- wire format ------------------------------------------------------------------------------
 

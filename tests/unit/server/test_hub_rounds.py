@@ -1,4 +1,4 @@
-"""State frames wait for their round (server.hub_buffers module docstring), on a simulated clock.
+"""State frames wait for their round (server.hub.buffers module docstring), on a simulated clock.
 
 A round is the samples of one instant of a mission (one ``t_s``); the fleets here publish every
 100 ms of mission time and their samples reach the hub spread over tens of ms, as from agent
@@ -16,10 +16,10 @@ from typing import Any
 
 import pytest
 
-from server import hub as hub_module
 from server.clock import ManualClock
-from server.hub import Hub
-from server.hub_buffers import EXPECT_WINDOW_S, FLUSH_SLACK_S, HOLD_PERIODS, MAX_AGE_PERIODS, Subscription
+from server.hub import fanout as hub_module
+from server.hub.buffers import EXPECT_WINDOW_S, FLUSH_SLACK_S, HOLD_PERIODS, MAX_AGE_PERIODS, Subscription
+from server.hub.fanout import Hub
 from tests.unit.server.test_hub import FakeSocket, _connect, _run, _until
 
 PERIOD_S = 0.1

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from protocol import UavState
-from server.ingest import Ingest, state_sample
+from server.ingest.states import Ingest, state_sample
 from server.store import TelemetryWriter, make_engine, repo, upgrade
 
 StateFactory = Callable[..., UavState]

@@ -1,4 +1,4 @@
-"""Live mission metrics, convergence and alerts (server.live; CONTROL_SPEC §2, §9, §11.12, §12; DESIGN §8).
+"""Live mission metrics, convergence and alerts (server.live.monitor; CONTROL_SPEC §2, §9, §11.12, §12; DESIGN §8).
 
 Known answers: UAVs exactly on the 300 m standoff circle at 90 deg gaps have zero errors; the
 spacing conventions are those of sim_core.metrics.spacing_errors (chain e_i per follower, ring
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from protocol import UavState
-from server.fleet import LinkState
-from server.live import ALERT_KINDS, MissionMonitor, MonitorUpdate, close_pairs
+from server.fleet.registry import LinkState
+from server.live.monitor import ALERT_KINDS, MissionMonitor, MonitorUpdate, close_pairs
 from sim_core.formation import plan_formation
 from sim_core.metrics import min_pairwise_separation, spacing_errors
 from sim_core.mission import MissionSpec

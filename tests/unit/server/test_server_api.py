@@ -9,7 +9,7 @@ import pathlib
 import pytest
 
 PUBLIC = {
-    "server.auth": [
+    "server.api.auth": [
         "ANONYMOUS_ADMIN",
         "BOOTSTRAP_ADMIN_NAME",
         "ENV_ADMIN_NAME",
@@ -25,12 +25,12 @@ PUBLIC = {
         "route_refusal",
         "token_from",
     ],
-    "server.bus": ["Bus", "BusError", "CallbackList", "LivelinessCallback", "Registration", "StateCallback"],
+    "server.bus.base": ["Bus", "BusError", "CallbackList", "LivelinessCallback", "Registration", "StateCallback"],
     "server.clock": ["Clock", "ManualClock", "SystemClock"],
-    "server.commands": ["CommandPolicy", "CommandSender", "Outcome", "UavResult"],
-    "server.fleet": ["LINK_STATES", "FleetRegistry", "LinkState", "LinkTransition", "UavRecord"],
-    "server.formation": ["FormationManager", "JoinError", "OperationResult"],
-    "server.hub": [
+    "server.fleet.commands": ["CommandPolicy", "CommandSender", "Outcome", "UavResult"],
+    "server.fleet.registry": ["LINK_STATES", "FleetRegistry", "LinkState", "LinkTransition", "UavRecord"],
+    "server.formation.manager": ["FormationManager", "JoinError", "OperationResult"],
+    "server.hub.fanout": [
         "CLOSE_GOING_AWAY",
         "CLOSE_INTERNAL_ERROR",
         "CLOSE_POLICY_VIOLATION",
@@ -38,7 +38,7 @@ PUBLIC = {
         "Hub",
         "WebSocketLike",
     ],
-    "server.hub_buffers": [
+    "server.hub.buffers": [
         "CONTROL_LANE_SIZE",
         "EXPECT_WINDOW_S",
         "FLUSH_SLACK_S",
@@ -47,9 +47,9 @@ PUBLIC = {
         "OutQueue",
         "Subscription",
     ],
-    "server.inbox": ["BusInbox", "DrainStats"],
-    "server.memory_bus": ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"],
-    "server.mission": [
+    "server.fleet.inbox": ["BusInbox", "DrainStats"],
+    "server.bus.memory_bus": ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"],
+    "server.formation.mission": [
         "MISSION_STATES",
         "Mission",
         "MissionNotFound",
@@ -57,11 +57,11 @@ PUBLIC = {
         "MissionStateError",
         "plan_detail",
     ],
-    "server.regap": ["GapRefreshWatch", "PendingRefresh"],
-    "server.routers.tokens": ["TokenCreate", "TokenCreated", "TokenPublic", "router"],
-    "server.routers.ws": ["CLOSE_UNAUTHORIZED", "Authenticator", "Principal", "Station", "bearer_token", "router"],
-    "server.supervisor": ["FleetSupervisor", "StepReport"],
-    "server.ws_messages": [
+    "server.formation.regap": ["GapRefreshWatch", "PendingRefresh"],
+    "server.api.routes.tokens": ["TokenCreate", "TokenCreated", "TokenPublic", "router"],
+    "server.api.routes.ws": ["CLOSE_UNAUTHORIZED", "Authenticator", "Principal", "Station", "bearer_token", "router"],
+    "server.formation.supervisor": ["FleetSupervisor", "StepReport"],
+    "server.hub.messages": [
         "CHANNELS",
         "ClientMessage",
         "Ping",
@@ -79,7 +79,7 @@ PUBLIC = {
         "state_frame",
         "subscribed",
     ],
-    "server.zenoh_bus": ["ZenohBus", "decode_state_sample"],
+    "server.bus.zenoh_bus": ["ZenohBus", "decode_state_sample"],
 }
 
 

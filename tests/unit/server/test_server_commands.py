@@ -8,9 +8,9 @@ from collections.abc import Callable
 import pytest
 
 from protocol import Command, CommandReply, UavState
-from server.bus import BusError, CallbackList
-from server.commands import CommandPolicy, CommandSender
-from server.memory_bus import Ack, InMemoryBus, LostReply, Refuse, Silent
+from server.bus.base import BusError, CallbackList
+from server.bus.memory_bus import Ack, InMemoryBus, LostReply, Refuse, Silent
+from server.fleet.commands import CommandPolicy, CommandSender
 
 StateFactory = Callable[..., UavState]
 """The ``make_state`` fixture (conftest)."""

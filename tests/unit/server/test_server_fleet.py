@@ -8,10 +8,10 @@ from collections.abc import Callable
 import pytest
 
 from protocol import UavState
+from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
-from server.fleet import FleetRegistry, LinkTransition
-from server.inbox import BusInbox
-from server.memory_bus import InMemoryBus
+from server.fleet.inbox import BusInbox
+from server.fleet.registry import FleetRegistry, LinkTransition
 
 StateFactory = Callable[..., UavState]
 """The ``make_state`` fixture (conftest)."""

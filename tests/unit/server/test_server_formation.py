@@ -12,13 +12,13 @@ from collections.abc import Callable
 import pytest
 
 from protocol import Command, UavState, encode
+from server.bus.memory_bus import Ack, InMemoryBus, Refuse, Silent
 from server.clock import ManualClock
-from server.fleet import FleetRegistry
-from server.formation import FormationManager, JoinError
-from server.inbox import BusInbox
-from server.memory_bus import Ack, InMemoryBus, Refuse, Silent
-from server.mission import Mission
-from server.supervisor import FleetSupervisor
+from server.fleet.inbox import BusInbox
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager, JoinError
+from server.formation.mission import Mission
+from server.formation.supervisor import FleetSupervisor
 from sim_core.angles import TWO_PI
 from sim_core.formation import graph_of, plan_for_spec, plan_formation
 from sim_core.mission import MissionSpec
@@ -509,7 +509,7 @@ def test_join_that_makes_the_spec_invalid_is_refused_and_changes_nothing(
 def test_forget_refuses_a_running_mission_and_drops_a_finished_one(
     manager: FormationManager, clock: ManualClock
 ) -> None:
-    from server.mission import MissionNotFound, MissionStateError
+    from server.formation.mission import MissionNotFound, MissionStateError
 
     _start(manager, clock, "paper-4uav-ring")
     with pytest.raises(MissionStateError, match="cannot delete mission 'm1': it is running"):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 
 from protocol import ID_PATTERN
+from server.bus.memory_bus import Ack, InMemoryBus, Silent
 from server.clock import ManualClock
-from server.fleet import FleetRegistry
-from server.formation import FormationManager
-from server.memory_bus import Ack, InMemoryBus, Silent
-from server.mission import Mission, MissionNotFound, MissionStateError
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager
+from server.formation.mission import Mission, MissionNotFound, MissionStateError
 from sim_core.presets import load_preset
 
 

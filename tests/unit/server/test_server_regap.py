@@ -1,4 +1,4 @@
-"""Ring gap refresh once a UAV hears its new neighbours (server.regap; CONTROL_SPEC §9.2)."""
+"""Ring gap refresh once a UAV hears its new neighbours (server.formation.regap; CONTROL_SPEC §9.2)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ from collections.abc import Callable
 import pytest
 
 from protocol import UavState
+from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
-from server.fleet import FleetRegistry
-from server.formation import FormationManager
-from server.inbox import BusInbox
-from server.memory_bus import InMemoryBus
-from server.mission import Mission
-from server.regap import GapRefreshWatch
-from server.supervisor import FleetSupervisor
+from server.fleet.inbox import BusInbox
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager
+from server.formation.mission import Mission
+from server.formation.regap import GapRefreshWatch
+from server.formation.supervisor import FleetSupervisor
 from sim_core.presets import load_preset
 
 StateFactory = Callable[..., UavState]

@@ -1,4 +1,4 @@
-"""server.state_relay over a real pipe: newest state per UAV, frames decoded and validated, broken
+"""server.ingest.relay over a real pipe: newest state per UAV, frames decoded and validated, broken
 streams refused."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import msgspec
 import pytest
 
 from protocol import UavState
-from server.state_relay import MAX_FRAME_BYTES, RelayError, RelaySender, read_frames
+from server.ingest.relay import MAX_FRAME_BYTES, RelayError, RelaySender, read_frames
 from tests.unit.server.conftest import StateFactory
 
 
@@ -39,7 +39,7 @@ def test_states_arrive_coalesced_to_the_newest_per_uav_in_order(make_state: Stat
     sender.put([make_state("uav-1", seq=100), make_state("uav-3", seq=7)])
     sender.close()  # sends what is pending, closes the pipe: the reader sees the end
     reader.join(10)
-    (frames, errors), = out
+    ((frames, errors),) = out
     assert errors == []
     got = [[(s.uav_id, s.seq) for s in f] for f in frames]
     assert got == [[("uav-1", 99), ("uav-2", 0)], [("uav-1", 100), ("uav-3", 7)]]

@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import pytest
 
-from server.worker import ManagerWorker, WorkerStopped
+from server.formation.worker import ManagerWorker, WorkerStopped
 from tests.waiting import wait_until
 
 

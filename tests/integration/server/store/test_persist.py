@@ -9,11 +9,11 @@ import math
 
 from sqlalchemy import Engine
 
+from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
-from server.fleet import FleetRegistry
-from server.formation import FormationManager
-from server.memory_bus import InMemoryBus
-from server.persist import MissionPersister
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager
+from server.formation.persist import MissionPersister
 from server.store import repo
 from sim_core.presets import load_preset
 

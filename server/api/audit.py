@@ -1,0 +1,133 @@
+"""Every write to the API is audited as an event: who, what, when, result (issue "Ground station", Auth).
+
+:class:`AuditMiddleware` is a pure ASGI middleware: for each HTTP request whose method writes
+(POST, PUT, PATCH, DELETE) it records, once the response has been sent, an event of type
+``audit.<method>`` with ``actor`` the token's name (``anonymous`` when the request carried no
+valid token), ``result`` ``ok`` (2xx) or ``<status> <code>`` (the error's code), and
+``detail`` the method, path, route template, status, the caller's role and token id
+(``actor_token_id``; names need not be unique), for errors the detail, and what the route
+itself said the write was (:func:`note`: a command's ``op``, a new token's id, name and role —
+never its secret). The mission concerned (path parameter ``mission_id``, or the ``id`` of a
+mission just created) becomes the event's ``mission_id``, so a mission's events hold its audit
+trail; ``GET /api/v1/audit`` lists them all. The principal is left in the request state by
+:func:`server.api.auth.require`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from typing import Any
+
+from starlette.requests import Request
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from protocol import validate_id
+
+__all__ = ["AuditMiddleware", "note"]
+
+log = logging.getLogger("skyring.server.audit")
+
+_WRITES = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+_MAX_CAPTURE = 64 * 1024
+_NOTE_KEY = "skyring_audit_note"
+
+
+def note(request: Request, **what: Any) -> None:
+    """Add JSON-ready facts about this write to its audit event (e.g. ``op="hold"``)."""
+    noted: dict[str, Any] = request.scope.setdefault("state", {}).setdefault(_NOTE_KEY, {})
+    noted.update(what)
+
+
+class AuditMiddleware:
+    """ASGI middleware auditing writes through ``app.state.station.record_event`` (module docstring)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] not in _WRITES:
+            await self.app(scope, receive, send)
+            return
+        scope.setdefault("state", {})
+        started_ns = time.time_ns()
+        status = 500
+        body = bytearray()
+        json_body = False
+
+        async def capture(message: Message) -> None:
+            nonlocal status, json_body
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+                headers = dict(message.get("headers", []))
+                json_body = headers.get(b"content-type", b"").startswith(b"application/json")
+            elif message["type"] == "http.response.body" and json_body and len(body) < _MAX_CAPTURE:
+                body.extend(message.get("body", b"")[: _MAX_CAPTURE - len(body)])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, capture)
+        finally:
+            try:
+                await self._record(scope, status, bytes(body), started_ns)
+            except Exception:  # auditing must never turn a response into an error
+                log.exception("audit of %s %s failed", scope["method"], scope.get("path"))
+
+    async def _record(self, scope: Scope, status: int, body: bytes, started_ns: int) -> None:
+        app = scope.get("app")
+        station = getattr(getattr(app, "state", None), "station", None)
+        if station is None or not hasattr(station, "engine"):
+            return
+        principal = scope.get("state", {}).get("principal")
+        actor = getattr(principal, "name", None) or "anonymous"
+        parsed: dict[str, Any] = {}
+        if body:
+            try:
+                loaded = json.loads(body)
+                parsed = loaded if isinstance(loaded, dict) else {}
+            except ValueError:
+                parsed = {}
+        path_params = scope.get("path_params") or {}
+        mission_id = path_params.get("mission_id")
+        route = scope.get("route")
+        template = getattr(route, "path", None)
+        if mission_id is None and template == "/api/v1/missions" and 200 <= status < 300:
+            mission_id = parsed.get("id")
+        ok = 200 <= status < 300
+        code = parsed.get("code") if not ok else None
+        detail: dict[str, Any] = {
+            "method": scope["method"],
+            "path": scope.get("path"),
+            "route": template,
+            "status": status,
+            "role": getattr(principal, "role", None),
+            "actor_token_id": getattr(principal, "token_id", None),
+        }
+        detail.update(scope.get("state", {}).get(_NOTE_KEY, {}))
+        for key in ("uav_id", "token_id"):
+            if key in path_params:
+                detail[key] = path_params[key]
+        if not ok and isinstance(parsed.get("detail"), str):
+            detail["error"] = parsed["detail"][:500]
+        result = "ok" if ok else f"{status} {code or 'error'}"
+        await asyncio.to_thread(
+            station.record_event,
+            f"audit.{scope['method'].lower()}",
+            mission_id=_valid_id(mission_id),
+            detail=detail,
+            actor=actor,
+            result=result,
+            stamp_ns=started_ns,
+        )
+
+
+def _valid_id(value: object) -> str | None:
+    """``value`` if it is a usable mission id (a path may carry anything), else None."""
+    if not isinstance(value, str):
+        return None
+    try:
+        return validate_id(value, what="mission id")
+    except ValueError:
+        return None

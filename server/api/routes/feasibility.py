@@ -1,0 +1,52 @@
+"""``POST /api/v1/feasibility``: validate a MissionSpec without creating it (DESIGN §3, §5; CONTROL_SPEC §8)."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body
+from pydantic import ValidationError
+
+from server.api.auth import Viewer
+from server.api.errors import ERROR_RESPONSES
+from server.api.routes.missions import SPEC_EXAMPLE
+from server.api.schemas import FeasibilityOut
+from sim_core.formation import plan_for_spec
+from sim_core.mission import MissionSpec
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/api/v1", tags=["feasibility"], responses={401: ERROR_RESPONSES[401]})
+
+
+@router.post(
+    "/feasibility",
+    response_model=FeasibilityOut,
+    summary="Would this MissionSpec be accepted? The violated conditions, or the warnings",
+    responses={422: ERROR_RESPONSES[422]},
+)
+def feasibility(
+    principal: Viewer,
+    spec: Annotated[
+        dict[str, Any], Body(openapi_examples={"ring": {"summary": "two-UAV ring", "value": SPEC_EXAMPLE}})
+    ],
+) -> FeasibilityOut:
+    try:
+        parsed = MissionSpec.model_validate(spec)
+    except ValidationError as e:
+        errors = [
+            {"loc": ".".join(str(p) for p in err["loc"]), "msg": str(err["msg"]).removeprefix("Value error, ")}
+            for err in e.errors(include_url=False)
+        ]
+        return FeasibilityOut(feasible=False, errors=errors, warnings=[])
+    report = parsed.feasibility()
+    figures = {k: float(v) for k, v in report.figures.items() if math.isfinite(float(v))}
+    return FeasibilityOut(
+        feasible=True,
+        errors=[],
+        warnings=list(report.warnings),
+        figures=figures,
+        slot_order=[p.uav_id for p in plan_for_spec(parsed)],
+        spacing_deg=math.degrees(parsed.spacing_rad),
+    )

@@ -1,0 +1,116 @@
+"""Hand bus callbacks (Zenoh threads) over to the thread that owns the registry (DESIGN §9, docs/wire.md §5).
+
+:class:`BusInbox` registers on a :class:`~server.bus.base.Bus`; its callbacks only take a lock,
+stamp the receipt times and store. The owner calls :meth:`BusInbox.drain_into` from its own
+thread to apply everything to a :class:`~server.fleet.registry.FleetRegistry` in one batch.
+
+Bounded by construction: states are coalesced to the newest per UAV (the registry needs only
+the latest sample and its receipt time; :attr:`BusInbox.coalesced` counts the older ones
+replaced), and liveliness changes are kept in arrival order in a bounded deque (the oldest
+are dropped and counted in :attr:`BusInbox.dropped` if the owner stops draining). Each item
+keeps its receipt time, so the order in which a batch is applied does not change the link
+states: the registry keeps the newest receipt time, and a deleted token stays lost until the
+token appears again, whatever samples of that UAV are still queued.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from protocol import UavState
+from server.bus.base import Bus, Registration
+from server.clock import Clock, SystemClock
+from server.fleet.registry import FleetRegistry
+
+__all__ = ["BusInbox", "DrainStats"]
+
+
+class _Stamped(NamedTuple):  # a tuple: built once per received sample, ~4x cheaper than a frozen dataclass
+    state: UavState
+    mono_s: float
+    wall_ns: int
+
+
+@dataclass(frozen=True)
+class _Alive:
+    uav_id: str
+    alive: bool
+    mono_s: float
+    wall_ns: int
+
+
+@dataclass(frozen=True)
+class DrainStats:
+    """What one :meth:`BusInbox.drain_into` applied."""
+
+    states: int
+    liveliness: int
+
+
+class BusInbox:
+    """Thread-safe handover from bus callbacks to one consumer (module docstring).
+
+    ``clock`` stamps receipt times on the callback's thread; ``max_liveliness`` bounds the
+    queue of liveliness changes. Use as a context manager, or :meth:`close`, to unregister.
+    """
+
+    def __init__(self, bus: Bus, *, clock: Clock | None = None, max_liveliness: int = 100_000) -> None:
+        self.clock: Clock = clock if clock is not None else SystemClock()
+        self._lock = threading.Lock()
+        self._states: dict[str, _Stamped] = {}
+        self._alive: deque[_Alive] = deque()
+        self._max_alive = max_liveliness
+        self.coalesced = 0
+        """States replaced by a newer one of the same UAV before a drain."""
+        self.dropped = 0
+        """Liveliness changes dropped because the queue was full."""
+        self._registrations: list[Registration] = [bus.on_state(self._on_state), bus.on_liveliness(self._on_alive)]
+
+    def _on_state(self, state: UavState) -> None:
+        self.on_states((state,))
+
+    def on_states(self, states: Sequence[UavState]) -> None:
+        """States received together (one lock, one receipt time): the bus's callback, or the ground
+        station's reader of the states the storage worker relays (:mod:`server.ingest.relay`)."""
+        clock = self.clock
+        mono_s, wall_ns = clock.monotonic_s(), clock.wall_ns()
+        with self._lock:
+            pending = self._states  # read under the lock: drain_into swaps it
+            before = len(pending)
+            for state in states:
+                pending[state.uav_id] = _Stamped(state, mono_s, wall_ns)
+            self.coalesced += len(states) - (len(pending) - before)
+
+    def _on_alive(self, uav_id: str, alive: bool) -> None:
+        item = _Alive(uav_id, alive, self.clock.monotonic_s(), self.clock.wall_ns())
+        with self._lock:
+            if len(self._alive) >= self._max_alive:
+                self._alive.popleft()
+                self.dropped += 1
+            self._alive.append(item)
+
+    def drain_into(self, registry: FleetRegistry) -> DrainStats:
+        """Apply everything received since the last drain to ``registry``."""
+        with self._lock:
+            states, self._states = self._states, {}
+            alive, self._alive = self._alive, deque()
+        for item in states.values():
+            registry.observe_state(item.state, mono_s=item.mono_s, wall_ns=item.wall_ns)
+        for change in alive:
+            registry.observe_liveliness(change.uav_id, change.alive, mono_s=change.mono_s, wall_ns=change.wall_ns)
+        return DrainStats(len(states), len(alive))
+
+    def close(self) -> None:
+        """Unregister from the bus (idempotent)."""
+        for reg in self._registrations:
+            reg.cancel()
+
+    def __enter__(self) -> BusInbox:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,307 @@
+"""Per-client buffers of the WebSocket hub (DESIGN §5): coalescing per subscription, a bounded outgoing queue.
+
+Pure data structures, no I/O and no clock of their own (times are monotonic seconds passed in),
+so the rate and drop rules are tested with a fake clock.
+
+:class:`Subscription` — one client's interest in one mission. Producers *offer* data; the
+hub's ticker *flushes* it when due: at most one flush a period (``1 / max_rate_hz`` seconds, less
+at most :data:`FLUSH_SLACK_S` of scheduling slack, see :meth:`Subscription.flush`), each
+giving at most one ``state`` frame with the newest sample per UAV offered since the previous
+flush (by arrival), every event offered since (in order, never coalesced; at most
+``max_events`` held, the oldest dropped beyond that) and the latest metrics if they changed.
+Not thread-safe: the hub calls it under its lock.
+
+*Rounds.* A mission's UAVs publish on one grid of mission time (every 0.1 s of ``t_s``, DESIGN
+§4), so the samples of one instant — a *round* — arrive together, spread over a few tens of
+ms. A state frame waits for its round instead of leaving on a free-running timer (which made
+every sample wait 0-100 ms, on average half a period, and mixed two instants in one frame):
+once a period has passed since the previous flush, the frame goes out as soon as every UAV
+*expected* (one that offered a sample within the last :data:`EXPECT_WINDOW_S`) has offered the
+newest round — :meth:`Subscription.offer_states` says when a round completes, so the hub can
+wake its ticker. Bounds, so that a silent UAV or an irregular source never holds frames back
+for long:
+
+- an incomplete round is flushed as it is :data:`HOLD_PERIODS` of a period after the flush
+  became allowed;
+- a round that completed more than :data:`MAX_AGE_PERIODS` of a period before the flush became
+  allowed is old — flushing it then would keep every later frame that late (the frame times
+  would ratchet to the slowest round seen) — so the frame waits for the next round instead,
+  at most one more period;
+- samples without a finite ``t_s`` take no part in rounds; with nothing to wait for (no
+  expected UAV, no state channel) a flush is due as soon as the period allows;
+- a newest round that goes silent for :data:`EXPECT_WINDOW_S` (one UAV's ``t_s`` far ahead of
+  the others', or the mission clock set back) is forgotten: rounds start again from the next
+  sample;
+- a source whose samples are not on a common grid (each UAV its own ``t_s``, as from vehicles
+  with their own clocks) has no rounds to wait for: when less than half of a frame's samples
+  were of its newest round, the next flushes go on the period alone (judged again at each one).
+
+:class:`OutQueue` — what is waiting to go out on one socket: a small control lane (acks,
+errors, pongs; sent first) and a data lane of ``size`` frames. A full lane drops its oldest
+message; drops are counted and reported by :meth:`OutQueue.pop` as one ``dropped`` notice
+ahead of the next message. Used from the event loop only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Mapping
+from typing import Any, TypeAlias
+
+import msgspec
+
+from server.hub import messages as wm
+
+__all__ = [
+    "CONTROL_LANE_SIZE",
+    "EXPECT_WINDOW_S",
+    "FLUSH_SLACK_S",
+    "HOLD_PERIODS",
+    "MAX_AGE_PERIODS",
+    "OutQueue",
+    "Subscription",
+]
+
+Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
+"""A UAV state: a JSON-ready dict or a wire struct (:class:`protocol.UavState`)."""
+
+CONTROL_LANE_SIZE = 32
+"""Acks, errors and pongs held for one client; a client that floods us is closed long before."""
+EXPECT_WINDOW_S = 0.5
+"""A UAV that offered a sample within this many seconds is expected in every round (states are 10 Hz)."""
+HOLD_PERIODS = 0.5
+"""How long (in periods) an incomplete round may hold a frame back once the frame is allowed."""
+MAX_AGE_PERIODS = 0.25
+"""A round completed more than this (in periods) before the frame was allowed is old: wait for the next."""
+FLUSH_SLACK_S = 0.002
+"""A flush that leaves at most this long after it became due keeps the schedule (see :meth:`Subscription.flush`)."""
+_ROUND_KEYS_PER_S = 1000.0  # t_s values are grouped into rounds by the millisecond
+
+
+class Subscription:
+    """One client's subscription to one mission (module docstring): pending data and its next due time."""
+
+    def __init__(
+        self, mission_id: str, channels: Iterable[str], *, max_rate_hz: float, max_events: int, now_s: float
+    ) -> None:
+        """``max_rate_hz`` frames per second (> 0), ``max_events`` held between flushes, ``now_s`` monotonic."""
+        if not max_rate_hz > 0.0:
+            raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
+        if max_events < 1:
+            raise ValueError(f"max_events must be >= 1, got {max_events}")
+        self.mission_id = mission_id
+        self.channels: frozenset[str] = frozenset()
+        self.period_s = 1.0 / max_rate_hz
+        self.max_rate_hz = max_rate_hz
+        self.next_due_s = now_s
+        self.unreported_drops = 0
+        self._states: dict[str, Sample] = {}
+        self._events: deque[Mapping[str, Any]] = deque()
+        self._max_events = max_events
+        self._metrics: Mapping[str, Any] | None = None
+        self._seen_s: dict[str, float] = {}  # uav_id -> monotonic time of its latest offered sample
+        self._expected = 0  # UAVs expected in a round (counted at each flush)
+        self._round_key: int | None = None  # the newest round offered: t_s in ms
+        self._round_ids: set[str] = set()  # UAVs that offered it
+        self._round_seen_s = 0.0  # when its latest sample came
+        self._round_done_s: float | None = None  # when it completed (None: not complete)
+        self._previous_done_s: float | None = None  # when the round before it completed
+        self._flushed_key: int | None = None  # the newest round at the last flush: late samples of it wait
+        self._rounds_on = True  # whether the mission's samples come in rounds (judged at each flush)
+        self._round_every_s: float | None = None  # t_s between the last two rounds (wall s at time scale 1)
+        self.update(channels, max_rate_hz=max_rate_hz)
+
+    def update(self, channels: Iterable[str], *, max_rate_hz: float) -> None:
+        """Change channels and rate (a repeated subscribe); data of channels no longer wanted is discarded."""
+        self.channels = frozenset(channels)
+        self.max_rate_hz = max_rate_hz
+        self.period_s = 1.0 / max_rate_hz
+        if "state" not in self.channels:
+            self._states.clear()
+            self._seen_s.clear()
+            self._expected = 0
+        if "events" not in self.channels:
+            self._events.clear()
+        if "metrics" not in self.channels:
+            self._metrics = None
+
+    def offer_states(self, samples: Iterable[tuple[str, Sample]], *, now_s: float) -> bool:
+        """``(uav_id, sample)`` pairs offered at monotonic ``now_s``; a later sample of a UAV replaces the
+        pending one. True when this offer completed the newest round (module docstring)."""
+        if "state" not in self.channels:
+            return False
+        completed = False
+        for uav_id, sample in samples:
+            self._states[uav_id] = sample
+            self._seen_s[uav_id] = now_s
+            key = _round_key(sample)
+            if key is None:
+                continue
+            newest = self._round_key
+            if newest is not None and key < newest:
+                if now_s - self._round_seen_s <= EXPECT_WINDOW_S:
+                    continue  # a late sample of an older round
+                # the newest round has gone silent (its one UAV far ahead stopped, or the clock went
+                # back): the rounds start again from this sample's
+                newest = self._flushed_key = self._round_every_s = None
+            if key != newest:
+                if newest is not None:
+                    self._round_every_s = (key - newest) / _ROUND_KEYS_PER_S
+                self._round_key = key
+                self._round_ids = set()
+                self._previous_done_s, self._round_done_s = self._round_done_s, None
+            self._round_seen_s = now_s
+            self._round_ids.add(uav_id)
+            if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
+                self._round_done_s = now_s
+                completed = self._rounds_on
+        return completed
+
+    def offer_event(self, event: Mapping[str, Any]) -> int:
+        """Hold ``event`` for the next flush; returns how many older events were dropped to make room (0 or 1)."""
+        if "events" not in self.channels:
+            return 0
+        dropped = 0
+        if len(self._events) >= self._max_events:
+            self._events.popleft()
+            self.unreported_drops += 1
+            dropped = 1
+        self._events.append(event)
+        return dropped
+
+    def offer_metrics(self, metrics: Mapping[str, Any]) -> None:
+        """The latest metrics replace any pending ones."""
+        if "metrics" in self.channels:
+            self._metrics = metrics
+
+    def due(self, now_s: float) -> bool:
+        """True when a flush is due at monotonic time ``now_s`` (never before :attr:`next_due_s`)."""
+        return now_s >= self.wake_s()
+
+    def wake_s(self) -> float:
+        """The monotonic time the flush becomes due unless a round completes first (module docstring)."""
+        allowed_s = self.next_due_s
+        if self._expected == 0 or self._round_key is None or not self._rounds_on:
+            return allowed_s  # no UAV to wait for, or samples not in rounds: the period alone
+        period_s = self.period_s
+        if self._round_key == self._flushed_key:  # nothing new since the last flush but late samples of its
+            return allowed_s + period_s  # round, events or metrics: they ride with the next round
+        hold_s = HOLD_PERIODS * period_s
+        done_s = self._round_done_s if self._round_done_s is not None else self._previous_done_s
+        if done_s is None:  # no round complete since the last flush: wait a little for the newest one
+            return allowed_s + hold_s
+        if done_s >= allowed_s - MAX_AGE_PERIODS * period_s:  # complete and fresh: send it
+            return allowed_s
+        # complete but old: the next round is due at done_s + every; wait for it if it is that close
+        every_s = self._round_every_s
+        if every_s is None or done_s + every_s > allowed_s + period_s:
+            return allowed_s
+        return max(allowed_s, min(allowed_s + period_s, done_s + every_s + hold_s))
+
+    def flush(self, now_s: float) -> list[dict[str, Any]]:
+        """The messages due at ``now_s`` (state frame, events, metrics), or [] when not due or nothing pending.
+
+        A due flush moves the earliest next flush one period (``1 / max_rate_hz``) past the moment
+        it became due — or past ``now_s`` if it leaves more than :data:`FLUSH_SLACK_S` after that —
+        whether or not it had anything to send: so the ticker's own lateness does not push every
+        later frame later (frames would drift behind their rounds by it, ~1 ms a frame), and no
+        two flushes are ever closer than one period minus :data:`FLUSH_SLACK_S`.
+        """
+        became_due_s = self.wake_s()
+        if now_s < became_due_s:
+            return []
+        if self._round_done_s is not None and self._round_done_s > became_due_s:
+            became_due_s = self._round_done_s  # sent on its round's completion, after it was allowed
+        self.next_due_s = (became_due_s if now_s - became_due_s <= FLUSH_SLACK_S else now_s) + self.period_s
+        self._expect(now_s)
+        out: list[dict[str, Any]] = []
+        if self._states:
+            out.append(wm.state_frame(self.mission_id, [self._states[k] for k in sorted(self._states)]))
+            self._states = {}
+        while self._events:
+            out.append(wm.event_frame(self.mission_id, self._events.popleft()))
+        if self._metrics is not None:
+            out.append(wm.metrics_frame(self.mission_id, self._metrics))
+            self._metrics = None
+        return out
+
+    def take_unreported_drops(self) -> int:
+        """Events dropped since the last call (for the client's ``dropped`` notice)."""
+        n, self.unreported_drops = self.unreported_drops, 0
+        return n
+
+    def _expect(self, now_s: float) -> None:
+        """At a flush: count the UAVs expected in the next round, forget those silent too long."""
+        since_s = now_s - EXPECT_WINDOW_S
+        seen = self._seen_s
+        for uav_id in [u for u, t in seen.items() if t < since_s]:
+            del seen[uav_id]
+        self._expected = len(seen)
+        if self._states:  # rounds are worth waiting for when at least half of a frame is one instant
+            self._rounds_on = 2 * len(self._round_ids) >= len(self._states)
+        self._flushed_key = self._round_key
+        self._round_done_s = self._previous_done_s = None  # what completed before this flush is in its frame
+
+
+def _round_key(sample: Sample) -> int | None:
+    """The round of a sample: its ``t_s`` in whole milliseconds, or None without a finite ``t_s``."""
+    t_s = sample.get("t_s") if isinstance(sample, Mapping) else getattr(sample, "t_s", None)
+    if not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        return None
+    return round(t_s * _ROUND_KEYS_PER_S)
+
+
+class OutQueue:
+    """The messages waiting for one socket (module docstring); items are ``(op, mission_id | None, text)``."""
+
+    def __init__(self, size: int, *, control_size: int = CONTROL_LANE_SIZE) -> None:
+        if size < 1 or control_size < 1:
+            raise ValueError(f"queue sizes must be >= 1, got {size} and {control_size}")
+        self.size = size
+        self._data: deque[tuple[str, str | None, str]] = deque()
+        self._control: deque[tuple[str, str | None, str]] = deque()
+        self._control_size = control_size
+        self.unreported_drops = 0
+
+    def __len__(self) -> int:
+        return len(self._data) + len(self._control)
+
+    def put_control(self, op: str, text: str) -> int:
+        """Queue an ack, error or pong; returns the number of messages dropped to make room (0 or 1)."""
+        return self._put(self._control, self._control_size, (op, None, text))
+
+    def put_data(self, op: str, mission_id: str, text: str) -> int:
+        """Queue a frame of ``mission_id``; returns the number of messages dropped to make room (0 or 1)."""
+        return self._put(self._data, self.size, (op, mission_id, text))
+
+    def add_drops(self, count: int) -> None:
+        """Count messages dropped before they reached this queue (a subscription's held events)."""
+        self.unreported_drops += count
+
+    def _put(self, lane: deque[tuple[str, str | None, str]], size: int, item: tuple[str, str | None, str]) -> int:
+        dropped = 0
+        if len(lane) >= size:
+            lane.popleft()
+            self.unreported_drops += 1
+            dropped = 1
+        lane.append(item)
+        return dropped
+
+    def purge(self, mission_id: str) -> int:
+        """Forget the queued frames of ``mission_id`` (after an unsubscribe); returns how many."""
+        before = len(self._data)
+        self._data = deque(item for item in self._data if item[1] != mission_id)
+        return before - len(self._data)
+
+    def pop(self) -> tuple[str, str] | None:
+        """The next ``(op, text)`` to send: a pending ``dropped`` notice, then control, then data; None if empty."""
+        if self.unreported_drops:
+            text = wm.encode(wm.dropped(self.unreported_drops))
+            self.unreported_drops = 0
+            return "dropped", text
+        lane = self._control or self._data
+        if not lane:
+            return None
+        op, _, text = lane.popleft()
+        return op, text

@@ -1,0 +1,290 @@
+"""The telemetry storage process seen from the ground station: start, counters, restart, stop.
+
+:class:`StorageProcess` runs :mod:`server.ingest.worker` as a child process (``sys.executable
+-m server.ingest.worker``), reads its report lines on a thread, and exposes the latest counters.
+Counters stay monotonic across a restart of the worker: those of previous workers are added
+to the current one's. Its stdin is a pipe the worker watches, so it never outlives the
+ground station, even after a SIGKILL of the parent.
+
+With ``on_states`` the worker also relays the states it decodes (:mod:`server.ingest.relay`) on a
+pipe of its own (``--relay-fd``); a reader thread per worker hands every batch to ``on_states``,
+and :attr:`StorageProcess.feeding` says whether that feed can be trusted now.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import IO, Any, BinaryIO, Final
+
+from protocol import UavState
+from protocol.zenoh_config import endpoint_address
+from server.ingest.relay import RelayError, read_frames
+
+__all__ = ["COUNTER_KEYS", "FEED_GRACE_S", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
+
+log = logging.getLogger("skyring.server.storage")
+
+COUNTER_KEYS: Final = (
+    "received",
+    "decoded",
+    "written",
+    "dropped",
+    "malformed",
+    "gaps",
+    "out_of_order",
+    "batches",
+    "write_errors",
+)
+"""Monotonic counters summed over worker restarts; the rest (queue depth, lag) are the current worker's."""
+FEED_REPORT_AGE_S: Final = 1.0
+"""A worker silent longer than this (it reports every 0.2 s) is not trusted to relay states."""
+FEED_GRACE_S: Final = 1.0
+"""A new worker that has relayed nothing is trusted after this long (its subscriber is routed by then)."""
+
+
+def router_endpoint_for(listen: Sequence[str]) -> str | None:
+    """An endpoint a local client can connect to for a router listening on ``listen`` (None if unknown).
+
+    ``tcp/0.0.0.0:7447`` → ``tcp/127.0.0.1:7447``; a port 0 (chosen by the OS) cannot be known."""
+    for ep in listen:
+        address = endpoint_address(ep)
+        if address is None or address[2] == 0:
+            continue
+        proto, host, port = address
+        if host in ("0.0.0.0", "::"):
+            host = "127.0.0.1" if host == "0.0.0.0" else "::1"
+        return f"{proto}/[{host}]:{port}" if ":" in host else f"{proto}/{host}:{port}"
+    return None
+
+
+class StorageProcess:
+    """One storage worker at a time (module docstring)."""
+
+    def __init__(
+        self,
+        *,
+        database_url: str,
+        prefix: str,
+        connect: Sequence[str] = (),
+        zenoh_config: Path | None = None,
+        batch_size: int = 10_000,
+        max_delay_s: float = 0.2,
+        queue_size: int = 100_000,
+        report_s: float = 0.2,
+        on_states: Callable[[list[UavState]], None] | None = None,
+    ) -> None:
+        self.on_states = on_states
+        """Called on the relay reader thread with every batch of relayed states (None: no relay)."""
+        self.argv = [sys.executable, "-m", "server.ingest.worker", "--database-url", database_url, "--prefix", prefix]
+        for ep in connect:
+            self.argv += ["--connect", ep]
+        if zenoh_config is not None:
+            self.argv += ["--zenoh-config", str(zenoh_config)]
+        self.argv += ["--batch-size", str(batch_size), "--max-delay-s", str(max_delay_s)]
+        self.argv += ["--queue-size", str(queue_size), "--report-s", str(report_s)]
+        self._lock = threading.Lock()
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._reader: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._latest: dict[str, Any] = {}
+        self._latest_mono_s = 0.0
+        self._fed_until_mono_s = 0.0
+        self._ready_mono_s = 0.0
+        self._relayed_frames = 0
+        """Relay frames of the current worker."""
+        self._base = dict.fromkeys(COUNTER_KEYS, 0.0)
+        self._stopping = False
+        self.restarts = 0
+
+    # -- lifetime ---------------------------------------------------------------------------
+    def start(self, timeout_s: float = 30.0, *, wait: bool = True) -> None:
+        """Start the worker; with ``wait``, until its subscriber is declared (RuntimeError if it is not).
+
+        Without ``wait`` it returns at once (the ground station's start is not delayed by the
+        worker's imports); :attr:`ready` tells when samples are being stored."""
+        self._ready.clear()
+        argv = list(self.argv)
+        pass_fds: tuple[int, ...] = ()
+        relay_r = relay_w = None
+        if self.on_states is not None:
+            relay_r, relay_w = os.pipe()  # the worker's RelaySender widens it
+            argv += ["--relay-fd", str(relay_w)]
+            pass_fds = (relay_w,)
+        try:
+            proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=pass_fds)
+        except BaseException:
+            if relay_r is not None:
+                os.close(relay_r)
+            raise
+        finally:
+            if relay_w is not None:
+                os.close(relay_w)  # the child holds it now: its exit ends our reading
+        assert proc.stdout is not None
+        reader = threading.Thread(target=self._read, args=(proc.stdout,), name="skyring-storage-reports", daemon=True)
+        with self._lock:
+            self._proc, self._reader = proc, reader
+            self._latest_mono_s = 0.0
+            self._ready_mono_s = 0.0
+            self._relayed_frames = 0
+        reader.start()
+        if relay_r is not None:
+            threading.Thread(
+                target=self._read_relay, args=(proc, os.fdopen(relay_r, "rb", buffering=2**20)),
+                name="skyring-storage-relay", daemon=True,
+            ).start()  # fmt: skip
+        if not wait:
+            return
+        end = time.monotonic() + timeout_s
+        while not self._ready.wait(0.05):
+            if proc.poll() is not None:
+                raise RuntimeError(f"the storage worker exited with status {proc.returncode} before it was ready")
+            if time.monotonic() > end:
+                proc.kill()
+                raise RuntimeError(f"the storage worker was not ready after {timeout_s:g} s")
+
+    def check(self) -> bool:
+        """Restart the worker if it died (call it periodically); True when it was restarted."""
+        with self._lock:
+            proc = self._proc
+        if self._stopping or proc is None or proc.poll() is None:
+            return False
+        log.error("the storage worker exited with status %s; restarting it", proc.returncode)
+        self._fold()
+        self.restarts += 1
+        try:
+            self.start(wait=False)
+        except (RuntimeError, OSError):
+            log.exception("restarting the storage worker failed (retried at the next check)")
+        return True
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        """SIGTERM: the worker writes what it has queued, reports once more and exits."""
+        self._stopping = True
+        with self._lock:
+            proc, reader = self._proc, self._reader
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                log.error("the storage worker did not stop in %g s; killed", timeout_s)
+                proc.kill()
+                proc.wait()
+        if reader is not None:
+            reader.join(5.0)
+        if proc.stdin is not None:
+            proc.stdin.close()
+
+    @property
+    def ready(self) -> bool:
+        """The current worker has declared its subscriber (samples are being stored)."""
+        return self._ready.is_set()
+
+    @property
+    def alive(self) -> bool:
+        with self._lock:
+            return self._proc is not None and self._proc.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        with self._lock:
+            return self._proc.pid if self._proc is not None else None
+
+    @property
+    def feeding(self) -> bool:
+        """Whether relayed states can be trusted to arrive now: the worker is running and ready, it
+        reported within :data:`FEED_REPORT_AGE_S`, its session reaches the Zenoh network, and it has
+        relayed states already or been ready for :data:`FEED_GRACE_S` (a new subscriber may take a
+        moment to be routed samples; after that, silence is the fleet's). While it is not, silence
+        is no news about the fleet (:meth:`FleetRegistry.set_hearing
+        <server.fleet.registry.FleetRegistry.set_hearing>`)."""
+        now = time.monotonic()
+        with self._lock:
+            linked = bool(self._latest.get("linked", False))
+            fresh = self._latest_mono_s > 0 and now - self._latest_mono_s <= FEED_REPORT_AGE_S
+            running = self._proc is not None and self._proc.poll() is None
+            flowing = self._relayed_frames > 0 or (self._ready_mono_s > 0 and now - self._ready_mono_s >= FEED_GRACE_S)
+        return running and self._ready.is_set() and fresh and linked and flowing
+
+    @property
+    def fed_until_mono_s(self) -> float:
+        """Monotonic time of the last report of a linked worker: since then, for all we know, states
+        may have stopped (a dead worker is noticed only at the next check)."""
+        with self._lock:
+            return self._fed_until_mono_s
+
+    def report_age_s(self) -> float:
+        """Seconds since the last report line."""
+        with self._lock:
+            return time.monotonic() - self._latest_mono_s if self._latest_mono_s else float("inf")
+
+    # -- counters ---------------------------------------------------------------------------
+    def counters(self) -> dict[str, float]:
+        """The latest counters, summed over restarts (module docstring)."""
+        with self._lock:
+            latest = dict(self._latest)
+            base = dict(self._base)
+        out = {k: base[k] + float(latest.get(k, 0)) for k in COUNTER_KEYS}
+        out["queue_depth"] = float(latest.get("queue_depth", 0))
+        out["queue_maxsize"] = float(latest.get("queue_maxsize", 0))
+        out["max_lag_s"] = float(latest.get("max_lag_s", 0.0))
+        return out
+
+    def _fold(self) -> None:
+        with self._lock:
+            for k in COUNTER_KEYS:
+                self._base[k] += float(self._latest.get(k, 0))
+            self._latest = {}
+
+    def _read_relay(self, proc: subprocess.Popen[bytes], stream: BinaryIO) -> None:
+        """Relay reader thread of one worker: every frame to :attr:`on_states` until the worker's end."""
+        on_states = self.on_states
+        assert on_states is not None
+
+        def deliver(states: list[UavState]) -> None:
+            with self._lock:
+                if self._proc is proc:
+                    self._relayed_frames += 1
+            try:
+                on_states(states)
+            except Exception:  # a consumer's bug must not stop the feed
+                log.exception("relayed states: consumer failed")
+
+        with stream:
+            try:
+                read_frames(stream, deliver)
+            except (RelayError, OSError) as e:
+                if proc.poll() is None:
+                    log.error("storage worker relay broken (%s); restarting the worker", e)
+                    proc.kill()
+
+    def _read(self, stream: IO[bytes]) -> None:
+        for raw in stream:
+            try:
+                line = json.loads(raw)
+            except ValueError:
+                log.warning("storage worker: unreadable report %r", raw[:200])
+                continue
+            if not isinstance(line, dict):
+                continue
+            if line.get("ready"):
+                with self._lock:
+                    self._ready_mono_s = time.monotonic()
+                self._ready.set()
+                continue
+            with self._lock:
+                self._latest = line
+                self._latest_mono_s = time.monotonic()
+                if line.get("linked"):
+                    self._fed_until_mono_s = self._latest_mono_s

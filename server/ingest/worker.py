@@ -1,0 +1,204 @@
+"""The telemetry storage process: Zenoh → decode → seq counting → batch writer → store (DESIGN §6, §9).
+
+``python -m server.ingest.worker --connect tcp/127.0.0.1:7447 --database-url URL ...``
+
+The ground station runs storage in its own process by default (``SKYRING_INGEST_PROCESS``):
+receiving, decoding and inserting every sample of a fleet is the largest part of the server's
+work, and in one process it competes for the GIL with the API, the WebSocket fan-out, the
+fleet watch and the Zenoh callbacks that feed them; measured on 2 cores, one process lost
+samples from ~20-30 k samples/s (bench/pipeline.py). Here the worker has its own interpreter.
+
+It opens a Zenoh *client* session to the router (the embedded one or SKYRING_ZENOH_CONNECT),
+declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel (no Python
+callback per sample on Zenoh's thread), and one thread drains it in batches: decode with
+:func:`protocol.decode`, count malformed payloads and ``seq`` gaps (:class:`server.ingest.states.Ingest`),
+offer the batch to a :class:`~server.store.TelemetryWriter`, *waiting* for room when its queue
+is full. Nothing is dropped for speed: when storage falls behind, the FIFO fills, Zenoh stops
+reading, and BLOCK publishers are slowed down (back-pressure) instead.
+
+With ``--relay-fd N`` the decoded states also go to the ground station on that pipe, the newest
+per UAV every 10 ms (:mod:`server.ingest.relay`): the station does not subscribe to every sample
+and decode it a second time.
+
+Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the
+subscriber is declared, then every ``--report-s`` the counters (``received``, ``decoded``,
+``malformed``, ``gaps``, ``out_of_order``, and the writer's ``written``, ``dropped``,
+``queue_depth``, ``batches``, ``write_errors``, ``max_lag_s``, ...; ``linked``: the session reaches
+a router or peer; with a relay ``relay_frames`` and ``relay_states``). SIGTERM (or stdin closing:
+the parent is gone) stops it: subscriber undeclared, queue written, a last report, exit 0.
+Errors in arguments exit 2 with one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+__all__ = ["main"]
+
+log = logging.getLogger("skyring.server.ingest_worker")
+
+_DRAIN_BATCH = 1000
+"""Samples taken from the Zenoh channel at a time (decoded, counted and queued together)."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m server.ingest.worker", description=__doc__.splitlines()[0])
+    p.add_argument("--connect", action="append", default=[], help="router endpoint (repeatable)")
+    p.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config file instead of --connect")
+    p.add_argument("--prefix", default="skyring")
+    p.add_argument("--database-url", required=True)
+    p.add_argument("--batch-size", type=int, default=10_000)
+    p.add_argument("--max-delay-s", type=float, default=0.2)
+    p.add_argument("--queue-size", type=int, default=100_000)
+    p.add_argument("--report-s", type=float, default=0.2)
+    p.add_argument("--channel-size", type=int, default=20_000, help="Zenoh FIFO channel capacity (samples)")
+    p.add_argument("--relay-fd", type=int, help="write the newest decoded states to this pipe (server.ingest.relay)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    import zenoh
+
+    from protocol import Keys, MalformedCounter
+    from protocol.zenoh_config import build_config
+    from server.bus.zenoh_bus import decode_state_sample
+    from server.ingest.relay import RelaySender
+    from server.ingest.states import Ingest
+    from server.store import TelemetryWriter, make_engine
+
+    try:
+        if not (0.01 <= args.report_s <= 10):
+            raise ValueError(f"--report-s must be in [0.01, 10], got {args.report_s}")
+        if not (1 <= args.channel_size <= 10_000_000):
+            raise ValueError(f"--channel-size must be in 1..10000000, got {args.channel_size}")
+        keys = Keys(args.prefix)
+        conf = build_config(
+            mode="client" if args.connect else None, connect=args.connect, config_file=args.zenoh_config
+        )
+        engine = make_engine(args.database_url)
+        writer = TelemetryWriter(
+            engine, maxsize=args.queue_size, batch_size=args.batch_size, max_delay_s=args.max_delay_s
+        )
+    except ValueError as e:
+        sys.stderr.write(f"ingest worker: error: {e}\n")
+        return 2
+    malformed = MalformedCounter()
+    ingest = Ingest(writer, live=False, block_s=10.0)  # a store stalled longer than this drops (counted)
+    stop = threading.Event()
+    relay: RelaySender | None = None
+    if args.relay_fd is not None:
+        try:
+            os.fstat(args.relay_fd)
+        except OSError as e:
+            sys.stderr.write(f"ingest worker: error: --relay-fd {args.relay_fd}: {e.strerror}\n")
+            writer.close(timeout=5.0)
+            return 2
+        relay = RelaySender(args.relay_fd)
+
+    def handle(samples: list[zenoh.Sample]) -> None:
+        states = [s for sample in samples if (s := decode_state_sample(sample, keys, malformed)) is not None]
+        if states:
+            if relay is not None:  # first: the station's live view must not wait for a slow store
+                relay.put(states)
+            ingest.on_states(states)  # may wait for room in the writer's queue (back-pressure)
+
+    def report(**extra: Any) -> None:
+        c = ingest.counters()
+        w = writer.stats()
+        line = {
+            **w,
+            "received": c["received"] + malformed.total,
+            "decoded": c["received"],
+            "malformed": malformed.total,
+            "gaps": c["gaps"],
+            "out_of_order": c["out_of_order"],
+            "uavs": c["uavs"],
+            "linked": linked(),
+            **({"relay_frames": relay.frames, "relay_states": relay.states} if relay is not None else {}),
+            **extra,
+        }
+        sys.stdout.write(json.dumps(line) + "\n")
+        sys.stdout.flush()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    def watch_parent() -> None:  # stdin closes when the parent dies: do not outlive it
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdin.read()
+        stop.set()
+
+    threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
+    session = zenoh.open(conf)
+    sub = session.declare_subscriber(keys.all_uav_states, zenoh.handlers.FifoChannel(args.channel_size))
+
+    def linked() -> bool:
+        """Whether the session reaches a router or a peer (else nothing can arrive)."""
+        try:
+            return bool(session.info.routers_zid() or session.info.peers_zid())
+        except zenoh.ZError:
+            return False
+
+    def drain() -> None:  # batches of what the channel holds, until stopped and empty
+        while True:
+            samples = []
+            for _ in range(_DRAIN_BATCH):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                samples.append(sample)
+            if samples:
+                handle(samples)
+            elif stop.is_set():
+                return
+            else:
+                stop.wait(0.002)
+
+    # what exists now lives as long as the worker: keep full collections from walking it again
+    # (measured: 40 ms pauses of the whole worker every few seconds at 10 k states/s without this)
+    gc.collect()
+    gc.freeze()
+    drainer = threading.Thread(target=drain, name="skyring-ingest-drain", daemon=True)
+    drainer.start()
+    try:
+        sys.stdout.write(json.dumps({"ready": True}) + "\n")
+        report()  # at once: the parent trusts the relay only once it has a report
+        while not stop.wait(args.report_s):
+            report()
+    except BrokenPipeError:
+        stop.set()
+    finally:
+        stop.set()
+        drainer.join(30.0)
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        writer.close(timeout=30.0)
+        if relay is not None:
+            relay.close()
+        session.close()  # type: ignore[no-untyped-call]
+        engine.dispose()
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            report(final=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
