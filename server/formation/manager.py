@@ -40,8 +40,12 @@ that it hears its neighbours, by the same assignment again with fresh gap repres
 (:meth:`~FormationManager.poll`, :mod:`server.formation.regap`: works around the agents adopting the
 given gaps only when the neighbours are heard at the first tick).
 
-Every operation returns an :class:`OperationResult` (per-UAV :class:`~server.fleet.commands.UavResult`
-and the events) and publishes its events (``mission.started``, ``mission.replanned``,
+Re-plans, recovery reconciliation and gap refreshes are the manager's
+:class:`~server.formation.replan.Replanner`, given the manager's command builders.
+
+Every operation returns an :class:`OperationResult` (:mod:`server.formation.outcomes`: per-UAV
+:class:`~server.fleet.commands.UavResult`, the events, and a ``refusal`` when a start or a join
+sent its commands and did not happen) and publishes its events (``mission.started``, ``mission.replanned``,
 ``uav.lost``, ``uav.joined``, ``mission.aborted``, ...) through the bus; the last
 ``max_events`` are kept in :attr:`FormationManager.events`. Not thread-safe: one owner thread
 calls it (commands to different UAVs still go out in parallel).
@@ -54,11 +58,8 @@ import time
 import uuid
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any, Literal
-
-import numpy as np
-from pydantic import ValidationError
 
 from protocol import Command, CommandOp, GcsEvent, validate_id
 from protocol.messages import assign_command
@@ -67,35 +68,16 @@ from server.clock import Clock
 from server.fleet.commands import CommandPolicy, CommandSender, UavResult
 from server.fleet.registry import FleetRegistry
 from server.formation.mission import Mission, MissionNotFound, plan_detail
+from server.formation.outcomes import JoinError, OperationResult, Refusal, plain, reason_of, results_detail, why
 from server.formation.regap import GapRefreshWatch
+from server.formation.replan import Replanner, current_bearing_rad, differs, replan_detail, spec_for
 from sim_core.angles import wrap_scalar
 from sim_core.formation import SlotPlan, insert_by_bearing, plan_for_spec, plan_formation, without
-from sim_core.mission import MissionSpec, UavSpec, initial_bearings, slot_order
+from sim_core.mission import MissionSpec, UavSpec, initial_bearings
 
 __all__ = ["FormationManager", "JoinError", "OperationResult"]
 
-_FLYING_MODES = ("tracking", "hold")
-"""Modes in which a UAV still flies (or holds) its mission: recovery does not re-assign it."""
 _BUSY_MODES = ("assigned", "tracking", "hold")
-
-
-class JoinError(ValueError):
-    """A UAV that cannot join a mission; the message says why."""
-
-
-@dataclass
-class OperationResult:
-    """What one operation did: the mission (None for a loss outside any mission), a result per
-    UAV commanded, the events emitted, and the follow-up re-plan if the operation caused one."""
-
-    mission: Mission | None
-    results: dict[str, UavResult] = field(default_factory=dict)
-    events: list[GcsEvent] = field(default_factory=list)
-    replan: OperationResult | None = None
-
-    def all_events(self) -> list[GcsEvent]:
-        """This operation's events followed by those of its re-plan."""
-        return [*self.events, *(self.replan.all_events() if self.replan else [])]
 
 
 class FormationManager:
@@ -128,6 +110,10 @@ class FormationManager:
         self._missions: dict[str, Mission] = {}
         self.events: deque[GcsEvent] = deque(maxlen=max_events)
         self.gap_refresh = GapRefreshWatch(timeout_s=gap_refresh_timeout_s) if gap_refresh_timeout_s else None
+        self.replanner = Replanner(
+            registry, self.clock, self.sender, assign=self._assign, op=self._op, emit=self.emit, watch=self.gap_refresh
+        )
+        """Re-plans, recovery reconciliation and ring gap refreshes (:mod:`server.formation.replan`)."""
         self.on_event = on_event
         """Called with every event emitted, after it is published (the ground station stores them)."""
 
@@ -197,16 +183,14 @@ class FormationManager:
         results = self.sender.send_all({p.uav_id: self._assign(m, p, now_ns) for p in m.plans})
         assigned = [u for u in order if results[u].ok]
         if not assigned:
-            ev = self.emit("mission.start_failed", m, {"reason": "no UAV acked its assignment", **_res(results)})
-            return OperationResult(m, results, [ev])
+            return self._start_failed(m, "no UAV acked its assignment", results)
         m.state = "assigned"
         results.update(self.sender.send_all({u: self._op(m, "start", now_ns) for u in assigned}))
         started = [u for u in assigned if results[u].op == "start" and results[u].ok]
         if not started:
-            ev = self.emit("mission.start_failed", m, {"reason": "no UAV acked start", **_res(results)})
-            return OperationResult(m, results, [ev])
+            return self._start_failed(m, "no UAV acked start", results)
         m.state, m.active = "running", set(started)
-        self._watch_new_neighbours(m, {u: results[u] for u in started}, None)
+        self.replanner.watch_new_neighbours(m, {u: results[u] for u in started}, None)
         ev = self.emit(
             "mission.started",
             m,
@@ -218,13 +202,15 @@ class FormationManager:
                 "plans": plan_detail(m.plans),
                 "edges": [list(e) for e in m.graph().edges()],
                 "active": sorted(m.active),
-                **_res(results),
+                **results_detail(results),
             },
         )
         out = OperationResult(m, results, [ev])
-        not_started = {u: _why(results[u]) for u in order if u not in m.active}
+        not_started = {u: why(results[u]) for u in order if u not in m.active}
         if not_started:
-            out.replan = self._replan(m, without(order, list(not_started)), removed=not_started, reason="did not start")
+            out.replan = self.replanner.replan(
+                m, without(order, list(not_started)), removed=not_started, reason="did not start"
+            )
             # UAVs that took their assignment but not the start would wait for it forever: release them
             stuck = [u for u in assigned if u not in m.active]
             if stuck:
@@ -232,6 +218,10 @@ class FormationManager:
                     {u: r for u, r in self.sender.send_all({u: self._op(m, "abort", now_ns) for u in stuck}).items()}
                 )
         return out
+
+    def _start_failed(self, m: Mission, reason: str, results: dict[str, UavResult]) -> OperationResult:
+        ev = self.emit("mission.start_failed", m, {"reason": reason, **results_detail(results)})
+        return OperationResult(m, results, [ev], refusal=Refusal(reason, results))
 
     # -- loss -------------------------------------------------------------------------------
     def on_lost(self, uav_id: str, reason: str = "lost") -> list[OperationResult]:
@@ -247,7 +237,7 @@ class FormationManager:
         for m in missions:
             ev = self.emit("uav.lost", m, {"uav_id": uav_id, "reason": reason, "slot_ids": list(m.slot_ids)})
             result = OperationResult(m, {}, [ev])
-            result.replan = self._replan(
+            result.replan = self.replanner.replan(
                 m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=f"{uav_id} lost"
             )
             out.append(result)
@@ -261,7 +251,7 @@ class FormationManager:
             raise JoinError(f"{uav_id} is not in mission {m.id!r}")
         ev = self.emit("uav.removed", m, {"uav_id": uav_id, "reason": reason, "slot_ids": list(m.slot_ids)})
         out = OperationResult(m, {}, [ev])
-        out.replan = self._replan(m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=reason)
+        out.replan = self.replanner.replan(m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=reason)
         return out
 
     # -- join -------------------------------------------------------------------------------
@@ -306,27 +296,30 @@ class FormationManager:
         mine = {p.uav_id: p for p in plans}[uav_id]
         first = self.sender.send(uav_id, self._assign(candidate, mine, now))
         if not first.ok:
-            ev = self.emit("uav.join_failed", m, {"uav_id": uav_id, "reason": _why(first), **_res({uav_id: first})})
-            return OperationResult(m, {uav_id: first}, [ev])
+            ev = self.emit(
+                "uav.join_failed", m, {"uav_id": uav_id, "reason": why(first), **results_detail({uav_id: first})}
+            )
+            return OperationResult(m, {uav_id: first}, [ev], refusal=Refusal(why(first), {uav_id: first}))
         old = {p.uav_id: p for p in m.plans}
-        changed = [p for p in plans if p.uav_id != uav_id and _differs(old.get(p.uav_id), p)]
+        changed = [p for p in plans if p.uav_id != uav_id and differs(old.get(p.uav_id), p)]
         m.spec, m.slot_ids, m.plans, m.version, m.updated_ns = new_spec, new_ids, plans, version, now
         m.removed.pop(uav_id, None)
         results = {uav_id: first, **self.sender.send_all({p.uav_id: self._assign(m, p, now) for p in changed})}
-        replanned = self.emit("mission.replanned", m, self._replan_detail(m, f"{uav_id} joined", {}, results, plans))
+        replanned = self.emit("mission.replanned", m, replan_detail(m, f"{uav_id} joined", {}, results, plans))
         started = self.sender.send(uav_id, self._op(m, "start", now))
         results[uav_id] = started
         out = OperationResult(m, results, [replanned])
         if started.ok:
             m.active.add(uav_id)
-            self._watch_new_neighbours(m, {u: r for u, r in results.items() if u != uav_id}, old)
-            self._watch_new_neighbours(m, {uav_id: started}, None)
+            self.replanner.watch_new_neighbours(m, {u: r for u, r in results.items() if u != uav_id}, old)
+            self.replanner.watch_new_neighbours(m, {uav_id: started}, None)
             slot = mine.slot
-            out.events.append(self.emit("uav.joined", m, {"uav_id": uav_id, "slot": slot, **_res(results)}))
+            out.events.append(self.emit("uav.joined", m, {"uav_id": uav_id, "slot": slot, **results_detail(results)}))
         else:
-            out.events.append(self.emit("uav.join_failed", m, {"uav_id": uav_id, "reason": _why(started)}))
-            out.replan = self._replan(
-                m, without(m.slot_ids, [uav_id]), removed={uav_id: _why(started)}, reason="did not start"
+            out.events.append(self.emit("uav.join_failed", m, {"uav_id": uav_id, "reason": why(started)}))
+            out.refusal = Refusal(why(started))
+            out.replan = self.replanner.replan(
+                m, without(m.slot_ids, [uav_id]), removed={uav_id: why(started)}, reason="did not start"
             )
         return out
 
@@ -352,7 +345,7 @@ class FormationManager:
         m.state = state
         m.active = set()
         m.updated_ns = now
-        ev = self.emit(f"mission.{state}", m, {"reason": reason, **_res(results)})
+        ev = self.emit(f"mission.{state}", m, {"reason": reason, **results_detail(results)})
         return OperationResult(m, results, [ev])
 
     # -- recovery ---------------------------------------------------------------------------
@@ -371,190 +364,31 @@ class FormationManager:
         return [self.reconcile(m.id) for m in taken if m.state == "running"]
 
     def reconcile(self, mission_id: str) -> OperationResult:
-        """Bring a running mission's UAVs back to its plan without touching those already flying it."""
+        """Bring a running mission's UAVs back to its plan without touching those already flying it
+        (:meth:`server.formation.replan.Replanner.reconcile`)."""
         m = self.get(mission_id)
         m.require("reconcile", "running")
-        now = self.clock.wall_ns()
-        flying: list[str] = []
-        unheard: list[str] = []
-        lost: dict[str, str] = {}
-        todo: list[str] = []
-        for u in m.slot_ids:
-            rec = self.registry.get(u)
-            if rec is not None and (rec.token is False or rec.link == "lost"):
-                lost[u] = rec.reason or "lost"
-            elif rec is None or rec.last_state is None:
-                self.registry.expect(u)
-                unheard.append(u)
-            elif self._flies(rec.last_state.mission_id, rec.last_state.mode, rec.last_state.slot, m, u):
-                flying.append(u)
-            else:
-                todo.append(u)
-        plans = {p.uav_id: p for p in self._fresh_gaps(m)}
-        results = self.sender.send_all({u: self._assign(m, plans[u], now) for u in todo})
-        acked = [u for u in todo if results[u].ok]
-        results.update(self.sender.send_all({u: self._op(m, "start", now) for u in acked}))
-        started = [u for u in acked if results[u].op == "start" and results[u].ok]
-        m.active = set(flying) | set(started) | (m.active & set(unheard))
-        self._watch_new_neighbours(m, {u: results[u] for u in started}, None)
-        m.updated_ns = now
-        ev = self.emit(
-            "mission.recovered",
-            m,
-            {"flying": flying, "restarted": started, "not_heard": unheard, "lost": lost, **_res(results)},
-        )
-        out = OperationResult(m, results, [ev])
-        if lost:
-            for u, why in lost.items():
-                out.events.append(self.emit("uav.lost", m, {"uav_id": u, "reason": why}))
-            out.replan = self._replan(m, without(m.slot_ids, list(lost)), removed=lost, reason="lost before recovery")
-        return out
+        return self.replanner.reconcile(m)
 
-    @staticmethod
-    def _flies(mission_id: str | None, mode: str, slot: int | None, m: Mission, uav_id: str) -> bool:
-        plan = m.plan_of(uav_id)
-        return mission_id == m.id and mode in _FLYING_MODES and plan is not None and slot == plan.slot
-
-    # -- ring gap refresh (server.formation.regap) ----------------------------------------------------
+    # -- ring gap refresh (server.formation.regap) ------------------------------------------
     def poll(self, now_mono_s: float | None = None) -> list[OperationResult]:
         """Send the gap refreshes that are due (:mod:`server.formation.regap`); call it after each registry update."""
-        watch = self.gap_refresh
-        if watch is None or not len(watch):
-            return []
-        now = self.clock.monotonic_s() if now_mono_s is None else now_mono_s
-        versions = {m.id: m.version for m in self._missions.values() if m.state == "running"}
-        out = []
-        for mission_id, uav_ids in watch.due(self.registry, versions, now).items():
-            m = self.get(mission_id)
-            fresh = {p.uav_id: p for p in self._fresh_gaps(m)}
-            uav_ids = [u for u in uav_ids if u in fresh]
-            wall = self.clock.wall_ns()
-            results = self.sender.send_all({u: self._assign(m, fresh[u], wall) for u in uav_ids})
-            m.plans = [fresh[p.uav_id] if p.uav_id in results else p for p in m.plans]
-            detail = {
-                "reason": "new neighbours heard: ring gaps re-initialised from the current bearings",
-                "plans": plan_detail([fresh[u] for u in uav_ids]),
-                **_res(results),
-            }
-            out.append(OperationResult(m, results, [self.emit("mission.gaps_refreshed", m, detail)]))
-        return out
-
-    def _watch_new_neighbours(self, m: Mission, results: dict[str, UavResult], old: dict[str, SlotPlan] | None) -> None:
-        """Watch ring UAVs that acked an assignment with a neighbour they did not have (``old``: plans before)."""
-        if self.gap_refresh is None or m.spec.architecture != "ring":
-            return
-        now = self.clock.monotonic_s()
-        for u, r in results.items():
-            plan = m.plan_of(u)
-            if not r.ok or plan is None:
-                continue
-            before = old.get(u) if old is not None else None
-            if before is not None and set(plan.neighbour_ids) <= set(before.neighbour_ids):
-                continue
-            after = r.stamp_ns if r.stamp_ns is not None else self.clock.wall_ns()
-            self.gap_refresh.watch(m.id, m.version, u, plan.slot, after_ns=after, now_mono_s=now)
+        return self.replanner.poll(self._missions, now_mono_s)
 
     # -- re-planning ------------------------------------------------------------------------
-    def _replan(self, m: Mission, new_ids: list[str], *, removed: dict[str, str], reason: str) -> OperationResult:
-        """New plans for ``new_ids`` (slot order); assign the UAVs whose plan changed."""
-        now = self.clock.wall_ns()
-        m.removed.update(removed)
-        m.active -= set(removed)
-        m.updated_ns = now
-        if not new_ids:
-            m.state, m.slot_ids, m.plans, m.active = "aborted", [], [], set()
-            ev = self.emit("mission.aborted", m, {"reason": f"no UAV left ({reason})", "removed": removed})
-            return OperationResult(m, {}, [ev])
-        by_id = {u.id: u for u in m.spec.uavs}
-        try:
-            new_spec = self.spec_for(m.spec, [by_id[u] for u in new_ids], new_ids)
-        except ValueError as e:
-            detail = {"reason": reason, "error": _reason(e), "removed": removed}
-            return OperationResult(m, {}, [self.emit("mission.replan_failed", m, detail)])
-        bearings = self._current_bearings(m, new_ids)
-        plans = plan_formation(m.spec.architecture, new_ids, bearings)
-        old = {p.uav_id: p for p in m.plans}
-        changed = [p for p in plans if _differs(old.get(p.uav_id), p)]
-        m.spec, m.slot_ids, m.plans = new_spec, list(new_ids), plans
-        m.version += 1
-        results = self.sender.send_all({p.uav_id: self._assign(m, p, now) for p in changed})
-        self._watch_new_neighbours(m, results, old)
-        ev = self.emit("mission.replanned", m, self._replan_detail(m, reason, removed, results, plans))
-        return OperationResult(m, results, [ev])
-
-    def _replan_detail(
-        self, m: Mission, reason: str, removed: dict[str, str], results: dict[str, UavResult], plans: list[SlotPlan]
-    ) -> dict[str, Any]:
-        spacing = plans[0].spacing_rad if plans else 0.0
-        return {
-            "reason": reason,
-            "version": m.version,
-            "slot_ids": list(m.slot_ids),
-            "spacing_rad": spacing,
-            "spacing_deg": math.degrees(spacing),
-            "removed": removed,
-            "unchanged": [p.uav_id for p in plans if p.uav_id not in results],
-            "plans": plan_detail(plans),
-            "edges": [list(e) for e in m.graph().edges()],
-            **_res(results),
-        }
-
-    def _fresh_gaps(self, m: Mission) -> list[SlotPlan]:
-        """The mission's plans with ring gaps from the current bearings (none when some are unknown)."""
-        bearings = self._current_bearings(m, m.slot_ids)
-        if bearings is not None:
-            return plan_formation(m.spec.architecture, m.slot_ids, bearings)
-        return [replace(p, gap_prev_rad=None, gap_next_rad=None) for p in m.plans]
-
-    def _current_bearings(self, m: Mission, ids: Sequence[str]) -> list[float] | None:
-        t_now = m.mission_time_s(self.clock.wall_ns())
-        out = [self.current_bearing_rad(u, m, target_t_s=t_now) for u in ids]
-        if any(b is None for b in out):
-            return None  # stale representatives would be worse than the agents' [0, 2 pi) default
-        return [b for b in out if b is not None]
-
     def current_bearing_rad(self, uav_id: str, m: Mission, *, target_t_s: float) -> float | None:
-        """Bearing (rad from +x CCW, any representative) of ``uav_id`` seen from ``m``'s target, from its last state.
+        """Bearing of ``uav_id`` seen from ``m``'s target (:func:`server.formation.replan.current_bearing_rad`)."""
+        return current_bearing_rad(self.registry, uav_id, m, target_t_s=target_t_s)
 
-        A state of this mission carries the agent's own bearing; otherwise the bearing of the
-        reported position from the spec's target track at mission time ``target_t_s``.
-        None without a state (or exactly on the target).
-        """
-        rec = self.registry.get(uav_id)
-        st = rec.last_state if rec is not None else None
-        if st is None:
-            return None
-        if st.mission_id == m.id and st.bearing_rad is not None:
-            return st.bearing_rad
-        t = m.spec.target
-        dx = st.x_m - (t.position_m[0] + t.velocity_mps[0] * target_t_s)
-        dy = st.y_m - (t.position_m[1] + t.velocity_mps[1] * target_t_s)
-        if math.hypot(dx, dy) < 1e-9:
-            return None
-        return math.atan2(dy, dx)
-
-    @staticmethod
-    def spec_for(spec: MissionSpec, uavs: Sequence[UavSpec], slot_ids: Sequence[str] | None) -> MissionSpec:
-        """``spec`` with exactly ``uavs``, re-validated (feasibility included; ValueError naming the condition).
-
-        With ``slot_ids``, the spec keeps its ``ordering`` if that reproduces the slot order and
-        is switched to ``as_listed`` (UAVs listed in slot order) otherwise, so
-        ``plan_for_spec(spec)`` always gives the formation flown.
-        """
-        candidate = spec.model_copy(update={"uavs": list(uavs)})
-        # model_validate of a model instance does not re-validate it: validate its data
-        new = MissionSpec.model_validate(candidate.model_dump())
-        if slot_ids is not None and [new.uavs[i].id for i in slot_order(new)] != list(slot_ids):
-            new = MissionSpec.model_validate({**new.model_dump(), "ordering": "as_listed"})
-        return new
+    spec_for = staticmethod(spec_for)
 
     def _spec_or_join_error(
         self, spec: MissionSpec, uavs: Sequence[UavSpec], slot_ids: Sequence[str] | None
     ) -> MissionSpec:
         try:
-            return self.spec_for(spec, uavs, slot_ids)
+            return spec_for(spec, uavs, slot_ids)
         except ValueError as e:
-            raise JoinError(f"the mission with {len(uavs)} UAVs is not valid: {_reason(e)}") from e
+            raise JoinError(f"the mission with {len(uavs)} UAVs is not valid: {reason_of(e)}") from e
 
     # -- commands and events ----------------------------------------------------------------
     def _assign(self, m: Mission, plan: SlotPlan, now_ns: int) -> Command:
@@ -582,7 +416,7 @@ class FormationManager:
         ev = GcsEvent(
             type=type,
             mission_id=mission.id if mission is not None else None,
-            detail=_plain(detail),
+            detail=plain(detail),
             stamp_ns=now,
             t_s=mission.mission_time_s(now) if mission is not None else 0.0,
         )
@@ -593,48 +427,9 @@ class FormationManager:
         return ev
 
 
-def _plain(value: Any) -> Any:
-    """``value`` with numpy scalars turned into Python numbers (the wire codec takes only those)."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _command_id(m: Mission, op: str) -> str:
     """Unique per command (agents replay the first reply of a known id); readable in audits."""
     return f"{m.id}.v{m.version}.{op}.{uuid.uuid4().hex[:12]}"
-
-
-def _differs(old: SlotPlan | None, new: SlotPlan) -> bool:
-    """Whether a UAV needs a new assignment: slot, neighbours or spacing changed (or it is new)."""
-    return (
-        old is None
-        or old.slot != new.slot
-        or tuple(old.neighbour_ids) != tuple(new.neighbour_ids)
-        or not math.isclose(old.spacing_rad, new.spacing_rad, rel_tol=0.0, abs_tol=1e-12)
-    )
-
-
-def _why(r: UavResult) -> str:
-    return f"{r.op} {r.outcome.replace('_', ' ')}: {r.reason}" if r.reason else f"{r.op} {r.outcome}"
-
-
-def _res(results: dict[str, UavResult]) -> dict[str, Any]:
-    return {"results": {u: r.as_detail() for u, r in results.items()}}
-
-
-def _reason(e: ValueError) -> str:
-    """One line naming what is invalid (pydantic's errors with their locations)."""
-    if isinstance(e, ValidationError):
-        return "; ".join(
-            f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" if err["loc"] else err["msg"] for err in e.errors()
-        )
-    text = str(e).strip()
-    return text.splitlines()[0] if text else type(e).__name__
 
 
 def _ids(spec: MissionSpec) -> list[str]:
