@@ -1,0 +1,190 @@
+"""Events: their storage, their JSON, their fan-out (DESIGN §5 events, §6 ``events`` table).
+
+Every event of the ground station — the formation manager's (``mission.started``,
+``uav.lost``, ...), the live monitors' alerts (emitted through the manager) and the API's audits
+(:mod:`server.api.audit`) — goes through one :class:`EventLog`: it is stored in ``events``, then
+sent to its mission's WebSocket subscribers (the hub's ``publish_events``). The manager's events
+are queued as they are emitted (:meth:`EventLog.queue`, the manager's ``on_event``) and stored
+together, ONE transaction per job or tick (:meth:`EventLog.flush`: a fleet of 2000 UAVs found at
+start is 2000 events); an audit is stored at once (:meth:`EventLog.record`).
+
+Two JSON shapes, each one pydantic model, used by every route and by the hub:
+
+* :class:`EventOut` — a stored event: the :class:`server.store.EventRecord` row as the API
+  (``GET /missions/{id}/events``, ``GET /audit``) and the WebSocket ``event`` frames show it,
+  ``created_at`` as ISO 8601 (``datetime.isoformat``). Built from the record's attributes, so the
+  two cannot drift (a test pins that they have the same fields).
+* :class:`EmittedEventOut` — an event just emitted by an operation, before it is stored (no id,
+  actor or store time): the ``events`` of an operation's answer (``POST /missions/{id}/start`` ...).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, field_validator
+from sqlalchemy import Engine
+
+from protocol import GcsEvent
+from server.store import EventRecord, repo, writes
+
+__all__ = ["ACTOR", "MAX_PENDING_EVENTS", "EmittedEventOut", "EventLog", "EventOut", "Publish"]
+
+log = logging.getLogger("skyring.server.events")
+
+ACTOR = "ground-station"
+"""The actor of the events the ground station itself causes."""
+MAX_PENDING_EVENTS = 100_000
+"""Manager events kept queued while the store refuses them; beyond it the oldest are dropped."""
+
+Publish = Callable[[str, list[dict[str, Any]]], None]
+"""Sends a mission's stored events (their :class:`EventOut` JSON) to its subscribers (``Hub.publish_events``)."""
+
+
+class EventOut(BaseModel):
+    """A stored event as the API and the WebSocket show it (module docstring)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    mission_id: str | None
+    type: str
+    detail: dict[str, Any]
+    actor: str | None
+    result: str | None
+    t_s: float | None
+    stamp_ns: int
+    created_at: str
+
+    @field_validator("created_at", mode="before")
+    @classmethod
+    def _iso(cls, value: Any) -> Any:
+        return value.isoformat() if isinstance(value, datetime) else value
+
+    @classmethod
+    def of(cls, record: EventRecord) -> EventOut:
+        """The JSON of a stored event."""
+        return cls.model_validate(record)
+
+
+class EmittedEventOut(BaseModel):
+    """An event an operation emitted (a :class:`protocol.GcsEvent` without its envelope): type,
+    mission, detail, mission time ``t_s`` (s) and ``stamp_ns`` (UNIX ns)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    type: str
+    mission_id: str | None
+    detail: dict[str, Any]
+    t_s: float
+    stamp_ns: int
+
+    @classmethod
+    def of(cls, event: GcsEvent) -> EmittedEventOut:
+        return cls.model_validate(event)
+
+
+def _row(ev: GcsEvent) -> dict[str, Any]:
+    """A manager event as :func:`server.store.repo.append_events` stores it."""
+    return {"type": ev.type, "mission_id": ev.mission_id, "detail": ev.detail, "t_s": ev.t_s, "stamp_ns": ev.stamp_ns}
+
+
+class EventLog:
+    """Stores events and fans them out (module docstring).
+
+    ``engine``: the store. ``publish``: the hub's ``publish_events`` (None: stored only).
+    :meth:`queue` and :meth:`flush` are called from the manager thread; :meth:`record` and the
+    reads from any thread.
+    """
+
+    def __init__(
+        self, engine: Engine, *, publish: Publish | None = None, max_pending: int = MAX_PENDING_EVENTS
+    ) -> None:
+        if max_pending < 1:
+            raise ValueError(f"max_pending must be >= 1, got {max_pending}")
+        self.engine = engine
+        self._publish = publish
+        self._max_pending = max_pending
+        self._pending: list[GcsEvent] = []
+        self.dropped = 0
+        """Manager events dropped because the store refused them for too long."""
+
+    @property
+    def pending(self) -> int:
+        """Manager events queued, not stored yet."""
+        return len(self._pending)
+
+    def queue(self, ev: GcsEvent) -> None:
+        """Queue a manager event; stored by the next :meth:`flush` (bounded: the oldest are dropped)."""
+        if len(self._pending) >= self._max_pending:
+            self._pending.pop(0)
+            self.dropped += 1
+        self._pending.append(ev)
+
+    def flush(self) -> list[EventOut]:
+        """Store the queued manager events in ONE transaction, then fan them out; the stored events.
+
+        If the store fails they stay queued (bounded) for the next flush, and this returns []."""
+        if not self._pending:
+            return []
+        batch = self._pending
+        try:
+            stored = self._store([_row(ev) for ev in batch])
+        except Exception:
+            log.exception("%d events not stored yet (retried at the next tick)", len(batch))
+            return []
+        self._pending = []
+        return stored
+
+    def record(
+        self,
+        type: str,
+        *,
+        mission_id: str | None,
+        detail: dict[str, Any],
+        actor: str = ACTOR,
+        result: str | None = None,
+        t_s: float | None = None,
+        stamp_ns: int | None = None,
+    ) -> EventOut | None:
+        """Store one event and fan it out; the stored event (None, logged, if the store refused it)."""
+        event = {"type": type, "mission_id": mission_id, "detail": detail, "actor": actor, "result": result,
+                 "t_s": t_s, "stamp_ns": stamp_ns}  # fmt: skip
+        try:
+            return self._store([event])[0]
+        except Exception:
+            log.exception("event %s of mission %s not stored", type, mission_id)
+            return None
+
+    def _store(self, events: Sequence[dict[str, Any]]) -> list[EventOut]:
+        """Store events (``repo.append_event`` arguments; the actor defaults to :data:`ACTOR`) in ONE
+        transaction, then send each mission's to its subscribers."""
+        with writes(self.engine).begin() as conn:
+            records = repo.append_events(conn, [{"actor": ACTOR, **ev} for ev in events])
+        stored = [EventOut.of(r) for r in records]
+        if self._publish is not None:
+            by_mission: dict[str, list[dict[str, Any]]] = {}
+            for out in stored:
+                if out.mission_id is not None:
+                    by_mission.setdefault(out.mission_id, []).append(out.model_dump())
+            for mission_id, items in by_mission.items():
+                self._publish(mission_id, items)
+        return stored
+
+    # -- reads ------------------------------------------------------------------------------
+    def of_mission(
+        self, mission_id: str | None, *, limit: int, offset: int, type_prefix: str | None = None
+    ) -> list[EventOut]:
+        """A page of a mission's events (None: of no mission), oldest first (``repo.list_events``)."""
+        with self.engine.connect() as conn:
+            records = repo.list_events(conn, mission_id, limit=limit, offset=offset, type_prefix=type_prefix)
+        return [EventOut.of(r) for r in records]
+
+    def of_type(self, type_prefix: str, *, limit: int, offset: int) -> list[EventOut]:
+        """A page of the events of every mission and of none whose type starts so, oldest first."""
+        with self.engine.connect() as conn:
+            records = repo.list_events_of_type(conn, type_prefix, limit=limit, offset=offset)
+        return [EventOut.of(r) for r in records]

@@ -1,0 +1,93 @@
+"""Live mission metrics: one :class:`~server.live.monitor.MissionMonitor` per running mission (DESIGN §1 telemetry).
+
+:class:`LiveMetrics` is updated by the manager thread's tick (:meth:`~LiveMetrics.update`): for
+each running mission it feeds the monitor the newest state and link of each UAV of the
+formation, emits the monitor's alerts as manager events (stored and fanned out like the
+others), publishes the metrics to the mission's WebSocket subscribers and keeps them in
+:attr:`~LiveMetrics.latest` for ``GET /missions/{id}/metrics``. A re-planned mission (new
+version or formation size) keeps its monitor, told the new plan and the links as they were.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from server.fleet.registry import FleetRegistry
+from server.formation.manager import FormationManager
+from server.live.monitor import MissionMonitor
+
+__all__ = ["LiveMetrics"]
+
+
+class LiveMetrics:
+    """Monitors of the running missions (module docstring). ``publish``: the hub's ``publish_metrics``;
+    ``separation_*_m``: the separation an alert is raised below (m)."""
+
+    def __init__(
+        self,
+        manager: FormationManager,
+        registry: FleetRegistry,
+        *,
+        separation_horizontal_m: float,
+        separation_vertical_m: float,
+        publish: Callable[[str, Mapping[str, Any]], None] | None = None,
+    ) -> None:
+        self.manager = manager
+        self.registry = registry
+        self.separation_horizontal_m = separation_horizontal_m
+        self.separation_vertical_m = separation_vertical_m
+        self._publish = publish
+        self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
+        self.latest: dict[str, dict[str, Any]] = {}
+        """The latest metrics per running mission, as of the last :meth:`update`."""
+
+    def __len__(self) -> int:
+        """Missions monitored."""
+        return len(self._monitors)
+
+    def of(self, mission_id: str) -> dict[str, Any] | None:
+        """The latest metrics of a running mission, or None."""
+        return self.latest.get(mission_id)
+
+    def update(self, now_ns: int) -> None:
+        """One step of every running mission's monitor at wall ``now_ns`` (UNIX ns; manager thread)."""
+        metrics: dict[str, dict[str, Any]] = {}
+        running = [m for m in self.manager.missions() if m.state == "running" and m.slot_ids]
+        for m in running:
+            entry = self._monitors.get(m.id)
+            if entry is None or entry[0] != m.version or entry[1] != len(m.slot_ids):
+                if entry is None:
+                    monitor = MissionMonitor(
+                        m.spec,
+                        m.slot_ids,
+                        m.plans,
+                        mission_id=m.id,
+                        separation_horizontal_m=self.separation_horizontal_m,
+                        separation_vertical_m=self.separation_vertical_m,
+                    )
+                else:
+                    monitor = entry[2]
+                    was = {u: rec.link for u in monitor.slot_ids if (rec := self.registry.get(u)) is not None}
+                    monitor.replan(m.spec, m.slot_ids, m.plans, links=was)
+                self._monitors[m.id] = entry = (m.version, len(m.slot_ids), monitor)
+            monitor = entry[2]
+            states = {}
+            links = {}
+            for u in m.slot_ids:
+                rec = self.registry.get(u)
+                if rec is None:
+                    continue
+                links[u] = rec.link
+                if rec.last_state is not None:
+                    states[u] = rec.last_state
+            update = monitor.update(states, links, m.mission_time_s(now_ns))
+            for type_, detail in update.events:
+                self.manager.emit(type_, m, detail)
+            payload = {"mission_id": m.id, "state": m.state, "version": m.version, **update.metrics}
+            metrics[m.id] = payload
+            if self._publish is not None:
+                self._publish(m.id, payload)
+        for gone in set(self._monitors) - {m.id for m in running}:
+            del self._monitors[gone]
+        self.latest = metrics

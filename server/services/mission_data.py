@@ -1,0 +1,128 @@
+"""A mission's data: graph, stored telemetry (decimated, or streamed as CSV), metrics, events (DESIGN §5, §6).
+
+:class:`MissionData` answers the read-only routes under ``/missions/{id}/``. Every read first
+checks that the mission is stored (:class:`~server.services.errors.MissionNotFound`), then that
+a time window is ordered (:class:`~server.services.errors.InvalidParameter`). Times are mission
+seconds; telemetry columns are :data:`server.store.repo.TELEMETRY_COLUMNS` (ENU metres,
+radians, m/s).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Any
+
+from sqlalchemy import Engine
+
+from server.services.errors import InvalidParameter
+from server.services.events import EventLog, EventOut
+from server.services.missions import MissionService, MissionView
+from server.store import repo
+from sim_core.formation import graph_of, plan_for_spec
+
+__all__ = ["CSV_CHUNK_ROWS", "MissionData", "csv_text"]
+
+CSV_CHUNK_ROWS = 2000
+"""Rows per chunk of a streamed CSV export."""
+
+
+def csv_text(rows: Iterable[Sequence[Any]]) -> str:
+    """Rows as CSV lines (``\\n`` ends, None as an empty field)."""
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    for row in rows:
+        out.writerow(["" if v is None else v for v in row])
+    return buf.getvalue()
+
+
+def _window(since_s: float | None, until_s: float | None) -> None:
+    if since_s is not None and until_s is not None and since_s > until_s:
+        raise InvalidParameter(f"since_s ({since_s}) is after until_s ({until_s})")
+
+
+class MissionData:
+    """Reads of a mission's data (module docstring). ``live``: the latest live metrics of a running mission, or None."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        missions: MissionService,
+        events: EventLog,
+        *,
+        live: Callable[[str], dict[str, Any] | None],
+    ) -> None:
+        self.engine = engine
+        self.missions = missions
+        self.events_log = events
+        self._live = live
+
+    def graph(self, mission_id: str) -> tuple[MissionView, list[str], dict[str, Any]]:
+        """The mission, its slot order (the formation flown, or before a start the one its spec
+        would give) and its information graph (``InformationGraph.as_dict``; CONTROL_SPEC §9.4)."""
+        view = self.missions.get(mission_id)
+        rec = view.record
+        if view.uavs:
+            slot_ids = [u.uav_id for u in sorted(view.uavs, key=lambda u: u.slot)]
+        else:
+            slot_ids = [p.uav_id for p in plan_for_spec(rec.mission_spec())]
+        g: dict[str, Any] = graph_of("ring" if rec.architecture == "ring" else "chain", slot_ids).as_dict()
+        return view, slot_ids, g
+
+    def telemetry(
+        self, mission_id: str, uav_id: str | None, since_s: float | None, until_s: float | None, max_points: int
+    ) -> list[dict[str, Any]]:
+        """Stored samples in [since_s, until_s], decimated to at most ``max_points`` per UAV, as column dicts."""
+        self.missions.get(mission_id)
+        _window(since_s, until_s)
+        with self.engine.connect() as conn:
+            rows = repo.telemetry_rows(conn, mission_id, uav_id, since_s, until_s, max_points)
+        return [{name: getattr(r, name) for name in repo.TELEMETRY_COLUMNS} for r in rows]
+
+    def telemetry_csv(
+        self, mission_id: str, uav_id: str | None, since_s: float | None, until_s: float | None
+    ) -> Iterator[str]:
+        """Every stored sample as CSV, header first, in chunks of :data:`CSV_CHUNK_ROWS` rows
+        (the mission and the window are checked now, the rows read as the chunks are taken)."""
+        self.missions.get(mission_id)
+        _window(since_s, until_s)
+
+        def chunks() -> Iterator[str]:
+            yield csv_text([repo.TELEMETRY_COLUMNS])
+            batch: list[Sequence[Any]] = []
+            with self.engine.connect() as conn:
+                for row in repo.iter_telemetry(conn, mission_id, uav_id, since_s, until_s):
+                    batch.append(row)
+                    if len(batch) == CSV_CHUNK_ROWS:
+                        yield csv_text(batch)
+                        batch = []
+            yield csv_text(batch)
+
+        return chunks()
+
+    def metrics(self, mission_id: str) -> dict[str, Any]:
+        """Stored sample counts per UAV, the formation's size and spacing, and the live metrics when running."""
+        view = self.missions.get(mission_id)
+        rec, uavs = view.record, view.uavs
+        with self.engine.connect() as conn:
+            stored = repo.telemetry_count_by_uav(conn, mission_id)
+        live = self._live(mission_id)
+        out: dict[str, Any] = {
+            "mission_id": rec.id,
+            "state": rec.state,
+            "live": live is not None,
+            "stored_samples": stored,
+            "stored_samples_total": sum(stored.values()),
+            "n_uavs": sum(1 for u in uavs if u.active),
+            "spacing_deg": math.degrees(uavs[0].spacing_rad) if uavs else None,
+        }
+        if live is not None:
+            out.update({k: v for k, v in live.items() if k not in out})
+        return out
+
+    def events(self, mission_id: str, *, type_prefix: str | None, limit: int, offset: int) -> list[EventOut]:
+        """A page of the mission's events, oldest first (only types starting with ``type_prefix``)."""
+        self.missions.get(mission_id)
+        return self.events_log.of_mission(mission_id, limit=limit, offset=offset, type_prefix=type_prefix)
