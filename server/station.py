@@ -17,15 +17,17 @@
   (:mod:`server.ingest.relay`), and while that feed is down the fleet registry holds its links
   (:meth:`~server.fleet.registry.FleetRegistry.set_hearing`: a storage restart must not lose the fleet);
 * the fleet registry, the formation manager and the fleet supervisor, all owned by one
-  :class:`~server.formation.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
-  and between them a 10 Hz tick drains the inbox, judges links, re-plans, updates the live
-  mission monitors (:mod:`server.live.monitor`), persists changed missions and refreshes the
-  read-only snapshots the API serves (:attr:`fleet`, :attr:`mission_metrics`);
+  :class:`~server.formation.worker.ManagerWorker` thread: API operations are jobs on it
+  (:class:`~server.services.jobs.ManagerJobs`), and between them a 10 Hz tick drains the inbox,
+  judges links, re-plans, updates the live mission monitors (:class:`~server.services.live.LiveMetrics`),
+  persists changed missions, stores the events and refreshes the fleet snapshot the API serves;
 * the token :class:`~server.api.auth.Authenticator` (first admin token from ``SKYRING_ADMIN_TOKEN``,
-  or created and announced once) and the WebSocket :class:`~server.hub.fanout.Hub`.
-
-Every event (the manager's, the monitors' alerts, the API's audits) is stored in ``events``,
-published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocket subscribers.
+  or created and announced once) and the WebSocket :class:`~server.hub.fanout.Hub`;
+* the application services the API calls (:attr:`services`, :mod:`server.services`): missions,
+  mission data, fleet and commands, tokens, and the :class:`~server.services.events.EventLog`
+  through which every event (the manager's, the monitors' alerts, the API's audits) is stored in
+  ``events`` and fanned out to WebSocket subscribers (the manager's are also published on
+  ``{prefix}/gcs/events``).
 
 Restart recovery: the first job loads every stored mission, listens until every UAV of a
 running mission has been heard (on a state subscriber of its own while it listens, since the
@@ -40,18 +42,19 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import gc
 import logging
 import math
 import sys
 import time
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
 import zenoh
 from sqlalchemy import text
 
-from protocol import GcsEvent, Keys, UavState
+from protocol import Keys, UavState
 from protocol.zenoh_config import build_config
 from server.api.auth import Authenticator
 from server.bus.zenoh_bus import ZenohBus
@@ -59,29 +62,26 @@ from server.fleet.commands import CommandPolicy
 from server.fleet.inbox import BusInbox
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
-from server.formation.mission import Mission
 from server.formation.persist import MissionPersister
 from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
 from server.ingest.states import Ingest
 from server.ingest.storage_process import StorageProcess, router_endpoint_for
-from server.live.monitor import MissionMonitor
+from server.services import Services, build_services
+from server.services.events import EventLog
+from server.services.missions import mission_exists
 from server.settings import Settings
-from server.store import TelemetryWriter, make_engine, repo, upgrade, writes
+from server.store import TelemetryWriter, make_engine, upgrade
 
 __all__ = ["Station"]
 
 log = logging.getLogger("skyring.server")
 
-T = TypeVar("T")
-
-ACTOR = "ground-station"
 _FREEZE_EVERY_S = 10.0
 """Long-lived objects are frozen (``gc.freeze``) at most this often, when the fleet or missions change."""
 _FANOUT_PERIOD_S = 0.005
 """Newest states are handed to the hub this often (the hub batches frames to each client's rate)."""
-_MAX_PENDING_EVENTS = 100_000
 
 
 def _announce(text: str) -> None:
@@ -100,18 +100,16 @@ class Station:
         self.started_ns = 0
         self.recovered = False
         self.recovery_error: str | None = None
-        self.fleet: tuple[dict[str, Any], ...] = ()
-        """Snapshot of the fleet registry (one dict per UAV, by id; ``last_state`` a UavState), refreshed
-        every tick for small fleets and every 0.5 s beyond 200 UAVs."""
-        self.mission_metrics: dict[str, dict[str, Any]] = {}
-        """Latest live metrics per running mission (:mod:`server.live.monitor`), refreshed every tick."""
-        self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
         self._fanout_task: asyncio.Task[None] | None = None
         self._closed = False
         self._ticks = 0
-        self._pending_events: list[GcsEvent] = []
-        self.events_dropped = 0
-        """Manager events dropped because the store refused them for too long."""
+
+    @property
+    def fleet(self) -> tuple[dict[str, Any], ...]:
+        """Snapshot of the fleet registry (one dict per UAV, by id; ``last_state`` a UavState), refreshed
+        every tick for small fleets and every 0.5 s beyond 200 UAVs (empty before :meth:`start`)."""
+        services: Services | None = getattr(self, "services", None)
+        return services.fleet.snapshot if services is not None else ()
 
     # -- lifetime ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -157,8 +155,9 @@ class Station:
             max_rate_hz=s.ws_max_rate_hz,
             queue_size=s.ws_queue_size,
             max_message_bytes=s.ws_max_message_bytes,
-            mission_exists=self._mission_exists,
+            mission_exists=functools.partial(mission_exists, self.engine),
         )
+        self.events = EventLog(self.engine, publish=self.hub.publish_events)
         self.session = zenoh.open(self._zenoh_config())
         # with storage in its own process, states come from it, decoded once (server.ingest.relay)
         self.bus = ZenohBus(self.session, self.keys, subscribe_states=self.storage is None)
@@ -172,13 +171,25 @@ class Station:
             self.bus,
             self.registry,
             policy=CommandPolicy(timeout_s=s.command_timeout_s, attempts=s.command_attempts),
-            on_event=self._on_event,
+            on_event=self.events.queue,
         )
         self.supervisor = FleetSupervisor(self.manager, self.inbox)
         self._frozen_shape: tuple[int, int, int] = (-1, -1, -1)
         self._frozen_at_s = -math.inf
         gc.freeze()  # the imports, the app and the store's metadata live as long as the station
         self.worker = ManagerWorker(self._tick)
+        self.services = build_services(
+            engine=self.engine,
+            manager=self.manager,
+            registry=self.registry,
+            persister=self.persister,
+            events=self.events,
+            submit=self.worker.submit,
+            revoker=self.auth,
+            separation_horizontal_m=s.separation_horizontal_m,
+            separation_vertical_m=s.separation_vertical_m,
+            publish_metrics=self.hub.publish_metrics,
+        )
         self.worker.start()
         self.worker.submit(self._recover)
 
@@ -234,19 +245,7 @@ class Station:
             except Exception:
                 log.exception("stopping %s failed", attr)
 
-    # -- jobs on the manager thread ---------------------------------------------------------
-    async def call(self, fn: Callable[[], T]) -> T:
-        """Run ``fn`` on the manager thread (after the jobs before it); changed missions are persisted."""
-
-        def job() -> T:
-            try:
-                return fn()
-            finally:
-                self._persist()
-                self._flush_events()
-
-        return await asyncio.wrap_future(self.worker.submit(job))
-
+    # -- on the manager thread ------------------------------------------------------------
     def _recover(self) -> None:
         try:
             missions = self.persister.load_all()
@@ -262,8 +261,7 @@ class Station:
             log.exception("mission recovery failed")
         finally:
             self.recovered = True
-            self._persist()
-            self._flush_events()
+            self.services.jobs.settle()
 
     def _on_relayed_states(self, states: list[UavState]) -> None:
         """States relayed by the storage worker (its reader thread): the live feed and the fleet watch.
@@ -288,12 +286,6 @@ class Station:
         if heard != expected:
             log.warning("recovering without hearing %s", ", ".join(sorted(expected - heard)))
 
-    def _persist(self) -> None:
-        try:
-            self.persister.sync(self.manager.missions())
-        except Exception:
-            log.exception("persisting missions failed (retried at the next tick)")
-
     def _tick(self) -> None:
         if self.storage is not None:
             self.storage.check()  # restarts a dead storage worker
@@ -302,12 +294,11 @@ class Station:
         if not self.recovered:
             return
         self.supervisor.step()
-        self._update_monitors()
-        self._persist()
-        self._flush_events()
+        self.services.live.update(time.time_ns())
+        self.services.jobs.settle()
         self._ticks += 1
         if len(self.registry) <= 200 or self._ticks % 5 == 0:
-            self.fleet = tuple(self._fleet_view())
+            self.services.fleet.refresh()
         self._freeze_long_lived()
 
     def _freeze_long_lived(self) -> None:
@@ -315,118 +306,13 @@ class Station:
         monitors) out of the collector's reach once the fleet or the missions change, at most every
         :data:`_FREEZE_EVERY_S`: a full collection otherwise walks all of it (measured: ~100 ms
         pauses of the whole station, GIL held, every 10-14 s with 1000 UAVs)."""
-        shape = (len(self.registry), len(self._monitors), len(self.manager.missions()))
+        shape = (len(self.registry), len(self.services.live), len(self.manager.missions()))
         now_s = time.monotonic()
         if shape != self._frozen_shape and now_s - self._frozen_at_s >= _FREEZE_EVERY_S:
             gc.freeze()
             self._frozen_shape, self._frozen_at_s = shape, now_s
 
-    # -- events -----------------------------------------------------------------------------
-    def _on_event(self, ev: GcsEvent) -> None:
-        """Every manager event (manager thread): queued, stored with the others of this job or tick."""
-        if len(self._pending_events) >= _MAX_PENDING_EVENTS:
-            self._pending_events.pop(0)
-            self.events_dropped += 1
-        self._pending_events.append(ev)
-
-    def _flush_events(self) -> None:
-        """Store the queued manager events in one transaction, then fan them out (manager thread).
-
-        A fleet of 2000 UAVs discovered at start is 2000 events: one transaction, not 2000. If the
-        store fails they stay queued (bounded) for the next tick."""
-        if not self._pending_events:
-            return
-        batch = self._pending_events
-        try:
-            self._store_and_publish(
-                [
-                    {"type": ev.type, "mission_id": ev.mission_id, "detail": ev.detail, "t_s": ev.t_s,
-                     "stamp_ns": ev.stamp_ns}
-                    for ev in batch
-                ]
-            )  # fmt: skip
-        except Exception:
-            log.exception("%d events not stored yet (retried at the next tick)", len(batch))
-            return
-        self._pending_events = []
-
-    def _store_and_publish(self, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        """Store events (``repo.append_event`` arguments; actor defaults to the ground station) in ONE
-        transaction, then send them to their missions' WebSocket subscribers; the stored events."""
-        with writes(self.engine).begin() as conn:
-            stored = [event_json(r) for r in repo.append_events(conn, [{"actor": ACTOR, **ev} for ev in events])]
-        by_mission: dict[str, list[dict[str, Any]]] = {}
-        for out in stored:
-            if out["mission_id"] is not None:
-                by_mission.setdefault(out["mission_id"], []).append(out)
-        for mission_id, items in by_mission.items():
-            self.hub.publish_events(mission_id, items)
-        return stored
-
-    def record_event(
-        self,
-        type: str,
-        *,
-        mission_id: str | None,
-        detail: dict[str, Any],
-        actor: str = ACTOR,
-        result: str | None = None,
-        t_s: float | None = None,
-        stamp_ns: int | None = None,
-    ) -> dict[str, Any] | None:
-        """Store one event and send it to the mission's WebSocket subscribers; the stored event (None if it failed)."""
-        event = {"type": type, "mission_id": mission_id, "detail": detail, "actor": actor, "result": result,
-                 "t_s": t_s, "stamp_ns": stamp_ns}  # fmt: skip
-        try:
-            return self._store_and_publish([event])[0]
-        except Exception:
-            log.exception("event %s of mission %s not stored", type, mission_id)
-            return None
-
-    # -- live metrics -----------------------------------------------------------------------
-    def _update_monitors(self) -> None:
-        s = self.settings
-        now = time.time_ns()
-        metrics: dict[str, dict[str, Any]] = {}
-        running = [m for m in self.manager.missions() if m.state == "running" and m.slot_ids]
-        for m in running:
-            entry = self._monitors.get(m.id)
-            if entry is None or entry[0] != m.version or entry[1] != len(m.slot_ids):
-                if entry is None:
-                    monitor = MissionMonitor(
-                        m.spec,
-                        m.slot_ids,
-                        m.plans,
-                        mission_id=m.id,
-                        separation_horizontal_m=s.separation_horizontal_m,
-                        separation_vertical_m=s.separation_vertical_m,
-                    )
-                else:
-                    monitor = entry[2]
-                    was = {u: rec.link for u in monitor.slot_ids if (rec := self.registry.get(u)) is not None}
-                    monitor.replan(m.spec, m.slot_ids, m.plans, links=was)
-                self._monitors[m.id] = entry = (m.version, len(m.slot_ids), monitor)
-            monitor = entry[2]
-            states = {}
-            links = {}
-            for u in m.slot_ids:
-                rec = self.registry.get(u)
-                if rec is None:
-                    continue
-                links[u] = rec.link
-                if rec.last_state is not None:
-                    states[u] = rec.last_state
-            t_s = m.mission_time_s(now)
-            update = monitor.update(states, links, t_s)
-            for type_, detail in update.events:
-                self.manager.emit(type_, m, detail)
-            payload = {"mission_id": m.id, "state": m.state, "version": m.version, **update.metrics}
-            metrics[m.id] = payload
-            self.hub.publish_metrics(m.id, payload)
-        for gone in set(self._monitors) - {m.id for m in running}:
-            del self._monitors[gone]
-        self.mission_metrics = metrics
-
+    # -- live fan-out -----------------------------------------------------------------------
     async def _fanout(self) -> None:
         """Every 5 ms: the newest state per UAV of each mission to the hub (if anyone listens)."""
         while True:
@@ -439,52 +325,6 @@ class Station:
                     self.hub.publish_states(mission_id, states)
             except Exception:
                 log.exception("live fan-out failed")
-
-    # -- read-only views --------------------------------------------------------------------
-    def _fleet_view(self) -> list[dict[str, Any]]:
-        out = []
-        flying = self.manager.running_by_uav()  # one pass over the missions, not one per UAV
-        for rec in self.registry.records():
-            st = rec.last_state
-            out.append(
-                {
-                    "uav_id": rec.uav_id,
-                    "link": rec.link,
-                    "reason": rec.reason,
-                    "first_seen_ns": rec.first_seen_ns,
-                    "last_seen_ns": rec.last_seen_ns,
-                    "token": rec.token,
-                    "samples": rec.samples,
-                    "mode": st.mode if st is not None else None,
-                    "mission_id": st.mission_id if st is not None else None,
-                    "slot": st.slot if st is not None else None,
-                    "degraded": st.degraded if st is not None else None,
-                    "last_state": st,  # immutable; turned into JSON when served
-                    "missions": [m.id for m in flying.get(rec.uav_id, ())],
-                }
-            )
-        return out
-
-    def uav_view(self, uav_id: str) -> dict[str, Any] | None:
-        """The fleet snapshot entry of one UAV, or None."""
-        for item in self.fleet:
-            if item["uav_id"] == uav_id:
-                return item
-        return None
-
-    def _mission_exists(self, mission_id: str) -> bool:
-        try:
-            with self.engine.connect() as conn:
-                return repo.get_mission(conn, mission_id) is not None
-        except Exception:
-            return False
-
-    def managed(self, mission_id: str) -> Mission | None:
-        """The manager's mission (read from the manager thread only, or for immutable fields)."""
-        try:
-            return self.manager.get(mission_id)
-        except LookupError:
-            return None
 
     # -- health -----------------------------------------------------------------------------
     def readiness(self) -> dict[str, Any]:
@@ -536,18 +376,3 @@ class Station:
             "write_errors": float(w["write_errors"]),
             "max_lag_s": float(w["max_lag_s"]) if math.isfinite(float(w["max_lag_s"])) else 0.0,
         }
-
-
-def event_json(rec: Any) -> dict[str, Any]:
-    """A stored event (:class:`server.store.EventRecord`) as the API and WebSocket show it."""
-    return {
-        "id": rec.id,
-        "mission_id": rec.mission_id,
-        "type": rec.type,
-        "detail": rec.detail,
-        "actor": rec.actor,
-        "result": rec.result,
-        "t_s": rec.t_s,
-        "stamp_ns": rec.stamp_ns,
-        "created_at": rec.created_at.isoformat(),
-    }

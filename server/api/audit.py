@@ -42,7 +42,8 @@ def note(request: Request, **what: Any) -> None:
 
 
 class AuditMiddleware:
-    """ASGI middleware auditing writes through ``app.state.station.record_event`` (module docstring)."""
+    """ASGI middleware auditing writes through the station's event log (``app.state.station.events``,
+    :meth:`server.services.events.EventLog.record`; module docstring)."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -78,7 +79,8 @@ class AuditMiddleware:
     async def _record(self, scope: Scope, status: int, body: bytes, started_ns: int) -> None:
         app = scope.get("app")
         station = getattr(getattr(app, "state", None), "station", None)
-        if station is None or not hasattr(station, "engine"):
+        events = getattr(station, "events", None)
+        if events is None:
             return
         principal = scope.get("state", {}).get("principal")
         actor = getattr(principal, "name", None) or "anonymous"
@@ -113,7 +115,7 @@ class AuditMiddleware:
             detail["error"] = parsed["detail"][:500]
         result = "ok" if ok else f"{status} {code or 'error'}"
         await asyncio.to_thread(
-            station.record_event,
+            events.record,
             f"audit.{scope['method'].lower()}",
             mission_id=_valid_id(mission_id),
             detail=detail,

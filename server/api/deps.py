@@ -1,52 +1,88 @@
-"""FastAPI dependencies shared by the routers: the running :class:`~server.station.Station`, error mapping."""
+"""FastAPI dependencies shared by the routes: the running station's services (DESIGN §5).
+
+Routes take the service they call as a dependency (``missions: MissionsDep``) and never reach
+into the station's parts (:data:`StationDep`, the station itself, is for the health probes,
+which report on those parts). Each alias answers 503 ``unavailable`` while the ground station is
+starting. :data:`TokensDep` needs only the station's ``engine`` and ``auth`` (an app that
+serves the token routes alone, as the auth tests build, has no other part).
+"""
 
 from __future__ import annotations
 
-from typing import Annotated, NoReturn
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 
-from protocol import validate_id
 from server.api.errors import ApiError
-from server.formation.manager import JoinError
-from server.formation.mission import MissionNotFound, MissionStateError
-from server.formation.worker import WorkerStopped
+from server.services import Services
+from server.services.events import EventLog
+from server.services.fleet import FleetService
+from server.services.mission_data import MissionData
+from server.services.missions import MissionService
+from server.services.tokens import TokenService
 from server.station import Station
-from server.store import MissionNotFound as StoredMissionNotFound
 
-__all__ = ["StationDep", "checked_id", "get_station", "raise_api_error"]
+__all__ = [
+    "DataDep",
+    "EventsDep",
+    "FleetDep",
+    "MissionsDep",
+    "StationDep",
+    "TokensDep",
+    "get_services",
+    "get_station",
+]
+
+
+def _station(request: Request) -> Any:
+    station = getattr(request.app.state, "station", None)
+    if station is None:
+        raise ApiError(503, "the ground station is starting", "unavailable")
+    return station
 
 
 def get_station(request: Request) -> Station:
     """The station the lifespan opened (503 while it is not up)."""
-    station = getattr(request.app.state, "station", None)
-    if station is None:
-        raise ApiError(503, "the ground station is starting", "unavailable")
+    station = _station(request)
     assert isinstance(station, Station)
     return station
 
 
+def get_services(request: Request) -> Services:
+    """The services of the station the lifespan opened (503 while it is not up)."""
+    services = getattr(_station(request), "services", None)
+    if not isinstance(services, Services):
+        raise ApiError(503, "the ground station is starting", "unavailable")
+    return services
+
+
+def _missions(request: Request) -> MissionService:
+    return get_services(request).missions
+
+
+def _data(request: Request) -> MissionData:
+    return get_services(request).data
+
+
+def _fleet(request: Request) -> FleetService:
+    return get_services(request).fleet
+
+
+def _events(request: Request) -> EventLog:
+    return get_services(request).events
+
+
+def _tokens(request: Request) -> TokenService:
+    station = _station(request)
+    services = getattr(station, "services", None)
+    if isinstance(services, Services):
+        return services.tokens
+    return TokenService(station.engine, station.auth)
+
+
 StationDep = Annotated[Station, Depends(get_station)]
-
-
-def checked_id(value: str, what: str) -> str:
-    """``value`` if it follows the id rule (docs/wire.md §1), else a 404 naming the rule (it cannot exist)."""
-    try:
-        return validate_id(value, what=what)
-    except ValueError as e:
-        raise ApiError(404, f"no {what.removesuffix(' id')} {value!r}: {e}", "not_found") from None
-
-
-def raise_api_error(exc: Exception) -> NoReturn:
-    """Map a domain exception from the manager or the store to its API error (else re-raise)."""
-    if isinstance(exc, MissionNotFound | StoredMissionNotFound):
-        raise ApiError(404, str(exc), "not_found") from exc
-    if isinstance(exc, MissionStateError):
-        raise ApiError(409, str(exc), "invalid_state") from exc
-    if isinstance(exc, JoinError):
-        raise ApiError(409, str(exc), "join_refused") from exc
-    if isinstance(exc, WorkerStopped):
-        raise ApiError(503, str(exc), "unavailable") from exc
-    if isinstance(exc, ValueError):
-        raise ApiError(422, str(exc).splitlines()[0] if str(exc) else type(exc).__name__, "invalid_value") from exc
-    raise exc
+MissionsDep = Annotated[MissionService, Depends(_missions)]
+DataDep = Annotated[MissionData, Depends(_data)]
+FleetDep = Annotated[FleetService, Depends(_fleet)]
+EventsDep = Annotated[EventLog, Depends(_events)]
+TokensDep = Annotated[TokenService, Depends(_tokens)]

@@ -2,10 +2,12 @@
 
 ``detail`` is one human sentence naming what was wrong; ``code`` is a stable, machine-readable
 snake_case word (``not_found``, ``invalid_body``, ``conflict``, ``unauthorized``, ...). Routes
-raise :class:`ApiError`; :func:`install_error_handlers` turns it, FastAPI's request validation
-errors, Starlette's HTTP errors (404 for an unknown path, 405) and — as a last resort — any
-unexpected exception (500, ``internal``; logged with its traceback, never shown) into that
-shape. Extra keys (e.g. ``results`` of a failed start) may follow the two.
+raise :class:`ApiError` or let a service's refusal through; :func:`install_error_handlers` turns
+it, the services' errors (:mod:`server.services.errors`, by :data:`SERVICE_ERRORS`: the ONE
+place where a refusal gets its status and code), FastAPI's request validation errors,
+Starlette's HTTP errors (404 for an unknown path, 405) and — as a last resort — any unexpected
+exception (500, ``internal``; logged with its traceback, never shown) into that shape. Extra
+keys (e.g. ``results`` of a failed start) may follow the two.
 """
 
 from __future__ import annotations
@@ -20,7 +22,17 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-__all__ = ["ERROR_RESPONSES", "ApiError", "ErrorBody", "install_error_handlers", "validation_detail"]
+from server.services import errors as se
+
+__all__ = [
+    "ERROR_RESPONSES",
+    "SERVICE_ERRORS",
+    "ApiError",
+    "ErrorBody",
+    "from_service_error",
+    "install_error_handlers",
+    "validation_detail",
+]
 
 log = logging.getLogger("skyring.server.api")
 
@@ -74,6 +86,34 @@ class ApiError(Exception):
         )
 
 
+SERVICE_ERRORS: dict[type[se.ServiceError], tuple[int, str]] = {
+    se.MissionNotFound: (404, "not_found"),
+    se.UavNotFound: (404, "not_found"),
+    se.TokenNotFound: (404, "not_found"),
+    se.InvalidState: (409, "invalid_state"),
+    se.JoinRefused: (409, "join_refused"),
+    se.StartFailed: (409, "start_failed"),
+    se.JoinFailed: (409, "join_failed"),
+    se.CommandRefused: (409, "command_refused"),
+    se.LastAdminToken: (409, "last_admin"),
+    se.CommandNoReply: (504, "no_reply"),
+    se.InvalidParameter: (422, "invalid_parameter"),
+    se.InvalidValue: (422, "invalid_value"),
+    se.Unavailable: (503, "unavailable"),
+}
+"""HTTP status and ``code`` of each service refusal; the detail is the refusal's message."""
+
+
+def from_service_error(exc: se.ServiceError) -> ApiError:
+    """The API error of a service's refusal (:data:`SERVICE_ERRORS`; the nearest listed base class,
+    else a 500 ``internal``). Refusals that carry per-UAV results add them as ``results``."""
+    status, code = next((SERVICE_ERRORS[c] for c in type(exc).__mro__ if c in SERVICE_ERRORS), (500, "internal"))
+    extra: dict[str, Any] = {}
+    if isinstance(exc, se.StartFailed | se.JoinFailed):
+        extra["results"] = {u: r.as_detail() for u, r in exc.results.items()}
+    return ApiError(status, str(exc), code, extra=extra)
+
+
 def validation_detail(errors: Sequence[Mapping[str, Any]]) -> str:
     """pydantic/FastAPI errors as one line: ``body.uavs.0.id: String should match ... (+2 more)``."""
     if not errors:
@@ -106,6 +146,14 @@ def install_error_handlers(
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
         return exc.response()
+
+    @app.exception_handler(se.ServiceError)
+    async def _refused(request: Request, exc: se.ServiceError) -> JSONResponse:
+        error = from_service_error(exc)
+        if error.status >= 500 and error.code == "internal":
+            log.error("unmapped service error on %s %s: %r", request.method, request.url.path, exc)
+            error = ApiError(500, "internal error (logged on the server)", "internal")
+        return error.response()
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -1,5 +1,9 @@
 """Request and response models of the REST API (DESIGN §5), apart from the store's rows.
 
+The event models (:class:`EventOut`, :class:`~server.services.events.EmittedEventOut`) live with
+the events (:mod:`server.services.events`), shared with the WebSocket feed; ``EventOut`` is
+re-exported here.
+
 Requests forbid unknown fields and non-finite numbers; responses document every field with
 its unit. The MissionSpec itself (:class:`sim_core.mission.MissionSpec`) is the body of
 ``POST /missions`` and ``POST /feasibility`` (DESIGN §3, contract).
@@ -11,6 +15,8 @@ from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from server.services.events import EmittedEventOut, EventOut
 
 __all__ = [
     "CommandBody",
@@ -170,7 +176,7 @@ class OperationOut(BaseModel):
 
     mission: MissionOut
     results: dict[str, CommandResultOut]
-    events: list[dict[str, Any]]
+    events: list[EmittedEventOut]
 
 
 class GraphOut(BaseModel):
@@ -255,18 +261,6 @@ class TelemetryOut(BaseModel):
             ]
         }
     )
-
-
-class EventOut(BaseModel):
-    id: int
-    mission_id: str | None
-    type: str
-    detail: dict[str, Any]
-    actor: str | None
-    result: str | None
-    t_s: float | None
-    stamp_ns: int
-    created_at: str
 
 
 class EventsOut(BaseModel):

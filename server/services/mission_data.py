@@ -13,6 +13,7 @@ import csv
 import io
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import Engine
@@ -23,10 +24,20 @@ from server.services.missions import MissionService, MissionView
 from server.store import repo
 from sim_core.formation import graph_of, plan_for_spec
 
-__all__ = ["CSV_CHUNK_ROWS", "MissionData", "csv_text"]
+__all__ = ["CSV_CHUNK_ROWS", "MissionData", "MissionGraph", "csv_text"]
 
 CSV_CHUNK_ROWS = 2000
 """Rows per chunk of a streamed CSV export."""
+
+
+@dataclass(frozen=True)
+class MissionGraph:
+    """A mission's information graph: the mission, its slot order and the graph
+    (:meth:`sim_core.graph.InformationGraph.as_dict`: adjacency, degrees, Laplacian, eigenvalues ...)."""
+
+    mission: MissionView
+    slot_ids: list[str]
+    graph: dict[str, Any]
 
 
 def csv_text(rows: Iterable[Sequence[Any]]) -> str:
@@ -59,9 +70,9 @@ class MissionData:
         self.events_log = events
         self._live = live
 
-    def graph(self, mission_id: str) -> tuple[MissionView, list[str], dict[str, Any]]:
-        """The mission, its slot order (the formation flown, or before a start the one its spec
-        would give) and its information graph (``InformationGraph.as_dict``; CONTROL_SPEC §9.4)."""
+    def graph(self, mission_id: str) -> MissionGraph:
+        """The mission's information graph (CONTROL_SPEC §9.4) over its slot order: the formation
+        flown, or before a start the one its spec would give."""
         view = self.missions.get(mission_id)
         rec = view.record
         if view.uavs:
@@ -69,7 +80,7 @@ class MissionData:
         else:
             slot_ids = [p.uav_id for p in plan_for_spec(rec.mission_spec())]
         g: dict[str, Any] = graph_of("ring" if rec.architecture == "ring" else "chain", slot_ids).as_dict()
-        return view, slot_ids, g
+        return MissionGraph(view, slot_ids, g)
 
     def telemetry(
         self, mission_id: str, uav_id: str | None, since_s: float | None, until_s: float | None, max_points: int

@@ -13,11 +13,10 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, ConfigDict
 
 from server.api.auth import Admin
-from server.api.deps import StationDep
+from server.api.deps import EventsDep
 from server.api.errors import ERROR_RESPONSES
 from server.api.routes.missions import MAX_OFFSET
 from server.api.schemas import EventOut
-from server.station import event_json
 from server.store import repo
 
 __all__ = ["AuditOut", "router"]
@@ -71,12 +70,10 @@ class AuditOut(BaseModel):
 
 @router.get("", response_model=AuditOut, summary="Every audited write (who, what, when, result), oldest first")
 def get_audit(
-    station: StationDep,
+    events_log: EventsDep,
     principal: Admin,
     limit: Annotated[int, Query(ge=1, le=repo.MAX_PAGE)] = 1000,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> AuditOut:
-    with station.engine.connect() as conn:
-        records = repo.list_events_of_type(conn, "audit.", limit=limit, offset=offset)
-    events = [EventOut(**event_json(r)) for r in records]
+    events = events_log.of_type("audit.", limit=limit, offset=offset)
     return AuditOut(events=events, count=len(events))

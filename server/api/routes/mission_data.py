@@ -1,11 +1,10 @@
-"""A mission's data: ``graph``, ``telemetry`` (decimated), ``telemetry.csv``, ``metrics``, ``events`` (DESIGN §5)."""
+"""A mission's data: ``graph``, ``telemetry`` (decimated), ``telemetry.csv``, ``metrics``, ``events`` (DESIGN §5).
+
+Every route calls :class:`~server.services.mission_data.MissionData`.
+"""
 
 from __future__ import annotations
 
-import csv
-import io
-import math
-from collections.abc import Iterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
@@ -13,13 +12,12 @@ from fastapi.responses import StreamingResponse
 
 from protocol import UavState
 from server.api.auth import Viewer
-from server.api.deps import StationDep
-from server.api.errors import ERROR_RESPONSES, ApiError
-from server.api.routes.missions import MAX_OFFSET, stored_mission
-from server.api.schemas import EventOut, EventsOut, GraphOut, MissionMetricsOut, TelemetryOut
-from server.station import event_json
+from server.api.deps import DataDep
+from server.api.errors import ERROR_RESPONSES
+from server.api.routes.missions import MAX_OFFSET
+from server.api.schemas import EventsOut, GraphOut, MissionMetricsOut, TelemetryOut
+from server.services.mission_data import csv_text
 from server.store import repo
-from sim_core.formation import graph_of, plan_for_spec
 
 __all__ = ["router"]
 
@@ -40,31 +38,20 @@ def _csv_example() -> str:
         heading_rad=1.82, airspeed_mps=21.3, turn_rate_radps=0.067, vx_mps=-5.2, vy_mps=20.6, mode="tracking",
         mission_id="m-3f2a", slot=0, range_m=300.3, bearing_rad=-0.244,
     )  # fmt: skip
-    buf = io.StringIO()
-    out = csv.writer(buf, lineterminator="\n")
-    out.writerow(repo.TELEMETRY_COLUMNS)
     row = repo.telemetry_values(state, received_ns=state.stamp_ns + 4_000_000, mission_id=state.mission_id)
-    out.writerow(["" if v is None else v for v in row])
-    return buf.getvalue()
+    return csv_text([repo.TELEMETRY_COLUMNS, row])
 
 
 CSV_EXAMPLE = _csv_example()
 
 
-def _window(since_s: float | None, until_s: float | None) -> None:
-    if since_s is not None and until_s is not None and since_s > until_s:
-        raise ApiError(422, f"since_s ({since_s}) is after until_s ({until_s})", "invalid_parameter")
-
-
 @router.get("/{mission_id}/graph", response_model=GraphOut, summary="The information architecture as a graph")
-def get_graph(station: StationDep, principal: Viewer, mission_id: str) -> GraphOut:
-    rec, uavs = stored_mission(station, mission_id)
-    if uavs:
-        slot_ids = [u.uav_id for u in sorted(uavs, key=lambda u: u.slot)]
-    else:  # not started: the formation the spec would give
-        slot_ids = [p.uav_id for p in plan_for_spec(rec.mission_spec())]
-    g: dict[str, Any] = graph_of("ring" if rec.architecture == "ring" else "chain", slot_ids).as_dict()
-    return GraphOut(mission_id=rec.id, architecture=rec.architecture, ordering=rec.ordering, slot_ids=slot_ids, **g)
+def get_graph(data: DataDep, principal: Viewer, mission_id: str) -> GraphOut:
+    g = data.graph(mission_id)
+    rec = g.mission.record
+    return GraphOut(
+        mission_id=rec.id, architecture=rec.architecture, ordering=rec.ordering, slot_ids=g.slot_ids, **g.graph
+    )
 
 
 @router.get(
@@ -73,7 +60,7 @@ def get_graph(station: StationDep, principal: Viewer, mission_id: str) -> GraphO
     summary="Stored samples, decimated per UAV to at most max_points",
 )
 def get_telemetry(
-    station: StationDep,
+    data: DataDep,
     principal: Viewer,
     mission_id: str,
     uav_id: Annotated[str | None, Query(min_length=1, max_length=63)] = None,
@@ -81,11 +68,7 @@ def get_telemetry(
     until_s: FiniteS = None,
     max_points: Annotated[int, Query(ge=2, le=MAX_POINTS_LIMIT, description="per UAV")] = 2000,
 ) -> TelemetryOut:
-    stored_mission(station, mission_id)
-    _window(since_s, until_s)
-    with station.engine.connect() as conn:
-        rows = repo.telemetry_rows(conn, mission_id, uav_id, since_s, until_s, max_points)
-    samples = [{name: getattr(r, name) for name in repo.TELEMETRY_COLUMNS} for r in rows]
+    samples = data.telemetry(mission_id, uav_id, since_s, until_s, max_points)
     return TelemetryOut(mission_id=mission_id, count=len(samples), max_points=max_points, samples=samples)
 
 
@@ -98,31 +81,16 @@ def get_telemetry(
     },
 )
 def get_telemetry_csv(
-    station: StationDep,
+    data: DataDep,
     principal: Viewer,
     mission_id: str,
     uav_id: Annotated[str | None, Query(min_length=1, max_length=63)] = None,
     since_s: FiniteS = None,
     until_s: FiniteS = None,
 ) -> StreamingResponse:
-    stored_mission(station, mission_id)
-    _window(since_s, until_s)
-
-    def rows() -> Iterator[str]:
-        buf = io.StringIO()
-        out = csv.writer(buf, lineterminator="\n")
-        out.writerow(repo.TELEMETRY_COLUMNS)
-        with station.engine.connect() as conn:
-            for i, row in enumerate(repo.iter_telemetry(conn, mission_id, uav_id, since_s, until_s), 1):
-                out.writerow(["" if v is None else v for v in row])
-                if i % 2000 == 0:
-                    yield buf.getvalue()
-                    buf.seek(0)
-                    buf.truncate()
-        yield buf.getvalue()
-
+    chunks = data.telemetry_csv(mission_id, uav_id, since_s, until_s)
     return StreamingResponse(
-        rows(),
+        chunks,
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="{mission_id}-telemetry.csv"'},
     )
@@ -133,36 +101,18 @@ def get_telemetry_csv(
     response_model=MissionMetricsOut,
     summary="Live mission metrics (running missions) and stored sample counts",
 )
-def get_metrics(station: StationDep, principal: Viewer, mission_id: str) -> dict[str, Any]:
-    rec, uavs = stored_mission(station, mission_id)
-    with station.engine.connect() as conn:
-        stored = repo.telemetry_count_by_uav(conn, mission_id)
-    live = station.mission_metrics.get(mission_id)
-    out: dict[str, Any] = {
-        "mission_id": rec.id,
-        "state": rec.state,
-        "live": live is not None,
-        "stored_samples": stored,
-        "stored_samples_total": sum(stored.values()),
-        "n_uavs": sum(1 for u in uavs if u.active),
-        "spacing_deg": math.degrees(uavs[0].spacing_rad) if uavs else None,
-    }
-    if live is not None:
-        out.update({k: v for k, v in live.items() if k not in out})
-    return out
+def get_metrics(data: DataDep, principal: Viewer, mission_id: str) -> dict[str, Any]:
+    return data.metrics(mission_id)
 
 
 @router.get("/{mission_id}/events", response_model=EventsOut, summary="The mission's events, oldest first")
 def get_events(
-    station: StationDep,
+    data: DataDep,
     principal: Viewer,
     mission_id: str,
     type_prefix: Annotated[str | None, Query(alias="type", max_length=64, description="only types starting so")] = None,
     limit: Annotated[int, Query(ge=1, le=repo.MAX_PAGE)] = 1000,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> EventsOut:
-    stored_mission(station, mission_id)
-    with station.engine.connect() as conn:
-        records = repo.list_events(conn, mission_id, limit=limit, offset=offset, type_prefix=type_prefix)
-    events = [EventOut(**event_json(r)) for r in records]
+    events = data.events(mission_id, type_prefix=type_prefix, limit=limit, offset=offset)
     return EventsOut(mission_id=mission_id, events=events, count=len(events))

@@ -1,28 +1,26 @@
 """``/api/v1/missions``: create, list, start, abort, complete, delete, join (DESIGN §5).
 
-Reads come from the store (the manager persists every change before an operation returns);
-operations run as jobs on the manager thread (:meth:`server.station.Station.call`).
+Every route calls the :class:`~server.services.missions.MissionService` and turns its typed
+outcome into the response; its refusals become API errors in one place (:mod:`server.api.errors`).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Query, Response, status
 
 from server.api.auth import Operator, Viewer
-from server.api.deps import StationDep, checked_id, raise_api_error
-from server.api.errors import ERROR_RESPONSES, ApiError
+from server.api.deps import MissionsDep
+from server.api.errors import ERROR_RESPONSES
 from server.api.schemas import JoinBody, MissionList, MissionOut, MissionUavOut, OperationOut, StartBody
-from server.formation.manager import OperationResult
-from server.formation.mission import Mission
-from server.station import Station
-from server.store import MissionRecord, MissionUavRecord, repo
+from server.services.events import EmittedEventOut
+from server.services.missions import MissionView, Operation
+from server.store import repo
 from sim_core.mission import MissionSpec
 
-__all__ = ["MAX_OFFSET", "mission_out", "router", "stored_mission"]
+__all__ = ["MAX_OFFSET", "mission_out", "operation_out", "router"]
 
 MAX_OFFSET = 1_000_000_000
 """Largest ``offset`` a listing accepts (beyond any real store; a 64-bit overflow otherwise)."""
@@ -49,19 +47,9 @@ SPEC_EXAMPLE: dict[str, Any] = {
 }
 
 
-def stored_mission(station: Station, mission_id: str) -> tuple[MissionRecord, list[MissionUavRecord]]:
-    """The stored mission and its formation, or a 404."""
-    checked_id(mission_id, "mission id")
-    with station.engine.connect() as conn:
-        rec = repo.get_mission(conn, mission_id)
-        if rec is None:
-            raise ApiError(404, f"no mission {mission_id!r}", "not_found")
-        return rec, repo.list_mission_uavs(conn, mission_id)
-
-
-def mission_out(station: Station, rec: MissionRecord, uavs: list[MissionUavRecord]) -> MissionOut:
-    """The API view of a stored mission, with each UAV's link state from the fleet snapshot."""
-    links = {u["uav_id"]: u["link"] for u in station.fleet}
+def mission_out(view: MissionView) -> MissionOut:
+    """The API view of a stored mission, with each UAV's link state."""
+    rec = view.record
     return MissionOut(
         id=rec.id,
         name=rec.name,
@@ -85,41 +73,20 @@ def mission_out(station: Station, rec: MissionRecord, uavs: list[MissionUavRecor
                 gap_prev_rad=u.gap_prev_rad,
                 gap_next_rad=u.gap_next_rad,
                 active=u.active,
-                link=links.get(u.uav_id),
+                link=view.links.get(u.uav_id),
             )
-            for u in uavs
+            for u in view.uavs
         ],
     )
 
 
-def _operation_out(station: Station, result: OperationResult, events: list[dict[str, Any]]) -> OperationOut:
-    assert result.mission is not None
-    rec, uavs = stored_mission(station, result.mission.id)
-    all_results = dict(result.results)
-    r = result.replan
-    while r is not None:
-        all_results.update(r.results)
-        r = r.replan
+def operation_out(op: Operation) -> OperationOut:
+    """The API view of an operation: the mission after it, a result per UAV commanded, the events."""
     return OperationOut(
-        mission=mission_out(station, rec, uavs),
-        results={u: res.as_detail() | {"uav_id": u} for u, res in all_results.items()},
-        events=events,
+        mission=mission_out(op.mission),
+        results={u: res.as_detail() | {"uav_id": u} for u, res in op.results.items()},
+        events=[EmittedEventOut.of(e) for e in op.events],
     )
-
-
-def _events_json(result: OperationResult) -> list[dict[str, Any]]:
-    return [
-        {"type": e.type, "mission_id": e.mission_id, "detail": e.detail, "t_s": e.t_s, "stamp_ns": e.stamp_ns}
-        for e in result.all_events()
-    ]
-
-
-def _refuse_on(events: list[dict[str, Any]], event_type: str, code: str, what: str) -> None:
-    """A 409 ``code`` with the reason and the per-UAV results when the operation emitted ``event_type``."""
-    failed = next((e for e in events if e["type"] == event_type), None)
-    if failed is not None:
-        detail = failed["detail"]
-        raise ApiError(409, f"{what}: {detail.get('reason')}", code, extra={"results": detail.get("results", {})})
 
 
 @router.post(
@@ -130,31 +97,17 @@ def _refuse_on(events: list[dict[str, Any]], event_type: str, code: str, what: s
     responses={403: ERROR_RESPONSES[403], 422: ERROR_RESPONSES[422]},
 )
 async def create_mission(
-    station: StationDep,
+    missions: MissionsDep,
     principal: Operator,
     spec: Annotated[MissionSpec, Body(openapi_examples={"ring": {"summary": "two-UAV ring", "value": SPEC_EXAMPLE}})],
     target_id: Annotated[str, Query(min_length=1, max_length=63, description="id of the target track")] = "target-1",
 ) -> MissionOut:
-    def job() -> Mission:
-        m = station.manager.create(spec, target_id=target_id)
-        try:
-            station.persister.create(m)
-        except Exception:
-            station.manager.forget(m.id)
-            raise
-        return m
-
-    try:
-        m = await station.call(job)
-    except Exception as e:
-        raise_api_error(e)
-    rec, uavs = stored_mission(station, m.id)
-    return mission_out(station, rec, uavs)
+    return mission_out(await missions.create(spec, target_id=target_id))
 
 
 @router.get("", response_model=MissionList, summary="List missions (oldest first)")
 def list_missions(
-    station: StationDep,
+    missions: MissionsDep,
     principal: Viewer,
     state: Annotated[
         Literal["draft", "assigned", "running", "completed", "aborted"] | None, Query(description="only this state")
@@ -162,98 +115,67 @@ def list_missions(
     limit: Annotated[int, Query(ge=1, le=repo.MAX_PAGE)] = 100,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> MissionList:
-    with station.engine.connect() as conn:
-        records = repo.list_missions(conn, state=state, limit=limit, offset=offset)
-        out = [mission_out(station, r, repo.list_mission_uavs(conn, r.id)) for r in records]
+    out = [mission_out(v) for v in missions.page(state=state, limit=limit, offset=offset)]
     return MissionList(missions=out, count=len(out))
 
 
 @router.get("/{mission_id}", response_model=MissionOut, summary="One mission", responses={404: ERROR_RESPONSES[404]})
-def get_mission(station: StationDep, principal: Viewer, mission_id: str) -> MissionOut:
-    rec, uavs = stored_mission(station, mission_id)
-    return mission_out(station, rec, uavs)
+def get_mission(missions: MissionsDep, principal: Viewer, mission_id: str) -> MissionOut:
+    return mission_out(missions.get(mission_id))
 
 
-async def _operate(station: Station, mission_id: str, op: Any) -> OperationResult:
-    stored_mission(station, mission_id)  # 404 before queueing anything
-    try:
-        result: OperationResult = await station.call(op)
-    except Exception as e:
-        raise_api_error(e)
-    return result
+_OPERATION_ERRORS: dict[int | str, dict[str, Any]] = {s: ERROR_RESPONSES[s] for s in (403, 404, 409)}
 
 
 @router.post(
     "/{mission_id}/start",
     response_model=OperationOut,
     summary="Assign every UAV its slot and start the mission clock",
-    responses={403: ERROR_RESPONSES[403], 404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409]},
+    responses=_OPERATION_ERRORS,
 )
 async def start_mission(
-    station: StationDep, principal: Operator, mission_id: str, body: Annotated[StartBody | None, Body()] = None
+    missions: MissionsDep, principal: Operator, mission_id: str, body: Annotated[StartBody | None, Body()] = None
 ) -> OperationOut:
     b = body or StartBody()
-    result = await _operate(
-        station,
-        mission_id,
-        lambda: station.manager.start(mission_id, time.time_ns(), time_scale=b.time_scale, lead_s=b.lead_s),
-    )
-    events = _events_json(result)
-    _refuse_on(events, "mission.start_failed", "start_failed", f"mission {mission_id!r} did not start")
-    return _operation_out(station, result, events)
+    return operation_out(await missions.start(mission_id, time_scale=b.time_scale, lead_s=b.lead_s))
 
 
 @router.post(
     "/{mission_id}/abort",
     response_model=OperationOut,
     summary="Abort a mission: every UAV of its formation is told to abort",
-    responses={403: ERROR_RESPONSES[403], 404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409]},
+    responses=_OPERATION_ERRORS,
 )
-async def abort_mission(station: StationDep, principal: Operator, mission_id: str) -> OperationOut:
-    result = await _operate(station, mission_id, lambda: station.manager.abort(mission_id, reason=principal.name))
-    return _operation_out(station, result, _events_json(result))
+async def abort_mission(missions: MissionsDep, principal: Operator, mission_id: str) -> OperationOut:
+    return operation_out(await missions.abort(mission_id, reason=principal.name))
 
 
 @router.post(
     "/{mission_id}/complete",
     response_model=OperationOut,
     summary="Complete a running mission: every UAV is released",
-    responses={403: ERROR_RESPONSES[403], 404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409]},
+    responses=_OPERATION_ERRORS,
 )
-async def complete_mission(station: StationDep, principal: Operator, mission_id: str) -> OperationOut:
-    result = await _operate(station, mission_id, lambda: station.manager.complete(mission_id))
-    return _operation_out(station, result, _events_json(result))
+async def complete_mission(missions: MissionsDep, principal: Operator, mission_id: str) -> OperationOut:
+    return operation_out(await missions.complete(mission_id))
 
 
 @router.post(
     "/{mission_id}/uavs",
     response_model=OperationOut,
     summary="Add a UAV to a draft or running mission (placed by its current bearing)",
-    responses={403: ERROR_RESPONSES[403], 404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409]},
+    responses=_OPERATION_ERRORS,
 )
-async def join_mission(station: StationDep, principal: Operator, mission_id: str, body: JoinBody) -> OperationOut:
-    result = await _operate(station, mission_id, lambda: station.manager.join(mission_id, body.uav_id))
-    events = _events_json(result)
-    _refuse_on(events, "uav.join_failed", "join_failed", f"{body.uav_id} did not join mission {mission_id!r}")
-    return _operation_out(station, result, events)
+async def join_mission(missions: MissionsDep, principal: Operator, mission_id: str, body: JoinBody) -> OperationOut:
+    return operation_out(await missions.join(mission_id, body.uav_id))
 
 
 @router.delete(
     "/{mission_id}",
     status_code=status.HTTP_204_NO_CONTENT,
     summary="Delete a mission that is not running (its telemetry and events stay)",
-    responses={403: ERROR_RESPONSES[403], 404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409]},
+    responses=_OPERATION_ERRORS,
 )
-async def delete_mission(station: StationDep, principal: Operator, mission_id: str) -> Response:
-    stored_mission(station, mission_id)
-
-    def job() -> None:
-        if station.managed(mission_id) is not None:
-            station.manager.forget(mission_id)  # MissionStateError while running or assigned
-        station.persister.delete(mission_id)
-
-    try:
-        await station.call(job)
-    except Exception as e:
-        raise_api_error(e)
+async def delete_mission(missions: MissionsDep, principal: Operator, mission_id: str) -> Response:
+    await missions.delete(mission_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

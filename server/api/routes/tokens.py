@@ -3,24 +3,23 @@
 ``GET`` lists every token (revoked ones included) without hashes; ``POST`` creates one and
 answers its plaintext this once; ``DELETE /{token_id}`` revokes one (404 ``not_found`` if
 there is no such token or it is revoked already, 409 ``last_admin`` for the only active admin
-token). The store engine is ``app.state.station.engine``, the Authenticator
-``app.state.station.auth`` (revocation goes through it, so its cache forgets the token at once).
+token). Every route calls the :class:`~server.services.tokens.TokenService` (revocation goes
+through the Authenticator, so its cache forgets the token at once).
 """
 
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, cast
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request, Response
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
-from sqlalchemy import Engine
 
 from server.api.audit import note
-from server.api.auth import Authenticator, require
-from server.api.errors import ERROR_RESPONSES, ApiError
-from server.store import TokenRecord, repo, writes
-from server.store.errors import LastAdmin
+from server.api.auth import require
+from server.api.deps import TokensDep
+from server.api.errors import ERROR_RESPONSES
+from server.store import TokenRecord
 from server.store.models import ApiRole
 
 __all__ = ["TokenCreate", "TokenCreated", "TokenPublic", "router"]
@@ -84,27 +83,17 @@ class TokenCreated(TokenPublic):
     token: str = Field(description="the token; store it now, the server keeps only a hash")
 
 
-def _engine(request: Request) -> Engine:
-    return cast(Engine, request.app.state.station.engine)
-
-
-def _auth(request: Request) -> Authenticator:
-    return cast(Authenticator, request.app.state.station.auth)
-
-
 @router.get("", summary="List API tokens")
-def list_tokens(request: Request) -> list[TokenPublic]:
+def list_tokens(tokens: TokensDep) -> list[TokenPublic]:
     """Every token, oldest first, revoked ones included."""
-    with _engine(request).connect() as conn:
-        return [TokenPublic.of(r) for r in repo.list_tokens(conn)]
+    return [TokenPublic.of(r) for r in tokens.all()]
 
 
 @router.post("", status_code=201, summary="Create an API token", responses={422: ERROR_RESPONSES[422]})
-def create_token(body: TokenCreate, request: Request) -> TokenCreated:
+def create_token(body: TokenCreate, request: Request, tokens: TokensDep) -> TokenCreated:
     """Create a token; the answer holds its plaintext, shown this once."""
     note(request, name=body.name, new_role=body.role)
-    with writes(_engine(request)).begin() as conn:
-        new = repo.create_token(conn, body.name, body.role)
+    new = tokens.create(body.name, body.role)
     note(request, new_token_id=new.record.id)
     return TokenCreated(**TokenPublic.of(new.record).model_dump(), token=new.plaintext)
 
@@ -115,15 +104,7 @@ def create_token(body: TokenCreate, request: Request) -> TokenCreated:
     summary="Revoke an API token",
     responses={404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409]},
 )
-def revoke_token(token_id: str, request: Request) -> Response:
+def revoke_token(token_id: str, tokens: TokensDep) -> Response:
     """Revoke a token at once; the only active admin token cannot be revoked (409 ``last_admin``)."""
-    try:
-        revoked = _auth(request).revoke(token_id)
-    except LastAdmin as e:
-        raise ApiError(409, str(e), "last_admin") from None
-    if not revoked:
-        with _engine(request).connect() as conn:
-            record = repo.get_token(conn, token_id)
-        detail = f"no token {token_id!r}" if record is None else f"token {token_id!r} is already revoked"
-        raise ApiError(404, detail, "not_found")
+    tokens.revoke(token_id)
     return Response(status_code=204)

@@ -98,6 +98,31 @@ PUBLIC = {
         "subscribed",
     ],
     "server.bus.zenoh_bus": ["ZenohBus", "decode_state_sample"],
+    "server.services": ["Services", "build_services"],
+    "server.services.errors": [
+        "CommandNoReply",
+        "CommandRefused",
+        "InvalidParameter",
+        "InvalidState",
+        "InvalidValue",
+        "JoinFailed",
+        "JoinRefused",
+        "LastAdminToken",
+        "MissionNotFound",
+        "ServiceError",
+        "StartFailed",
+        "TokenNotFound",
+        "UavNotFound",
+        "Unavailable",
+        "translated",
+    ],
+    "server.services.events": ["ACTOR", "EmittedEventOut", "EventLog", "EventOut", "MAX_PENDING_EVENTS", "Publish"],
+    "server.services.fleet": ["LEAVES_FORMATION", "FleetService", "checked_uav_id"],
+    "server.services.jobs": ["ManagerJobs", "Submit"],
+    "server.services.live": ["LiveMetrics"],
+    "server.services.mission_data": ["CSV_CHUNK_ROWS", "MissionData", "MissionGraph", "csv_text"],
+    "server.services.missions": ["MissionService", "MissionView", "Operation", "checked_mission_id", "mission_exists"],
+    "server.services.tokens": ["Revoker", "TokenService"],
 }
 
 
@@ -107,6 +132,17 @@ def test_public_names(module: str) -> None:
     assert sorted(mod.__all__) == sorted(PUBLIC[module])
     for name in mod.__all__:
         assert hasattr(mod, name), f"{module}.{name}"
+
+
+def test_routes_call_services_only() -> None:
+    """Issue 12: the routes reach no part of the station (manager, engine, persister): they call services."""
+    root = pathlib.Path(importlib.import_module("server.api.routes").__file__ or "").parent
+    for path in sorted(root.glob("*.py")):
+        if path.name == "health.py":  # the probes report on the parts themselves
+            continue
+        text = path.read_text()
+        for part in ("station.manager", "station.engine", "station.persister", "server.station"):
+            assert part not in text, f"{path.name}: {part}"
 
 
 def test_server_never_imports_the_agents() -> None:

@@ -294,8 +294,9 @@ def test_a_released_uav_leaves_its_formation(world: World, make_state: StateFact
 def test_mission_data_graph_telemetry_metrics(world: World) -> None:
     data = world.services.data
     mission_id = run(world.services.missions.create(SPEC)).record.id
-    view, slot_ids, graph = data.graph(mission_id)
-    assert slot_ids == RING_ORDER and graph["kind"] == "ring" and view.record.id == mission_id
+    g = data.graph(mission_id)
+    assert g.slot_ids == RING_ORDER and g.graph["kind"] == "ring" and g.mission.record.id == mission_id
+    assert g.graph["in_degree"] == [2, 2, 2, 2] and g.graph["has_spanning_tree"] is True
     with pytest.raises(se.InvalidParameter, match=r"^since_s \(5.0\) is after until_s \(1.0\)$"):
         data.telemetry(mission_id, None, 5.0, 1.0, 100)
     with pytest.raises(se.MissionNotFound):
