@@ -4,18 +4,18 @@
 :class:`~server.settings.Settings` and owns:
 
 * the store: Alembic ``upgrade`` at start, one engine and the :class:`~server.formation.persist.MissionPersister`;
-  telemetry is stored by a separate process (:mod:`server.ingest.worker`, managed by
-  :class:`~server.ingest.storage_process.StorageProcess`; ``SKYRING_INGEST_PROCESS=false`` keeps a
-  :class:`~server.store.TelemetryWriter` thread in this process instead), so that storing every
-  sample never competes for this interpreter's GIL with the API and the fleet watch;
 * one Zenoh session: an embedded router on ``settings.zenoh_listen`` (default
   ``tcp/127.0.0.1:7447``), or a client of the routers in ``SKYRING_ZENOH_CONNECT`` / the
   Zenoh config file; on it the :class:`~server.bus.zenoh_bus.ZenohBus`;
-* the ingest (:class:`~server.ingest.states.Ingest`: bus thread → live buffer, and the writer when storage
-  is in-process); with the storage worker this process does not subscribe to states at all: the
-  worker, which decodes every sample anyway, relays the newest per UAV every 10 ms on a pipe
-  (:mod:`server.ingest.relay`), and while that feed is down the fleet registry holds its links
+* the ingest (:func:`server.ingest.source.open_ingest`), the bus's one source of states: by default
+  a separate storage process decodes, counts and stores every sample (so that storing never
+  competes for this interpreter's GIL with the API and the fleet watch) and relays the newest
+  state per UAV every 10 ms; ``SKYRING_INGEST_PROCESS=false`` subscribes and stores in this
+  process instead. Its counters are ``/metrics``' telemetry, its health ``/readyz``'s ``writer``
+  check, and while its feed is down the fleet registry holds its links
   (:meth:`~server.fleet.registry.FleetRegistry.set_hearing`: a storage restart must not lose the fleet);
+* the live buffer (:class:`~server.ingest.states.LiveBuffer`), registered on the bus: the newest
+  state per UAV of each mission for the WebSocket fan-out;
 * the fleet registry, the formation manager and the fleet supervisor, all owned by one
   :class:`~server.formation.worker.ManagerWorker` thread: API operations are jobs on it (:meth:`call`),
   and between them a 10 Hz tick drains the inbox, judges links, re-plans, updates the live
@@ -28,10 +28,10 @@ Every event (the manager's, the monitors' alerts, the API's audits) is stored in
 published on ``{prefix}/gcs/events`` (manager events) and fanned out to WebSocket subscribers.
 
 Restart recovery: the first job loads every stored mission, listens until every UAV of a
-running mission has been heard (on a state subscriber of its own while it listens, since the
-storage worker may not relay yet: :meth:`ZenohBus.hearing_states
-<server.bus.zenoh_bus.ZenohBus.hearing_states>`; at most ``lost_after_s``; agents retry their router link every
-second, :data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.recover
+running mission has been heard (through :meth:`IngestSource.listening
+<server.ingest.source.IngestSource.listening>`, since the storage worker may not relay yet; at most
+``lost_after_s``; agents retry their router link every second,
+:data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.recover
 <server.formation.manager.FormationManager.recover>`, which continues running missions without
 re-assigning UAVs that already fly them. :attr:`recovered` turns True when that is done.
 """
@@ -51,7 +51,7 @@ from typing import Any, TypeVar
 import zenoh
 from sqlalchemy import text
 
-from protocol import GcsEvent, Keys, UavState
+from protocol import GcsEvent, Keys
 from protocol.zenoh_config import build_config
 from server.api.auth import Authenticator
 from server.bus.zenoh_bus import ZenohBus
@@ -64,11 +64,11 @@ from server.formation.persist import MissionPersister
 from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
-from server.ingest.states import Ingest
-from server.ingest.storage_process import StorageProcess, router_endpoint_for
+from server.ingest.source import IngestSource, open_ingest
+from server.ingest.states import LiveBuffer
 from server.live.monitor import MissionMonitor
 from server.settings import Settings
-from server.store import TelemetryWriter, make_engine, repo, upgrade, writes
+from server.store import make_engine, repo, upgrade, writes
 
 __all__ = ["Station"]
 
@@ -120,30 +120,8 @@ class Station:
         self.started_ns = time.time_ns()
         upgrade(s.database_url)
         self.engine = make_engine(s.database_url)
-        self.storage: StorageProcess | None = None
-        self.writer: TelemetryWriter | None = None
-        endpoint = router_endpoint_for(s.zenoh_listen) if s.embedded_router else None
-        if s.ingest_process and (endpoint is not None or not s.embedded_router):
-            self.storage = StorageProcess(
-                database_url=s.database_url,
-                prefix=s.key_prefix,
-                connect=[endpoint] if endpoint is not None else s.zenoh_connect,
-                zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
-                batch_size=s.writer_batch_size,
-                max_delay_s=s.writer_max_delay_s,
-                queue_size=s.writer_queue_size,
-                on_states=self._on_relayed_states,
-            )
-            self.storage.start(wait=False)  # first: its imports take ~1 s; it connects once the router is up
-        else:
-            if s.ingest_process:
-                log.warning("the router's port is chosen by the OS: telemetry is stored in this process")
-            self.writer = TelemetryWriter(
-                self.engine,
-                maxsize=s.writer_queue_size,
-                batch_size=s.writer_batch_size,
-                max_delay_s=s.writer_max_delay_s,
-            )
+        self.session = zenoh.open(self._zenoh_config())
+        self.ingest: IngestSource = open_ingest(s, self.engine, self.session, self.keys)  # early: the worker starts
         self.auth = Authenticator(self.engine, enabled=s.auth_enabled)
         secret = s.admin_token.get_secret_value() if s.admin_token is not None else None
         created = self.auth.bootstrap_admin(secret)
@@ -159,15 +137,12 @@ class Station:
             max_message_bytes=s.ws_max_message_bytes,
             mission_exists=self._mission_exists,
         )
-        self.session = zenoh.open(self._zenoh_config())
-        # with storage in its own process, states come from it, decoded once (server.ingest.relay)
-        self.bus = ZenohBus(self.session, self.keys, subscribe_states=self.storage is None)
-        self.ingest = Ingest(self.writer, count=self.storage is None)  # else the worker counts
-        self._ingest_reg = self.bus.on_state(self.ingest.on_state)
+        self.bus = ZenohBus(self.session, self.keys, states=self.ingest)
+        self.live = LiveBuffer()
+        self._live_reg = self.bus.on_states(self.live.on_states)
         self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
         self.inbox = BusInbox(self.bus)
-        if self.storage is not None:
-            self.registry.set_hearing(False)  # until the worker relays states (/readyz waits for it too)
+        self.registry.set_hearing(self.ingest.health().hearing)  # a worker's feed: once it relays states
         self.manager = FormationManager(
             self.bus,
             self.registry,
@@ -219,11 +194,10 @@ class Station:
         parts: list[tuple[str, Callable[[], object]]] = [
             ("worker", lambda: self.worker.stop()),
             ("inbox", lambda: self.inbox.close()),
-            ("_ingest_reg", lambda: self._ingest_reg.cancel()),
+            ("_live_reg", lambda: self._live_reg.cancel()),
             ("bus", lambda: self.bus.close()),
             ("session", lambda: self.session.close()),  # type: ignore[no-untyped-call]
-            ("storage", lambda: self.storage.stop() if self.storage is not None else None),
-            ("writer", lambda: self.writer.close(timeout=10.0) if self.writer is not None else None),
+            ("ingest", lambda: self.ingest.close()),
             ("engine", lambda: self.engine.dispose()),
         ]
         for attr, fn in parts:
@@ -251,7 +225,7 @@ class Station:
         try:
             missions = self.persister.load_all()
             expected = {u for m in missions if m.state == "running" for u in m.slot_ids}
-            with self.bus.hearing_states():  # the storage worker may not relay states yet
+            with self.ingest.listening():  # the storage worker may not relay states yet
                 self._listen_for(expected)
             self.manager.recover(missions)
             running = [m.id for m in missions if m.state == "running"]
@@ -264,14 +238,6 @@ class Station:
             self.recovered = True
             self._persist()
             self._flush_events()
-
-    def _on_relayed_states(self, states: list[UavState]) -> None:
-        """States relayed by the storage worker (its reader thread): the live feed and the fleet watch.
-        (The worker starts before them: a batch that comes first is dropped, the next one has news.)"""
-        inbox = getattr(self, "inbox", None)
-        if inbox is not None:
-            self.ingest.on_states(states)
-            inbox.on_states(states)
 
     def _listen_for(self, expected: set[str]) -> None:
         """Hear the fleet before recovery: until every UAV of a running mission has sent a state,
@@ -295,10 +261,9 @@ class Station:
             log.exception("persisting missions failed (retried at the next tick)")
 
     def _tick(self) -> None:
-        if self.storage is not None:
-            self.storage.check()  # restarts a dead storage worker
-            feeding = self.storage.feeding  # deaf since the last sign of a working feed, not since now:
-            self.registry.set_hearing(feeding, None if feeding else self.storage.fed_until_mono_s)
+        self.ingest.poll()  # restarts a dead storage worker
+        h = self.ingest.health()  # deaf since the last sign of a working feed, not since now:
+        self.registry.set_hearing(h.hearing, h.deaf_since_mono_s)
         if not self.recovered:
             return
         self.supervisor.step()
@@ -432,7 +397,7 @@ class Station:
         while True:
             await asyncio.sleep(_FANOUT_PERIOD_S)
             try:
-                live = self.ingest.take_live()
+                live = self.live.take()
                 if not live or not self.hub.stats().get("clients"):
                     continue
                 for mission_id, states in live.items():
@@ -497,18 +462,7 @@ class Station:
         except Exception as e:
             checks["store"] = f"unreachable: {type(e).__name__}"
         checks["zenoh"] = "ok" if not self.session.is_closed() else "closed"
-        if self.storage is not None:
-            st = self.storage
-            if not st.alive:
-                checks["writer"] = "storage worker stopped (restarting)"
-            elif not st.ready:
-                checks["writer"] = "storage worker starting"
-            elif st.report_age_s() > 3.0:
-                checks["writer"] = f"storage worker silent for {st.report_age_s():.1f} s"
-            else:
-                checks["writer"] = "ok"
-        else:
-            checks["writer"] = "ok" if self.writer is not None and self.writer.alive else "stopped"
+        checks["writer"] = self.ingest.health().storing
         checks["manager"] = "ok" if self.worker.alive else "stopped"
         checks["recovery"] = (
             "ok" if self.recovered and self.recovery_error is None else (self.recovery_error or "in progress")
@@ -516,26 +470,8 @@ class Station:
         return {"ready": all(v == "ok" for v in checks.values()), "checks": checks}
 
     def counters(self) -> dict[str, float]:
-        """Telemetry counters for ``/metrics``: the storage worker's, or this process's writer and ingest."""
-        if self.storage is not None:
-            return self.storage.counters()
-        assert self.writer is not None
-        w = self.writer.stats()
-        i = self.ingest.counters()
-        return {
-            "received": float(i["received"] + self.bus.malformed.total),
-            "decoded": float(i["received"]),
-            "written": float(w["written"]),
-            "dropped": float(w["dropped"]),
-            "malformed": float(self.bus.malformed.total),
-            "gaps": float(i["gaps"]),
-            "out_of_order": float(i["out_of_order"]),
-            "queue_depth": float(w["queue_depth"]),
-            "queue_maxsize": float(w["queue_maxsize"]),
-            "batches": float(w["batches"]),
-            "write_errors": float(w["write_errors"]),
-            "max_lag_s": float(w["max_lag_s"]) if math.isfinite(float(w["max_lag_s"])) else 0.0,
-        }
+        """Telemetry counters for ``/metrics``: the ingest's (the storage worker's, or this process's)."""
+        return self.ingest.counters()
 
 
 def event_json(rec: Any) -> dict[str, Any]:

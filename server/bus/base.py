@@ -9,12 +9,18 @@ goes through a :class:`Bus`:
   :class:`BusError` when there was no usable reply. It never retries: retrying with the same
   ``command_id`` is the caller's policy (:mod:`server.fleet.commands`).
 * ``publish_event(event)``: a :class:`~protocol.GcsEvent` on ``{prefix}/gcs/events``.
-* ``on_state(callback)`` / ``on_liveliness(callback)``: register for every decoded
-  :class:`~protocol.UavState` and for liveliness changes ``(uav_id, alive)``. Callbacks may
-  run on a thread the bus owns (Zenoh's), so they must be quick and thread-safe: hand the
-  data over through a queue (:class:`server.fleet.inbox.BusInbox`). Each registration returns a
+* ``on_state(callback)`` / ``on_states(callback)`` / ``on_liveliness(callback)``: register for
+  every decoded :class:`~protocol.UavState` (one at a time, or in the batches they arrive in)
+  and for liveliness changes ``(uav_id, alive)``. Callbacks may run on a thread the bus owns
+  (Zenoh's, or a relay reader's), so they must be quick and thread-safe: hand the data over
+  through a queue (:class:`server.fleet.inbox.BusInbox`). Each registration returns a
   :class:`Registration`; ``cancel()`` it (or use it as a context manager) so nothing leaks.
   A new liveliness callback is first told about every UAV the bus knows to be alive.
+
+The two state registrations alone are a :class:`StateSource`: the bus is one, and so is each
+ground-station ingest (:mod:`server.ingest.source`: its own subscriber, or the states relayed by
+the storage worker), which a bus can take its states from. :class:`StateCallbacks` holds the
+registrations of a source and delivers to them.
 
 Implementations: :class:`server.bus.zenoh_bus.ZenohBus` (real Zenoh) and
 :class:`server.bus.memory_bus.InMemoryBus` (scripted replies, for unit tests of the logic).
@@ -24,7 +30,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -37,12 +43,17 @@ __all__ = [
     "LivelinessCallback",
     "Registration",
     "StateCallback",
+    "StateCallbacks",
+    "StateSource",
+    "StatesCallback",
 ]
 
 log = logging.getLogger("skyring.server.bus")
 
 StateCallback = Callable[[UavState], None]
 """Called with every decoded UAV state (possibly on a bus-owned thread)."""
+StatesCallback = Callable[[Sequence[UavState]], None]
+"""Called with decoded UAV states received together, in arrival order (possibly on a bus-owned thread)."""
 LivelinessCallback = Callable[[str, bool], None]
 """Called with ``(uav_id, alive)`` when a liveliness token appears (True) or goes (False)."""
 
@@ -59,7 +70,19 @@ class BusError:
     retry: bool = True
 
 
-class Bus(Protocol):
+class StateSource(Protocol):
+    """Where decoded UAV states come from (module docstring): a bus, or a ground-station ingest."""
+
+    def on_state(self, callback: StateCallback) -> Registration:
+        """Call ``callback`` with every UAV state from now on."""
+        ...
+
+    def on_states(self, callback: StatesCallback) -> Registration:
+        """Call ``callback`` with every batch of UAV states from now on (a batch may hold one)."""
+        ...
+
+
+class Bus(StateSource, Protocol):
     """What the ground-station logic needs from the network (module docstring)."""
 
     def send_command(self, uav_id: str, command: Command, timeout_s: float) -> CommandReply | BusError:
@@ -68,10 +91,6 @@ class Bus(Protocol):
 
     def publish_event(self, event: GcsEvent) -> None:
         """Publish a ground-station event to everyone; never raises for a network problem."""
-        ...
-
-    def on_state(self, callback: StateCallback) -> Registration:
-        """Call ``callback`` with every UAV state from now on."""
         ...
 
     def on_liveliness(self, callback: LivelinessCallback) -> Registration:
@@ -142,3 +161,37 @@ class CallbackList:
                 cb(*args)
             except Exception:  # a consumer's bug must not reach the bus thread or stop the others
                 log.exception("%s callback failed", self._what)
+
+
+class StateCallbacks:
+    """The state registrations of a :class:`StateSource`; :meth:`deliver` calls them (thread-safe).
+
+    Per-state callbacks get the states of a batch one by one; a callback that raises is logged and
+    skipped (for that state), as in :class:`CallbackList`.
+    """
+
+    def __init__(self) -> None:
+        self._callbacks = CallbackList("state")
+
+    def on_state(self, callback: StateCallback) -> Registration:
+        """Register ``callback`` for every state, one at a time."""
+
+        def each(states: Sequence[UavState]) -> None:
+            for state in states:
+                try:
+                    callback(state)
+                except Exception:  # as CallbackList: a consumer's bug must not stop the batch
+                    log.exception("state callback failed")
+
+        return self._callbacks.add(each)
+
+    def on_states(self, callback: StatesCallback) -> Registration:
+        """Register ``callback`` for every batch."""
+        return self._callbacks.add(callback)
+
+    def deliver(self, states: Sequence[UavState]) -> None:
+        """Hand ``states`` (received together) to every callback registered now."""
+        self._callbacks.call(states)
+
+    def __len__(self) -> int:
+        return len(self._callbacks)

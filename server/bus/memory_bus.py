@@ -15,19 +15,29 @@ One-shot steps queued with :meth:`InMemoryBus.queue` are used first, in order; t
 standing behaviour set with :meth:`InMemoryBus.behave` (per UAV and op, per UAV, or the
 bus default, which is :class:`Ack`). A UAV that is not :meth:`connected` is silent whatever its
 script. Every attempt is recorded in :attr:`InMemoryBus.sent`. States and liveliness changes
-are injected with :meth:`InMemoryBus.inject_state` / :meth:`InMemoryBus.inject_liveliness`
-and delivered synchronously on the caller's thread. Thread-safe.
+are injected with :meth:`InMemoryBus.inject_state` (one; :meth:`InMemoryBus.inject_states`: a
+batch received together) / :meth:`InMemoryBus.inject_liveliness` and delivered synchronously
+on the caller's thread. Thread-safe.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import defaultdict, deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, TypeAlias
 
 from protocol import Command, CommandReply, GcsEvent, UavMode, UavState
-from server.bus.base import BusError, CallbackList, LivelinessCallback, Registration, StateCallback
+from server.bus.base import (
+    BusError,
+    CallbackList,
+    LivelinessCallback,
+    Registration,
+    StateCallback,
+    StateCallbacks,
+    StatesCallback,
+)
 
 __all__ = ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"]
 
@@ -92,7 +102,7 @@ class InMemoryBus:
         self._queued: dict[str, deque[Step]] = defaultdict(deque)
         self._handled: dict[tuple[str, str], CommandReply] = {}
         self._disconnected: set[str] = set()
-        self._states = CallbackList("state")
+        self._states = StateCallbacks()
         self._liveliness = CallbackList("liveliness")
         self._alive: set[str] = set()
         self.sent: list[SentCommand] = []
@@ -157,7 +167,10 @@ class InMemoryBus:
             self.events.append(event)
 
     def on_state(self, callback: StateCallback) -> Registration:
-        return self._states.add(callback)
+        return self._states.on_state(callback)
+
+    def on_states(self, callback: StatesCallback) -> Registration:
+        return self._states.on_states(callback)
 
     def on_liveliness(self, callback: LivelinessCallback) -> Registration:
         with self._lock:
@@ -169,7 +182,11 @@ class InMemoryBus:
     # -- injection --------------------------------------------------------------------------
     def inject_state(self, state: UavState) -> None:
         """Deliver ``state`` to every state callback (synchronously)."""
-        self._states.call(state)
+        self._states.deliver((state,))
+
+    def inject_states(self, states: Sequence[UavState]) -> None:
+        """Deliver ``states`` as one batch received together (synchronously)."""
+        self._states.deliver(states)
 
     def inject_liveliness(self, uav_id: str, alive: bool) -> None:
         """A token of ``uav_id`` appears (True) or goes away (False)."""

@@ -9,11 +9,12 @@
   taken.
 * Events: one publisher on ``keys.gcs_events`` declared with encoding ``application/json``
   and congestion control BLOCK.
-* States: ONE wildcard subscriber on ``keys.all_uav_states`` with a callback; each payload is
-  decoded with :func:`protocol.decode`; a payload that does not decode, or whose ``uav_id``
-  differs from its key, is counted in a :class:`~protocol.MalformedCounter` and dropped (never
-  fatal). With ``subscribe_states=False`` there is no state subscriber: the ground station gets
-  states from its storage worker instead, decoded once (:mod:`server.ingest.relay`).
+* States: by default a :class:`ZenohStates` of its own, ONE wildcard subscriber on
+  ``keys.all_uav_states`` with a callback; each payload is decoded with :func:`protocol.decode`;
+  a payload that does not decode, or whose ``uav_id`` differs from its key, is counted in a
+  :class:`~protocol.MalformedCounter` and dropped (never fatal). Given ``states=`` (another
+  :class:`~server.bus.base.StateSource`: the ground station's ingest, :mod:`server.ingest.source`)
+  the bus declares no state subscriber and its state registrations are that source's.
 * Liveliness: ``session.liveliness().declare_subscriber(keys.all_alive_uavs, cb,
   history=True)``: tokens that exist already are reported at once, later ones as they
   appear (PUT) and go (DELETE).
@@ -28,8 +29,6 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Iterator
-from typing import Any
 
 import zenoh
 
@@ -47,9 +46,18 @@ from protocol import (
     encode,
     has_match,
 )
-from server.bus.base import BusError, CallbackList, LivelinessCallback, Registration, StateCallback
+from server.bus.base import (
+    BusError,
+    CallbackList,
+    LivelinessCallback,
+    Registration,
+    StateCallback,
+    StateCallbacks,
+    StatesCallback,
+    StateSource,
+)
 
-__all__ = ["ZenohBus", "decode_state_sample"]
+__all__ = ["ZenohBus", "ZenohStates", "decode_state_sample"]
 
 log = logging.getLogger("skyring.server.bus")
 
@@ -57,12 +65,51 @@ _IMMEDIATE_FRACTION = 0.5
 """A get that ends with no reply before this fraction of its timeout found no queryable."""
 
 
+class ZenohStates:
+    """:class:`~server.bus.base.StateSource` over one wildcard state subscriber of its own on
+    ``session`` (module docstring); bad payloads are counted in ``malformed``. :meth:`close` (or
+    leaving the ``with`` block) undeclares it; the caller owns the session."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, malformed: MalformedCounter) -> None:
+        self.keys = keys
+        self.malformed = malformed
+        self._callbacks = StateCallbacks()
+        self._sub: zenoh.Subscriber[None] | None = session.declare_subscriber(keys.all_uav_states, self._on_sample)
+
+    def on_state(self, callback: StateCallback) -> Registration:
+        """``callback(state)`` on Zenoh's thread for every valid state from now on."""
+        return self._callbacks.on_state(callback)
+
+    def on_states(self, callback: StatesCallback) -> Registration:
+        """``callback(states)`` on Zenoh's thread; each sample is its own batch of one."""
+        return self._callbacks.on_states(callback)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        state = decode_state_sample(sample, self.keys, self.malformed)
+        if state is not None:
+            self._callbacks.deliver((state,))
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent; quiet once the session is closed)."""
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> ZenohStates:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class ZenohBus:
     """:class:`~server.bus.base.Bus` on an open ``zenoh.Session`` (the caller owns and closes the session).
 
-    ``keys``: the key prefix. ``malformed``: where bad state payloads are counted (a new
-    counter by default; see :attr:`malformed`). Declares its three entities at construction;
-    :meth:`close` (or leaving the ``with`` block) undeclares them.
+    ``keys``: the key prefix. ``malformed``: where bad payloads are counted (a new counter by
+    default; see :attr:`malformed`). ``states``: where states come from (default: a
+    :class:`ZenohStates` of its own on ``session``, counting into ``malformed``). Declares its
+    entities at construction; :meth:`close` (or leaving the ``with`` block) undeclares them.
     """
 
     def __init__(
@@ -71,12 +118,11 @@ class ZenohBus:
         keys: Keys,
         *,
         malformed: MalformedCounter | None = None,
-        subscribe_states: bool = True,
+        states: StateSource | None = None,
     ) -> None:
         self.session = session
         self.keys = keys
         self.malformed = malformed if malformed is not None else MalformedCounter()
-        self._states = CallbackList("state")
         self._liveliness = CallbackList("liveliness")
         self._alive_lock = threading.Lock()
         self._alive: set[str] = set()
@@ -84,9 +130,10 @@ class ZenohBus:
         self._events_pub = session.declare_publisher(
             keys.gcs_events, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._state_sub: zenoh.Subscriber[None] | None = None
-        if subscribe_states:
-            self._state_sub = session.declare_subscriber(keys.all_uav_states, self._on_state_sample)
+        self._own_states: ZenohStates | None = None
+        if states is None:
+            states = self._own_states = ZenohStates(session, keys, self.malformed)
+        self._states: StateSource = states
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive_uavs, self._on_alive_sample, history=True
         )
@@ -131,24 +178,12 @@ class ZenohBus:
 
     # -- callbacks --------------------------------------------------------------------------
     def on_state(self, callback: StateCallback) -> Registration:
-        """``callback(state)`` on Zenoh's thread for every valid state from now on (never called
-        with ``subscribe_states=False``)."""
-        return self._states.add(callback)
+        """``callback(state)`` for every valid state from now on (on the state source's thread)."""
+        return self._states.on_state(callback)
 
-    @contextlib.contextmanager
-    def hearing_states(self) -> Iterator[None]:
-        """A state subscriber of its own for the duration of the block, when the bus has none
-        (``subscribe_states=False``): the ground station's restart recovery hears the fleet at once
-        instead of waiting for its storage worker to start relaying (a no-op otherwise)."""
-        if self._state_sub is not None:
-            yield
-            return
-        sub = self.session.declare_subscriber(self.keys.all_uav_states, self._on_state_sample)
-        try:
-            yield
-        finally:
-            with contextlib.suppress(zenoh.ZError):
-                sub.undeclare()  # type: ignore[no-untyped-call]
+    def on_states(self, callback: StatesCallback) -> Registration:
+        """``callback(states)`` for every batch of valid states from now on (on the state source's thread)."""
+        return self._states.on_states(callback)
 
     def on_liveliness(self, callback: LivelinessCallback) -> Registration:
         """``callback(uav_id, alive)``: first for every UAV alive now, then for every change."""
@@ -165,11 +200,6 @@ class ZenohBus:
         with self._alive_lock:
             return set(self._alive)
 
-    def _on_state_sample(self, sample: zenoh.Sample) -> None:
-        state = decode_state_sample(sample, self.keys, self.malformed)
-        if state is not None:
-            self._states.call(state)
-
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         uav_id = self.keys.parse_alive_uav(sample.key_expr)
         if uav_id is None:
@@ -185,16 +215,17 @@ class ZenohBus:
 
     # -- lifetime ---------------------------------------------------------------------------
     def close(self) -> None:
-        """Undeclare the publisher and both subscribers (idempotent); the session stays open."""
+        """Undeclare the publisher and the subscribers (idempotent); the session, and a ``states``
+        source given to it, stay open."""
         if self._closed:
             return
         self._closed = True
-        entities: list[Any] = [self._alive_sub, self._state_sub, self._events_pub]
-        for entity in entities:
-            if entity is None:
-                continue
-            with contextlib.suppress(zenoh.ZError):
-                entity.undeclare()
+        with contextlib.suppress(zenoh.ZError):
+            self._alive_sub.undeclare()  # type: ignore[no-untyped-call]
+        if self._own_states is not None:
+            self._own_states.close()
+        with contextlib.suppress(zenoh.ZError):
+            self._events_pub.undeclare()  # type: ignore[no-untyped-call]
 
     def __enter__(self) -> ZenohBus:
         return self

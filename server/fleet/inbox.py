@@ -68,14 +68,10 @@ class BusInbox:
         """States replaced by a newer one of the same UAV before a drain."""
         self.dropped = 0
         """Liveliness changes dropped because the queue was full."""
-        self._registrations: list[Registration] = [bus.on_state(self._on_state), bus.on_liveliness(self._on_alive)]
-
-    def _on_state(self, state: UavState) -> None:
-        self.on_states((state,))
+        self._registrations: list[Registration] = [bus.on_states(self.on_states), bus.on_liveliness(self._on_alive)]
 
     def on_states(self, states: Sequence[UavState]) -> None:
-        """States received together (one lock, one receipt time): the bus's callback, or the ground
-        station's reader of the states the storage worker relays (:mod:`server.ingest.relay`)."""
+        """States received together (one lock, one receipt time): the bus's batch callback."""
         clock = self.clock
         mono_s, wall_ns = clock.monotonic_s(), clock.wall_ns()
         with self._lock:

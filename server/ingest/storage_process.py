@@ -8,20 +8,22 @@ ground station, even after a SIGKILL of the parent.
 
 With ``on_states`` the worker also relays the states it decodes (:mod:`server.ingest.relay`) on a
 pipe of its own (``--relay-fd``); a reader thread per worker hands every batch to ``on_states``,
-and :attr:`StorageProcess.feeding` says whether that feed can be trusted now.
+and :attr:`StorageProcess.feeding` says whether that feed can be trusted now. The ground station
+sees it as a state source (:class:`server.ingest.source.RelayedIngest`).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, BinaryIO, Final
 
@@ -29,7 +31,14 @@ from protocol import UavState
 from protocol.zenoh_config import endpoint_address
 from server.ingest.relay import RelayError, read_frames
 
-__all__ = ["COUNTER_KEYS", "FEED_GRACE_S", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
+__all__ = [
+    "COUNTER_KEYS",
+    "FEED_GRACE_S",
+    "FEED_REPORT_AGE_S",
+    "StorageProcess",
+    "router_endpoint_for",
+    "telemetry_counters",
+]
 
 log = logging.getLogger("skyring.server.storage")
 
@@ -49,6 +58,18 @@ FEED_REPORT_AGE_S: Final = 1.0
 """A worker silent longer than this (it reports every 0.2 s) is not trusted to relay states."""
 FEED_GRACE_S: Final = 1.0
 """A new worker that has relayed nothing is trusted after this long (its subscriber is routed by then)."""
+
+
+def telemetry_counters(report: Mapping[str, Any], base: Mapping[str, float] | None = None) -> dict[str, float]:
+    """The telemetry counters of ``/metrics`` from an ingest report (:func:`server.ingest.states.ingest_report`,
+    a worker's report line): :data:`COUNTER_KEYS` plus ``base`` (those of previous workers), then
+    ``queue_depth``, ``queue_maxsize`` and ``max_lag_s`` (0 until known)."""
+    out = {k: (base[k] if base is not None else 0.0) + float(report.get(k, 0)) for k in COUNTER_KEYS}
+    out["queue_depth"] = float(report.get("queue_depth", 0))
+    out["queue_maxsize"] = float(report.get("queue_maxsize", 0))
+    lag = float(report.get("max_lag_s", 0.0))
+    out["max_lag_s"] = lag if math.isfinite(lag) else 0.0
+    return out
 
 
 def router_endpoint_for(listen: Sequence[str]) -> str | None:
@@ -235,11 +256,7 @@ class StorageProcess:
         with self._lock:
             latest = dict(self._latest)
             base = dict(self._base)
-        out = {k: base[k] + float(latest.get(k, 0)) for k in COUNTER_KEYS}
-        out["queue_depth"] = float(latest.get("queue_depth", 0))
-        out["queue_maxsize"] = float(latest.get("queue_maxsize", 0))
-        out["max_lag_s"] = float(latest.get("max_lag_s", 0.0))
-        return out
+        return telemetry_counters(latest, base)
 
     def _fold(self) -> None:
         with self._lock:

@@ -11,10 +11,11 @@ samples from ~20-30 k samples/s (bench/pipeline.py). Here the worker has its own
 It opens a Zenoh *client* session to the router (the embedded one or SKYRING_ZENOH_CONNECT),
 declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel (no Python
 callback per sample on Zenoh's thread), and one thread drains it in batches: decode with
-:func:`protocol.decode`, count malformed payloads and ``seq`` gaps (:class:`server.ingest.states.Ingest`),
-offer the batch to a :class:`~server.store.TelemetryWriter`, *waiting* for room when its queue
-is full. Nothing is dropped for speed: when storage falls behind, the FIFO fills, Zenoh stops
-reading, and BLOCK publishers are slowed down (back-pressure) instead.
+:func:`protocol.decode`, count malformed payloads and ``seq`` gaps
+(:class:`server.ingest.states.SeqCounter`), offer the batch to a
+:class:`~server.store.TelemetryWriter`, *waiting* for room when its queue is full
+(:func:`server.ingest.states.store`). Nothing is dropped for speed: when storage falls behind,
+the FIFO fills, Zenoh stops reading, and BLOCK publishers are slowed down (back-pressure) instead.
 
 With ``--relay-fd N`` the decoded states also go to the ground station on that pipe, the newest
 per UAV every 10 ms (:mod:`server.ingest.relay`): the station does not subscribe to every sample
@@ -79,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from protocol.zenoh_config import build_config
     from server.bus.zenoh_bus import decode_state_sample
     from server.ingest.relay import RelaySender
-    from server.ingest.states import Ingest
+    from server.ingest.states import SeqCounter, ingest_report, store
     from server.store import TelemetryWriter, make_engine
 
     try:
@@ -99,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"ingest worker: error: {e}\n")
         return 2
     malformed = MalformedCounter()
-    ingest = Ingest(writer, live=False, block_s=10.0)  # a store stalled longer than this drops (counted)
+    counter = SeqCounter()
     stop = threading.Event()
     relay: RelaySender | None = None
     if args.relay_fd is not None:
@@ -116,19 +117,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if states:
             if relay is not None:  # first: the station's live view must not wait for a slow store
                 relay.put(states)
-            ingest.on_states(states)  # may wait for room in the writer's queue (back-pressure)
+            store(states, counter, writer, block_s=10.0)  # back-pressure; a store stalled longer drops (counted)
 
     def report(**extra: Any) -> None:
-        c = ingest.counters()
-        w = writer.stats()
         line = {
-            **w,
-            "received": c["received"] + malformed.total,
-            "decoded": c["received"],
-            "malformed": malformed.total,
-            "gaps": c["gaps"],
-            "out_of_order": c["out_of_order"],
-            "uavs": c["uavs"],
+            **ingest_report(counter, malformed, writer),
             "linked": linked(),
             **({"relay_frames": relay.frames, "relay_states": relay.states} if relay is not None else {}),
             **extra,

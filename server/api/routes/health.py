@@ -72,14 +72,15 @@ class StationCollector(Collector):
         yield CounterMetricFamily(
             "skyring_ws_dropped", "WebSocket messages dropped for slow clients", value=float(hub.get("dropped", 0))
         )
-        if st.storage is not None:
+        ingest = st.ingest.health()
+        if ingest.worker_restarts is not None:  # storage in its own process
             yield CounterMetricFamily(
-                "skyring_storage_worker_restarts", "storage worker restarts", value=float(st.storage.restarts)
+                "skyring_storage_worker_restarts", "storage worker restarts", value=float(ingest.worker_restarts)
             )
             yield GaugeMetricFamily(
                 "skyring_storage_feeding",
                 "1 while the storage worker relays states to the fleet watch (0: links are held)",
-                value=1.0 if st.storage.feeding else 0.0,
+                value=1.0 if ingest.hearing else 0.0,
             )
         yield CounterMetricFamily("skyring_manager_ticks", "fleet watch ticks", value=float(st.worker.ticks))
         yield GaugeMetricFamily(

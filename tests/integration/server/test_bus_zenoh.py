@@ -30,7 +30,7 @@ import zenoh
 
 from protocol import ENCODING, Command, GcsEvent, Keys, UavState, decode, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
-from server.bus.base import BusError
+from server.bus.base import BusError, StateCallbacks
 from server.bus.zenoh_bus import ZenohBus
 from server.fleet.inbox import BusInbox
 from server.fleet.registry import FleetRegistry
@@ -390,10 +390,12 @@ def test_bad_state_payloads_are_counted_and_good_ones_delivered() -> None:
 
 
 def test_without_a_state_subscriber_states_are_not_heard_but_liveliness_is() -> None:
-    """subscribe_states=False (the ground station with a storage worker relaying states): the bus
-    declares no state subscriber, so a published state reaches no callback; liveliness still works."""
+    """states=SOURCE (the ground station, whose ingest is its source of states): the bus declares no
+    state subscriber, so a published state reaches no callback unless the source delivers it;
+    liveliness still works."""
     port = free_loopback_port()
-    with open_router(port) as router, ZenohBus(router, Keys(), subscribe_states=False) as bus:
+    source = StateCallbacks()
+    with open_router(port) as router, ZenohBus(router, Keys(), states=source) as bus:
         got: list[int] = []
         alive: list[tuple[str, bool]] = []
         bus.on_state(lambda s: got.append(s.seq))
@@ -415,6 +417,11 @@ def test_without_a_state_subscriber_states_are_not_heard_but_liveliness_is() -> 
                 )))  # fmt: skip
             time.sleep(0.3)
             assert got == []
+            source.deliver([UavState(
+                uav_id="uav-7", seq=99, t_s=0.0, stamp_ns=1, x_m=1.0, y_m=2.0, z_m=3.0, heading_rad=0.0,
+                airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
+            )])  # fmt: skip
+            assert got == [99]
             token.undeclare()  # type: ignore[no-untyped-call]
         finally:
             peer.close()  # type: ignore[no-untyped-call]

@@ -17,7 +17,12 @@ import zenoh
 
 from protocol import ENCODING, Keys, UavState, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
+from server.bus.zenoh_bus import ZenohBus
+from server.fleet.inbox import BusInbox
+from server.fleet.registry import FleetRegistry
+from server.ingest.source import LocalIngest, RelayedIngest, open_ingest
 from server.ingest.storage_process import StorageProcess, router_endpoint_for
+from server.settings import Settings
 from server.store import make_engine, repo, upgrade
 from tests.waiting import wait_until
 
@@ -182,3 +187,53 @@ def test_router_endpoint_for() -> None:
     assert router_endpoint_for(["tcp/0.0.0.0:7000"]) == "tcp/127.0.0.1:7000"
     assert router_endpoint_for(["tcp/127.0.0.1:0"]) is None
     assert router_endpoint_for(["tcp/127.0.0.1:0", "tcp/[::1]:7448"]) == "tcp/[::1]:7448"
+
+
+@pytest.mark.parametrize("ingest_process", [True, False], ids=["relayed", "local"])
+def test_the_station_hears_states_through_its_bus_either_way_decoded_once(
+    setup: tuple[str, str, zenoh.Session], ingest_process: bool
+) -> None:
+    """open_ingest as the station wires it: the bus takes its states from the ingest (the storage
+    worker's relay, or a subscriber of this process); a published sample is decoded, counted and
+    stored once, and its newest state per UAV reaches the bus's callbacks and the fleet registry."""
+    endpoint, url, router = setup
+    settings = Settings(
+        database_url=url, zenoh_listen=[endpoint], ingest_process=ingest_process, writer_max_delay_s=0.05
+    )
+    engine = make_engine(url)
+    ingest = open_ingest(settings, engine, router, Keys())
+    assert isinstance(ingest, RelayedIngest if ingest_process else LocalIngest)
+    bus = ZenohBus(router, Keys(), states=ingest)
+    inbox = BusInbox(bus)
+    registry = FleetRegistry()
+    newest: dict[str, int] = {}
+    bus.on_state(lambda s: newest.__setitem__(s.uav_id, max(s.seq, newest.get(s.uav_id, -1))))
+    peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    try:
+        assert _wait(lambda: ingest.health().hearing), ingest.health()
+        assert ingest.health().worker_restarts == (0 if ingest_process else None)
+        pubs = {u: peer.declare_publisher(Keys().uav_state(u), encoding=ENCODING,
+                                          congestion_control=zenoh.CongestionControl.BLOCK)
+                for u in ("uav-1", "uav-2")}  # fmt: skip
+        assert _wait(lambda: all(has_match(p) for p in pubs.values()))
+        for seq in range(300):
+            for u, pub in pubs.items():
+                pub.put(_state(u, seq))
+            time.sleep(0.001)
+        assert _wait(lambda: newest == {"uav-1": 299, "uav-2": 299}), newest
+        assert _wait(lambda: ingest.counters()["written"] == 600), ingest.counters()
+        c = ingest.counters()
+        assert (c["received"], c["decoded"], c["gaps"], c["malformed"], c["dropped"]) == (600, 600, 0, 0, 0)
+        inbox.drain_into(registry)
+        assert {u: r.last_state.seq for u in pubs if (r := registry.get(u)) is not None and r.last_state} == {
+            "uav-1": 299, "uav-2": 299,
+        }  # fmt: skip
+        with engine.connect() as conn:
+            assert repo.telemetry_count_by_uav(conn, None) == {"uav-1": 300, "uav-2": 300}
+        assert ingest.health().storing == "ok"
+    finally:
+        peer.close()  # type: ignore[no-untyped-call]
+        inbox.close()
+        bus.close()
+        ingest.close()
+        engine.dispose()

@@ -1,4 +1,5 @@
-"""Telemetry ingest: seq gap counting, live buffer, hand-over to a real writer on a real SQLite file."""
+"""Telemetry ingest: seq gap counting (SeqCounter), live buffer (LiveBuffer), hand-over to a real writer
+on a real SQLite file (store), and the counters of that path (ingest_report)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from protocol import UavState
-from server.ingest.states import Ingest, state_sample
+from protocol import MalformedCounter, UavState
+from server.ingest.states import LiveBuffer, SeqCounter, ingest_report, state_sample, store
 from server.store import TelemetryWriter, make_engine, repo, upgrade
 
 StateFactory = Callable[..., UavState]
@@ -28,13 +29,13 @@ def writer(tmp_path: Path) -> Iterator[TelemetryWriter]:
 def test_every_sample_is_stored_and_gaps_are_counted_from_seq(
     writer: TelemetryWriter, make_state: StateFactory
 ) -> None:
-    ingest = Ingest(writer)
+    counter = SeqCounter()
     # uav-1 sends seq 0..9 but 3, 4 and 7 are lost on the way; uav-2 sends 0..4 with a duplicate of 2
     for seq in [0, 1, 2, 5, 6, 8, 9]:
-        ingest.on_state(make_state("uav-1", seq=seq, mission_id="m1", mode="tracking"))
+        store([make_state("uav-1", seq=seq, mission_id="m1", mode="tracking")], counter, writer)
     for seq in [0, 1, 2, 2, 3, 4]:
-        ingest.on_state(make_state("uav-2", seq=seq))
-    c = ingest.counters()
+        store([make_state("uav-2", seq=seq)], counter, writer)
+    c = counter.counters()
     assert c == {"received": 13, "gaps": 3, "out_of_order": 1, "uavs": 2}
     assert writer.flush(timeout=10)
     with writer._engine.connect() as conn:
@@ -44,30 +45,35 @@ def test_every_sample_is_stored_and_gaps_are_counted_from_seq(
     assert (cov.min_seq, cov.max_seq, cov.rows, cov.distinct) == (0, 4, 6, 5)
 
 
-def test_an_agent_restart_resets_the_seq_baseline(writer: TelemetryWriter, make_state: StateFactory) -> None:
-    ingest = Ingest(writer)
+def test_an_agent_restart_resets_the_seq_baseline(make_state: StateFactory) -> None:
+    counter = SeqCounter()
     for seq in range(2000, 2005):
-        ingest.on_state(make_state("uav-1", seq=seq))
+        counter.on_state(make_state("uav-1", seq=seq))
     for seq in range(3):  # the agent restarted: numbering from 0 again
-        ingest.on_state(make_state("uav-1", seq=seq))
-    c = ingest.counters()
+        counter.on_state(make_state("uav-1", seq=seq))
+    c = counter.counters()
     assert c["gaps"] == 0
     assert c["out_of_order"] == 1  # only the first sample after the restart
 
 
-def test_live_buffer_keeps_the_newest_sample_per_uav_of_each_mission(
-    writer: TelemetryWriter, make_state: StateFactory
-) -> None:
-    ingest = Ingest(writer)
+def test_a_seq_slightly_below_the_previous_is_out_of_order_not_a_restart(make_state: StateFactory) -> None:
+    counter = SeqCounter()
+    for seq in (2000, 1500, 2001, 2003):  # 1500: 500 back, a late duplicate, not a restart
+        counter.on_state(make_state("uav-1", seq=seq))
+    assert counter.counters() == {"received": 4, "gaps": 1, "out_of_order": 1, "uavs": 1}
+
+
+def test_live_buffer_keeps_the_newest_sample_per_uav_of_each_mission(make_state: StateFactory) -> None:
+    live = LiveBuffer()
     for seq in range(3):
-        ingest.on_state(make_state("uav-1", seq=seq, mission_id="m1", mode="tracking", x_m=100.0 + seq))
-        ingest.on_state(make_state("uav-2", seq=seq, mission_id="m2", mode="tracking"))
-        ingest.on_state(make_state("uav-3", seq=seq))  # no mission: not live
-    live = ingest.take_live()
-    assert sorted(live) == ["m1", "m2"]
-    assert [s.seq for s in live["m1"]] == [2]
-    assert live["m1"][0].x_m == 102.0
-    assert ingest.take_live() == {}
+        live.on_state(make_state("uav-1", seq=seq, mission_id="m1", mode="tracking", x_m=100.0 + seq))
+        live.on_state(make_state("uav-2", seq=seq, mission_id="m2", mode="tracking"))
+        live.on_state(make_state("uav-3", seq=seq))  # no mission: not live
+    taken = live.take()
+    assert sorted(taken) == ["m1", "m2"]
+    assert [s.seq for s in taken["m1"]] == [2]
+    assert taken["m1"][0].x_m == 102.0
+    assert live.take() == {}
 
 
 def test_state_sample_is_the_wire_fields(make_state: StateFactory) -> None:
@@ -80,14 +86,33 @@ def test_state_sample_is_the_wire_fields(make_state: StateFactory) -> None:
 def test_a_batch_is_counted_buffered_and_stored_like_single_samples(
     writer: TelemetryWriter, make_state: StateFactory
 ) -> None:
-    ingest = Ingest(writer)
+    counter = SeqCounter()
+    live = LiveBuffer()
     batch = [make_state("uav-1", seq=s, mission_id="m1", mode="tracking") for s in (0, 1, 4, 3)]
     batch.append(make_state("uav-2", seq=0))
-    ingest.on_states(batch)
-    assert ingest.counters() == {"received": 5, "gaps": 2, "out_of_order": 1, "uavs": 2}
-    live = ingest.take_live()
-    assert list(live) == ["m1"] and [s.seq for s in live["m1"]] == [3]  # the last one received
+    store(batch, counter, writer)
+    live.on_states(batch)
+    assert counter.counters() == {"received": 5, "gaps": 2, "out_of_order": 1, "uavs": 2}
+    taken = live.take()
+    assert list(taken) == ["m1"] and [s.seq for s in taken["m1"]] == [3]  # the last one received
     assert writer.flush(timeout=10)
     with writer._engine.connect() as conn:
         assert repo.telemetry_count_by_uav(conn, "m1") == {"uav-1": 4}
         assert repo.telemetry_count_by_uav(conn, None) == {"uav-2": 1}
+
+
+def test_the_ingest_report_counts_malformed_payloads_as_received_not_decoded(
+    writer: TelemetryWriter, make_state: StateFactory
+) -> None:
+    counter = SeqCounter()
+    malformed = MalformedCounter()
+    store([make_state("uav-1", seq=s) for s in (0, 2)], counter, writer)
+    malformed.record("skyring/uav/uav-1/state", "not JSON")
+    assert writer.flush(timeout=10)
+    report = ingest_report(counter, malformed, writer)
+    assert {k: report[k] for k in ("received", "decoded", "malformed", "gaps", "out_of_order", "uavs")} == {
+        "received": 3, "decoded": 2, "malformed": 1, "gaps": 1, "out_of_order": 0, "uavs": 1,
+    }  # fmt: skip
+    assert (
+        report["written"] == 2 and report["dropped"] == 0 and report["queue_maxsize"] == writer.stats()["queue_maxsize"]
+    )

@@ -25,7 +25,17 @@ PUBLIC = {
         "route_refusal",
         "token_from",
     ],
-    "server.bus.base": ["Bus", "BusError", "CallbackList", "LivelinessCallback", "Registration", "StateCallback"],
+    "server.bus.base": [
+        "Bus",
+        "BusError",
+        "CallbackList",
+        "LivelinessCallback",
+        "Registration",
+        "StateCallback",
+        "StateCallbacks",
+        "StateSource",
+        "StatesCallback",
+    ],
     "server.clock": ["Clock", "ManualClock", "SystemClock"],
     "server.fleet.commands": ["CommandPolicy", "CommandSender", "Outcome", "UavResult"],
     "server.fleet.registry": ["LINK_STATES", "FleetRegistry", "LinkState", "LinkTransition", "UavRecord"],
@@ -79,7 +89,9 @@ PUBLIC = {
         "state_frame",
         "subscribed",
     ],
-    "server.bus.zenoh_bus": ["ZenohBus", "decode_state_sample"],
+    "server.bus.zenoh_bus": ["ZenohBus", "ZenohStates", "decode_state_sample"],
+    "server.ingest.source": ["IngestHealth", "IngestSource", "LocalIngest", "RelayedIngest", "open_ingest"],
+    "server.ingest.states": ["LiveBuffer", "SeqCounter", "ingest_report", "state_sample", "store"],
 }
 
 
