@@ -19,7 +19,7 @@ and :meth:`~IngestSource.close`. Two kinds, chosen by :func:`open_ingest`:
   counts it (:class:`~server.ingest.states.SeqCounter`), offers it to a
   :class:`~server.store.TelemetryWriter` thread, then delivers it.
 
-Either way a sample is decoded once from JSON (by whoever stores it); see docs/operations.
+Either way a sample is decoded once from JSON, by whoever stores it (docs/operations.md).
 """
 
 from __future__ import annotations

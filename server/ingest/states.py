@@ -7,7 +7,7 @@
   ground station); a ``seq`` at or below the previous one is counted as ``out_of_order`` (a
   duplicate or a restarted agent, which starts again at 0). :func:`store` counts a batch and
   offers it to the :class:`~server.store.TelemetryWriter` under the missions its samples name;
-  :func:`ingest_report` is the counters of that path (the worker's report line, docs/operations).
+  :func:`ingest_report` is the counters of that path (the worker's report line, in-process ``/metrics``).
 * :class:`LiveBuffer` (the ground station) keeps the newest state per UAV of each mission for the
   live fan-out; :meth:`LiveBuffer.take` is drained every few ms by the WebSocket hub's feeder.
 
