@@ -23,8 +23,8 @@ from typing import Any
 import zenoh
 
 from protocol import Command, CommandReply, Keys
+from protocol.mission import MissionSpec
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
-from sim_core.mission import MissionSpec
 from uav_agent.swarm import Observer, plan_assignments, send_command
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -31,7 +31,8 @@ from protocol import (
     decode,
     encode,
 )
-from sim_core.presets import load_preset
+from protocol.control import control_params
+from protocol.presets import load_preset
 
 STAMP_NS = 1_765_000_000_123_456_789
 
@@ -95,7 +96,7 @@ def samples() -> dict[str, Message]:
             slot=1,
             neighbour_ids=("uav-2",),
             spacing_rad=spec.spacing_rad,
-            spec=spec,
+            control=control_params(spec),
             t0_ns=STAMP_NS,
             time_scale=1.0,
             target_id="t-1",

@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 
 from protocol.messages import UavState
+from protocol.mission import MissionSpec
 from server.fleet.registry import LinkState
 from server.live.monitor import MissionMonitor
 from sim_core.formation import plan_formation
-from sim_core.mission import MissionSpec
 
 MID = "m-bench"
 

@@ -590,7 +590,7 @@ def run_publisher(args: argparse.Namespace) -> int:
 
 
 def small_spec(name: str) -> dict[str, Any]:
-    from sim_core.presets import load_preset
+    from protocol.presets import load_preset
 
     spec = load_preset("paper-4uav-ring").model_dump(mode="json")
     spec["name"] = name
@@ -760,8 +760,8 @@ def agent_stats(session: Any, host: str) -> dict[str, Any] | None:
 def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: int | None) -> dict[str, Any]:
     import zenoh
 
+    from protocol.mission import MissionSpec
     from protocol.zenoh_config import build_config
-    from sim_core.mission import MissionSpec
 
     specs = fleet_specs(n, per_mission)
     for s in specs:

@@ -21,6 +21,8 @@ from functools import partial
 
 import numpy as np
 
+from protocol.mission import MissionSpec
+from protocol.presets import load_preset
 from sim_core.closed_loop import (
     LoopMode,
     LoopOutputs,
@@ -32,11 +34,8 @@ from sim_core.closed_loop import (
     wrap_heading_state,
 )
 from sim_core.integrators import rk4_step
-from sim_core.mission import MissionSpec
-from sim_core.montecarlo import draw_initial_states
-from sim_core.presets import load_preset
 from sim_core.scalar_loop import scalar_rates
-from sim_core.simulate import loop_params, simulate
+from skyring.offline import simulate_spec, spec_draw_initial_states, spec_loop_params
 
 Rates = Callable[[float, np.ndarray, LoopMode, LoopParams], tuple[np.ndarray, LoopOutputs]]
 
@@ -55,7 +54,7 @@ def fleet(n: int, architecture: str, seed: int = 0) -> tuple[LoopParams, np.ndar
             ],
         }
     )
-    p = loop_params(spec)
+    p = spec_loop_params(spec)
     y = np.zeros((state_rows(p), n))
     y[0], y[1], y[2] = r * np.cos(b), r * np.sin(b), rng.uniform(-math.pi, math.pi, n)
     return p, y
@@ -66,7 +65,7 @@ def _with_mode(rates: Rates, p: LoopParams, mode: LoopMode, t: float, y: np.ndar
 
 
 def run_loop(rates: Rates, p: LoopParams, y: np.ndarray, steps: int, dt: float = 0.05) -> float:
-    """Wall seconds for ``steps`` closed-loop steps (mode update + RK4), as simulate() does them."""
+    """Wall seconds for ``steps`` closed-loop steps (mode update + RK4), as simulate_spec() does them."""
     mode = initial_mode(0.0, y, p)
     t0 = time.perf_counter()
     k1, out = rates(0.0, y, mode, p)
@@ -89,9 +88,9 @@ def throughput(rates: Rates, n: int, architecture: str, budget_s: float) -> dict
 
 def batch_throughput(budget_s: float) -> dict[str, float]:
     spec = load_preset("paper-4uav-ring")
-    states = draw_initial_states(spec, 100, seed=0)
+    states = spec_draw_initial_states(spec, 100, seed=0)
     t0 = time.perf_counter()
-    simulate(spec, duration_s=budget_s * 20, dt_s=0.05, initial_states=states, record=False)
+    simulate_spec(spec, duration_s=budget_s * 20, dt_s=0.05, initial_states=states, record=False)
     wall = time.perf_counter() - t0
     steps = round(budget_s * 20 / 0.05)
     return {
@@ -130,7 +129,7 @@ def main() -> None:
 
     ring = load_preset("paper-4uav-ring")
     t0 = time.perf_counter()
-    one = simulate(ring, duration_s=1000.0, dt_s=0.05, record=False)
+    one = simulate_spec(ring, duration_s=1000.0, dt_s=0.05, record=False)
     one_wall = time.perf_counter() - t0
     result["paper_4uav_ring"] = {
         "backend": one.backend,
@@ -140,12 +139,12 @@ def main() -> None:
     }
     moving = load_preset("paper-2uav-moving")
     t0 = time.perf_counter()
-    simulate(moving, duration_s=1000.0, dt_s=0.05, record=False)
+    simulate_spec(moving, duration_s=1000.0, dt_s=0.05, record=False)
     result["paper_2uav_moving_adaptive"] = {"real_time_factor": round(1000.0 / (time.perf_counter() - t0), 1)}
 
-    states = draw_initial_states(ring, 100, seed=1)
+    states = spec_draw_initial_states(ring, 100, seed=1)
     t0 = time.perf_counter()
-    simulate(ring, duration_s=1000.0, dt_s=0.05, initial_states=states, record=False)
+    simulate_spec(ring, duration_s=1000.0, dt_s=0.05, initial_states=states, record=False)
     mc_wall = time.perf_counter() - t0
     result["monte_carlo_100_runs"] = {"wall_s": round(mc_wall, 3), "ratio_to_one_run": round(mc_wall / one_wall, 2)}
 

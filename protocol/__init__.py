@@ -1,9 +1,15 @@
 """Skyring wire contract (DESIGN §4, docs/wire.md), shared by UAV agents and the ground station.
 
-Modules: :mod:`protocol.keys` (key expressions), :mod:`protocol.messages` (typed messages),
-:mod:`protocol.codec` (JSON encode/decode), :mod:`protocol.malformed` (counting and
-rate-limited logging of bad payloads), :mod:`protocol.zenoh_config` (the one Zenoh config
-helper), :mod:`protocol.clock` (mission time). Imports sim_core, zenoh and msgspec only.
+Modules: :mod:`protocol.mission` (the MissionSpec, DESIGN §3), :mod:`protocol.feasibility`
+(CONTROL_SPEC §8 conditions), :mod:`protocol.control` (one UAV's controller parameters, the
+payload of its assign), :mod:`protocol.presets` (shipped specs), :mod:`protocol.keys` (key
+expressions and the id rule), :mod:`protocol.fields` and :mod:`protocol.messages` (typed
+messages), :mod:`protocol.codec` (JSON encode/decode), :mod:`protocol.errors` (validation
+errors as one line), :mod:`protocol.malformed` (counting and rate-limited logging of bad
+payloads), :mod:`protocol.zenoh_config` (the one Zenoh config helper), :mod:`protocol.clock`
+(mission time, the time-scale range). Imports zenoh, msgspec and pydantic, no project package
+(DESIGN §2). The names below are the pinned public API; the mission, control and
+feasibility contracts are imported from their modules.
 """
 
 from protocol.clock import mission_time_s, now_ns

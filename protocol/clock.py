@@ -7,9 +7,25 @@ clock, so messages carry both ``stamp_ns`` (wall) and ``t_s`` (mission).
 
 from __future__ import annotations
 
+import math
 import time
+from typing import Final
 
-__all__ = ["mission_time_s", "now_ns"]
+__all__ = ["TIME_SCALE_MAX", "check_time_scale", "mission_time_s", "now_ns"]
+
+TIME_SCALE_MAX: Final = 1000.0
+"""Largest accepted ``time_scale`` (DESIGN §7): the range is (0, TIME_SCALE_MAX]."""
+
+
+def check_time_scale(time_scale: float) -> float:
+    """Return ``time_scale`` if it is finite and in (0, 1000], else raise ValueError saying so.
+
+    The one home of the range: the ground station, the store, the swarm and the target
+    simulator check with it, and the wire type :data:`protocol.fields.TimeScale` uses the bound.
+    """
+    if not (math.isfinite(time_scale) and 0.0 < time_scale <= TIME_SCALE_MAX):
+        raise ValueError(f"time_scale must be in (0, {TIME_SCALE_MAX:g}], got {time_scale}")
+    return time_scale
 
 
 def now_ns() -> int:

@@ -26,14 +26,7 @@ from typing import Any, Final, TypeVar
 import msgspec
 import zenoh
 
-from protocol.messages import (
-    MESSAGE_TYPES,
-    WIRE_VERSION,
-    Message,
-    dec_hook,
-    enc_hook,
-    kind_of,
-)
+from protocol.messages import MESSAGE_TYPES, Message, kind_of, version_of
 
 __all__ = [
     "DEFAULT_MAX_BYTES",
@@ -48,8 +41,8 @@ __all__ = [
 DEFAULT_MAX_BYTES: Final = 64 * 1024
 """Largest payload :func:`decode` accepts by default (bytes)."""
 MAX_COMMAND_BYTES: Final = 16 * 1024 * 1024
-"""Limit for decoding a ``Command``: an assign carries the whole MissionSpec (~80 B per UAV),
-which passes 64 KiB beyond roughly 700 UAVs."""
+"""Limit for decoding a ``Command``. A v2 assign is about 1 KB whatever the formation's size
+(its neighbour ids are the only list); the limit stays as it was for commands."""
 ENCODING: Final = zenoh.Encoding.APPLICATION_JSON
 """The Zenoh encoding of every payload of this protocol."""
 
@@ -80,14 +73,13 @@ class _EnvelopeProbe(msgspec.Struct):
 
 
 _PROBE: Final = msgspec.json.Decoder(_EnvelopeProbe)
-_ENCODER: Final = msgspec.json.Encoder(enc_hook=enc_hook)
-_DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {
-    t: msgspec.json.Decoder(t, dec_hook=dec_hook) for t in MESSAGE_TYPES
-}
+_ENCODER: Final = msgspec.json.Encoder()
+_DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
 _KIND_OF: Final[dict[type[Any], str]] = {t: kind_of(t) for t in MESSAGE_TYPES}
+_VERSION_OF: Final[dict[str, int]] = {kind_of(t): version_of(t) for t in MESSAGE_TYPES}
 _KINDS: Final = frozenset(_KIND_OF.values())
 _CANONICAL_PREFIX: Final[dict[type[Any], bytes]] = {
-    t: b'{"kind":"' + _KIND_OF[t].encode() + b'","v":' + str(WIRE_VERSION).encode() + b"," for t in MESSAGE_TYPES
+    t: b'{"kind":"' + _KIND_OF[t].encode() + b'","v":' + str(version_of(t)).encode() + b"," for t in MESSAGE_TYPES
 }
 """How :func:`encode` opens every message of a type; payloads that start so take :func:`decode`'s one-parse path.
 (A message without ``"v"`` or ``"kind"`` decodes into the type's defaults, so the envelope must be seen.)"""
@@ -167,11 +159,11 @@ def decode(
 
 
 def _check_envelope(probe: _EnvelopeProbe, expected_kind: str) -> None:
-    v = probe.v
+    v, version = probe.v, _VERSION_OF[expected_kind]
     if v is msgspec.UNSET:
-        raise DecodeError(f'missing envelope version "v" (expected {WIRE_VERSION})')
-    if type(v) is not int or v != WIRE_VERSION:
-        raise DecodeError(f'unsupported envelope version "v": {_json_text(v)} (expected {WIRE_VERSION})')
+        raise DecodeError(f'missing envelope version "v" (expected {version})')
+    if type(v) is not int or v != version:
+        raise DecodeError(f'unsupported envelope version "v": {_json_text(v)} (expected {version})')
     kind = probe.kind
     if kind is msgspec.UNSET:
         raise DecodeError(f'missing "kind" (expected {expected_kind!r})')

@@ -1,7 +1,8 @@
 """Typed wire messages (DESIGN §4, docs/wire.md): one versioned JSON envelope.
 
-Every message is a JSON object ``{"kind": ..., "v": 1, ...fields}``: ``kind`` names the
-type (the msgspec tag), ``v`` is the envelope version (:data:`WIRE_VERSION`), and every
+Every message is a JSON object ``{"kind": ..., "v": N, ...fields}``: ``kind`` names the
+type (the msgspec tag), ``v`` is the type's envelope version (:func:`version_of`: 1, and 2
+for :class:`Command`, :data:`COMMAND_VERSION`), and every
 message carries ``stamp_ns`` (UNIX epoch nanoseconds, the sender's wall clock) and ``t_s``
 (mission time in seconds, DESIGN §7: ``(now_ns - t0_ns) * 1e-9 * time_scale``).
 
@@ -19,23 +20,37 @@ needs its assignment fields) run in ``__post_init__``, on construction and on de
 
 from __future__ import annotations
 
-import hashlib
 import math
-import threading
-from collections import OrderedDict
-from typing import Annotated, Any, Final, Literal, TypeAlias
+from collections.abc import Mapping
+from typing import Any, Final, Literal, Protocol, TypeAlias
 
-import msgspec
-from msgspec import Meta, Struct
-from pydantic import ValidationError as PydanticValidationError
+import msgspec.structs
+from msgspec import Struct
 
-from protocol.keys import ID_REGEX
-from sim_core.angles import TWO_PI
-from sim_core.formation import SlotPlan
-from sim_core.mission import MissionSpec
+from protocol.control import ControlParams, control_params
+from protocol.fields import (
+    AirspeedMps,
+    AngleRad,
+    CommandId,
+    EventType,
+    Id,
+    MissionTimeS,
+    PositionM,
+    RangeM,
+    Reason,
+    Seq,
+    Slot,
+    SpacingRad,
+    StampNs,
+    TimeScale,
+    TurnRateRadps,
+    VelocityMps,
+)
+from protocol.mission import MissionSpec
 
 __all__ = [
     "COMMAND_OPS",
+    "COMMAND_VERSION",
     "MESSAGE_TYPES",
     "UAV_MODES",
     "WIRE_VERSION",
@@ -44,45 +59,21 @@ __all__ = [
     "CommandReply",
     "GcsEvent",
     "Message",
+    "SlotPlanLike",
     "TargetState",
     "UavMode",
     "UavState",
     "assign_command",
+    "check_json_finite",
     "kind_of",
+    "version_of",
 ]
 
 WIRE_VERSION: Final = 1
-"""Envelope version written by this code and the only one it reads (docs/wire.md, versioning)."""
-
-_I64_MAX: Final = 2**63 - 1
-
-# --- field types (units in the names; ranges documented in docs/wire.md) ----------------
-# msgspec applies ``pattern`` with re.search, where "$" also matches before a final "\n":
-# use "\Z" so "uav-1\n" is rejected.
-Id = Annotated[str, Meta(pattern=ID_REGEX.removesuffix("$") + r"\Z")]
-"""An id usable as one Zenoh key chunk (protocol.keys.ID_REGEX)."""
-CommandId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,127}\Z")]
-"""Opaque id chosen by the commander, echoed in the reply (e.g. a UUID or a ULID)."""
-EventType = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_.-]{0,63}\Z")]
-"""Event type, e.g. ``mission.started``, ``uav.lost``."""
-Seq = Annotated[int, Meta(ge=0, le=_I64_MAX)]
-StampNs = Annotated[int, Meta(ge=0, le=_I64_MAX)]
-"""UNIX epoch time in nanoseconds."""
-MissionTimeS = Annotated[float, Meta(ge=-1e12, le=1e12)]
-"""Mission time in seconds; negative before the mission epoch t0."""
-PositionM = Annotated[float, Meta(ge=-1e8, le=1e8)]
-"""ENU coordinate in metres."""
-VelocityMps = Annotated[float, Meta(ge=-1000.0, le=1000.0)]
-"""ENU ground-velocity component in m/s."""
-AirspeedMps = Annotated[float, Meta(ge=0.0, le=500.0)]
-TurnRateRadps = Annotated[float, Meta(ge=-10.0, le=10.0)]
-AngleRad = Annotated[float, Meta(ge=-1e9, le=1e9)]
-"""Any finite angle in radians (not wrapped); the bound only excludes absurd magnitudes."""
-RangeM = Annotated[float, Meta(ge=0.0, le=1e9)]
-Slot = Annotated[int, Meta(ge=0, le=100_000)]
-SpacingRad = Annotated[float, Meta(gt=0.0, le=TWO_PI)]
-TimeScale = Annotated[float, Meta(gt=0.0, le=1000.0)]
-Reason = Annotated[str, Meta(max_length=1000)]
+"""Envelope version of every message except :class:`Command` (docs/wire.md, versioning)."""
+COMMAND_VERSION: Final = 2
+"""Envelope version of :class:`Command`: 2 since an assign carries per-UAV controller parameters
+(:class:`~protocol.control.ControlParams`) instead of the whole MissionSpec (docs/wire.md §3)."""
 
 UavMode: TypeAlias = Literal["idle", "assigned", "tracking", "hold", "return", "released"]
 UAV_MODES: Final[tuple[str, ...]] = ("idle", "assigned", "tracking", "hold", "return", "released")
@@ -150,7 +141,7 @@ _ASSIGN_FIELDS: Final = (
     "slot",
     "neighbour_ids",
     "spacing_rad",
-    "spec",
+    "control",
     "t0_ns",
     "time_scale",
     "target_id",
@@ -161,18 +152,19 @@ _CLOCK_FIELDS: Final = ("t0_ns", "time_scale")
 
 
 class Command(_Envelope, tag="command", frozen=True, kw_only=True):
-    """A command to one agent: the payload of a ``get`` on ``{prefix}/uav/{uav_id}/cmd``.
+    """A command to one agent: the payload of a ``get`` on ``{prefix}/uav/{uav_id}/cmd`` (``"v": 2``).
 
     ``op="assign"`` gives the UAV its mission and needs every assignment field:
-    ``mission_id``, ``slot`` (0-based position in the formation, < number of UAVs in
-    ``spec``), ``neighbour_ids`` (the UAVs it listens to, a_ij = 1, all in ``spec.uavs``,
-    no duplicates), ``spacing_rad`` (theta_d in (0, 2 pi]), ``spec`` (the validated
-    :class:`~sim_core.mission.MissionSpec`), ``t0_ns`` (mission epoch, UNIX ns) and
-    ``time_scale`` (in (0, 1000], DESIGN §7), ``target_id``. For a chain, ``neighbour_ids`` is
-    ``[ahead]`` (empty for the leader); for a ring ``[previous, next]`` in slot order (one id when
-    n = 2). Optional, ring only: ``gap_prev_rad``/``gap_next_rad``, the continuous gaps
-    theta_i - theta_{i-1} and theta_{i+1} - theta_i at assignment (CONTROL_SPEC §9.2); without
-    them the agent takes each gap in [0, 2 pi), right when slots are in CCW order.
+    ``mission_id``, ``slot`` (0-based position in the formation, < ``control.n_uavs``),
+    ``neighbour_ids`` (the UAVs it listens to, a_ij = 1, no duplicates), ``spacing_rad``
+    (theta_d in (0, 2 pi]), ``control`` (its controller's parameters,
+    :class:`~protocol.control.ControlParams`, checked against CONTROL_SPEC §8 on decode),
+    ``t0_ns`` (mission epoch, UNIX ns) and ``time_scale`` (in (0, 1000], DESIGN §7),
+    ``target_id``. For a chain, ``neighbour_ids`` is ``[ahead]`` (empty for the leader); for a
+    ring ``[previous, next]`` in slot order (one id when n = 2). Optional, ring only:
+    ``gap_prev_rad``/``gap_next_rad``, the continuous gaps theta_i - theta_{i-1} and
+    theta_{i+1} - theta_i at assignment (CONTROL_SPEC §9.2); without them the agent takes each
+    gap in [0, 2 pi), right when slots are in CCW order.
 
     ``start`` may carry ``t0_ns`` and ``time_scale`` to replace the assigned clock; every op
     except ``assign`` may carry ``mission_id`` (the agent refuses if it is not its mission).
@@ -180,6 +172,7 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
     :class:`CommandReply`: an ack or a reasoned refusal.
     """
 
+    v: Literal[2] = COMMAND_VERSION  # type: ignore[assignment]  # the one type on a newer envelope version
     op: CommandOp
     command_id: CommandId
     stamp_ns: StampNs
@@ -188,7 +181,7 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
     slot: Slot | None = None
     neighbour_ids: tuple[Id, ...] | None = None
     spacing_rad: SpacingRad | None = None
-    spec: MissionSpec | None = None
+    control: ControlParams | None = None
     t0_ns: StampNs | None = None
     time_scale: TimeScale | None = None
     target_id: Id | None = None
@@ -210,22 +203,33 @@ class Command(_Envelope, tag="command", frozen=True, kw_only=True):
                 raise ValueError(f"{', '.join(extra)} only allowed with op 'assign', not {self.op!r}")
 
     def _check_assignment(self) -> None:
-        spec, slot, neighbours = self.spec, self.slot, self.neighbour_ids
-        assert spec is not None and slot is not None and neighbours is not None  # checked by caller
-        if not isinstance(spec, MissionSpec):
-            raise TypeError(f"spec must be a sim_core.mission.MissionSpec, got {type(spec).__name__}")
-        if slot >= spec.n_uavs:
-            raise ValueError(f"slot {slot} out of range for a spec with {spec.n_uavs} UAVs")
+        control, slot, neighbours = self.control, self.slot, self.neighbour_ids
+        assert control is not None and slot is not None and neighbours is not None  # checked by caller
+        if not isinstance(control, ControlParams):
+            raise TypeError(f"control must be a protocol.control.ControlParams, got {type(control).__name__}")
+        if slot >= control.n_uavs:
+            raise ValueError(f"slot {slot} out of range for a formation of {control.n_uavs} UAVs")
         if len(set(neighbours)) != len(neighbours):
             raise ValueError(f"neighbour_ids has duplicates: {list(neighbours)}")
-        known = {u.id for u in spec.uavs}
-        unknown = [n for n in neighbours if n not in known]
-        if unknown:
-            raise ValueError(f"neighbour_ids {unknown} are not in spec.uavs")
+
+
+class SlotPlanLike(Protocol):
+    """One UAV's place in a formation, as ``sim_core.formation.SlotPlan`` gives it (read structurally)."""
+
+    @property
+    def slot(self) -> int: ...
+    @property
+    def neighbour_ids(self) -> tuple[str, ...]: ...
+    @property
+    def spacing_rad(self) -> float: ...
+    @property
+    def gap_prev_rad(self) -> float | None: ...
+    @property
+    def gap_next_rad(self) -> float | None: ...
 
 
 def assign_command(
-    plan: SlotPlan,
+    plan: SlotPlanLike,
     *,
     command_id: str,
     stamp_ns: int,
@@ -236,7 +240,11 @@ def assign_command(
     time_scale: float,
     target_id: str,
 ) -> Command:
-    """The assign command that gives a UAV its place in a formation (``sim_core.formation.SlotPlan``)."""
+    """The per-UAV assign that gives a UAV its place in the formation flown as ``spec``.
+
+    ``plan`` (a ``sim_core.formation.SlotPlan``) gives the slot, neighbours, theta_d and ring
+    gaps; ``spec`` the controller's parameters (:func:`protocol.control.control_params`).
+    """
     return Command(
         op="assign",
         command_id=command_id,
@@ -246,7 +254,7 @@ def assign_command(
         slot=plan.slot,
         neighbour_ids=tuple(plan.neighbour_ids),
         spacing_rad=plan.spacing_rad,
-        spec=spec,
+        control=control_params(spec),
         t0_ns=t0_ns,
         time_scale=time_scale,
         target_id=target_id,
@@ -287,25 +295,27 @@ class GcsEvent(_Envelope, tag="gcs_event", frozen=True, kw_only=True):
     t_s: MissionTimeS
 
     def __post_init__(self) -> None:
-        _check_json_finite(self.detail, "detail", depth=0)
+        check_json_finite(self.detail, "detail")
 
 
 _MAX_DETAIL_DEPTH: Final = 32
 
 
-def _check_json_finite(value: Any, where: str, *, depth: int) -> None:
-    """Reject NaN/inf anywhere in a free JSON value (msgspec would write them as null)."""
+def check_json_finite(value: Any, where: str, *, depth: int = 0) -> None:
+    """Raise ValueError naming the place (``where.key[i]``) of a NaN/inf anywhere in a free JSON
+    value, or nesting deeper than 32 levels (msgspec would write NaN/inf as null). The one home
+    of the check: event details on the wire and in the store."""
     if depth > _MAX_DETAIL_DEPTH:
         raise ValueError(f"{where} is nested deeper than {_MAX_DETAIL_DEPTH} levels")
     if isinstance(value, float):
         if not math.isfinite(value):
             raise ValueError(f"{where} is {value!r}: numbers must be finite")
-    elif isinstance(value, dict):
+    elif isinstance(value, Mapping):
         for k, item in value.items():
-            _check_json_finite(item, f"{where}.{k}", depth=depth + 1)
+            check_json_finite(item, f"{where}.{k}", depth=depth + 1)
     elif isinstance(value, list | tuple):
         for i, item in enumerate(value):
-            _check_json_finite(item, f"{where}[{i}]", depth=depth + 1)
+            check_json_finite(item, f"{where}[{i}]", depth=depth + 1)
 
 
 Message: TypeAlias = UavState | TargetState | Command | CommandReply | GcsEvent
@@ -319,47 +329,8 @@ def kind_of(message_type: type[Struct]) -> str:
     return tag
 
 
-def enc_hook(obj: Any) -> Any:
-    """msgspec hook: MissionSpec -> its JSON object (pydantic ``mode="json"``)."""
-    if isinstance(obj, MissionSpec):
-        return obj.model_dump(mode="json")
-    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
-
-
-_SPEC_CACHE: OrderedDict[bytes, MissionSpec] = OrderedDict()
-_SPEC_CACHE_SIZE: Final = 16
-_SPEC_CACHE_LOCK = threading.Lock()
-
-
-def _validated_spec(obj: dict[str, Any]) -> MissionSpec:
-    """Validate a spec once per distinct content: an assign to each of N UAVs carries the same
-    spec, and a host of N vehicles would otherwise validate and keep N copies (frozen, so shared)."""
-    digest = hashlib.blake2b(msgspec.json.encode(obj, order="sorted"), digest_size=16).digest()
-    with _SPEC_CACHE_LOCK:
-        hit = _SPEC_CACHE.get(digest)
-        if hit is not None:
-            _SPEC_CACHE.move_to_end(digest)
-            return hit
-    spec = MissionSpec.model_validate(obj)
-    with _SPEC_CACHE_LOCK:
-        _SPEC_CACHE[digest] = spec
-        while len(_SPEC_CACHE) > _SPEC_CACHE_SIZE:
-            _SPEC_CACHE.popitem(last=False)
-    return spec
-
-
-def dec_hook(type_: type, obj: Any) -> Any:
-    """msgspec hook: a JSON object -> validated MissionSpec, with the first error as reason."""
-    if type_ is MissionSpec:
-        if not isinstance(obj, dict):
-            raise TypeError(f"spec must be a JSON object, got {type(obj).__name__}")
-        try:
-            return _validated_spec(obj)
-        except PydanticValidationError as e:
-            errors = e.errors(include_url=False)
-            first = errors[0]
-            where = ".".join(str(p) for p in first["loc"])
-            text = str(first["msg"]).removeprefix("Value error, ")
-            more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-            raise ValueError(f"invalid spec: {where + ': ' if where else ''}{text}{more}") from None
-    raise NotImplementedError(f"cannot decode {type_!r}")
+def version_of(message_type: type[Struct]) -> int:
+    """The envelope version ``v`` of a message type: 1, and 2 for :class:`Command`."""
+    (v,) = (f.default for f in msgspec.structs.fields(message_type) if f.name == "v")
+    assert isinstance(v, int)
+    return v

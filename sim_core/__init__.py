@@ -1,6 +1,6 @@
-"""Skyring numerics: the corrected control laws of CONTROL_SPEC (pure numpy, no I/O)."""
+"""Skyring numerics: the corrected control laws of CONTROL_SPEC (pure numpy, no I/O).
 
-from sim_core.feasibility import InfeasibleMission
-from sim_core.mission import MissionSpec
-
-__all__ = ["InfeasibleMission", "MissionSpec"]
+DESIGN §2: imports numpy and its own modules only. The mission specification and the §8
+feasibility conditions are contracts and live in :mod:`protocol`; these functions take plain
+numbers, arrays and :class:`~sim_core.closed_loop.LoopParams`.
+"""

@@ -32,6 +32,7 @@ __all__ = [
     "advance_mode",
     "closed_loop_rates",
     "initial_mode",
+    "loop_params",
 ]
 
 F64 = NDArray[np.float64]
@@ -67,6 +68,22 @@ class LoopParams:
     mu_th_m2: float = 90000.0
     capture_tolerance_rad: float = math.radians(1.0)
     heading_capture: Literal["saturated", "loiter"] = "saturated"
+
+
+def loop_params(source: object, **overrides: object) -> LoopParams:
+    """The loop parameters read from ``source``, an object with :class:`LoopParams`' field names
+    as attributes (the contract's ``protocol.control.ControlParams``: what an agent's controller
+    is assigned), with ``overrides`` (e.g. ``spacing_rad``) replacing or adding fields.
+
+    Attributes of ``source`` that are no LoopParams field (e.g. ``n_uavs``) are ignored;
+    sim_core never imports the contract, it reads it by name (DESIGN §2).
+    """
+    names = LoopParams.__dataclass_fields__
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise TypeError(f"not LoopParams fields: {', '.join(unknown)}")
+    values = {n: getattr(source, n) for n in names if n not in overrides and hasattr(source, n)}
+    return LoopParams(**{**values, **overrides})
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,9 @@ Pure functions shared by everyone who assigns a formation (``skyring swarm``, th
 station's formation manager): who sits in which slot, whom each UAV listens to (the edges of
 the information graph, a_ij = 1), theta_d, and for the ring the continuous gap
 representatives of §9.2. Re-planning helpers remove a lost UAV or insert a joining one by
-bearing. No I/O.
+bearing. No I/O. Plain inputs: a spec's formation is ``plan_formation(*protocol.mission.layout(spec))``.
+:class:`SlotPlan` is the planner's output and stays beside it (its ring gaps are these numerics);
+the assign builder of the contract reads it by attribute (``protocol.messages.assign_command``).
 """
 
 from __future__ import annotations
@@ -18,10 +20,9 @@ import numpy as np
 
 from sim_core.angles import TWO_PI
 from sim_core.graph import InformationGraph, chain_graph, ring_graph
-from sim_core.mission import MissionSpec, initial_bearings, slot_order
 from sim_core.spacing import continuous_ring_bearings
 
-__all__ = ["SlotPlan", "graph_of", "insert_by_bearing", "plan_for_spec", "plan_formation", "without"]
+__all__ = ["SlotPlan", "graph_of", "insert_by_bearing", "plan_formation", "without"]
 
 
 @dataclass(frozen=True)
@@ -72,13 +73,6 @@ def plan_formation(
                 gp, gn = float(theta[s] - prev_theta), float(next_theta - theta[s])
         plans.append(SlotPlan(uid, s, nbs, spacing, gp, gn))
     return plans
-
-
-def plan_for_spec(spec: MissionSpec) -> list[SlotPlan]:
-    """Plans from a spec: slot order per ``ordering``, ring gaps from the initial bearings."""
-    order = slot_order(spec)
-    bearings = initial_bearings(spec)
-    return plan_formation(spec.architecture, [spec.uavs[i].id for i in order], [bearings[i] for i in order])
 
 
 def graph_of(architecture: Literal["chain", "ring"], slot_ids: Sequence[str]) -> InformationGraph:

@@ -3,41 +3,51 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from sim_core.metrics import RunMetrics
-from sim_core.mission import MissionSpec, slot_order
-from sim_core.simulate import initial_state
 
 __all__ = ["draw_initial_states", "summarise"]
 
 F64 = NDArray[np.float64]
 
 
-def draw_initial_states(spec: MissionSpec, runs: int, *, seed: int) -> F64:
+def draw_initial_states(
+    listed_states: ArrayLike,
+    runs: int,
+    *,
+    seed: int,
+    target_position_m: tuple[float, float],
+    slot_order: Sequence[int],
+    ccw: bool,
+) -> F64:
     """(runs, n, 3) initial states (x m, y m, heading rad), slot order per run.
 
-    Run 0 is the spec as given. Every other run redraws each UAV's bearing uniformly in
-    [0, 2 pi), its range uniformly in [0.5, 1.5] x its spec range, and its heading uniformly.
-    With ``ordering: ccw`` each run's slots are re-sorted by its own initial bearings.
+    ``listed_states``: (n, 3) states in listing order (inertial ENU); ``slot_order``: listing
+    indices in slot order; ``ccw``: slots follow the initial bearings (a spec's ``ordering: ccw``).
+    Run 0 is the listed states in ``slot_order``. Every other run redraws each UAV's bearing
+    uniformly in [0, 2 pi), its range uniformly in [0.5, 1.5] x its listed range (seen from
+    ``target_position_m``), and its heading uniformly. With ``ccw`` each run's slots are
+    re-sorted by its own initial bearings, else they keep ``slot_order``.
     """
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
     rng = np.random.default_rng(seed)
-    n = spec.n_uavs
-    tx, ty = spec.target.position_m
-    listed = np.array([[u.position_m[0], u.position_m[1], u.heading_rad] for u in spec.uavs])
+    listed = np.asarray(listed_states, dtype=np.float64).reshape(-1, 3)
+    n = listed.shape[0]
+    tx, ty = target_position_m
     ranges = np.hypot(listed[:, 0] - tx, listed[:, 1] - ty)
     out = np.empty((runs, n, 3))
-    out[0] = initial_state(spec)
+    out[0] = listed[np.asarray(slot_order, dtype=int)]
     for b in range(1, runs):
         bearing = rng.uniform(0.0, 2.0 * math.pi, n)
         rng_m = ranges * rng.uniform(0.5, 1.5, n)
         heading = rng.uniform(-math.pi, math.pi, n)
         st = np.stack([tx + rng_m * np.cos(bearing), ty + rng_m * np.sin(bearing), heading], axis=-1)
-        order = np.argsort(bearing, kind="stable") if spec.ordering == "ccw" else np.array(slot_order(spec))
+        order = np.argsort(bearing, kind="stable") if ccw else np.asarray(slot_order, dtype=int)
         out[b] = st[order]
     return out
 

@@ -1,5 +1,8 @@
-"""Offline batch simulation of a MissionSpec (DESIGN §7–§8): fixed-step RK4, no clock, no I/O.
+"""Offline batch simulation of a mission (DESIGN §7–§8): fixed-step RK4, no clock, no I/O.
 
+Plain inputs (DESIGN §2: sim_core never sees a MissionSpec): the loop parameters
+(:class:`~sim_core.closed_loop.LoopParams`, :func:`~sim_core.closed_loop.loop_params`) and
+the initial states in slot order; ``skyring.offline`` runs a spec through it.
 One code path serves one UAV, a fleet and a Monte Carlo batch: initial states of shape
 ``(*batch, n, 3)`` (x m, y m, heading rad; inertial ENU, slot order) give state arrays
 ``(7, *batch, n)``. For small unbatched fleets the per-UAV scalar loop
@@ -9,13 +12,13 @@ One code path serves one UAV, a fleet and a Monte Carlo batch: initial states of
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from sim_core.closed_loop import (
     LoopMode,
@@ -29,47 +32,13 @@ from sim_core.closed_loop import (
 )
 from sim_core.integrators import rk4_step
 from sim_core.metrics import MetricsAccumulator, RunMetrics, spacing_errors
-from sim_core.mission import MissionSpec, slot_order
 
-__all__ = ["SCALAR_PATH_MAX_N", "SimResult", "TimeSeries", "initial_state", "loop_params", "simulate"]
+__all__ = ["SCALAR_PATH_MAX_N", "SimResult", "TimeSeries", "simulate"]
 
 F64 = NDArray[np.float64]
 SCALAR_PATH_MAX_N = 16
 """Unbatched fleets up to this size use the per-UAV scalar loop (numpy overhead dominates)."""
 Backend = Literal["auto", "numpy", "scalar"]
-
-
-def loop_params(spec: MissionSpec) -> LoopParams:
-    """The closed-loop parameters of a spec (CONTROL_SPEC §12 gains come from the spec)."""
-    return LoopParams(
-        radius_m=spec.standoff_radius_m,
-        nominal_mps=spec.nominal_airspeed_mps,
-        delta_max_mps=spec.airspeed_delta_max_mps,
-        airspeed_min_mps=spec.airspeed_min_mps,
-        airspeed_max_mps=spec.airspeed_max_mps,
-        turn_rate_max_radps=spec.turn_rate_max_radps,
-        heading_gain_per_s=spec.heading_gain_per_s,
-        architecture=spec.architecture,
-        spacing_rad=spec.spacing_rad,
-        target_position_m=spec.target.position_m,
-        target_velocity_mps=spec.target.velocity_mps,
-        wind_mps=spec.wind_mps,
-        adaptive=spec.adaptive.enabled,
-        bound_mps=spec.adaptive.bound_mps,
-        gamma=spec.adaptive.gamma,
-        kappa=spec.adaptive.kappa,
-        mu_th_m2=spec.mu_th_m2,
-        capture_tolerance_rad=spec.adaptive.capture_tolerance_rad,
-        heading_capture=spec.heading_capture,
-    )
-
-
-def initial_state(spec: MissionSpec) -> F64:
-    """(n, 3) array of (x m, y m, heading rad) in slot order."""
-    return np.array(
-        [[spec.uavs[i].position_m[0], spec.uavs[i].position_m[1], spec.uavs[i].heading_rad] for i in slot_order(spec)],
-        dtype=np.float64,
-    )
 
 
 @dataclass
@@ -97,7 +66,7 @@ class TimeSeries:
 class SimResult:
     """Outcome of :func:`simulate`."""
 
-    spec: MissionSpec
+    params: LoopParams
     slot_ids: list[str]
     metrics: list[RunMetrics]
     """One per batch member (flattened batch order); a single run has one."""
@@ -144,20 +113,22 @@ def _with_mode(
 
 
 def simulate(
-    spec: MissionSpec,
+    params: LoopParams,
+    initial_states: ArrayLike,
     *,
     duration_s: float,
     dt_s: float = 0.05,
-    initial_states: F64 | None = None,
+    slot_ids: Sequence[str] | None = None,
     record: bool = True,
     record_every: int = 1,
     backend: Backend = "auto",
     progress: Callable[[float], None] | None = None,
 ) -> SimResult:
-    """Run the closed loop of ``spec`` for ``duration_s`` seconds with RK4 step ``dt_s``.
+    """Run the closed loop of ``params`` for ``duration_s`` seconds with RK4 step ``dt_s``.
 
-    ``initial_states`` (``(*batch, n, 3)``, slot order) overrides the spec's initial states,
-    e.g. for a Monte Carlo batch. ``progress`` is called with the fraction done (0..1).
+    ``initial_states``: ``(*batch, n, 3)`` (x m, y m, heading rad; inertial ENU, slot order),
+    ``(B, n, 3)`` for a Monte Carlo batch. ``slot_ids`` names the n UAVs in slot order
+    (default ``"0"`` … ``"n-1"``). ``progress`` is called with the fraction done (0..1).
     """
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be finite and > 0, got {duration_s}")
@@ -165,14 +136,15 @@ def simulate(
         raise ValueError(f"dt_s must be in (0, 1] s, got {dt_s}")
     if record_every < 1:
         raise ValueError(f"record_every must be >= 1, got {record_every}")
-    p = loop_params(spec)
-    s0 = initial_state(spec) if initial_states is None else np.asarray(initial_states, dtype=np.float64)
-    if s0.shape[-2:] != (spec.n_uavs, 3) or not np.all(np.isfinite(s0)):
-        raise ValueError(f"initial_states must be finite with shape (..., {spec.n_uavs}, 3), got {s0.shape}")
+    p = params
+    s0 = np.asarray(initial_states, dtype=np.float64)
+    n_uavs = len(slot_ids) if slot_ids is not None else (s0.shape[-2] if s0.ndim >= 2 else 0)
+    if n_uavs < 1 or s0.shape[-2:] != (n_uavs, 3) or not np.all(np.isfinite(s0)):
+        raise ValueError(f"initial_states must be finite with shape (..., {n_uavs}, 3), got {s0.shape}")
     batch = s0.shape[:-2]
-    y = np.zeros((state_rows(p), *batch, spec.n_uavs))
+    y = np.zeros((state_rows(p), *batch, n_uavs))
     y[0], y[1], y[2] = s0[..., 0], s0[..., 1], s0[..., 2]
-    use_scalar = backend == "scalar" or (backend == "auto" and not batch and spec.n_uavs <= SCALAR_PATH_MAX_N)
+    use_scalar = backend == "scalar" or (backend == "auto" and not batch and n_uavs <= SCALAR_PATH_MAX_N)
     if use_scalar:
         from sim_core.scalar_loop import scalar_rates
 
@@ -186,7 +158,7 @@ def simulate(
     mode = initial_mode(0.0, y, p)
     acc = MetricsAccumulator(
         batch,
-        spec.n_uavs,
+        n_uavs,
         radius_m=p.radius_m,
         architecture=p.architecture,
         airspeed_limits_mps=(p.airspeed_min_mps, p.airspeed_max_mps),
@@ -218,8 +190,8 @@ def simulate(
         progress(1.0)
     idx = [()] if not batch else list(np.ndindex(*batch))
     return SimResult(
-        spec=spec,
-        slot_ids=[spec.uavs[i].id for i in slot_order(spec)],
+        params=p,
+        slot_ids=list(slot_ids) if slot_ids is not None else [str(i) for i in range(n_uavs)],
         metrics=[acc.result(i) for i in idx],
         final_state=y,
         final_outputs=out,

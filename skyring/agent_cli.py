@@ -19,8 +19,8 @@ from typing import Any
 from pydantic import ValidationError
 
 from protocol import DEFAULT_ROUTER_ENDPOINT, Keys, add_zenoh_arguments, validate_id
+from protocol.mission import MissionSpec
 from protocol.zenoh_config import build_config
-from sim_core.mission import MissionSpec
 from skyring.runtime import fail, on_shutdown, positive_float, vec2
 
 

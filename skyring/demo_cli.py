@@ -116,8 +116,8 @@ class Demo:
     def run(self) -> int:
         import httpx
 
+        from protocol.presets import load_preset
         from server.store import make_engine, repo, upgrade, writes
-        from sim_core.presets import load_preset
 
         a = self.args
         spec = load_preset(a.preset)
@@ -226,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
             return fail("demo", f"{name} must be in 1..65535, got {port}")
     if args.hosts < 1:
         return fail("demo", f"--hosts must be >= 1, got {args.hosts}")
-    from sim_core.presets import preset_names
+    from protocol.presets import preset_names
 
     if args.preset not in preset_names():
         return fail("demo", f"unknown preset {args.preset!r}: one of {', '.join(preset_names())}")

@@ -1,6 +1,6 @@
 """Paper figures and the CSV time series of one simulated run (``skyring sim --out DIR``, DESIGN §8).
 
-:func:`write_outputs` turns a recorded :class:`~sim_core.simulate.SimResult` into
+:func:`write_outputs` turns a recorded :class:`~skyring.offline.SpecRun` into
 
 * ``trajectories.png`` — ground tracks in the inertial ENU frame (seed Figs. 1, 7, 8); for a moving
   target also the target path and a second panel in the target-relative frame;
@@ -42,7 +42,8 @@ from matplotlib.patches import Circle
 from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter, SymmetricalLogLocator
 from numpy.typing import NDArray
 
-from sim_core.simulate import SimResult, TimeSeries
+from sim_core.simulate import TimeSeries
+from skyring.offline import SpecRun
 
 __all__ = ["CSV_COLUMNS", "DPI", "MAX_PLOT_POINTS", "write_outputs"]
 
@@ -79,7 +80,7 @@ _SPACING_BAND_DEG = 1.0
 _ANGLE_TICKS_DEG = (0.0, 1.0, 3.0, 10.0, 30.0, 90.0, 180.0)
 
 
-def write_outputs(res: SimResult, out_dir: Path) -> list[Path]:
+def write_outputs(res: SpecRun, out_dir: Path) -> list[Path]:
     """Write the figures and ``timeseries.csv`` of a single recorded run into ``out_dir``.
 
     Creates ``out_dir`` (and parents) if needed and overwrites files of the same names.
@@ -108,7 +109,7 @@ def write_outputs(res: SimResult, out_dir: Path) -> list[Path]:
     return written
 
 
-def write_csv(res: SimResult, path: Path) -> None:
+def write_csv(res: SpecRun, path: Path) -> None:
     """Write the long-format CSV (:data:`CSV_COLUMNS`) of a single recorded run to ``path``."""
     s = _single_run_series(res)
     T, n = s.x_m.shape
@@ -151,7 +152,7 @@ def write_csv(res: SimResult, path: Path) -> None:
 # --- helpers -------------------------------------------------------------------------------------
 
 
-def _single_run_series(res: SimResult) -> TimeSeries:
+def _single_run_series(res: SpecRun) -> TimeSeries:
     s = res.series
     if s is None:
         raise ValueError("write_outputs needs a recorded run: simulate(..., record=True)")
@@ -163,7 +164,7 @@ def _single_run_series(res: SimResult) -> TimeSeries:
 class _Style:
     """Per-UAV colours and labels shared by every figure of one run (slot order)."""
 
-    def __init__(self, res: SimResult) -> None:
+    def __init__(self, res: SpecRun) -> None:
         listing = {u.id: k for k, u in enumerate(res.spec.uavs)}
         n_all = len(res.spec.uavs)
         if n_all <= 10:
@@ -296,11 +297,11 @@ def _symlog_y(
 # --- figures -------------------------------------------------------------------------------------
 
 
-def _is_moving(res: SimResult) -> bool:
+def _is_moving(res: SpecRun) -> bool:
     return any(v != 0.0 for v in res.spec.target.velocity_mps)
 
 
-def _trajectories(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
+def _trajectories(res: SpecRun, s: TimeSeries, style: _Style) -> Figure:
     rd = res.spec.standoff_radius_m
     T = s.t_s.shape[0]
     idx = _stride_idx(T)
@@ -407,7 +408,7 @@ def _draw_tracks(
     ax.grid(True, alpha=0.35)
 
 
-def _radius_error(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
+def _radius_error(res: SpecRun, s: TimeSeries, style: _Style) -> Figure:
     fig = _figure(8.6, 4.6)
     ax = fig.add_subplot()
     err = s.range_m - res.spec.standoff_radius_m
@@ -427,14 +428,14 @@ def _radius_error(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
     return fig
 
 
-def _spacing_labels(res: SimResult, m: int) -> list[str]:
+def _spacing_labels(res: SpecRun, m: int) -> list[str]:
     ids, n = res.slot_ids, len(res.slot_ids)
     if res.spec.architecture == "ring":
         return [f"gap {ids[i]}→{ids[(i + 1) % n]}" for i in range(m)]
     return [f"$e_{{{i + 1}}}$ ({ids[i]} → {ids[i + 1]})" for i in range(m)]
 
 
-def _spacing_error(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
+def _spacing_error(res: SpecRun, s: TimeSeries, style: _Style) -> Figure:
     fig = _figure(8.6, 4.6)
     ax = fig.add_subplot()
     err = np.degrees(s.spacing_error_rad)
@@ -460,7 +461,7 @@ def _spacing_error(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
     return fig
 
 
-def _commands(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
+def _commands(res: SpecRun, s: TimeSeries, style: _Style) -> Figure:
     spec = res.spec
     fig = _figure(8.6, 6.4)
     ax_v, ax_w = fig.subplots(2, 1, sharex=True)
@@ -493,7 +494,7 @@ def _commands(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
     return fig
 
 
-def _estimates(res: SimResult, s: TimeSeries, style: _Style) -> Figure:
+def _estimates(res: SpecRun, s: TimeSeries, style: _Style) -> Figure:
     spec = res.spec
     true_t = spec.lumped_unknown_mps()
     fig = _figure(8.6, 6.0)

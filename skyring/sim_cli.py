@@ -16,10 +16,10 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from sim_core.feasibility import InfeasibleMission
-from sim_core.mission import MissionSpec
-from sim_core.presets import PRESET_DURATION_S, load_preset, preset_names
-from sim_core.simulate import SimResult, simulate
+from protocol.feasibility import InfeasibleMission
+from protocol.mission import MissionSpec
+from protocol.presets import PRESET_DURATION_S, load_preset, preset_names
+from skyring.offline import SpecRun, simulate_spec, spec_draw_initial_states
 from skyring.report import metrics_payload
 from skyring.runtime import positive_float
 
@@ -103,7 +103,7 @@ class _Progress:
             self.bar.stop()
 
 
-def result_json(res: SimResult) -> dict[str, Any]:
+def result_json(res: SpecRun) -> dict[str, Any]:
     """The DESIGN §8 object for a single run, plus ``slot_order`` and per-UAV estimates."""
     out = res.final_outputs
     return metrics_payload(
@@ -134,13 +134,15 @@ def run(args: argparse.Namespace) -> int:
     prog = _Progress(spec.name)
     try:
         if args.monte_carlo:
-            from sim_core.montecarlo import draw_initial_states, summarise
+            from sim_core.montecarlo import summarise
 
-            states = draw_initial_states(spec, args.monte_carlo, seed=args.seed)
-            res = simulate(spec, duration_s=duration, dt_s=args.dt, initial_states=states, record=False, progress=prog)
+            states = spec_draw_initial_states(spec, args.monte_carlo, seed=args.seed)
+            res = simulate_spec(
+                spec, duration_s=duration, dt_s=args.dt, initial_states=states, record=False, progress=prog
+            )
             payload: dict[str, Any] = summarise(res.metrics)
         else:
-            res = simulate(spec, duration_s=duration, dt_s=args.dt, record=args.out is not None, progress=prog)
+            res = simulate_spec(spec, duration_s=duration, dt_s=args.dt, record=args.out is not None, progress=prog)
             payload = result_json(res)
     finally:
         prog.close()

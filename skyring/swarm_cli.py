@@ -19,8 +19,8 @@ from typing import Any
 from pydantic import ValidationError
 
 from protocol import validate_endpoint
-from sim_core.mission import MissionSpec
-from sim_core.presets import PRESET_DURATION_S, load_preset, preset_names
+from protocol.mission import MissionSpec
+from protocol.presets import PRESET_DURATION_S, load_preset, preset_names
 from skyring.report import metrics_payload
 from skyring.runtime import fail, on_shutdown, positive_float
 

@@ -71,10 +71,10 @@ def _target_arrays(vs: Sequence[Vehicle], p: LoopParams) -> tuple[np.ndarray, np
     px, py, vx, vy = (np.empty(len(vs)) for _ in range(4))
     for i, v in enumerate(vs):
         tgt = v.target
-        if tgt is None:  # the spec's declared track is the prior until a sample arrives
+        if tgt is None:  # the assigned (declared) track is the prior until a sample arrives
             assert v.mission is not None
-            t = v.mission.spec.target
-            px[i], py[i], vx[i], vy[i] = t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]
+            c = v.mission.control
+            (px[i], py[i]), (vx[i], vy[i]) = c.target_position_m, c.target_velocity_mps
         else:
             px[i], py[i] = tgt.x_m - tgt.vx_mps * tgt.t_s, tgt.y_m - tgt.vy_mps * tgt.t_s
             vx[i], vy[i] = tgt.vx_mps, tgt.vy_mps
@@ -128,7 +128,7 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
     ranges, bearings, errs = range1.tolist(), bearing1.tolist(), err.tolist()
     active = spacing.active.tolist()
     degraded = (needs & ~spacing.active).tolist()
-    ring = first.spec.architecture == "ring"
+    ring = first.params.architecture == "ring"
     gp, gn = spacing.gap_prev_rad.tolist(), spacing.gap_next_rad.tolist()
     for i, v in enumerate(vs):
         v.x_m, v.y_m, v.heading_rad = xs[i], ys[i], psis[i]
@@ -158,7 +158,7 @@ def _local_spacing(
     assert first is not None
     k = len(vs)
     fallback = (math.nan, math.nan)
-    if first.spec.architecture == "chain":
+    if first.params.architecture == "chain":
         ahead = [v.neighbours.get(v.mission.ahead_id) if v.mission and v.mission.ahead_id else None for v in vs]
         needs = np.array([bool(v.mission and v.mission.ahead_id) for v in vs])
         active = np.array([_fresh(s, mono_s, cfg) for s in ahead]) & needs

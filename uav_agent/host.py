@@ -327,7 +327,7 @@ class AgentHost:
             except zenoh.ZError as e:  # the querier went away: nothing to tell
                 log.debug("reply to %s failed: %s", uid, e)
             del query
-        if reassigned:  # the new assignments (specs, subscriptions) live as long as the missions
+        if reassigned:  # the new assignments (parameters, subscriptions) live as long as the missions
             gc.freeze()
 
     # -- state out --------------------------------------------------------------------------

@@ -29,10 +29,10 @@ import zenoh
 
 from protocol import ENCODING, Command, CommandReply, DecodeError, Keys, UavState, decode, encode
 from protocol.messages import assign_command
+from protocol.mission import MissionSpec, layout, slot_order
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
-from sim_core.formation import plan_for_spec
+from sim_core.formation import plan_formation
 from sim_core.metrics import MetricsAccumulator, RunMetrics
-from sim_core.mission import MissionSpec, slot_order
 
 __all__ = ["Observer", "Swarm", "SwarmMetrics", "metrics_from_states", "plan_assignments", "send_command"]
 
@@ -91,7 +91,7 @@ class Observer:
 def plan_assignments(
     spec: MissionSpec, *, mission_id: str, t0_ns: int, time_scale: float, target_id: str
 ) -> list[tuple[str, Command]]:
-    """One assign command per UAV, in slot order, from :func:`sim_core.formation.plan_for_spec`."""
+    """One per-UAV assign command (v2) per UAV, in slot order, planned by :func:`sim_core.formation.plan_formation`."""
     now = time.time_ns()
     return [
         (
@@ -108,7 +108,7 @@ def plan_assignments(
                 target_id=target_id,
             ),
         )
-        for plan in plan_for_spec(spec)
+        for plan in plan_formation(*layout(spec))
     ]
 
 

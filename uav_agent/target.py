@@ -13,6 +13,7 @@ import time
 import zenoh
 
 from protocol import ENCODING, Keys, TargetState, encode
+from protocol.clock import check_time_scale
 
 __all__ = ["TargetSimulator"]
 
@@ -35,8 +36,7 @@ class TargetSimulator:
         for name, val in (("position", position_m), ("velocity", velocity_mps)):
             if not all(math.isfinite(c) for c in val):
                 raise ValueError(f"{name} must be finite, got {val}")
-        if not (math.isfinite(time_scale) and 0 < time_scale <= 1000):
-            raise ValueError(f"time_scale must be in (0, 1000], got {time_scale}")
+        check_time_scale(time_scale)
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= 1000):
             raise ValueError(f"rate_hz must be in (0, 1000], got {rate_hz}")
         self.session = session

@@ -25,10 +25,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
 
+from protocol.control import ControlParams
 from protocol.messages import Command
-from sim_core.closed_loop import LoopParams
-from sim_core.mission import MissionSpec
-from sim_core.simulate import loop_params
+from sim_core.closed_loop import LoopParams, loop_params
 
 __all__ = ["HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle"]
 
@@ -52,10 +51,14 @@ class Sample:
 
 @dataclass
 class Assignment:
-    """What an assign command gives a UAV (DESIGN §7 clock included)."""
+    """What a (per-UAV, v2) assign command gives a UAV (DESIGN §7 clock included).
+
+    ``control`` is the contract as received; ``params`` the loop parameters built from it
+    (theta_d from the command) by :func:`sim_core.closed_loop.loop_params`.
+    """
 
     mission_id: str
-    spec: MissionSpec
+    control: ControlParams
     slot: int
     neighbour_ids: tuple[str, ...]
     spacing_rad: float
@@ -66,15 +69,15 @@ class Assignment:
     gap_prev_rad: float | None = None
     gap_next_rad: float | None = None
 
-    @cached_property  # spec and neighbours never change (a re-plan is a new Assignment; start may move the clock)
+    @cached_property  # control and neighbours never change (a re-plan is a new Assignment; start may move the clock)
     def ahead_id(self) -> str | None:
         """Chain: the UAV this one follows (None for the leader)."""
-        return self.neighbour_ids[0] if self.spec.architecture == "chain" and self.neighbour_ids else None
+        return self.neighbour_ids[0] if self.control.architecture == "chain" and self.neighbour_ids else None
 
     @cached_property
     def ring_ids(self) -> tuple[str, str] | None:
         """Ring: (previous, next) neighbour ids; for n = 2 both are the other UAV."""
-        if self.spec.architecture != "ring" or not self.neighbour_ids:
+        if self.control.architecture != "ring" or not self.neighbour_ids:
             return None
         if len(self.neighbour_ids) == 1:
             return self.neighbour_ids[0], self.neighbour_ids[0]
@@ -155,8 +158,8 @@ class Vehicle:
         return result
 
     def _cmd_assign(self, cmd: Command, now_ns: int, dt_s: float) -> tuple[bool, str]:
-        spec = cmd.spec
-        assert spec is not None and cmd.mission_id is not None and cmd.slot is not None
+        control = cmd.control
+        assert control is not None and cmd.mission_id is not None and cmd.slot is not None
         assert cmd.neighbour_ids is not None and cmd.spacing_rad is not None and cmd.target_id is not None
         assert cmd.t0_ns is not None and cmd.time_scale is not None
         if (
@@ -165,16 +168,13 @@ class Vehicle:
             and self.mode in ("assigned", "tracking", "hold")
         ):
             return False, f"busy: {self.mode} mission {self.mission.mission_id!r}; release it first"
-        ids = [u.id for u in spec.uavs]
-        if self.uav_id not in ids:
-            return False, f"{self.uav_id} is not one of the spec's UAVs"
         if self.uav_id in cmd.neighbour_ids:
             return False, "a UAV cannot be its own neighbour"
-        n = spec.n_uavs
-        want = {"chain": (0, 1), "ring": (0,) if n == 1 else (1,) if n == 2 else (2,)}[spec.architecture]
+        n = control.n_uavs
+        want = {"chain": (0, 1), "ring": (0,) if n == 1 else (1,) if n == 2 else (2,)}[control.architecture]
         if len(cmd.neighbour_ids) not in want:
             return False, (
-                f"{spec.architecture} with {n} UAVs needs {' or '.join(map(str, want))} neighbour ids, "
+                f"{control.architecture} with {n} UAVs needs {' or '.join(map(str, want))} neighbour ids, "
                 f"got {len(cmd.neighbour_ids)}"
             )
         same = self.mission is not None and self.mission.mission_id == cmd.mission_id
@@ -184,20 +184,20 @@ class Vehicle:
         )
         self.mission = Assignment(
             mission_id=cmd.mission_id,
-            spec=spec,
+            control=control,
             slot=cmd.slot,
             neighbour_ids=tuple(cmd.neighbour_ids),
             spacing_rad=cmd.spacing_rad,
             t0_ns=cmd.t0_ns,
             time_scale=cmd.time_scale,
             target_id=cmd.target_id,
-            params=_params_for(spec, cmd.spacing_rad),
+            params=loop_params(control, spacing_rad=cmd.spacing_rad),
             gap_prev_rad=cmd.gap_prev_rad,
             gap_next_rad=cmd.gap_next_rad,
         )
-        self.wind_mps = spec.wind_mps
-        self.cruise_mps = spec.nominal_airspeed_mps
-        self.turn_rate_max_radps = spec.turn_rate_max_radps
+        self.wind_mps = control.wind_mps
+        self.cruise_mps = control.nominal_mps
+        self.turn_rate_max_radps = control.turn_rate_max_radps
         self.neighbours = {k: v for k, v in self.neighbours.items() if k in cmd.neighbour_ids}
         self.gap_prev_rad = self.gap_next_rad = math.nan  # re-initialised from the next samples
         if clock_changed:
@@ -264,8 +264,3 @@ class Vehicle:
     def home_radius_m(self) -> float:
         """Radius of the return-home loiter circle (m)."""
         return HOME_LOITER_FACTOR * self.cruise_mps / self.turn_rate_max_radps
-
-
-def _params_for(spec: MissionSpec, spacing_rad: float) -> LoopParams:
-    p = loop_params(spec)
-    return LoopParams(**{**p.__dict__, "spacing_rad": spacing_rad})

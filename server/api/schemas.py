@@ -1,7 +1,7 @@
 """Request and response models of the REST API (DESIGN §5), apart from the store's rows.
 
 Requests forbid unknown fields and non-finite numbers; responses document every field with
-its unit. The MissionSpec itself (:class:`sim_core.mission.MissionSpec`) is the body of
+its unit. The MissionSpec itself (:class:`protocol.mission.MissionSpec`) is the body of
 ``POST /missions`` and ``POST /feasibility`` (DESIGN §3, contract).
 """
 

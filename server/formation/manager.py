@@ -9,7 +9,7 @@ representatives and the mission clock, and the agents fly on local information.
 Operations and their semantics:
 
 * :meth:`~FormationManager.start` — slot order and theta_d from
-  :func:`sim_core.formation.plan_for_spec`; ring gaps from each UAV's *current* bearing as
+  :func:`protocol.mission.slot_ids`; ring gaps from each UAV's *current* bearing as
   last reported (its position seen from the spec's target), else its initial bearing; the
   clock ``t0 = now + lead``. Every UAV gets an ``assign`` (retried with the same
   ``command_id``, :mod:`server.fleet.commands`), then every UAV that acked gets ``start``. The
@@ -61,7 +61,9 @@ import numpy as np
 from pydantic import ValidationError
 
 from protocol import Command, CommandOp, GcsEvent, validate_id
+from protocol.clock import check_time_scale
 from protocol.messages import assign_command
+from protocol.mission import MissionSpec, UavSpec, initial_bearings, slot_ids, slot_order
 from server.bus.base import Bus
 from server.clock import Clock
 from server.fleet.commands import CommandPolicy, CommandSender, UavResult
@@ -69,8 +71,7 @@ from server.fleet.registry import FleetRegistry
 from server.formation.mission import Mission, MissionNotFound, plan_detail
 from server.formation.regap import GapRefreshWatch
 from sim_core.angles import wrap_scalar
-from sim_core.formation import SlotPlan, insert_by_bearing, plan_for_spec, plan_formation, without
-from sim_core.mission import MissionSpec, UavSpec, initial_bearings, slot_order
+from sim_core.formation import SlotPlan, insert_by_bearing, plan_formation, without
 
 __all__ = ["FormationManager", "JoinError", "OperationResult"]
 
@@ -181,12 +182,11 @@ class FormationManager:
         """Assign and start every UAV of a draft (or assigned) mission; t0 = now_ns + lead_s (module docstring)."""
         m = self.get(mission_id)
         m.require("start", "draft", "assigned")
-        if not (math.isfinite(time_scale) and 0.0 < time_scale <= 1000.0):
-            raise ValueError(f"time_scale must be in (0, 1000], got {time_scale}")
+        check_time_scale(time_scale)
         if not (math.isfinite(lead_s) and lead_s >= 0.0):
             raise ValueError(f"lead_s must be finite and >= 0, got {lead_s}")
         spec = m.spec
-        order = [p.uav_id for p in plan_for_spec(spec)]
+        order = slot_ids(spec)
         initial = dict(zip((u.id for u in spec.uavs), initial_bearings(spec), strict=True))
         bearings = [_or(self.current_bearing_rad(u, m, target_t_s=0.0), initial[u]) for u in order]
         m.t0_ns, m.time_scale = now_ns + round(lead_s * 1e9), time_scale
@@ -539,7 +539,7 @@ class FormationManager:
 
         With ``slot_ids``, the spec keeps its ``ordering`` if that reproduces the slot order and
         is switched to ``as_listed`` (UAVs listed in slot order) otherwise, so
-        ``plan_for_spec(spec)`` always gives the formation flown.
+        ``plan_formation(*layout(spec))`` always gives the formation flown.
         """
         candidate = spec.model_copy(update={"uavs": list(uavs)})
         # model_validate of a model instance does not re-validate it: validate its data

@@ -20,9 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal, TypeAlias
 
+from protocol.mission import MissionSpec
 from sim_core.formation import SlotPlan, graph_of
 from sim_core.graph import InformationGraph
-from sim_core.mission import MissionSpec
 
 __all__ = [
     "MISSION_STATES",

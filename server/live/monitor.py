@@ -62,11 +62,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from protocol.messages import UavState
+from protocol.mission import MissionSpec
 from server.fleet.registry import LinkState
 from sim_core.angles import TWO_PI
 from sim_core.formation import SlotPlan
 from sim_core.metrics import spacing_errors
-from sim_core.mission import MissionSpec
 from sim_core.spacing import chain_errors
 
 __all__ = [

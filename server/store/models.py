@@ -77,7 +77,7 @@ class Base(DeclarativeBase):
 
 
 class Mission(Base):
-    """A mission: its :class:`~sim_core.mission.MissionSpec` (as JSON) and its lifecycle.
+    """A mission: its :class:`~protocol.mission.MissionSpec` (as JSON) and its lifecycle.
 
     ``state``: draft → assigned → running → completed | aborted (transitions are the
     formation manager's business; the store only checks the value). ``t0_ns``: the mission

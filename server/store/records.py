@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, NamedTuple
 
+from protocol.mission import MissionSpec
 from server.store.models import ApiRole, MissionState
-from sim_core.mission import MissionSpec
 
 __all__ = [
     "EventRecord",

@@ -38,6 +38,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from protocol.keys import validate_id
+from protocol.mission import MissionSpec
 from server.store.errors import AlreadyExists, LastAdmin, MissionExists, MissionNotFound, VersionConflict
 from server.store.models import (
     API_ROLES,
@@ -83,7 +84,6 @@ from server.store.tokens import (
     verify_secret,
 )
 from server.store.types import utc_now
-from sim_core.mission import MissionSpec
 
 __all__ = [
     "DEFAULT_TARGET_ID",

@@ -35,7 +35,7 @@ def _sim_json(*args: str) -> dict[str, Any]:
 
 
 def _seed_ring_spec(tmp_path: Path) -> Path:
-    from sim_core.presets import load_preset
+    from protocol.presets import load_preset
 
     d = json.loads(load_preset("paper-4uav-ring").model_dump_json())
     d["ordering"] = "as_listed"

@@ -8,12 +8,11 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body
 from pydantic import ValidationError
 
+from protocol.mission import MissionSpec, slot_ids
 from server.api.auth import Viewer
 from server.api.errors import ERROR_RESPONSES
 from server.api.routes.missions import SPEC_EXAMPLE
 from server.api.schemas import FeasibilityOut
-from sim_core.formation import plan_for_spec
-from sim_core.mission import MissionSpec
 
 __all__ = ["router"]
 
@@ -47,6 +46,6 @@ def feasibility(
         errors=[],
         warnings=list(report.warnings),
         figures=figures,
-        slot_order=[p.uav_id for p in plan_for_spec(parsed)],
+        slot_order=slot_ids(parsed),
         spacing_deg=math.degrees(parsed.spacing_rad),
     )

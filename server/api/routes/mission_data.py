@@ -12,6 +12,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
 from protocol import UavState
+from protocol.mission import slot_ids as spec_slot_ids
 from server.api.auth import Viewer
 from server.api.deps import StationDep
 from server.api.errors import ERROR_RESPONSES, ApiError
@@ -19,7 +20,7 @@ from server.api.routes.missions import MAX_OFFSET, stored_mission
 from server.api.schemas import EventOut, EventsOut, GraphOut, MissionMetricsOut, TelemetryOut
 from server.station import event_json
 from server.store import repo
-from sim_core.formation import graph_of, plan_for_spec
+from sim_core.formation import graph_of
 
 __all__ = ["router"]
 
@@ -59,10 +60,8 @@ def _window(since_s: float | None, until_s: float | None) -> None:
 @router.get("/{mission_id}/graph", response_model=GraphOut, summary="The information architecture as a graph")
 def get_graph(station: StationDep, principal: Viewer, mission_id: str) -> GraphOut:
     rec, uavs = stored_mission(station, mission_id)
-    if uavs:
-        slot_ids = [u.uav_id for u in sorted(uavs, key=lambda u: u.slot)]
-    else:  # not started: the formation the spec would give
-        slot_ids = [p.uav_id for p in plan_for_spec(rec.mission_spec())]
+    # not started: the formation the spec would give
+    slot_ids = [u.uav_id for u in sorted(uavs, key=lambda u: u.slot)] if uavs else spec_slot_ids(rec.mission_spec())
     g: dict[str, Any] = graph_of("ring" if rec.architecture == "ring" else "chain", slot_ids).as_dict()
     return GraphOut(mission_id=rec.id, architecture=rec.architecture, ordering=rec.ordering, slot_ids=slot_ids, **g)
 

@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Query, Response, status
 
+from protocol.mission import MissionSpec
 from server.api.auth import Operator, Viewer
 from server.api.deps import StationDep, checked_id, raise_api_error
 from server.api.errors import ERROR_RESPONSES, ApiError
@@ -20,7 +21,6 @@ from server.formation.manager import OperationResult
 from server.formation.mission import Mission
 from server.station import Station
 from server.store import MissionRecord, MissionUavRecord, repo
-from sim_core.mission import MissionSpec
 
 __all__ = ["MAX_OFFSET", "mission_out", "router", "stored_mission"]
 

@@ -10,8 +10,8 @@ import pytest
 import zenoh
 
 from protocol import Keys
-from sim_core.presets import load_preset
-from sim_core.simulate import simulate
+from protocol.presets import load_preset
+from skyring.offline import simulate_spec
 
 
 def host_stats(session: zenoh.Session, keys: Keys, host_id: str, timeout_s: float = 3.0) -> dict[str, Any]:
@@ -30,6 +30,6 @@ def offline_reference() -> dict[str, Any]:
     """`skyring sim` metrics of the two 4-UAV presets (the yardstick for the swarm)."""
     out = {}
     for name in ("paper-4uav-ring", "paper-4uav-chain"):
-        m = simulate(load_preset(name), duration_s=1000.0, dt_s=0.05, record=False).metrics[0]
+        m = simulate_spec(load_preset(name), duration_s=1000.0, dt_s=0.05, record=False).metrics[0]
         out[name] = m
     return out

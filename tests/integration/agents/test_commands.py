@@ -16,8 +16,9 @@ import pytest
 import zenoh
 
 from protocol import Command, CommandReply, Keys
+from protocol.control import control_params
+from protocol.mission import MissionSpec
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
-from sim_core.mission import MissionSpec
 from tests.integration.agents.conftest import host_stats
 from uav_agent.swarm import Observer, plan_assignments, send_command
 
@@ -135,14 +136,14 @@ def test_every_command_round_trips(agent: tuple[zenoh.Session, Keys, subprocess.
         slot=0,
         neighbour_ids=("cmd-a",),
         spacing_rad=3.14,
-        spec=SPEC,
+        control=control_params(SPEC),
         t0_ns=time.time_ns(),
         time_scale=1.0,
         target_id="t-1",
     )
     _refused(send("cmd-a", bad_nb), "cannot be its own neighbour")
     # malformed payloads get an error reply with the reason, not a crash
-    for payload in (b"not json", b'{"kind": "command", "v": 1, "op": "fly"}', b"{}"):
+    for payload in (b"not json", b'{"kind": "command", "v": 2, "op": "fly"}', b"{}"):
         replies = list(session.get(keys.uav_cmd("cmd-a"), payload=payload, timeout=2.0))
         assert len(replies) == 1 and replies[0].err is not None
         assert replies[0].err.payload.to_bytes().startswith(b"malformed command: ")

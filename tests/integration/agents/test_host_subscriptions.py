@@ -12,8 +12,8 @@ import pytest
 import zenoh
 
 from protocol import Command, CommandReply, Keys, TargetState, UavState, decode, encode
+from protocol.presets import load_preset
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
-from sim_core.presets import load_preset
 from uav_agent.host import AgentHost
 from uav_agent.swarm import plan_assignments
 from uav_agent.vehicle import Vehicle

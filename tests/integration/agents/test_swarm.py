@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 
 from protocol import ENCODING, Keys
-from sim_core.presets import load_preset
+from protocol.presets import load_preset
 from tests.integration.agents.conftest import host_stats
 from uav_agent.swarm import Swarm, metrics_from_states
 

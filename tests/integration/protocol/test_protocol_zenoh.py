@@ -215,7 +215,7 @@ def test_queryable_answers_get_with_command_reply(net: Net) -> None:
         refusal = decode(replies[0].ok.payload.to_bytes(), CommandReply)  # type: ignore[union-attr]
         assert (refusal.ok, refusal.reason, refusal.command_id) == (False, "start needs an assignment", "c-2")
 
-        replies = _ask(querier, b'{"v": 1, "kind": "command", "op": "assign"}')
+        replies = _ask(querier, b'{"v": 2, "kind": "command", "op": "assign"}')
         assert len(replies) == 1 and replies[0].ok is None
         err = replies[0].err
         assert err is not None

@@ -29,6 +29,8 @@ import pytest
 import zenoh
 
 from protocol import ENCODING, Command, GcsEvent, Keys, UavState, decode, encode
+from protocol.mission import MissionSpec
+from protocol.presets import load_preset
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
 from server.bus.base import BusError
 from server.bus.zenoh_bus import ZenohBus
@@ -37,8 +39,6 @@ from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
 from server.formation.supervisor import FleetSupervisor
 from sim_core.angles import TWO_PI
-from sim_core.mission import MissionSpec
-from sim_core.presets import load_preset
 from tests.waiting import wait_until
 
 pytestmark = pytest.mark.timeout(120)

@@ -18,8 +18,8 @@ from typing import Any
 import httpx
 import pytest
 
+from protocol.presets import load_preset
 from protocol.zenoh_config import free_loopback_port
-from sim_core.presets import load_preset
 
 ADMIN_TOKEN = "skyring-system-admin-0123456789abcdef"
 

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from websockets.sync.client import connect
 
-from sim_core.presets import load_preset
+from protocol.presets import load_preset
 from tests.integration.system.conftest import ADMIN_TOKEN, System, wait_until
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]

@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from protocol.codec import DEFAULT_MAX_BYTES, ENCODING, MAX_COMMAND_BYTES, DecodeError, EncodeError, decode, encode
+from protocol.control import ControlParams, control_params
 from protocol.messages import (
     MESSAGE_TYPES,
     Command,
@@ -23,11 +24,11 @@ from protocol.messages import (
     UavState,
     kind_of,
 )
-from sim_core.mission import MissionSpec
-from sim_core.presets import load_preset
+from protocol.presets import load_preset
 
 STAMP = 1_765_000_000_000_000_000
 SPEC = load_preset("paper-4uav-ring")
+CONTROL = control_params(SPEC)
 
 
 def state(**over: Any) -> UavState:
@@ -44,7 +45,7 @@ def state(**over: Any) -> UavState:
 def assign(**over: Any) -> Command:
     fields: dict[str, Any] = dict(
         op="assign", command_id="c-1", stamp_ns=STAMP, t_s=-2.0, mission_id="m-1", slot=1,
-        neighbour_ids=("uav-2",), spacing_rad=SPEC.spacing_rad, spec=SPEC, t0_ns=STAMP + 2_000_000_000,
+        neighbour_ids=("uav-2",), spacing_rad=SPEC.spacing_rad, control=CONTROL, t0_ns=STAMP + 2_000_000_000,
         time_scale=10.0, target_id="t-1",
     )  # fmt: skip
     fields.update(over)
@@ -82,7 +83,7 @@ def test_round_trip(msg: Message) -> None:
     assert type(back) is type(msg)
     obj = json.loads(data)
     assert list(obj)[:2] == ["kind", "v"]
-    assert obj["v"] == 1
+    assert obj["v"] == (2 if isinstance(msg, Command) else 1)  # Command: v2, the per-UAV assign
     assert obj["kind"] == kind_of(type(msg))
     assert isinstance(obj["stamp_ns"], int)
     assert isinstance(obj["t_s"], float)
@@ -122,11 +123,33 @@ def test_decode_accepts_integers_for_float_fields_and_third_party_spacing() -> N
     assert decode(text.encode(), UavState).x_m == 300.0
 
 
-def test_assign_spec_is_carried_as_validated_model() -> None:
+def test_assign_carries_the_per_uav_control_parameters() -> None:
     back = decode(encode(assign()), Command, max_bytes=MAX_COMMAND_BYTES)
-    assert isinstance(back.spec, MissionSpec)
-    assert back.spec == SPEC
-    assert json.loads(encode(assign()))["spec"]["standoff_radius_m"] == SPEC.standoff_radius_m
+    assert isinstance(back.control, ControlParams)
+    assert back.control == CONTROL
+    obj = json.loads(encode(assign()))
+    assert "spec" not in obj
+    assert obj["control"]["radius_m"] == SPEC.standoff_radius_m
+    assert obj["control"]["n_uavs"] == 4 and obj["control"]["architecture"] == "ring"
+
+
+def test_assign_size_does_not_grow_with_the_formation() -> None:
+    big = SPEC.model_validate(
+        SPEC.model_dump() | {"uavs": [{"id": f"u-{k}", "position_m": (500.0 + k, 10.0)} for k in range(2000)]}
+    )
+    small, large = encode(assign()), encode(assign(control=control_params(big), spacing_rad=big.spacing_rad))
+    assert len(large) - len(small) <= 8  # only the digits of n_uavs and theta_d differ
+    assert len(small) < 1200
+
+
+def test_a_version_1_command_is_refused_with_the_version_named() -> None:
+    old = json.loads(encode(assign())) | {"v": 1}
+    with pytest.raises(DecodeError) as info:
+        _decode_command(json.dumps(old).encode())
+    assert info.value.reason == 'unsupported envelope version "v": 1 (expected 2)'
+    hold = b'{"kind":"command","v":1,"op":"hold","command_id":"c","stamp_ns":1,"t_s":0}'
+    with pytest.raises(DecodeError, match=r'unsupported envelope version "v": 1 \(expected 2\)'):
+        _decode_command(hold)
 
 
 # --- rejection classes ----------------------------------------------------------------------
@@ -340,13 +363,13 @@ def _decode_command(payload: bytes) -> Command:
 
 
 def test_assign_without_required_fields_is_rejected_with_the_missing_names() -> None:
-    with pytest.raises(ValueError, match=r"op 'assign' requires slot, spec$"):
-        assign(slot=None, spec=None)
+    with pytest.raises(ValueError, match=r"op 'assign' requires slot, control$"):
+        assign(slot=None, control=None)
     with pytest.raises(DecodeError) as info:
         _decode_command(_command_payload(slot=_DROP, t0_ns=_DROP, target_id=_DROP))
     assert info.value.reason == "invalid command: op 'assign' requires slot, t0_ns, target_id"
-    bare = b'{"kind":"command","v":1,"op":"assign","command_id":"c","stamp_ns":1,"t_s":0}'
-    with pytest.raises(DecodeError, match="requires mission_id, slot, neighbour_ids, spacing_rad, spec, t0_ns"):
+    bare = b'{"kind":"command","v":2,"op":"assign","command_id":"c","stamp_ns":1,"t_s":0}'
+    with pytest.raises(DecodeError, match="requires mission_id, slot, neighbour_ids, spacing_rad, control, t0_ns"):
         _decode_command(bare)
 
 
@@ -354,10 +377,9 @@ def test_assign_without_required_fields_is_rejected_with_the_missing_names() -> 
     ("changes", "reason"),
     [
         ({"op": "fly"}, "Invalid enum value 'fly' - at `$.op`"),
-        ({"slot": 4}, "slot 4 out of range for a spec with 4 UAVs"),
+        ({"slot": 4}, "slot 4 out of range for a formation of 4 UAVs"),
         ({"slot": -1}, "at `$.slot`"),
         ({"neighbour_ids": ["uav-2", "uav-2"]}, "neighbour_ids has duplicates"),
-        ({"neighbour_ids": ["uav-99"]}, "neighbour_ids ['uav-99'] are not in spec.uavs"),
         ({"neighbour_ids": ["UAV"]}, "at `$.neighbour_ids[0]`"),
         ({"spacing_rad": 0.0}, "Expected `float` > 0.0 - at `$.spacing_rad`"),
         ({"spacing_rad": 6.3}, "Expected `float` <= 6.283185307179586 - at `$.spacing_rad`"),
@@ -365,8 +387,9 @@ def test_assign_without_required_fields_is_rejected_with_the_missing_names() -> 
         ({"time_scale": 1000.5}, "Expected `float` <= 1000.0 - at `$.time_scale`"),
         ({"t0_ns": -1}, "at `$.t0_ns`"),
         ({"command_id": ""}, "at `$.command_id`"),
-        ({"spec": 5}, "spec must be a JSON object, got int - at `$.spec`"),
-        ({"spec": {}}, "invalid spec: uavs: Field required - at `$.spec`"),
+        ({"control": 5}, "Expected `object | null`, got `int` - at `$.control`"),
+        ({"control": {}}, "Object missing required field `architecture` - at `$.control`"),
+        ({"spec": SPEC.model_dump(mode="json")}, "Object contains unknown field `spec`"),
     ],
 )
 def test_command_rejections(changes: dict[str, Any], reason: str) -> None:
@@ -376,19 +399,17 @@ def test_command_rejections(changes: dict[str, Any], reason: str) -> None:
     assert info.value.reason.startswith("invalid command: ")
 
 
-def test_assign_with_invalid_spec_names_the_field() -> None:
-    spec = SPEC.model_dump(mode="json") | {"standoff_radius_m": -3}
+def test_assign_with_invalid_control_names_the_field() -> None:
+    control = msgspec.to_builtins(CONTROL) | {"radius_m": -3}
     with pytest.raises(DecodeError) as info:
-        _decode_command(_command_payload(spec=spec))
-    assert info.value.reason == (
-        "invalid command: invalid spec: standoff_radius_m: Input should be greater than 0 - at `$.spec`"
-    )
+        _decode_command(_command_payload(control=control))
+    assert info.value.reason == "invalid command: Expected `float` > 0.0 - at `$.control.radius_m`"
 
 
-def test_assign_with_infeasible_spec_names_the_condition() -> None:
-    spec = SPEC.model_dump(mode="json") | {"nominal_airspeed_mps": 29.0}
+def test_assign_with_infeasible_control_names_the_condition() -> None:
+    control = msgspec.to_builtins(CONTROL) | {"nominal_mps": 29.0}
     with pytest.raises(DecodeError) as info:
-        _decode_command(_command_payload(spec=spec))
+        _decode_command(_command_payload(control=control))
     assert "nominal_airspeed_mps + airspeed_delta_max_mps <= airspeed_max_mps" in info.value.reason
     assert "34.0 > 30.0" in info.value.reason
 
@@ -407,8 +428,8 @@ def test_large_assign_needs_the_command_limit() -> None:
 @pytest.mark.parametrize("op", ["hold", "resume", "return", "release", "abort"])
 def test_non_assign_ops_refuse_assignment_fields(op: str) -> None:
     Command(op=op, command_id="c", stamp_ns=STAMP, t_s=0.0, mission_id="m-1")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=rf"slot, spec only allowed with op 'assign', not '{op}'"):
-        Command(op=op, command_id="c", stamp_ns=STAMP, t_s=0.0, slot=1, spec=SPEC)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=rf"slot, control only allowed with op 'assign', not '{op}'"):
+        Command(op=op, command_id="c", stamp_ns=STAMP, t_s=0.0, slot=1, control=CONTROL)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=rf"t0_ns only allowed with op 'assign', not '{op}'"):
         Command(op=op, command_id="c", stamp_ns=STAMP, t_s=0.0, t0_ns=STAMP)  # type: ignore[arg-type]
 
@@ -419,9 +440,9 @@ def test_start_may_carry_the_clock_only() -> None:
         Command(op="start", command_id="c", stamp_ns=STAMP, t_s=0.0, neighbour_ids=("uav-2",))
 
 
-def test_command_spec_must_be_a_model() -> None:
-    with pytest.raises(TypeError, match=r"spec must be a sim_core\.mission\.MissionSpec, got dict"):
-        assign(spec=SPEC.model_dump())
+def test_command_control_must_be_the_struct() -> None:
+    with pytest.raises(TypeError, match=r"control must be a protocol\.control\.ControlParams, got dict"):
+        assign(control=msgspec.to_builtins(CONTROL))
 
 
 # --- CommandReply, GcsEvent, TargetState ---------------------------------------------------

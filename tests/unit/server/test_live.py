@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from protocol import UavState
+from protocol.mission import MissionSpec
 from server.fleet.registry import LinkState
 from server.live.monitor import ALERT_KINDS, MissionMonitor, MonitorUpdate, close_pairs
 from sim_core.formation import plan_formation
 from sim_core.metrics import min_pairwise_separation, spacing_errors
-from sim_core.mission import MissionSpec
 
 StateFactory = Callable[..., UavState]
 IDS = ["uav-1", "uav-2", "uav-3", "uav-4"]

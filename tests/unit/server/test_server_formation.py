@@ -12,6 +12,9 @@ from collections.abc import Callable
 import pytest
 
 from protocol import Command, UavState, encode
+from protocol.control import control_params
+from protocol.mission import MissionSpec, layout
+from protocol.presets import load_preset
 from server.bus.memory_bus import Ack, InMemoryBus, Refuse, Silent
 from server.clock import ManualClock
 from server.fleet.inbox import BusInbox
@@ -20,9 +23,7 @@ from server.formation.manager import FormationManager, JoinError
 from server.formation.mission import Mission
 from server.formation.supervisor import FleetSupervisor
 from sim_core.angles import TWO_PI
-from sim_core.formation import graph_of, plan_for_spec, plan_formation
-from sim_core.mission import MissionSpec
-from sim_core.presets import load_preset
+from sim_core.formation import graph_of, plan_formation
 
 StateFactory = Callable[..., UavState]
 """The ``make_state`` fixture (conftest)."""
@@ -92,7 +93,7 @@ def test_start_assigns_the_planned_slots_neighbours_and_gaps(
     manager.create(spec, "m1", target_id="target-7")
     r = manager.start("m1", now, time_scale=20.0, lead_s=1.0)
     m = manager.get("m1")
-    expected = plan_for_spec(spec)
+    expected = plan_formation(*layout(spec))
     assert m.slot_ids == order == [p.uav_id for p in expected]
     assert m.state == "running" and m.active == set(order) and m.t0_ns == now + 1_000_000_000
     graph = graph_of(spec.architecture, order)
@@ -110,7 +111,12 @@ def test_start_assigns_the_planned_slots_neighbours_and_gaps(
             if p.gap_next_rad is not None
             else cmd.gap_next_rad is None
         )
-        assert (cmd.t0_ns, cmd.time_scale, cmd.target_id, cmd.spec) == (now + 1_000_000_000, 20.0, "target-7", spec)
+        assert (cmd.t0_ns, cmd.time_scale, cmd.target_id, cmd.control) == (
+            now + 1_000_000_000,
+            20.0,
+            "target-7",
+            control_params(spec),
+        )
         assert sorted(cmd.neighbour_ids or ()) == graph.neighbour_ids(p.uav_id)  # edges are subscriptions
         assert [c.op for c in bus.sent_to(p.uav_id)] == ["assign", "start"]
     assert {u: x.op for u, x in r.results.items()} == dict.fromkeys(order, "start")
@@ -199,7 +205,7 @@ def test_chain_loss_relinks_the_survivors_with_spacing_2pi_over_3(
         cmd = _assign(bus, u)
         assert (cmd.slot, cmd.neighbour_ids) == (slot, nbs)
         assert cmd.spacing_rad == pytest.approx(TWO_PI / 3)
-        assert cmd.spec is not None and [x.id for x in cmd.spec.uavs] == ["uav-1", "uav-3", "uav-4"]
+        assert cmd.control == control_params(m.spec) and [x.id for x in m.spec.uavs] == ["uav-1", "uav-3", "uav-4"]
         assert cmd.t0_ns == m.t0_ns and cmd.time_scale == m.time_scale  # same mission clock
     assert m.spec.n_uavs == 3 and MissionSpec.model_validate(m.spec.model_dump()) == m.spec
     assert [e.type for e in r.all_events()] == ["uav.lost", "mission.replanned"]
@@ -286,7 +292,7 @@ def test_spec_for_revalidates_the_new_spec() -> None:
         FormationManager.spec_for(spec, twice, None)
     new = FormationManager.spec_for(spec, [spec.uavs[2], spec.uavs[0]], ["uav-3", "uav-1"])
     assert [u.id for u in new.uavs] == ["uav-3", "uav-1"] and new.ordering == "as_listed"
-    assert [p.uav_id for p in plan_for_spec(new)] == ["uav-3", "uav-1"]
+    assert [p.uav_id for p in plan_formation(*layout(new))] == ["uav-3", "uav-1"]
 
 
 # -- join -----------------------------------------------------------------------------------
@@ -311,7 +317,7 @@ def test_join_inserts_by_bearing_and_replans(
     newcomer = next(u for u in m.spec.uavs if u.id == "uav-5")
     assert newcomer.position_m == pytest.approx(_pos(150.0, 900.0)) and newcomer.altitude_m == 150.0
     assert 0.0 <= newcomer.heading_rad + math.pi <= TWO_PI
-    assert [x.id for x in _assign(bus, "uav-2").spec.uavs] == [u.id for u in m.spec.uavs]  # type: ignore[union-attr]
+    assert _assign(bus, "uav-2").control == control_params(m.spec) and m.spec.n_uavs == 5
     assert _assign(bus, "uav-3").neighbour_ids == ("uav-1", "uav-5")
     assert [e.type for e in r.all_events()] == ["mission.replanned", "uav.joined"]
 
@@ -326,7 +332,7 @@ def test_join_chain_as_listed(
     manager.join("m1", "uav-5")
     assert m.slot_ids == ["uav-1", "uav-2", "uav-3", "uav-4", "uav-5"]
     assert _assign(bus, "uav-4").neighbour_ids == ("uav-5",) and _assign(bus, "uav-5").neighbour_ids == ()
-    assert [p.uav_id for p in plan_for_spec(m.spec)] == m.slot_ids
+    assert [p.uav_id for p in plan_formation(*layout(m.spec))] == m.slot_ids
 
 
 def test_join_refused_by_the_newcomer_changes_nothing(

@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 
 from protocol import ID_PATTERN
+from protocol.presets import load_preset
 from server.bus.memory_bus import Ack, InMemoryBus, Silent
 from server.clock import ManualClock
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
 from server.formation.mission import Mission, MissionNotFound, MissionStateError
-from sim_core.presets import load_preset
 
 
 @pytest.fixture

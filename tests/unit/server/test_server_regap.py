@@ -8,6 +8,7 @@ from collections.abc import Callable
 import pytest
 
 from protocol import UavState
+from protocol.presets import load_preset
 from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
 from server.fleet.inbox import BusInbox
@@ -16,7 +17,6 @@ from server.formation.manager import FormationManager
 from server.formation.mission import Mission
 from server.formation.regap import GapRefreshWatch
 from server.formation.supervisor import FleetSupervisor
-from sim_core.presets import load_preset
 
 StateFactory = Callable[..., UavState]
 """The ``make_state`` fixture (conftest)."""
@@ -100,7 +100,7 @@ def test_refresh_is_sent_after_two_undegraded_states_newer_than_the_ack(
     }.items():
         first, again = bus.sent_to(u, "assign")[-2:]
         assert (again.slot, again.neighbour_ids, again.spacing_rad) == (slot, nbs, first.spacing_rad)
-        assert again.command_id != first.command_id and again.spec == first.spec and again.t0_ns == first.t0_ns
+        assert again.command_id != first.command_id and again.control == first.control and again.t0_ns == first.t0_ns
         assert (math.degrees(again.gap_prev_rad or 0.0), math.degrees(again.gap_next_rad or 0.0)) == pytest.approx(
             (gp, gn)
         )

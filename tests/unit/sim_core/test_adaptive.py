@@ -8,13 +8,13 @@ from functools import partial
 import numpy as np
 import pytest
 
+from protocol.mission import MissionSpec
 from sim_core.adaptive import commanded_air_velocity, error_bounds, estimate, reference_model_rates
 from sim_core.angles import wrap
 from sim_core.closed_loop import LoopMode, LoopParams, advance_mode, closed_loop_rates, initial_mode
 from sim_core.guidance import guidance_velocity
 from sim_core.integrators import rk4_step
-from sim_core.mission import MissionSpec
-from sim_core.simulate import initial_state, loop_params
+from skyring.offline import spec_initial_state, spec_loop_params
 
 RD = 300.0
 
@@ -64,8 +64,8 @@ def test_lyapunov_function_decreases_and_error_bound_holds() -> None:
             "adaptive": {"enabled": True, "bound_mps": 6.0, "gamma": 0.01, "kappa": 0.1},
         }
     )
-    p = loop_params(spec)
-    s0 = initial_state(spec)
+    p = spec_loop_params(spec)
+    s0 = spec_initial_state(spec)
     y = np.zeros((7, 1))
     y[0], y[1], y[2] = s0[:, 0], s0[:, 1], s0[:, 2]
     mode: LoopMode = initial_mode(0.0, y, p)

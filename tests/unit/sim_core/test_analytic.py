@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
+from protocol.presets import load_preset
 from sim_core.analytic import radius_after_sweep, sweep_at_time, time_after_sweep, time_to_radius_band
 from sim_core.guidance import guidance_velocity
 from sim_core.integrators import rk4_step
-from sim_core.presets import load_preset
-from sim_core.simulate import simulate
+from skyring.offline import simulate_spec
 
 RD, V = 300.0, 20.0
 R0 = math.hypot(800, 800)
@@ -59,7 +59,7 @@ def test_section5_example_times(eps: float, t_ref: float, deg_ref: float) -> Non
 def test_unicycle_with_feed_forward_matches_analytic() -> None:
     """§12 (a): unicycle with u2 = psi_d_dot (+ k feedback), started on the field, dt = 0.01."""
     spec = load_preset("single-uav-800")
-    res = simulate(spec, duration_s=300.0, dt_s=0.01)
+    res = simulate_spec(spec, duration_s=300.0, dt_s=0.01)
     s = res.series
     assert s is not None
     r = s.range_m[:, 0]

@@ -6,19 +6,18 @@ import math
 import numpy as np
 import pytest
 
+from protocol.mission import MissionSpec
+from protocol.presets import load_preset, preset_names
 from sim_core.closed_loop import closed_loop_rates, initial_mode, state_rows
-from sim_core.mission import MissionSpec
-from sim_core.montecarlo import draw_initial_states
-from sim_core.presets import load_preset, preset_names
 from sim_core.scalar_loop import scalar_rates
-from sim_core.simulate import initial_state, loop_params, simulate
+from skyring.offline import simulate_spec, spec_draw_initial_states, spec_initial_state, spec_loop_params
 
 
 @pytest.mark.parametrize("name", preset_names())
 def test_scalar_and_numpy_paths_agree(name: str) -> None:
     spec = load_preset(name)
-    a = simulate(spec, duration_s=80.0, dt_s=0.05, backend="numpy")
-    b = simulate(spec, duration_s=80.0, dt_s=0.05, backend="scalar")
+    a = simulate_spec(spec, duration_s=80.0, dt_s=0.05, backend="numpy")
+    b = simulate_spec(spec, duration_s=80.0, dt_s=0.05, backend="scalar")
     assert a.backend == "numpy" and b.backend == "scalar"
     assert np.max(np.abs(a.final_state - b.final_state)) < 1e-9
     sa, sb = a.series, b.series
@@ -30,7 +29,7 @@ def test_scalar_and_numpy_paths_agree(name: str) -> None:
 @pytest.mark.parametrize("name", ["paper-4uav-ring", "paper-4uav-chain", "paper-2uav-moving"])
 def test_rates_agree_at_random_states(name: str) -> None:
     spec = load_preset(name)
-    p = loop_params(spec)
+    p = spec_loop_params(spec)
     rng = np.random.default_rng(5)
     for _ in range(20):
         y = np.zeros((state_rows(p), spec.n_uavs))
@@ -51,19 +50,19 @@ def test_rates_agree_at_random_states(name: str) -> None:
 @pytest.mark.parametrize("name", ["paper-4uav-ring", "paper-4uav-chain", "paper-2uav-moving"])
 def test_batch_equals_separate_runs(name: str) -> None:
     spec = load_preset(name)
-    states = draw_initial_states(spec, 5, seed=7)
-    batch = simulate(spec, duration_s=60.0, dt_s=0.05, initial_states=states, record=False)
+    states = spec_draw_initial_states(spec, 5, seed=7)
+    batch = simulate_spec(spec, duration_s=60.0, dt_s=0.05, initial_states=states, record=False)
     assert batch.final_state.shape == (7 if spec.adaptive.enabled else 3, 5, spec.n_uavs)
     for b in range(5):
-        one = simulate(spec, duration_s=60.0, dt_s=0.05, initial_states=states[b], record=False, backend="numpy")
+        one = simulate_spec(spec, duration_s=60.0, dt_s=0.05, initial_states=states[b], record=False, backend="numpy")
         assert np.max(np.abs(batch.final_state[:, b] - one.final_state)) < 1e-12
         assert batch.metrics[b] == one.metrics[0]
 
 
 def test_monte_carlo_run_zero_is_the_spec() -> None:
     spec = load_preset("paper-4uav-ring")
-    st = draw_initial_states(spec, 3, seed=1)
-    assert np.array_equal(st[0], initial_state(spec))
+    st = spec_draw_initial_states(spec, 3, seed=1)
+    assert np.array_equal(st[0], spec_initial_state(spec))
     r = np.hypot(st[1:, :, 0], st[1:, :, 1])
     ranges = np.hypot(*np.array([u.position_m for u in spec.uavs]).T)
     assert np.all(r >= 0.5 * ranges.min() - 1e-9) and np.all(r <= 1.5 * ranges.max() + 1e-9)
@@ -75,7 +74,7 @@ def test_monte_carlo_run_zero_is_the_spec() -> None:
 def test_ring_gaps_sum_to_two_pi_at_every_step() -> None:
     d = json.loads(load_preset("paper-4uav-ring").model_dump_json())
     d["ordering"] = "as_listed"  # the seed's numbering: the failure mode of re-wrapping
-    res = simulate(MissionSpec.model_validate(d), duration_s=300.0, dt_s=0.05)
+    res = simulate_spec(MissionSpec.model_validate(d), duration_s=300.0, dt_s=0.05)
     assert res.series is not None
     from sim_core.spacing import ring_gaps
 
@@ -86,8 +85,8 @@ def test_ring_gaps_sum_to_two_pi_at_every_step() -> None:
 def test_rejects_bad_arguments() -> None:
     spec = load_preset("single-uav-800")
     with pytest.raises(ValueError, match="dt_s"):
-        simulate(spec, duration_s=10, dt_s=float("nan"))
+        simulate_spec(spec, duration_s=10, dt_s=float("nan"))
     with pytest.raises(ValueError, match="duration_s"):
-        simulate(spec, duration_s=-1)
+        simulate_spec(spec, duration_s=-1)
     with pytest.raises(ValueError, match="initial_states"):
-        simulate(spec, duration_s=10, initial_states=np.zeros((2, 3)))
+        simulate_spec(spec, duration_s=10, initial_states=np.zeros((2, 3)))

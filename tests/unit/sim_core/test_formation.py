@@ -4,12 +4,13 @@ import math
 
 import pytest
 
-from sim_core.formation import graph_of, insert_by_bearing, plan_for_spec, plan_formation, without
-from sim_core.presets import load_preset
+from protocol.mission import layout
+from protocol.presets import load_preset
+from sim_core.formation import graph_of, insert_by_bearing, plan_formation, without
 
 
 def test_chain_plan_leader_last() -> None:
-    plans = plan_for_spec(load_preset("paper-4uav-chain"))
+    plans = plan_formation(*layout(load_preset("paper-4uav-chain")))
     assert [(p.uav_id, p.slot, p.neighbour_ids) for p in plans] == [
         ("uav-1", 0, ("uav-2",)),
         ("uav-2", 1, ("uav-3",)),
@@ -21,7 +22,7 @@ def test_chain_plan_leader_last() -> None:
 
 
 def test_ring_plan_gaps_sum_to_two_pi_and_match_neighbours() -> None:
-    plans = plan_for_spec(load_preset("paper-4uav-ring"))
+    plans = plan_formation(*layout(load_preset("paper-4uav-ring")))
     assert [p.uav_id for p in plans] == ["uav-1", "uav-3", "uav-2", "uav-4"]
     assert plans[0].neighbour_ids == ("uav-4", "uav-3")
     assert sum(p.gap_next_rad or 0.0 for p in plans) == pytest.approx(2 * math.pi)

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from protocol.mission import MissionSpec
 from sim_core.guidance import desired_heading
 from sim_core.heading import LOITER, TRACK, heading_rate_command, loiter_capture_command
-from sim_core.mission import MissionSpec
-from sim_core.simulate import simulate
+from skyring.offline import simulate_spec
 
 
 def test_unsaturated_error_decays_exponentially() -> None:
@@ -50,7 +50,7 @@ def test_capture_from_600_600_for_24_headings(mode: str) -> None:
     worst = 0.0
     for u in uavs:
         spec = MissionSpec.model_validate({"uavs": [u], "heading_capture": mode})
-        res = simulate(spec, duration_s=25.0, dt_s=0.01)
+        res = simulate_spec(spec, duration_s=25.0, dt_s=0.01)
         s = res.series
         assert s is not None
         pd = desired_heading(s.x_m[:, 0], s.y_m[:, 0], radius_m=300.0)

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from protocol.presets import load_preset
 from sim_core.closed_loop import initial_mode, state_rows
 from sim_core.metrics import settle_time, spacing_errors
 from sim_core.onboard import LocalSpacing, Track, initial_gaps, onboard_tick
-from sim_core.presets import load_preset
-from sim_core.simulate import initial_state, loop_params, simulate
 from sim_core.spacing import chain_speeds, continuous_ring_bearings, ring_speeds
+from skyring.offline import simulate_spec, spec_initial_state, spec_loop_params
 
 
 def _views(xs: np.ndarray, ys: np.ndarray, vx: np.ndarray, vy: np.ndarray, idx: np.ndarray, t: float) -> Track:
@@ -45,7 +45,7 @@ def test_local_speeds_equal_fleet_law(arch: str) -> None:
     r = rng.uniform(250, 1500, n)
     xs, ys = r * np.cos(b), r * np.sin(b)
     spec = load_preset("paper-4uav-ring" if arch == "ring" else "paper-4uav-chain")
-    p = loop_params(spec)
+    p = spec_loop_params(spec)
     p = type(p)(**{**p.__dict__, "spacing_rad": 2 * math.pi / n})
     theta = continuous_ring_bearings(np.arctan2(ys, xs))
     r2 = r**2
@@ -76,8 +76,8 @@ def test_constant_velocity_prediction() -> None:
 def test_ideal_communication_reproduces_offline_settle_times(name: str, radius_ref: float, spacing_ref: float) -> None:
     """Each vehicle sees its neighbours' true states every 0.05 s tick; zero-order hold at 20 Hz."""
     spec = load_preset(name)
-    p = loop_params(spec)
-    s0 = initial_state(spec)
+    p = spec_loop_params(spec)
+    s0 = spec_initial_state(spec)
     y = np.zeros((state_rows(p), spec.n_uavs))
     y[0], y[1], y[2] = s0[:, 0], s0[:, 1], s0[:, 2]
     mode = initial_mode(0.0, y, p)
@@ -103,7 +103,7 @@ def test_ideal_communication_reproduces_offline_settle_times(name: str, radius_r
     r_settle = settle_time(t_arr, np.all(np.abs(r_arr - 300.0) < 1.0, axis=1))
     err = np.abs(spacing_errors(np.array(ths), architecture=spec.architecture)).max(axis=1)
     s_settle = settle_time(t_arr, err < math.radians(1.0))
-    offline = simulate(spec, duration_s=800.0, dt_s=dt, record=False).metrics[0]
+    offline = simulate_spec(spec, duration_s=800.0, dt_s=dt, record=False).metrics[0]
     assert r_settle is not None and s_settle is not None
     assert offline.radius_settle_s == pytest.approx(radius_ref, abs=1.0)
     # zero-order hold at 20 Hz instead of a continuous controller: within 2 %

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_core.presets import load_preset
-from sim_core.simulate import SimResult, simulate
+from protocol.presets import load_preset
 from skyring.figures import CSV_COLUMNS, write_outputs
+from skyring.offline import SpecRun, simulate_spec
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 EXPECTED_HEADER = (
@@ -37,13 +37,13 @@ FLOAT_COLUMNS = (
 
 
 @pytest.fixture(scope="module")
-def single_run() -> SimResult:
-    return simulate(load_preset("single-uav-800"), duration_s=60.0, dt_s=0.1)
+def single_run() -> SpecRun:
+    return simulate_spec(load_preset("single-uav-800"), duration_s=60.0, dt_s=0.1)
 
 
 @pytest.fixture(scope="module")
-def moving_run() -> SimResult:
-    return simulate(load_preset("paper-2uav-moving"), duration_s=60.0, dt_s=0.1)
+def moving_run() -> SpecRun:
+    return simulate_spec(load_preset("paper-2uav-moving"), duration_s=60.0, dt_s=0.1)
 
 
 def png_size(path: Path) -> tuple[int, int]:
@@ -72,7 +72,7 @@ def assert_pngs(paths: list[Path], names: set[str]) -> None:
         assert w >= 600 and h >= 600, f"{p.name}: {w}x{h} px is too small for a paper figure"
 
 
-def assert_csv_matches(res: SimResult, path: Path) -> list[dict[str, str]]:
+def assert_csv_matches(res: SpecRun, path: Path) -> list[dict[str, str]]:
     s = res.series
     assert s is not None
     T, n = s.x_m.shape
@@ -96,7 +96,7 @@ def assert_csv_matches(res: SimResult, path: Path) -> list[dict[str, str]]:
     return rows
 
 
-def test_single_uav_outputs(single_run: SimResult, tmp_path: Path) -> None:
+def test_single_uav_outputs(single_run: SpecRun, tmp_path: Path) -> None:
     out = tmp_path / "nested" / "single"  # created, parents included
     written = write_outputs(single_run, out)
     assert all(p.parent == out and p.is_file() for p in written)
@@ -107,7 +107,7 @@ def test_single_uav_outputs(single_run: SimResult, tmp_path: Path) -> None:
     assert all(r["spacing_error_rad"] == "" for r in rows)  # a lone UAV is its own (chain) leader
 
 
-def test_moving_target_adaptive_outputs(moving_run: SimResult, tmp_path: Path) -> None:
+def test_moving_target_adaptive_outputs(moving_run: SpecRun, tmp_path: Path) -> None:
     written = write_outputs(moving_run, tmp_path)
     names = {"trajectories.png", "radius_error.png", "spacing_error.png", "commands.png", "estimates.png"}
     assert_pngs(written, names)
@@ -124,7 +124,7 @@ def test_moving_target_adaptive_outputs(moving_run: SimResult, tmp_path: Path) -
     assert not math.isclose(float(rows[0]["target_x_m"]), float(rows[-1]["target_x_m"]))
 
 
-def test_rerun_overwrites_and_returns_same_files(single_run: SimResult, tmp_path: Path) -> None:
+def test_rerun_overwrites_and_returns_same_files(single_run: SpecRun, tmp_path: Path) -> None:
     first = write_outputs(single_run, tmp_path)
     second = write_outputs(single_run, tmp_path)
     assert first == second
@@ -132,6 +132,6 @@ def test_rerun_overwrites_and_returns_same_files(single_run: SimResult, tmp_path
 
 
 def test_unrecorded_run_is_rejected(tmp_path: Path) -> None:
-    res = simulate(load_preset("single-uav-800"), duration_s=1.0, dt_s=0.1, record=False)
+    res = simulate_spec(load_preset("single-uav-800"), duration_s=1.0, dt_s=0.1, record=False)
     with pytest.raises(ValueError, match="record"):
         write_outputs(res, tmp_path)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from protocol import Command
-from sim_core.presets import load_preset
+from protocol.control import control_params
+from protocol.presets import load_preset
 from uav_agent.engine import EngineConfig, EngineStats, advance
 from uav_agent.swarm import plan_assignments
 from uav_agent.vehicle import Sample, Vehicle
@@ -106,7 +107,7 @@ def test_ring_assignment_needs_both_neighbours() -> None:
         slot=0,
         neighbour_ids=("uav-3",),
         spacing_rad=math.pi / 2,
-        spec=spec,
+        control=control_params(spec),
         t0_ns=0,
         time_scale=1.0,
         target_id="t",
@@ -197,7 +198,7 @@ def test_engine_config_validation() -> None:
 def test_ring_gaps_from_the_assignment_survive_late_neighbours() -> None:
     """Re-planned ring: a gap of 181 deg given in the assign must not be re-read as -179 deg when the
     new neighbour is heard only a few ticks after the assign (regression)."""
-    from sim_core.mission import MissionSpec
+    from protocol.mission import MissionSpec
 
     spec = MissionSpec.model_validate(
         {

@@ -9,13 +9,13 @@ import math
 
 from sqlalchemy import Engine
 
+from protocol.presets import load_preset
 from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
 from server.formation.persist import MissionPersister
 from server.store import repo
-from sim_core.presets import load_preset
 
 RING_ORDER = ["uav-1", "uav-3", "uav-2", "uav-4"]
 

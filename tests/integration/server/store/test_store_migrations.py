@@ -12,11 +12,11 @@ from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import BigInteger, Engine, MetaData, event, inspect
 
+from protocol.presets import load_preset
 from server.store import repo
 from server.store.db import make_engine
 from server.store.migrate import alembic_config, current_revision, head_revision, upgrade
 from server.store.models import Base
-from sim_core.presets import load_preset
 from tests.integration.server.store.conftest import StateFactory
 
 MODEL_TABLES = {"missions", "mission_uavs", "uavs", "telemetry", "events", "api_tokens"}

@@ -10,12 +10,12 @@ import pytest
 from sqlalchemy import Engine, text
 from sqlalchemy.exc import IntegrityError
 
+from protocol.mission import MissionSpec
+from protocol.presets import load_preset
 from server.store import repo
 from server.store.db import session_factory
 from server.store.errors import MissionExists, MissionNotFound, NotFound, VersionConflict
 from server.store.records import MissionUavRecord
-from sim_core.mission import MissionSpec
-from sim_core.presets import load_preset
 
 
 @pytest.fixture

@@ -1,37 +1,52 @@
 """The mission specification (DESIGN §3, contract) and slot ordering.
 
-One pydantic v2 model, :class:`MissionSpec`, is the body of ``POST /api/v1/missions``, the
-file given to ``skyring sim`` and the payload of an agent's assignment. SI units, local ENU
-metres, radians, counter-clockwise circulation. Unknown fields are rejected so a typo never
-silently falls back to a default. Cross-field physics (CONTROL_SPEC §8) lives in
-:mod:`sim_core.feasibility`; this module checks shapes, finiteness, ranges and identity.
+One pydantic v2 model, :class:`MissionSpec`, is the body of ``POST /api/v1/missions`` and the
+file given to ``skyring sim``; an agent's assignment carries what its controller needs of it
+(:mod:`protocol.control`). SI units, local ENU metres, radians, counter-clockwise circulation.
+Unknown fields are rejected so a typo never silently falls back to a default. Cross-field
+physics (CONTROL_SPEC §8) lives in :mod:`protocol.feasibility`; this module checks shapes,
+finiteness, ranges and identity (ids follow :data:`protocol.keys.ID_REGEX`).
+
+The numerics (``sim_core``) never see a spec: they take plain numbers. The conversions live
+here, on the side that owns the spec: :func:`slot_order`, :func:`initial_bearings`,
+:func:`layout` (architecture, slot ids and bearings for ``sim_core.formation.plan_formation``),
+:func:`initial_states` (slot order) and :func:`listed_states` (listing order), and
+:func:`protocol.control.control_params` (the controller's parameters).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
 
-from sim_core.angles import TWO_PI
-from sim_core.feasibility import FeasibilityReport, Limits, assess
+from protocol.feasibility import FeasibilityReport, Limits, assess
+from protocol.keys import ID_REGEX
 
 __all__ = [
     "AdaptiveSpec",
+    "FormationLayout",
     "GeoOrigin",
     "MissionSpec",
     "TargetSpec",
     "UavSpec",
     "Vec2",
+    "initial_bearings",
+    "initial_states",
+    "layout",
+    "listed_states",
+    "slot_ids",
     "slot_order",
 ]
+
+TWO_PI = 2.0 * math.pi
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec2 = Annotated[tuple[FiniteFloat, FiniteFloat], Field(description="ENU (x east, y north)")]
 UavId = Annotated[
     str,
-    StringConstraints(pattern=r"^[a-z0-9][a-z0-9-]{0,62}$"),
+    StringConstraints(pattern=ID_REGEX),
     Field(description="lowercase letters, digits and '-', as in Zenoh keys (STYLE)"),
 ]
 
@@ -127,7 +142,7 @@ class MissionSpec(_Strict):
         return self
 
     def limits(self) -> Limits:
-        """The vehicle limits as used by :mod:`sim_core.feasibility`."""
+        """The vehicle limits as used by :mod:`protocol.feasibility`."""
         return Limits(
             radius_m=self.standoff_radius_m,
             nominal_airspeed_mps=self.nominal_airspeed_mps,
@@ -194,3 +209,35 @@ def slot_order(spec: MissionSpec) -> list[int]:
         return list(range(spec.n_uavs))
     bearings = initial_bearings(spec)
     return sorted(range(spec.n_uavs), key=lambda i: bearings[i])
+
+
+def slot_ids(spec: MissionSpec) -> list[str]:
+    """UAV ids in slot order."""
+    return [spec.uavs[i].id for i in slot_order(spec)]
+
+
+class FormationLayout(NamedTuple):
+    """What ``sim_core.formation.plan_formation`` takes: ``plan_formation(*layout(spec))``."""
+
+    architecture: Literal["chain", "ring"]
+    slot_ids: list[str]
+    bearings_rad: list[float]
+    """Initial bearing of each UAV seen from the target, slot order, each in [0, 2 pi)."""
+
+
+def layout(spec: MissionSpec) -> FormationLayout:
+    """Architecture, slot ids and initial bearings (slot order) of a spec."""
+    order = slot_order(spec)
+    bearings = initial_bearings(spec)
+    return FormationLayout(spec.architecture, [spec.uavs[i].id for i in order], [bearings[i] for i in order])
+
+
+def listed_states(spec: MissionSpec) -> list[tuple[float, float, float]]:
+    """(x m, y m, heading rad) of each UAV in listing order (inertial ENU)."""
+    return [(u.position_m[0], u.position_m[1], u.heading_rad) for u in spec.uavs]
+
+
+def initial_states(spec: MissionSpec) -> list[tuple[float, float, float]]:
+    """(x m, y m, heading rad) of each UAV in slot order: the simulator's initial state."""
+    listed = listed_states(spec)
+    return [listed[i] for i in slot_order(spec)]

@@ -5,9 +5,9 @@ import math
 import pytest
 from pydantic import ValidationError
 
-from sim_core.feasibility import InfeasibleMission
-from sim_core.mission import MissionSpec, slot_order
-from sim_core.presets import load_preset, preset_names
+from protocol.feasibility import InfeasibleMission
+from protocol.mission import MissionSpec, slot_order
+from protocol.presets import load_preset, preset_names
 
 
 def _spec(**kw: object) -> dict[str, object]:

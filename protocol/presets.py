@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from sim_core.mission import MissionSpec
+from protocol.mission import MissionSpec
 
 __all__ = ["PRESET_DURATION_S", "load_preset", "preset_names"]
 
@@ -26,5 +26,5 @@ def load_preset(name: str) -> MissionSpec:
     """Load a preset by name; ``KeyError`` names the known ones."""
     if name not in PRESET_DURATION_S:
         raise KeyError(f"unknown preset {name!r}; known: {', '.join(preset_names())}")
-    text = resources.files("sim_core").joinpath("presets", f"{name}.json").read_text()
+    text = resources.files("protocol").joinpath("presets", f"{name}.json").read_text()
     return MissionSpec.model_validate_json(text)

@@ -3,7 +3,10 @@
 Two outcomes per condition: a **hard error** (:class:`InfeasibleMission`, a ``ValueError``)
 when the mission cannot be flown within the vehicle limits, and a **warning** when only a
 conservative *sufficient* condition fails (the run may still work, e.g. CONTROL_SPEC §12 (d)).
-Functions take plain numbers so they are usable without a :class:`MissionSpec`.
+Functions take plain numbers so they are usable without a :class:`MissionSpec`. This is the one
+home of the §8 maths: :class:`~protocol.mission.MissionSpec` validates with it and so does an
+agent checking its per-UAV assignment (:class:`~protocol.control.ControlParams`); it needs only
+:mod:`math`, so the contract package owns it (DESIGN §2: protocol imports no project package).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from sim_core.feasibility import (
+from protocol.feasibility import (
     InfeasibleMission,
     Limits,
     alpha_max,
@@ -13,7 +13,7 @@ from sim_core.feasibility import (
     gamma_condition_margin,
     orbit_requirements,
 )
-from sim_core.presets import load_preset
+from protocol.presets import load_preset
 
 LIM = Limits(300.0, 20.0, 5.0, 10.0, 30.0, 0.3)
 
