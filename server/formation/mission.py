@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Final, Literal, TypeAlias
 
 from protocol.mission import MissionSpec
+from server.store.errors import MissionNotFound
 from sim_core.formation import SlotPlan, graph_of
 from sim_core.graph import InformationGraph
 
@@ -46,14 +47,6 @@ class MissionStateError(ValueError):
         self.mission_id, self.state, self.action, self.allowed = mission_id, state, action, allowed
         need = " or ".join(allowed) if allowed else "no state"
         super().__init__(f"cannot {action} mission {mission_id!r}: it is {state} (needs {need})")
-
-
-class MissionNotFound(LookupError):
-    """No mission with that id."""
-
-    def __init__(self, mission_id: str) -> None:
-        self.mission_id = mission_id
-        super().__init__(f"no mission {mission_id!r}")
 
 
 @dataclass

@@ -37,10 +37,10 @@ class NotFound(StoreError, LookupError):
 
 
 class MissionNotFound(NotFound):
-    """No mission with this id."""
+    """No mission with this id: in the store or among the formation manager's missions (the one class)."""
 
     def __init__(self, mission_id: str) -> None:
-        super().__init__(f"mission {mission_id!r} not found")
+        super().__init__(f"no mission {mission_id!r}")
         self.mission_id = mission_id
 
 

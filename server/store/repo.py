@@ -37,7 +37,9 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from protocol.clock import check_time_scale
 from protocol.keys import validate_id
+from protocol.messages import check_json_finite
 from protocol.mission import MissionSpec
 from server.store.errors import AlreadyExists, LastAdmin, MissionExists, MissionNotFound, VersionConflict
 from server.store.models import (
@@ -154,26 +156,6 @@ def _check_page(limit: int, offset: int) -> None:
         raise ValueError(f"offset must be >= 0, got {offset}")
 
 
-def _check_time_scale(time_scale: float) -> float:
-    if not (math.isfinite(time_scale) and 0 < time_scale <= 1000):
-        raise ValueError(f"time_scale must be in (0, 1000], got {time_scale}")
-    return time_scale
-
-
-def _check_json_finite(value: Any, where: str, depth: int = 0) -> None:
-    """Refuse NaN and infinity anywhere in a JSON value (JSON has neither), and deep nesting."""
-    if depth > 32:
-        raise ValueError(f"{where} is nested deeper than 32 levels")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"{where} is {value!r}: JSON numbers must be finite")
-    if isinstance(value, Mapping):
-        for k, item in value.items():
-            _check_json_finite(item, f"{where}.{k}", depth + 1)
-    elif isinstance(value, list | tuple):
-        for i, item in enumerate(value):
-            _check_json_finite(item, f"{where}[{i}]", depth + 1)
-
-
 def _check_stamp_ns(value: int, what: str) -> int:
     if not 0 <= value <= _I64_MAX:
         raise ValueError(f"{what} must be in 0..2^63-1 (UNIX ns), got {value}")
@@ -217,7 +199,7 @@ def create_mission(
         architecture=spec.architecture,
         ordering=spec.ordering,
         t0_ns=None,
-        time_scale=_check_time_scale(time_scale),
+        time_scale=check_time_scale(time_scale),
         target_id=target_id,
         created_at=now,
         updated_at=now,
@@ -290,7 +272,7 @@ def update_mission_state(
     if t0_ns is not None:
         values["t0_ns"] = _check_stamp_ns(t0_ns, "t0_ns")
     if time_scale is not None:
-        values["time_scale"] = _check_time_scale(time_scale)
+        values["time_scale"] = check_time_scale(time_scale)
     if spec is not None:
         values.update(
             spec=spec.model_dump(mode="json"), name=spec.name, architecture=spec.architecture, ordering=spec.ordering
@@ -520,7 +502,7 @@ def _event_values(
         validate_id(mission_id, what="mission id")
     if t_s is not None and not math.isfinite(t_s):
         raise ValueError(f"t_s must be finite, got {t_s}")
-    _check_json_finite(detail or {}, "detail")
+    check_json_finite(detail or {}, "detail")
     return {
         "mission_id": mission_id,
         "type": type,
