@@ -5,7 +5,7 @@ the events (:mod:`server.services.events`), shared with the WebSocket feed; ``Ev
 re-exported here.
 
 Requests forbid unknown fields and non-finite numbers; responses document every field with
-its unit. The MissionSpec itself (:class:`sim_core.mission.MissionSpec`) is the body of
+its unit. The MissionSpec itself (:class:`protocol.mission.MissionSpec`) is the body of
 ``POST /missions`` and ``POST /feasibility`` (DESIGN §3, contract).
 """
 

@@ -21,6 +21,7 @@ from dataclasses import replace
 from typing import Any, Final
 
 from protocol import Command, CommandOp, GcsEvent
+from protocol.mission import MissionSpec, UavSpec, slot_order
 from server.clock import Clock
 from server.fleet.commands import CommandSender, UavResult
 from server.fleet.registry import FleetRegistry
@@ -28,7 +29,6 @@ from server.formation.mission import Mission, plan_detail
 from server.formation.outcomes import OperationResult, reason_of, results_detail
 from server.formation.regap import GapRefreshWatch
 from sim_core.formation import SlotPlan, plan_formation, without
-from sim_core.mission import MissionSpec, UavSpec, slot_order
 
 __all__ = [
     "Replanner",
@@ -87,7 +87,7 @@ def spec_for(spec: MissionSpec, uavs: Sequence[UavSpec], slot_ids: Sequence[str]
 
     With ``slot_ids``, the spec keeps its ``ordering`` if that reproduces the slot order and
     is switched to ``as_listed`` (UAVs listed in slot order) otherwise, so
-    ``plan_for_spec(spec)`` always gives the formation flown.
+    ``plan_formation(*layout(spec))`` always gives the formation flown.
     """
     candidate = spec.model_copy(update={"uavs": list(uavs)})
     # model_validate of a model instance does not re-validate it: validate its data

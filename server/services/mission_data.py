@@ -18,11 +18,12 @@ from typing import Any
 
 from sqlalchemy import Engine
 
+from protocol.mission import slot_ids as spec_slot_ids
 from server.services.errors import InvalidParameter
 from server.services.events import EventLog, EventOut
 from server.services.missions import MissionService, MissionView
 from server.store import repo
-from sim_core.formation import graph_of, plan_for_spec
+from sim_core.formation import graph_of
 
 __all__ = ["CSV_CHUNK_ROWS", "MissionData", "MissionGraph", "csv_text"]
 
@@ -78,7 +79,7 @@ class MissionData:
         if view.uavs:
             slot_ids = [u.uav_id for u in sorted(view.uavs, key=lambda u: u.slot)]
         else:
-            slot_ids = [p.uav_id for p in plan_for_spec(rec.mission_spec())]
+            slot_ids = spec_slot_ids(rec.mission_spec())
         g: dict[str, Any] = graph_of("ring" if rec.architecture == "ring" else "chain", slot_ids).as_dict()
         return MissionGraph(view, slot_ids, g)
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from sqlalchemy import Engine
 
 from protocol import GcsEvent, validate_id
+from protocol.mission import MissionSpec
 from server.fleet.commands import UavResult
 from server.fleet.registry import LinkState
 from server.formation.manager import OperationResult
@@ -33,7 +34,6 @@ from server.formation.mission import MissionNotFound as ManagedMissionNotFound
 from server.services.errors import JoinFailed, MissionNotFound, StartFailed
 from server.services.jobs import ManagerJobs
 from server.store import MissionRecord, MissionState, MissionUavRecord, repo
-from sim_core.mission import MissionSpec
 
 __all__ = ["MissionService", "MissionView", "Operation", "checked_mission_id", "mission_exists"]
 

@@ -11,6 +11,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Query, Response, status
 
+from protocol.mission import MissionSpec
 from server.api.auth import Operator, Viewer
 from server.api.deps import MissionsDep
 from server.api.errors import ERROR_RESPONSES
@@ -18,7 +19,6 @@ from server.api.schemas import JoinBody, MissionList, MissionOut, MissionUavOut,
 from server.services.events import EmittedEventOut
 from server.services.missions import MissionView, Operation
 from server.store import repo
-from sim_core.mission import MissionSpec
 
 __all__ = ["MAX_OFFSET", "mission_out", "operation_out", "router"]
 

@@ -13,6 +13,7 @@ from collections.abc import Callable
 import pytest
 
 from protocol import UavState
+from protocol.presets import load_preset
 from server.bus.memory_bus import Ack, InMemoryBus, Refuse, Silent
 from server.clock import ManualClock
 from server.fleet.commands import CommandPolicy
@@ -22,7 +23,6 @@ from server.formation.outcomes import Refusal, reason_of, why
 from server.formation.replan import Replanner, current_bearing_rad, differs, spec_for
 from sim_core.angles import TWO_PI
 from sim_core.formation import SlotPlan
-from sim_core.presets import load_preset
 
 StateFactory = Callable[..., UavState]
 RING_ORDER = ["uav-1", "uav-3", "uav-2", "uav-4"]

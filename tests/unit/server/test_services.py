@@ -20,6 +20,7 @@ import pytest
 from sqlalchemy import Engine
 
 from protocol import UavState
+from protocol.presets import load_preset
 from server.bus.memory_bus import InMemoryBus, Refuse, Silent
 from server.clock import ManualClock
 from server.fleet.commands import CommandPolicy
@@ -33,7 +34,6 @@ from server.services import Services, build_services
 from server.services import errors as se
 from server.services.events import EventLog, EventOut
 from server.store import EventRecord, UavSeen, make_engine, repo, upgrade, writes
-from sim_core.presets import load_preset
 
 T = TypeVar("T")
 StateFactory = Callable[..., UavState]
