@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from protocol import ENCODING, Command, CommandReply, DecodeError, Keys, UavState, decode, encode
+from protocol import Command, CommandReply, DecodeError, Keys, UavState, decode
+from protocol.command_client import CommandClient, CommandPolicy, UavResult
 from protocol.messages import assign_command
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
 from sim_core.formation import plan_for_spec
@@ -115,22 +116,17 @@ def plan_assignments(
 def send_command(
     session: zenoh.Session, keys: Keys, uav_id: str, cmd: Command, *, timeout_s: float = 2.0, attempts: int = 3
 ) -> CommandReply | str:
-    """Send a command with retries (same command_id); the reply, or the reason there was none."""
-    payload = encode(cmd)
-    last = "no reply"
-    for _ in range(attempts):
-        for reply in session.get(keys.uav_cmd(uav_id), payload=payload, encoding=ENCODING, timeout=timeout_s):
-            if reply.ok is not None:
-                try:
-                    return decode(reply.ok.payload.to_bytes(), CommandReply)
-                except DecodeError as e:
-                    last = f"malformed reply: {e.reason}"
-            else:
-                err = reply.err
-                last = f"error reply: {err.payload.to_bytes().decode(errors='replace') if err else '?'}"
-                return last
-        time.sleep(0.2)
-    return last
+    """Send a command with retries (same command_id, :mod:`protocol.command_client`); the reply, or why none came."""
+    return _reply_or_reason(CommandClient(session, keys, _policy(timeout_s, attempts)).send(uav_id, cmd))
+
+
+def _policy(timeout_s: float, attempts: int) -> CommandPolicy:
+    return CommandPolicy(timeout_s=timeout_s, attempts=attempts, retry_delay_s=0.2)
+
+
+def _reply_or_reason(result: UavResult) -> CommandReply | str:
+    """The agent's reply (an ack or a refusal), else the reason no usable reply came."""
+    return result.reply if result.reply is not None else result.reason
 
 
 @dataclass
@@ -305,22 +301,25 @@ class Swarm:
             time_scale=self.time_scale,
             target_id=self.target_id,
         )
-        for uid, cmd in cmds:
-            self.replies[uid] = send_command(self.session, self.keys, uid, cmd)
-        bad = {u: r for u, r in self.replies.items() if not isinstance(r, CommandReply) or not r.ok}
+        client = CommandClient(self.session, self.keys, _policy(2.0, 3))
+        assigned = client.send_all(dict(cmds))
+        self.replies = {uid: _reply_or_reason(r) for uid, r in assigned.items()}
+        bad = {u: self.replies[u] for u, r in assigned.items() if not r.ok}
         if bad:
             raise RuntimeError(f"assignment failed: {bad}")
-        for uid, _ in cmds:
-            start = Command(
+        starts = {
+            uid: Command(
                 op="start",
                 command_id=f"{self.mission_id}-start-{uid}",
                 stamp_ns=time.time_ns(),
                 t_s=0.0,
                 mission_id=self.mission_id,
             )
-            r = send_command(self.session, self.keys, uid, start)
-            if not isinstance(r, CommandReply) or not r.ok:
-                raise RuntimeError(f"start of {uid} failed: {r}")
+            for uid, _ in cmds
+        }
+        for uid, r in client.send_all(starts).items():
+            if not r.ok:
+                raise RuntimeError(f"start of {uid} failed: {_reply_or_reason(r)}")
 
     def mission_time(self) -> float:
         return (time.time_ns() - self.t0_ns) * 1e-9 * self.time_scale

@@ -25,10 +25,10 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Protocol
 
 from protocol import Command, CommandReply, GcsEvent, UavState
+from protocol.command_client import AttemptFailed as BusError
 
 __all__ = [
     "Bus",
@@ -45,18 +45,6 @@ StateCallback = Callable[[UavState], None]
 """Called with every decoded UAV state (possibly on a bus-owned thread)."""
 LivelinessCallback = Callable[[str, bool], None]
 """Called with ``(uav_id, alive)`` when a liveliness token appears (True) or goes (False)."""
-
-
-@dataclass(frozen=True)
-class BusError:
-    """No usable reply to a command; ``reason`` says why in one line (e.g. ``no reply within 2.0 s``).
-
-    ``retry``: whether sending the same command again may help (False when the agent answered
-    with an error, e.g. it could not decode the command).
-    """
-
-    reason: str
-    retry: bool = True
 
 
 class Bus(Protocol):

@@ -1,7 +1,8 @@
 """The real :class:`~server.bus.base.Bus` over one Zenoh session (DESIGN §4, docs/wire.md §5–§7).
 
-* Commands: ``session.get(keys.uav_cmd(uav_id), payload=encode(cmd), encoding=ENCODING,
-  timeout=timeout_s)``; the first reply wins. An ``ok`` reply is decoded as a
+* Commands: one attempt of the shared command client (:func:`protocol.command_client.zenoh_attempt`),
+  ``session.get(keys.uav_cmd(uav_id), payload=encode(cmd), encoding=ENCODING, timeout=timeout_s)``;
+  the first reply wins. An ``ok`` reply is decoded as a
   :class:`~protocol.CommandReply` and must echo the command's ``command_id`` and the UAV's id;
   an error reply (the agent could not decode the command) and no reply at all are
   :class:`~server.bus.base.BusError`. When nothing answers, Zenoh ends the get at once when no
@@ -27,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -47,14 +47,12 @@ from protocol import (
     encode,
     has_match,
 )
+from protocol.command_client import zenoh_attempt
 from server.bus.base import BusError, CallbackList, LivelinessCallback, Registration, StateCallback
 
 __all__ = ["ZenohBus", "decode_state_sample"]
 
 log = logging.getLogger("skyring.server.bus")
-
-_IMMEDIATE_FRACTION = 0.5
-"""A get that ends with no reply before this fraction of its timeout found no queryable."""
 
 
 class ZenohBus:
@@ -93,27 +91,8 @@ class ZenohBus:
 
     # -- commands ---------------------------------------------------------------------------
     def send_command(self, uav_id: str, command: Command, timeout_s: float) -> CommandReply | BusError:
-        """One ``get`` on the UAV's command key; the agent's reply or why there is none."""
-        key = self.keys.uav_cmd(uav_id)
-        try:
-            payload = encode(command)
-        except EncodeError as e:
-            return BusError(f"command not sent: {e.reason}", retry=False)
-        start = time.monotonic()
-        try:
-            replies = self.session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s)
-            for reply in replies:
-                if reply.ok is not None:
-                    return _checked_reply(reply.ok.payload.to_bytes(), uav_id, command.command_id)
-                err = reply.err
-                text = err.payload.to_bytes().decode(errors="replace") if err is not None else "?"
-                return BusError(f"error reply: {text}", retry=False)
-        except zenoh.ZError as e:
-            return BusError(f"zenoh error: {str(e).strip().splitlines()[0] if str(e).strip() else e!r}")
-        waited = time.monotonic() - start
-        if waited < _IMMEDIATE_FRACTION * timeout_s:
-            return BusError(f"no reply: nothing answers on {key}")
-        return BusError(f"no reply within {timeout_s:g} s")
+        """One ``get`` on the UAV's command key (:func:`protocol.command_client.zenoh_attempt`)."""
+        return zenoh_attempt(self.session, self.keys, uav_id, command, timeout_s)
 
     # -- events -----------------------------------------------------------------------------
     def publish_event(self, event: GcsEvent) -> None:
@@ -215,16 +194,3 @@ def decode_state_sample(sample: zenoh.Sample, keys: Keys, malformed: MalformedCo
         malformed.record(key, e.reason)
         return None
     return state
-
-
-def _checked_reply(data: bytes, uav_id: str, command_id: str) -> CommandReply | BusError:
-    """Decode an agent's reply and check that it answers this command from this UAV."""
-    try:
-        reply = decode(data, CommandReply)
-    except DecodeError as e:
-        return BusError(f"malformed reply: {e.reason}", retry=False)
-    if reply.command_id != command_id:
-        return BusError(f"reply is for command {reply.command_id!r}, not {command_id!r}", retry=False)
-    if reply.uav_id != uav_id:
-        return BusError(f"reply comes from {reply.uav_id!r}, not {uav_id!r}", retry=False)
-    return reply
