@@ -1,137 +1,31 @@
 """Benchmark of the whole telemetry pipeline on this machine. Prints one JSON object on stdout.
 
-Two modes, both against a real ``skyring serve`` process (embedded Zenoh router, SQLite file in
-a temporary directory, one admin token) and one WebSocket client in this process:
+Against a real ``skyring serve`` (embedded Zenoh router, SQLite in a temporary directory, one
+admin token) and one WebSocket client in this process, in one of two modes:
 
-- ``--mode full --uavs N --hosts H --seconds S``: N vehicles in H ``skyring agent`` host
-  processes flying the full control laws. The fleet is cut into missions of at most
-  ``--per-mission`` UAVs (ring, standoff radius 2000 m, each mission with its own target far
-  from the others, altitudes layered), created and started through the REST API. Every
-  mission's UAVs live in one host (missions dealt round-robin to the hosts).
-- ``--mode server --rate R --seconds S``: the server alone, fed by ``--publishers`` synthetic
-  publisher processes (this file run with ``--role publisher``): R/10 UAVs at 10 Hz, every
-  sample a pre-encoded valid ``UavState`` (only ``seq``, ``t_s`` and ``stamp_ns`` are
-  spliced in), one declared publisher per UAV with congestion control BLOCK, paced to R.
+- ``--mode full --uavs N --hosts H``: N vehicles flying the full control laws in H ``skyring
+  agent`` processes, in missions of at most ``--per-mission`` UAVs (ring, radius 2000 m, a target
+  each, altitudes layered; each mission in one host) created and started through the REST API;
+- ``--mode server --rate R``: the server alone, fed by ``--publishers`` synthetic publishers (this
+  file with ``--role publisher``): R/10 UAVs at 10 Hz, pre-encoded valid ``UavState`` samples,
+  one BLOCK publisher per UAV; each UAV is discovered and goes stale once before the window, so
+  one judged stale in it counts against the target.
 
-Measured over the run: samples sent (the publishers' own counts: agent hosts' ``published``
-from their stats queryable, synthetic publishers' JSON), stored (rows in the SQLite file once
-``/metrics`` ``written`` stopped growing), lost = sent - stored, the server's received /
+Over a ``--seconds`` window it reports samples sent (the publishers' own counts) and stored (rows
+once ``/metrics`` ``written`` stops growing), lost = sent - stored, the server's received /
 dropped / malformed / gaps counters and the writer's max lag, the state frames the WebSocket client
-got in the window (in all, and for its busiest subscription: at most 10 a second each), publish ->
-WebSocket latency (receipt time of each ``state`` frame minus each sample's ``stamp_ns``) p50/p99,
-CPU of every process (``/proc/PID/stat`` utime + stime over the window, as a share of one core) and the
-server's peak RSS.
+got, publish -> WebSocket latency (frame receipt - each sample's ``stamp_ns``) p50/p99, the CPU of
+every process (share of one core) and the server's peak RSS. ``--sweep`` steps the load up
+(``--rates`` / ``--sizes``) and reports the highest step that met its target: zero loss, and in
+full mode p99 <= 100 ms.
 
-``--sweep`` runs bounded steps of increasing load (server: ``--rates``; full: ``--sizes``) and
-reports the highest one that met its target (zero loss; full mode also p99 <= 100 ms).
-
-    python bench/pipeline.py --mode server --rate 40000 --seconds 20
     python bench/pipeline.py --mode full --uavs 2000 --hosts 2 --seconds 30
+    python bench/pipeline.py --mode server --rate 40000 --seconds 20
     python bench/pipeline.py --mode server --sweep --rates 20000,40000,60000 --seconds 10
 
-Options: ``--no-ws`` (server mode without the WebSocket client: the ingest path alone),
-``--profile FILE`` (``py-spy record --format raw`` of the server over the window; py-spy is
-not a project dependency), ``--batch-size`` (the server's ``SKYRING_WRITER_BATCH_SIZE``).
-Synthetic publishers first send seq 0 of every UAV and wait until the server has discovered
-them all (one ``uav.discovered`` event each), then 1.5 s more (every UAV is judged stale before
-the window, so one judged stale in it counts against the target), before the paced window starts.
-
-Not a test: on this 2-core machine numbers move by +-30 % with other load.
-
-Measured here (2 cores, nothing else running), 2026-12-14 later, after an agent host hands each
-state of its own vehicles to its own readers of that key instead of through the router and a
-second decode (uav_agent/host.py; the same morning before it: 2000 UAVs p50 49 / p99 178 ms,
-hosts 0.51 core each, 3-7 % of ticks missed):
-
-- full system, 2 agent hosts, **2000 UAVs (10 missions): met the target in 11 of 16 runs** — all
-  6 from 04:00 to 05:00 and the 5 after 05:25 (p99 68-86 ms), none of the 5 between 05:05 and
-  05:20, when the same code gave p99 147-360 ms with hosts at 0.48-0.52 core instead of 0.42-0.45
-  (single-process numbers of that spell matched the others: it is the machine under a full
-  two-core load). Passing runs: zero loss, WS p50 36-40 / p99 62-86 ms (20 s windows), and over a 60 s window
-  1.50 M samples sent = stored, p50 39 / p99 70.5 ms, max 174 ms; hosts 0.42-0.48 core each,
-  0.1-0.2 % of ticks missed, storage worker 0.30-0.33, station 0.37-0.41, missions started in
-  9-11 s. 2250 UAVs: zero loss, p50 43 / p99 88 ms (hosts 0.50 core, 1.5 % of ticks missed):
-  meets it too. 2500 UAVs: zero loss, p50 45 / p99 121 ms (one host 0.55 core missing 4 % of its
-  ticks): the ceiling is between 2250 and 2500 UAVs, where the two cores are full (hosts ~0.45 core
-  per 1000 vehicles, storage worker and station ~0.7 core together at 20 k states/s).
-
-Measured here (2 cores, nothing else running; 20 s windows; 2026-12-14, after state frames
-started waiting for their round — every UAV of the mission has sent the newest ``t_s`` — instead
-of leaving on a free-running 10 Hz timer, see server/hub/buffers.py):
-
-- full system, 2 agent hosts, 1000 UAVs (5 missions): zero loss, zero missed ticks, WS p50 39-46 /
-  p99 66 ms (the same run before: p50 90 / p99 160 ms): **meets the target**. 1250 UAVs: zero
-  loss, p50 47 / p99 155-193 ms: the host with 4 of the 7 missions (0.54-0.58 core) starts to
-  miss ticks, so its rounds come late. 1500: p50 85 / p99 604 ms (both hosts miss ticks). 2000:
-  zero loss but p50 2.7 / p99 5.0 s — hosts 0.51-0.54 core each missing most ticks, storage
-  worker 0.36, station 0.38: the machine is full (the missions took 42-108 s to start that day,
-  13.6 s the day before: the machine's speed moves). The ceiling of the full system on this
-  machine is ~1000-1100 UAVs, and what limits it is the agent hosts' CPU: ~0.55-0.6 core per
-  1000 vehicles at 20 Hz control (per call of the engine ~10 us of Python per vehicle around
-  ~2 us of numerics, then ~10 us to publish and ~10 us to receive its neighbours' states).
-- server only: unchanged (the synthetic publishers' ``t_s`` are not on a common grid, so the
-  hub sends their frames on the period as before).
-- later the same day, after frames kept their schedule (no ~1 ms/frame drift behind the rounds)
-  and the long-lived objects of the station, storage worker and hosts were ``gc.freeze``-d (full
-  collections had paused the station ~100 ms every 10-14 s, the worker ~40 ms, each host ~20 ms
-  every ~3.5 s): 1000 UAVs p50 36-39 / p99 56-67 ms, max 80 ms (was 150-207); 1500 UAVs p50 48 /
-  p99 206 ms in a good hour; 2000 UAVs once p50 38 / p99 131 ms (all missions started in 9 s,
-  hosts 0.47 core each, 0.3 % of ticks missed: 1.7 cores in use), but in most runs the machine is
-  slower (missions take 20-100 s to start, the hosts then miss a quarter of their ticks and
-  latency is seconds). Between runs minutes apart the same host alone measures 0.45-0.62 core
-  per 1000 vehicles: whether 2000 UAVs fit depends on the hour.
-
-Measured on 2026-12-13, after telemetry was indexed by (mission, time, UAV), migration 0002
-(15 s windows):
-
-- server only, one WS client watching all UAVs, 40 k/s offered (4000 UAVs): 40.3 k/s accepted,
-  zero loss, no ``uav.stale`` in the window, ingest lag <= 0.93 s, WS p50 130 / p99 356 ms. CPU:
-  storage worker 0.80 core, station 0.61, publisher 0.35, WS client 0.11: the machine is full.
-  45 k/s offered: 45.3 k/s accepted and stored with zero loss; the first such run had 2953
-  ``uav.stale`` in the window, a later one (after the event batching below) none: the ceiling is
-  ~45 k/s, where the machine is full.
-
-- full system, 2 agent hosts, after manager events were stored with one executemany (a 2000-UAV
-  run had spent 55 % of the manager thread storing them one by one, which starved the station's
-  relay reader of the GIL: every UAV flapped stale/active three times in 20 s): 2000 UAVs start
-  all 10 missions and fly with **zero loss** (2.14 M samples sent = stored, 22 k/s in the window as
-  the hosts catch up), no ``uav.stale`` in the window, but the machine is full (hosts 0.60-0.62
-  core each and missing most ticks, storage worker 0.42, station 0.25) and WS latency is p50 3.1 /
-  p99 5.0 s. 1000 UAVs: zero loss, zero missed ticks, WS p50 90 / p99 160 ms.
-
-- full system after one subscriber per key in the hosts and the engine's write-back through
-  lists (00:05 UTC, 2026-12-14): 2000 UAVs, all missions started in 13.6 s, 20.3 k/s, zero loss
-  (782 k samples), no ``uav.stale`` in the window, hosts 0.56 core each and missing ~20 % of their
-  ticks, WS p50 119 / p99 338 ms; 1500 UAVs: zero loss, p50 120 / p99 237 ms. With the hub's rate
-  cap lifted to 100 Hz for one experiment (not a setting: the cap is 10), 1000 UAVs showed the
-  pipeline itself: p50 45 / p99 80 ms from the agent's stamp to the WS client.
-
-Before that (same machine, after the storage worker started relaying decoded states to the
-station and batches grew to 10000 rows):
-
-- server only, one WS client watching all UAVs, 4000 UAVs offered 40 k/s: zero loss, but BLOCK
-  back-pressure accepts 32.7-33.4 k/s (before: 17.7-27 k/s). CPU: storage worker 0.82-0.84 core,
-  station 0.51-0.53 (its embedded router included), publisher 0.21, WS client 0.13: the machine is
-  nearly full. The storage worker is the narrowest part: per sample ~5 us of JSON decode (two
-  regex-checked ids), ~3 us of Zenoh sample handling, ~2 us of row building, and ~12 us of
-  SQLite (outside the GIL), which grows with the table: the (mission, UAV, time) index puts every
-  UAV's newest row on a different leaf page, so each commit rewrites one page per UAV it touches
-  (on this disk raw inserts fall from ~70 k to ~33 k rows/s between 0 and 1 M rows; in tmpfs,
-  from ~92 k to ~63 k).
-- server only, 20 k/s offered (2000 UAVs): on time, zero loss, WS p50 94 / p99 263 ms (the same
-  run of the previous design, same machine and hour: 19.1 k/s, ingest lag 8 s, p50 491 / p99 855).
-- full system, 2 agent hosts: 1000 UAVs zero loss, ~10 k/s, WS p50 147 / p99 413 ms, hosts
-  0.5-0.6 core each (they miss ticks). 1500 UAVs: zero loss (1.24 M samples), but the hosts miss
-  most ticks and WS latency is seconds (p50 5.2 s); mission starts take 1-6 s each until ~1300 UAVs
-  fly, then 31 s and more. 2000 UAVs does not start all its missions (a start exceeds the client's
-  120 s): the hosts need ~0.6 core each for ~1400 flying UAVs, the storage worker ~0.5-0.9 (its
-  table grows by millions of rows while missions start), the station ~0.3, and half of the CPU
-  time is the kernel's (loopback TCP of every sample to the router, the storage worker and two
-  neighbours, and SQLite's WAL writes).
-- The synthetic publishers' stale/active events before the window are the bench's own doing
-  (UAVs discovered early wait > 1 s for the "go"), not the pipeline's.
-- WS latency: state frames are coalesced to <= 10/s per client, so a sample waits 0-100 ms for
-  its frame on top of the pipeline; p99 <= 100 ms cannot be met at 10 frames/s.
+``--no-ws`` (server mode: the ingest path alone), ``--profile FILE`` (``py-spy record --format raw``
+of the server; py-spy is not a project dependency), ``--batch-size`` (``SKYRING_WRITER_BATCH_SIZE``).
+Not a test: numbers move by +-30 % with other load. Results, dated: docs/capacity.md.
 """
 
 from __future__ import annotations

@@ -11,10 +11,9 @@ database created through ``--postgres-url`` and dropped at the end):
 - ``core``: the same rows, prebuilt as dicts, inserted with SQLAlchemy Core ``insert()``
   executemany, one transaction per batch of ``--batch-size``: the database path alone.
 
-Not a test: on this 2-core machine numbers move by ±30 % with other load (DESIGN §9 measured
-SQLite ≈ 100–120 k rows/s and PostgreSQL ≈ 41 k rows/s through Core). Many UAVs and many rows are
-the hard case for an index that leads with the UAV (each commit touches one leaf page per UAV):
-``--uavs 4000 --rows 1000000`` is the server benchmark's shape (migration 0002 has the numbers).
+Not a test: on this 2-core machine numbers move by ±30 % with other load. Many UAVs and many rows
+are the hard case for an index that leads with the UAV (each commit touches one leaf page per UAV):
+``--uavs 4000 --rows 1000000`` is the server benchmark's shape. Results, dated: docs/capacity.md.
 
     python bench/store.py [--rows 100000] [--uavs 100] [--batch-size 10000] [--rounds 3] [--postgres-url URL]
 """

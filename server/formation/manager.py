@@ -36,9 +36,8 @@ Operations and their semantics:
   registered as expected so that the registry declares them lost if they stay silent.
 
 Ring assignments that give a UAV a neighbour it did not have are followed, once the UAV reports
-that it hears its neighbours, by the same assignment again with fresh gap representatives
-(:meth:`~FormationManager.poll`, :mod:`server.formation.regap`: works around the agents adopting the
-given gaps only when the neighbours are heard at the first tick).
+that it hears its neighbours, by the same assignment again with gap representatives from the
+current bearings (:meth:`~FormationManager.poll`, :mod:`server.formation.regap`).
 
 Every operation returns an :class:`OperationResult` (per-UAV :class:`~server.fleet.commands.UavResult`
 and the events) and publishes its events (``mission.started``, ``mission.replanned``,

@@ -1,23 +1,17 @@
 """Refresh a ring UAV's gap representatives once its new neighbours are heard (CONTROL_SPEC §9.2; DESIGN §1).
 
-Why. An assign gives a ring UAV the continuous representatives of its two gaps
-(``gap_prev_rad``/``gap_next_rad``), computed from the bearings the ground station knew when it
-re-planned. Agents before 2026-12-13 wrote a placeholder 0 back as the gap reference when a
-new neighbour had not been heard by the first tick after the assign, and then took the wrapped
-representative in (-pi, pi]: after a loss in a 4-ring the ~180 deg hole read as ~-180 deg and
-the survivors bunched together. The agent now keeps the reference unset until both neighbours
-are heard (``uav_agent/engine.py``, regression test
-``test_ring_gaps_from_the_assignment_survive_late_neighbours``). This watch stays as a re-sync
-for agents of other versions and for bearings that moved between the re-plan and the first
-samples: one extra assign per re-linked ring UAV.
+An assign gives a ring UAV the continuous representatives of its two gaps (``gap_prev_rad`` /
+``gap_next_rad``) from the bearings the ground station knew when it re-planned. Agents keep their gap
+reference unset until both neighbours are heard (``uav_agent/engine.py``); this watch re-syncs agents
+that adopted a gap too early (older agent versions) and bearings that moved between the re-plan and the
+first samples, at the cost of one extra assign per re-linked ring UAV.
 
-What. After an assign that gives a ring UAV a neighbour it did not have, :class:`GapRefreshWatch`
-waits until the UAV has published two states newer than its reply that say it flies the new
-slot in ``tracking`` mode and is not ``degraded`` (so both neighbours are heard). The manager
-then sends the same assignment again, with a new command id and gaps from the current
-bearings. The agent resets its gap references on every assign and, with its neighbours fresh,
-adopts the given ones at once. UAVs that do not get there within ``timeout_s`` (wall) are
-dropped from the watch. A new plan for the mission (version change) replaces earlier watches.
+After an assign that gives a ring UAV a neighbour it did not have, :class:`GapRefreshWatch` waits until
+the UAV has published two states newer than its reply that say it flies the new slot in ``tracking``
+mode and is not ``degraded`` (so both neighbours are heard). The manager then sends the same assignment
+again, with a new command id and gaps from the current bearings; the agent resets its gap references on
+every assign and adopts the given ones at once. UAVs that do not get there within ``timeout_s`` (wall)
+are dropped from the watch. A new plan for the mission (version change) replaces earlier watches.
 """
 
 from __future__ import annotations

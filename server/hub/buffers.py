@@ -13,9 +13,9 @@ Not thread-safe: the hub calls it under its lock.
 
 *Rounds.* A mission's UAVs publish on one grid of mission time (every 0.1 s of ``t_s``, DESIGN
 §4), so the samples of one instant — a *round* — arrive together, spread over a few tens of
-ms. A state frame waits for its round instead of leaving on a free-running timer (which made
-every sample wait 0-100 ms, on average half a period, and mixed two instants in one frame):
-once a period has passed since the previous flush, the frame goes out as soon as every UAV
+ms. A state frame waits for its round rather than leaving on a free-running timer, so that a
+frame holds one instant and its samples do not wait up to a period (docs/capacity.md): once a
+period has passed since the previous flush, the frame goes out as soon as every UAV
 *expected* (one that offered a sample within the last :data:`EXPECT_WINDOW_S`) has offered the
 newest round — :meth:`Subscription.offer_states` says when a round completes, so the hub can
 wake its ticker. Bounds, so that a silent UAV or an irregular source never holds frames back

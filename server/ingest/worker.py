@@ -2,30 +2,21 @@
 
 ``python -m server.ingest.worker --connect tcp/127.0.0.1:7447 --database-url URL ...``
 
-The ground station runs storage in its own process by default (``SKYRING_INGEST_PROCESS``):
-receiving, decoding and inserting every sample of a fleet is the largest part of the server's
-work, and in one process it competes for the GIL with the API, the WebSocket fan-out, the
-fleet watch and the Zenoh callbacks that feed them; measured on 2 cores, one process lost
-samples from ~20-30 k samples/s (bench/pipeline.py). Here the worker has its own interpreter.
+The ground station stores telemetry in this process by default (``SKYRING_INGEST_PROCESS``), so that
+decoding and inserting every sample of a fleet has an interpreter of its own instead of competing for
+the GIL with the API and the fleet watch (docs/capacity.md). It opens a Zenoh *client* session to the
+router, declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel, and one
+thread drains it in batches: decode (:func:`protocol.decode`), count malformed payloads and ``seq``
+gaps (:class:`server.ingest.states.Ingest`), offer the batch to a :class:`~server.store.TelemetryWriter`,
+*waiting* for room when its queue is full: nothing is dropped for speed; when storage falls behind,
+Zenoh stops reading and BLOCK publishers slow down. With ``--relay-fd N`` the decoded states also go
+to the station on that pipe, the newest per UAV every 10 ms (:mod:`server.ingest.relay`).
 
-It opens a Zenoh *client* session to the router (the embedded one or SKYRING_ZENOH_CONNECT),
-declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel (no Python
-callback per sample on Zenoh's thread), and one thread drains it in batches: decode with
-:func:`protocol.decode`, count malformed payloads and ``seq`` gaps (:class:`server.ingest.states.Ingest`),
-offer the batch to a :class:`~server.store.TelemetryWriter`, *waiting* for room when its queue
-is full. Nothing is dropped for speed: when storage falls behind, the FIFO fills, Zenoh stops
-reading, and BLOCK publishers are slowed down (back-pressure) instead.
-
-With ``--relay-fd N`` the decoded states also go to the ground station on that pipe, the newest
-per UAV every 10 ms (:mod:`server.ingest.relay`): the station does not subscribe to every sample
-and decode it a second time.
-
-Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the
-subscriber is declared, then every ``--report-s`` the counters (``received``, ``decoded``,
-``malformed``, ``gaps``, ``out_of_order``, and the writer's ``written``, ``dropped``,
-``queue_depth``, ``batches``, ``write_errors``, ``max_lag_s``, ...; ``linked``: the session reaches
-a router or peer; with a relay ``relay_frames`` and ``relay_states``). SIGTERM (or stdin closing:
-the parent is gone) stops it: subscriber undeclared, queue written, a last report, exit 0.
+Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the subscriber
+is declared, then every ``--report-s`` the counters (``received``, ``decoded``, ``malformed``,
+``gaps``, ``out_of_order``, the writer's ``written``, ``dropped``, ``queue_depth``, ``batches``,
+``write_errors``, ``max_lag_s``, ...; ``linked``; with a relay ``relay_frames``, ``relay_states``).
+SIGTERM (or stdin closing) stops it: subscriber undeclared, queue written, a last report, exit 0.
 Errors in arguments exit 2 with one line on stderr.
 """
 

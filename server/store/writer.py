@@ -1,36 +1,23 @@
 """The telemetry writer: one thread that stores received UAV states in batches (DESIGN §6).
 
-Producers (the Zenoh ingest, on Zenoh's callback thread) call :meth:`TelemetryWriter.offer`
-with an already decoded :class:`protocol.UavState`, the wall time it arrived and the mission
-it belongs to. ``offer`` never blocks: it puts the sample on a bounded queue, or, when the
-queue is full, counts it as dropped and returns False. The queue is a :class:`collections.deque`
-guarded by the writer's lock rather than a :class:`queue.Queue`: same bound, same
-never-blocking offer, but one lock per sample instead of the Queue's lock plus condition
-variables, about 1 µs per sample on the producer's thread instead of 2.5–3.4 µs on this
-machine, and the writer is woken only when it is waiting.
+Producers call :meth:`TelemetryWriter.offer` with a decoded :class:`protocol.UavState`, the wall time
+it arrived and its mission. ``offer`` never blocks: it queues the sample on a bounded queue (a
+:class:`collections.deque` under the writer's lock), or counts it as dropped and returns False when
+the queue is full. The writer thread takes up to ``batch_size`` samples (default 10000), waiting at
+most ``max_delay_s`` (default 0.2 s) after a batch's first one, and inserts the batch with one
+executemany (:func:`server.store.repo.insert_telemetry_values`) in ONE transaction. A failed batch
+is logged, counted in ``write_errors`` and retried once after ``retry_backoff_s``, then counted as
+dropped (``dropped_write_failed``). Sizes and costs measured: docs/capacity.md.
 
-The writer thread takes up to ``batch_size`` samples (default 10000), waiting at most
-``max_delay_s`` (default 0.2 s) after the first one of a batch for more, and inserts the
-batch with one ``INSERT`` executemany of plain tuples through the driver
-(:func:`server.store.repo.insert_telemetry_values`) in ONE transaction. A batch that fails (a lost
-connection, a lock timeout, ...) is logged, counted in ``write_errors`` and retried once
-after ``retry_backoff_s``; if the retry fails too, its rows are counted as dropped
-(``dropped_write_failed``) and the writer carries on with the next batch.
-
-Counters (:meth:`TelemetryWriter.stats`, all since start):
-
-- ``received``: calls to ``offer``; ``accepted``: of those, queued;
-- ``written``: rows committed; ``batches``: transactions committed;
-- ``dropped`` = ``dropped_queue_full`` + ``dropped_write_failed`` + ``dropped_closed``
-  (offered after ``close``);
-- ``write_errors``: failed attempts (a batch that succeeds on retry counts 1);
-- ``last_batch_rows``, ``last_batch_s`` (duration of the last committed transaction, s),
-  ``max_lag_s`` (largest ``now - received`` of a batch's oldest sample when it was
-  committed, s: how far storage runs behind reception), ``queue_depth``, ``queue_maxsize``.
+Counters (:meth:`TelemetryWriter.stats`, since start): ``received`` / ``accepted`` (offers, queued);
+``written`` (rows committed), ``batches``; ``dropped`` = ``dropped_queue_full`` +
+``dropped_write_failed`` + ``dropped_closed``; ``write_errors`` (failed attempts);
+``last_batch_rows``, ``last_batch_s``, ``max_lag_s`` (largest ``now - received`` of a batch's oldest
+sample at commit, s), ``queue_depth``, ``queue_maxsize``.
 
 ``flush(timeout)`` waits until everything accepted before the call is stored (or dropped);
-``close(timeout)`` stops accepting, drains the queue and stops the thread. Use it as a
-context manager so the thread never outlives its owner.
+``close(timeout)`` stops accepting, drains the queue and stops the thread. Use it as a context
+manager so the thread never outlives its owner.
 """
 
 from __future__ import annotations

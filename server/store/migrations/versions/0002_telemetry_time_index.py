@@ -1,16 +1,12 @@
 """Telemetry indexed by (mission_id, t_s, uav_id) instead of (mission_id, uav_id, t_s).
 
-Why: samples arrive in mission-time order across the whole fleet, so an index that leads with
-the time appends at its right edge, while one that leads with the UAV puts each UAV's newest
-entry on its own leaf page and every commit rewrites one page per UAV it touches. Measured on
-this machine (4000 UAVs, 8000-row commits, SQLite WAL, 1.2 M rows): 52 k rows/s on average and
-falling with the table's size for the old index, a flat 183 k rows/s for the new one (about the
-rate with no index at all). A mission-time window over all UAVs (the dashboard's query) is a
-range of the new index; one UAV's samples are the same range filtered on the index's third
-column; per-UAV ordering is a sort. Queries measured on 1 M rows of 1000 UAVs (old -> new): one
-UAV's whole mission 5 -> 146 ms, one UAV over 10 s 0.6 -> 13.5 ms, every UAV over 10 s 380 -> 220 ms.
-The index is built when the migration runs (at the server's start), locking the table for writes
-meanwhile: on a large PostgreSQL store, run ``skyring db upgrade`` ahead of the upgrade.
+Samples arrive in mission-time order across the whole fleet, so an index that leads with the time
+appends at its right edge, while one that leads with the UAV puts each UAV's newest entry on its own
+leaf page and every commit rewrites one page per UAV it touches (insert rates and query times before
+and after: docs/capacity.md). A mission-time window over all UAVs (the dashboard's query) is a range
+of the new index; one UAV's samples are the same range filtered on the index's third column; per-UAV
+ordering is a sort. The index is built when the migration runs (at the server's start), locking the
+table for writes meanwhile: on a large PostgreSQL store, run ``skyring db upgrade`` ahead of the upgrade.
 
 Frozen on purpose like 0001: it names the columns instead of importing the models.
 
