@@ -302,24 +302,22 @@ class Swarm:
             target_id=self.target_id,
         )
         client = CommandClient(self.session, self.keys, _policy(2.0, 3))
-        assigned = client.send_all(dict(cmds))
-        self.replies = {uid: _reply_or_reason(r) for uid, r in assigned.items()}
-        bad = {u: self.replies[u] for u, r in assigned.items() if not r.ok}
+        for uid, cmd in cmds:  # one UAV after the other, every assign before any start
+            self.replies[uid] = _reply_or_reason(client.send(uid, cmd))
+        bad = {u: r for u, r in self.replies.items() if not isinstance(r, CommandReply) or not r.ok}
         if bad:
             raise RuntimeError(f"assignment failed: {bad}")
-        starts = {
-            uid: Command(
+        for uid, _ in cmds:
+            start = Command(
                 op="start",
                 command_id=f"{self.mission_id}-start-{uid}",
                 stamp_ns=time.time_ns(),
                 t_s=0.0,
                 mission_id=self.mission_id,
             )
-            for uid, _ in cmds
-        }
-        for uid, r in client.send_all(starts).items():
-            if not r.ok:
-                raise RuntimeError(f"start of {uid} failed: {_reply_or_reason(r)}")
+            result = client.send(uid, start)
+            if not result.ok:
+                raise RuntimeError(f"start of {uid} failed: {_reply_or_reason(result)}")
 
     def mission_time(self) -> float:
         return (time.time_ns() - self.t0_ns) * 1e-9 * self.time_scale

@@ -41,8 +41,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_BATCH_SIZE: Final = 10_000
 """Large enough that at fleet rates ``max_delay_s`` ends a batch: every transaction rewrites the
-index leaf page of each UAV it touches (bench/pipeline.py: 500-row batches of 4000 UAVs stored
-~27 k samples/s on SQLite, 10000-row ones ~33 k/s)."""
+index leaf page of each UAV it touches (batch sizes measured: docs/capacity.md)."""
 DEFAULT_MAX_DELAY_S: Final = 0.2
 DEFAULT_QUEUE_SIZE: Final = 100_000
 """About 2 s of a 5000-UAV fleet at 10 Hz."""
