@@ -10,28 +10,40 @@
   transaction, a migration or a telemetry batch is atomic.
 - ``postgresql+psycopg://user@host:port/db`` (``postgresql://`` is taken as psycopg 3): a
   schema other than ``public`` is chosen with libpq's ``options``, e.g.
-  ``?options=-csearch_path%3Dskyring``; Alembic and every query then use it.
+  ``?options=-csearch_path%3Dskyring``; Alembic and every query then use it. Pooled
+  connections are pinged when checked out (``pool_pre_ping``), so those left stale by a server
+  restart are replaced rather than failing the next transaction, and a connection attempt gives
+  up after :data:`DEFAULT_PG_CONNECT_TIMEOUT_S` unless the URL sets ``connect_timeout``.
 
 Anything else (in-memory SQLite, other drivers or databases) is refused with a
 :class:`ValueError` that says what is supported. JSON columns are serialised with
 ``allow_nan=False``: NaN or infinity in a JSON value is an error on both backends.
+
+:func:`is_unavailable` tells an error that means "the database cannot be reached now" (refused
+or lost connection, server shutting down or starting up, file unreadable) from one that means
+"this statement failed" (a lock timeout, a constraint, bad data): the telemetry writer retries
+the first kind for as long as its queue has room (:mod:`server.store.writer`).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import sqlite3
 from pathlib import Path
 from typing import Any, Final
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
 __all__ = [
+    "DEFAULT_PG_CONNECT_TIMEOUT_S",
     "DEFAULT_SQLITE_BUSY_TIMEOUT_S",
     "SUPPORTED_SCHEMES",
     "WRITE_OPTION",
+    "is_unavailable",
     "make_engine",
     "normalize_url",
     "session_factory",
@@ -40,13 +52,23 @@ __all__ = [
 
 SUPPORTED_SCHEMES: Final = ("sqlite", "sqlite+pysqlite", "postgresql", "postgresql+psycopg")
 DEFAULT_SQLITE_BUSY_TIMEOUT_S: Final = 5.0
+"""How long an SQLite connection waits for another writer's lock before failing (s)."""
+DEFAULT_PG_CONNECT_TIMEOUT_S: Final = 10
+"""How long a PostgreSQL connection attempt may take before failing (s; libpq waits forever by
+default, which would keep the telemetry writer from ever retrying an unreachable host)."""
 SQLITE_CACHE_KIB: Final = 65536
 """Page cache per SQLite connection, at most (KiB; SQLite's default is 2 MiB). The telemetry index
 (mission, UAV, time) takes every UAV's newest rows at a different leaf page: with thousands of
 UAVs the pages a batch touches outgrow a small cache, and inserts slow down as the table grows."""
 WRITE_OPTION: Final = "skyring_write"
 """Execution option marking write transactions (see :func:`writes`)."""
-"""How long an SQLite connection waits for another writer's lock before failing (s)."""
+_PG_UNAVAILABLE_STATES: Final = frozenset({"57P01", "57P02", "57P03", "53300"})
+"""SQLSTATEs meaning the server cannot serve now: admin shutdown, crash shutdown, cannot connect
+now (starting up, in recovery, shutting down), too many connections (besides class 08,
+connection exceptions)."""
+_SQLITE_UNAVAILABLE_ERRORS: Final = ("SQLITE_CANTOPEN", "SQLITE_IOERR", "SQLITE_FULL")
+"""SQLite error names (prefixes) meaning the file cannot be used now; ``SQLITE_BUSY`` (a lock)
+is deliberately not one of them."""
 
 _json_dumps = functools.partial(json.dumps, allow_nan=False, separators=(",", ":"))
 
@@ -107,6 +129,37 @@ def writes(engine: Engine) -> Engine:
     return engine.execution_options(**{WRITE_OPTION: True})
 
 
+def is_unavailable(exc: BaseException) -> bool:
+    """Whether ``exc`` says the database cannot be reached right now rather than that one
+    statement failed (module docstring).
+
+    True for: an error SQLAlchemy recognised as a disconnect (``connection_invalidated``); a
+    psycopg ``OperationalError`` or ``InterfaceError`` without SQLSTATE (connection refused,
+    server closed the connection, connection closed), SQLSTATE class 08 or one of
+    :data:`_PG_UNAVAILABLE_STATES`; an SQLite error named ``SQLITE_CANTOPEN*``, ``SQLITE_IOERR*``
+    or ``SQLITE_FULL``. Works on SQLAlchemy's wrapped errors and on the drivers' own (the
+    telemetry fast path talks to psycopg directly). False for everything else: lock timeouts
+    (SQLSTATE 55P03, ``SQLITE_BUSY``), constraint and data errors, errors not from a database.
+    """
+    orig: BaseException | None = exc
+    if isinstance(exc, DBAPIError):
+        if exc.connection_invalidated:
+            return True
+        orig = exc.orig
+    if isinstance(orig, sqlite3.Error):
+        return str(getattr(orig, "sqlite_errorname", "")).startswith(_SQLITE_UNAVAILABLE_ERRORS)
+    try:
+        import psycopg
+    except ImportError:  # pragma: no cover - psycopg is a dependency of the store
+        return False
+    if isinstance(orig, psycopg.Error):
+        state = orig.sqlstate
+        if state is None:
+            return isinstance(orig, (psycopg.OperationalError, psycopg.InterfaceError))
+        return state.startswith("08") or state in _PG_UNAVAILABLE_STATES
+    return False
+
+
 def session_factory(engine: Engine) -> sessionmaker[Session]:
     """Sessions bound to ``engine``; objects stay readable after commit (``expire_on_commit=False``)."""
     return sessionmaker(engine, expire_on_commit=False)
@@ -146,7 +199,10 @@ def _sqlite_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Eng
 
 
 def _postgresql_engine(url: URL, *, lock_timeout_s: float | None, echo: bool) -> Engine:
-    engine = create_engine(url, echo=echo, json_serializer=_json_dumps, pool_pre_ping=True)
+    connect_args: dict[str, Any] = {}
+    if "connect_timeout" not in url.query:
+        connect_args["connect_timeout"] = DEFAULT_PG_CONNECT_TIMEOUT_S
+    engine = create_engine(url, echo=echo, json_serializer=_json_dumps, pool_pre_ping=True, connect_args=connect_args)
     if lock_timeout_s is not None:
         lock_ms = max(1, round(1000 * lock_timeout_s))
 

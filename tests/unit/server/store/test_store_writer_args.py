@@ -26,6 +26,7 @@ def engine(tmp_path: Path) -> Iterator[Engine]:
         ({"batch_size": 0}, "batch_size must be >= 1"),
         ({"max_delay_s": 0.0}, "max_delay_s must be > 0"),
         ({"retry_backoff_s": -1.0}, "retry_backoff_s must be >= 0"),
+        ({"retry_backoff_s": 0.5, "retry_backoff_max_s": 0.1}, "retry_backoff_max_s must be >= retry_backoff_s"),
     ],
 )
 def test_bad_settings_are_refused(engine: Engine, kwargs: dict[str, float], message: str) -> None:
@@ -54,4 +55,10 @@ def test_an_idle_writer_starts_and_stops(engine: Engine) -> None:
         "max_lag_s": 0.0,
         "queue_depth": 0,
         "queue_maxsize": 5,
+        "max_queue_depth": 0,
+        "outages": 0,
+        "store_unavailable": 0,
+        "outage_s": 0.0,
+        "catch_up_s": 0.0,
+        "commits_recovered": 0,
     }
