@@ -69,6 +69,7 @@ from server.ingest.storage_process import StorageProcess, router_endpoint_for
 from server.live.monitor import MissionMonitor
 from server.settings import Settings
 from server.store import TelemetryWriter, make_engine, repo, upgrade, writes
+from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
 
 __all__ = ["Station"]
 
@@ -535,6 +536,7 @@ class Station:
             "batches": float(w["batches"]),
             "write_errors": float(w["write_errors"]),
             "max_lag_s": float(w["max_lag_s"]) if math.isfinite(float(w["max_lag_s"])) else 0.0,
+            **{k: float(w[k]) for k in (*OUTAGE_COUNTERS, *OUTAGE_GAUGES)},
         }
 
 

@@ -28,6 +28,7 @@ from typing import IO, Any, BinaryIO, Final
 from protocol import UavState
 from protocol.zenoh_config import endpoint_address
 from server.ingest.relay import RelayError, read_frames
+from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
 
 __all__ = ["COUNTER_KEYS", "FEED_GRACE_S", "FEED_REPORT_AGE_S", "StorageProcess", "router_endpoint_for"]
 
@@ -43,6 +44,7 @@ COUNTER_KEYS: Final = (
     "out_of_order",
     "batches",
     "write_errors",
+    *OUTAGE_COUNTERS,
 )
 """Monotonic counters summed over worker restarts; the rest (queue depth, lag) are the current worker's."""
 FEED_REPORT_AGE_S: Final = 1.0
@@ -239,6 +241,7 @@ class StorageProcess:
         out["queue_depth"] = float(latest.get("queue_depth", 0))
         out["queue_maxsize"] = float(latest.get("queue_maxsize", 0))
         out["max_lag_s"] = float(latest.get("max_lag_s", 0.0))
+        out.update({k: float(latest.get(k, 0)) for k in OUTAGE_GAUGES})
         return out
 
     def _fold(self) -> None:

@@ -19,6 +19,7 @@ from server.api.schemas import HealthOut, ReadyOut
 from server.fleet.registry import LINK_STATES
 from server.formation.mission import MISSION_STATES
 from server.station import Station
+from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
 
 __all__ = ["METRICS_EXAMPLE", "StationCollector", "router"]
 
@@ -32,7 +33,8 @@ _COUNTERS = {
     "gaps": "samples missing by seq (lost before reaching the ground station)",
     "out_of_order": "samples whose seq was not above the UAV's previous one",
     "batches": "telemetry transactions committed",
-    "write_errors": "failed telemetry transactions (retried once)",
+    "write_errors": "failed telemetry transactions (retried with backoff while the store is unreachable, else once)",
+    **OUTAGE_COUNTERS,
 }
 
 
@@ -53,6 +55,8 @@ class StationCollector(Collector):
         yield GaugeMetricFamily(
             "skyring_telemetry_max_lag_seconds", "largest reception-to-commit delay so far", value=c["max_lag_s"]
         )
+        for key, (suffix, doc) in OUTAGE_GAUGES.items():
+            yield GaugeMetricFamily(f"skyring_telemetry_{suffix}", doc, value=c[key])
         links = GaugeMetricFamily("skyring_uavs", "UAVs known to the fleet registry by link state", labels=["link"])
         counts: dict[str, int] = dict.fromkeys(LINK_STATES, 0)
         for u in st.fleet:
