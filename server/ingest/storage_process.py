@@ -30,6 +30,7 @@ from typing import IO, Any, BinaryIO, Final
 from protocol import UavState
 from protocol.zenoh_config import endpoint_address
 from server.ingest.relay import RelayError, read_frames
+from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
 
 __all__ = [
     "COUNTER_KEYS",
@@ -52,6 +53,7 @@ COUNTER_KEYS: Final = (
     "out_of_order",
     "batches",
     "write_errors",
+    *OUTAGE_COUNTERS,
 )
 """Monotonic counters summed over worker restarts; the rest (queue depth, lag) are the current worker's."""
 FEED_REPORT_AGE_S: Final = 1.0
@@ -63,12 +65,13 @@ FEED_GRACE_S: Final = 1.0
 def telemetry_counters(report: Mapping[str, Any], base: Mapping[str, float] | None = None) -> dict[str, float]:
     """The telemetry counters of ``/metrics`` from an ingest report (:func:`server.ingest.states.ingest_report`,
     a worker's report line): :data:`COUNTER_KEYS` plus ``base`` (those of previous workers), then
-    ``queue_depth``, ``queue_maxsize`` and ``max_lag_s`` (0 until known)."""
+    ``queue_depth``, ``queue_maxsize``, ``max_lag_s`` and the writer's outage gauges (0 until known)."""
     out = {k: (base[k] if base is not None else 0.0) + float(report.get(k, 0)) for k in COUNTER_KEYS}
     out["queue_depth"] = float(report.get("queue_depth", 0))
     out["queue_maxsize"] = float(report.get("queue_maxsize", 0))
     lag = float(report.get("max_lag_s", 0.0))
     out["max_lag_s"] = lag if math.isfinite(lag) else 0.0
+    out.update({k: float(report.get(k, 0)) for k in OUTAGE_GAUGES})
     return out
 
 

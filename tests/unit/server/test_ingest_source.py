@@ -23,12 +23,13 @@ from server.fleet.registry import FleetRegistry
 from server.ingest.source import LocalIngest, RelayedIngest
 from server.ingest.storage_process import COUNTER_KEYS, StorageProcess
 from server.store import TelemetryWriter, make_engine, repo, upgrade
+from server.store.outage import OUTAGE_GAUGES
 from tests.unit.server.conftest import StateFactory
 from tests.waiting import wait_until
 
 pytestmark = pytest.mark.timeout(60)
 
-METRIC_KEYS = {*COUNTER_KEYS, "queue_depth", "queue_maxsize", "max_lag_s"}
+METRIC_KEYS = {*COUNTER_KEYS, "queue_depth", "queue_maxsize", "max_lag_s", *OUTAGE_GAUGES}
 """What ``/metrics`` reads from ``Station.counters()`` (server/api/routes/health.py)."""
 
 
