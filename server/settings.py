@@ -5,23 +5,29 @@ or ``./.env`` when there is one; only its ``SKYRING_*`` keys — it may hold oth
 settings — and a misspelt one is refused like an unknown variable); build the
 settings in the app factory — never at import time — with :func:`load_settings`. Values are
 validated at start, so a service never runs half-configured: non-finite or impossible numbers,
-unsupported database URLs and malformed Zenoh endpoints are refused with the reason, and so
-are unsafe combinations such as binding a non-loopback address with authentication disabled.
+unsupported database URLs, malformed Zenoh endpoints, list settings not written as JSON lists
+and Zenoh config files that are missing or unreadable are refused with the reason, and so are
+unsafe combinations such as binding a non-loopback address with authentication disabled. Every
+refusal is a :class:`SettingsError` whose one-line message starts with the variable's name.
 """
 
 from __future__ import annotations
 
 import ipaddress
+import json
 import math
+import re
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, get_origin
 
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
+from pydantic_core import InitErrorDetails, PydanticCustomError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from pydantic_settings import SettingsError as SourceError
 
 from protocol import validate_endpoint, validate_prefix
-from protocol.zenoh_config import endpoint_address
+from protocol.zenoh_config import build_config, endpoint_address
 from server.store.db import normalize_url
 
 __all__ = ["Settings", "SettingsError", "is_loopback_host", "load_settings"]
@@ -42,6 +48,12 @@ def is_loopback_host(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _refused(field: str, message: str) -> ValidationError:
+    """A refused combination, reported on ``field`` so that the error names its variable."""
+    details = InitErrorDetails(type=PydanticCustomError("combination", message), loc=(field,), input=None)
+    return ValidationError.from_exception_data("Settings", [details])
 
 
 class _OwnKeysOnly(PydanticBaseSettingsSource):
@@ -80,8 +92,14 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", min_length=1, description="HTTP bind address")
     port: int = Field(8000, ge=1, le=65535)
     database_url: str = Field(DEFAULT_DATABASE_URL, description="sqlite:///PATH or postgresql+psycopg://...")
-    zenoh_connect: list[str] = Field(default_factory=list, description="join these routers instead of embedding one")
-    zenoh_listen: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER_LISTEN], description="embedded router")
+    zenoh_connect: list[str] = Field(
+        default_factory=list, description="join these routers instead of embedding one", examples=[["tcp/zenoh:7447"]]
+    )
+    zenoh_listen: list[str] = Field(
+        default_factory=lambda: [DEFAULT_ROUTER_LISTEN],
+        description="embedded router",
+        examples=[[DEFAULT_ROUTER_LISTEN]],
+    )
     zenoh_config_file: Path | None = None
     key_prefix: str = "skyring"
     auth_enabled: bool = True
@@ -130,6 +148,13 @@ class Settings(BaseSettings):
     def _listen(cls, v: list[str]) -> list[str]:
         return [validate_endpoint(e, listen=True) for e in v]
 
+    @field_validator("zenoh_config_file")
+    @classmethod
+    def _zenoh_file(cls, v: Path | None) -> Path | None:
+        if v is not None:
+            build_config(config_file=v)  # raises ValueError: missing, or a file Zenoh cannot parse
+        return v
+
     @field_validator("key_prefix")
     @classmethod
     def _prefix(cls, v: str) -> str:
@@ -138,16 +163,18 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _combinations(self) -> Settings:
         if self.lost_after_s <= self.stale_after_s:
-            raise ValueError(
-                f"lost_after_s ({self.lost_after_s}) must be greater than stale_after_s ({self.stale_after_s})"
+            raise _refused(
+                "lost_after_s",
+                f"lost_after_s ({self.lost_after_s}) must be greater than stale_after_s ({self.stale_after_s})",
             )
         if not self.auth_enabled and not is_loopback_host(self.host):
-            raise ValueError(
+            raise _refused(
+                "auth_enabled",
                 f"refusing to bind {self.host!r} with auth_enabled=false: anyone on the network could "
-                "command the fleet; bind 127.0.0.1 or enable auth"
+                "command the fleet; bind 127.0.0.1 or enable auth",
             )
         if self.admin_token is not None and len(self.admin_token.get_secret_value()) < 16:
-            raise ValueError("admin_token must be at least 16 characters")
+            raise _refused("admin_token", "admin_token must be at least 16 characters")
         return self
 
     @property
@@ -176,6 +203,8 @@ def load_settings(env_file: Path | None = None, **overrides: Any) -> Settings:
         env_file = DEFAULT_ENV_FILE
     try:
         return Settings(_env_file=env_file, **overrides)
+    except SourceError as e:
+        raise SettingsError(_undecodable(e)) from None
     except ValidationError as e:
         first = e.errors()[0]
         name = ".".join(str(p) for p in first["loc"])
@@ -183,3 +212,18 @@ def load_settings(env_file: Path | None = None, **overrides: Any) -> Settings:
         var = "settings" if not name else upper if upper.startswith("SKYRING_") else f"SKYRING_{upper}"
         more = f" (+{e.error_count() - 1} more)" if e.error_count() > 1 else ""
         raise SettingsError(f"{var}: {str(first['msg']).removeprefix('Value error, ')}{more}") from None
+
+
+def _undecodable(error: SourceError) -> str:
+    """The one-line reason for a value pydantic-settings could not decode before validation: a
+    list (or other complex) setting, such as ``SKYRING_ZENOH_LISTEN``, must be written in JSON."""
+    found = re.search(r'field "(\w+)"', str(error))
+    if found is None or found.group(1) not in Settings.model_fields:
+        return f"settings: {error}"
+    name = found.group(1)
+    field = Settings.model_fields[name]
+    kind = "list" if get_origin(field.annotation) is list else "value"
+    expected = f"a JSON {kind} such as {json.dumps(field.examples[0])}" if field.examples else f"a JSON {kind}"
+    cause = error.__cause__
+    why = f" ({cause.msg} at column {cause.colno})" if isinstance(cause, json.JSONDecodeError) else ""
+    return f"SKYRING_{name.upper()}: expected {expected}, got text that is not JSON{why}"
