@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "db": "skyring.db_cli",
     "serve": "skyring.serve_cli",
     "demo": "skyring.demo_cli",
+    "router": "skyring.router_cli",
 }
 """Sub-command name -> module implementing it (imported lazily)."""
 

@@ -1,0 +1,77 @@
+"""``skyring router``: a router-mode Zenoh process, the bus of a deployment (DESIGN §1, §4).
+
+``skyring router [--listen ENDPOINT]… [--config FILE]`` opens one router session and holds it
+until SIGINT or SIGTERM, then closes it and exits 0. It stands in for ``zenohd`` where no such
+binary is installed (docker-compose uses the official ``eclipse/zenoh`` image instead): the
+ground station joins it in client mode (``SKYRING_ZENOH_CONNECT``), agent hosts as peers
+(``--connect``), and the peers keep their direct links should it die.
+
+Built with :func:`protocol.zenoh_config.build_config`: the config file (JSON5, for TLS or access
+control) is the base and ``--listen`` replaces its endpoints; without either, it listens on
+``tcp/127.0.0.1:7447``. Multicast scouting is off unless the file enables it. A bad endpoint, a
+missing or unreadable file, or an endpoint Zenoh cannot listen on exits 2 with one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from protocol.zenoh_config import DEFAULT_ROUTER_ENDPOINT, build_config, endpoint_address
+from skyring.runtime import fail, on_shutdown
+
+
+def add_parser(sub: Any, name: str) -> None:
+    p = sub.add_parser(name, help="run a Zenoh router (the bus of a deployment) until SIGINT/SIGTERM")
+    p.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        help=f"endpoint to listen on, repeatable (default {DEFAULT_ROUTER_ENDPOINT}, or the config file's)",
+    )
+    p.add_argument("--config", type=Path, help="Zenoh JSON5 config file (TLS, access control); --listen overrides it")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = build_config(mode="router", listen=args.listen, config_file=args.config)
+    except ValueError as e:
+        return fail("router", str(e))
+    import zenoh
+
+    from server.settings import is_loopback_host
+
+    listen: list[str] = json.loads(config.get_json("listen/endpoints")) or []
+    stop = threading.Event()
+    on_shutdown(stop.set)  # before opening: a signal while it opens still ends in a clean close
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as e:
+        return fail("router", f"cannot open the router on {', '.join(listen)}: {_reason(e)}")
+    try:
+        sys.stderr.write(f"skyring router: {session.info.zid()} listening on {', '.join(listen)}\n")
+        for endpoint in listen:
+            address = endpoint_address(endpoint)
+            if address is not None and not is_loopback_host(address[1]) and args.config is None:
+                sys.stderr.write(
+                    f"skyring router: warning: {endpoint} is reachable beyond this machine and Zenoh "
+                    "authenticates no one without a config file (TLS, access control: docs/operations.md)\n"
+                )
+        sys.stderr.flush()
+        while not stop.wait(0.5):  # a timed wait: the signal handler runs between two of them
+            pass
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+    return 0
+
+
+def _reason(error: Exception) -> str:
+    """Zenoh's message on one line, without the Rust source locations it appends."""
+    lines = str(error).strip().splitlines() or ["unknown error"]
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", lines[0]).strip()
