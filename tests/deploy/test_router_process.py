@@ -34,14 +34,6 @@ def _start(*args: str) -> tuple[subprocess.Popen[str], str]:
     return proc, first.split()[2]
 
 
-@pytest.fixture
-def sessions() -> Iterator[list[zenoh.Session]]:
-    opened: list[zenoh.Session] = []
-    yield opened
-    for s in opened:
-        s.close()  # type: ignore[no-untyped-call]
-
-
 @pytest.mark.parametrize(
     ("config", "stop"),
     [(ROOT / "deploy" / "zenoh" / "router.json5", signal.SIGTERM), (None, signal.SIGINT)],
