@@ -157,7 +157,10 @@ class StorageProcess:
             proc = self._proc
         if self._stopping or proc is None or proc.poll() is None:
             return False
-        log.error("the storage worker exited with status %s; restarting it", proc.returncode)
+        if proc.returncode == 0:  # it was told to stop: at a shutdown, by the signal sent to the whole process group
+            log.info("the storage worker stopped (status 0); restarting it unless the station is stopping")
+        else:
+            log.error("the storage worker exited with status %s; restarting it", proc.returncode)
         self._fold()
         self.restarts += 1
         try:
