@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from sim_core.adaptive import commanded_air_velocity, reference_model_rates, update_law_rates
 from sim_core.angles import unwrap_to, wrap
 from sim_core.guidance import MIN_RANGE_M
-from sim_core.heading import LOITER, TRACK
+from sim_core.heading import LOITER, TRACK, heading_rate_command, phase_rate_command
+from sim_core.kinematics import airspeed_command, track_position
 from sim_core.spacing import chain_speeds, continuous_ring_bearings, ring_speeds
 
 __all__ = [
@@ -98,13 +99,6 @@ class LoopOutputs:
     airspeed_clipped: NDArray[np.bool_]
 
 
-def _target(t: float, p: LoopParams) -> tuple[float | F64, float | F64]:
-    return (
-        p.target_position_m[0] + p.target_velocity_mps[0] * t,
-        p.target_position_m[1] + p.target_velocity_mps[1] * t,
-    )
-
-
 def _spacing(theta: F64, r2: F64, p: LoopParams) -> F64:
     if p.architecture == "ring":
         return ring_speeds(theta, r2, radius_m=p.radius_m, nominal_mps=p.nominal_mps, delta_max_mps=p.delta_max_mps)
@@ -119,7 +113,7 @@ def _spacing(theta: F64, r2: F64, p: LoopParams) -> F64:
 
 
 def _geometry(t: float, xs: F64, ys: F64, mode: LoopMode, p: LoopParams) -> tuple[F64, F64, F64, F64, F64]:
-    tx, ty = _target(t, p)
+    tx, ty = track_position(t, position_m=p.target_position_m, velocity_mps=p.target_velocity_mps)
     rx = xs - tx
     ry = ys - ty
     r2 = np.maximum(rx * rx + ry * ry, MIN_RANGE_M**2)
@@ -171,8 +165,7 @@ def closed_loop_rates(
     if not p.adaptive:
         rx, ry, r2, r, theta = _geometry(t, y[0], y[1], mode, p)
         v = _spacing(theta, r2, p) if speeds is None else speeds(t, theta, r2)
-        u1 = np.clip(v, p.airspeed_min_mps, p.airspeed_max_mps)
-        clipped = u1 != v
+        u1, clipped = airspeed_command(v, airspeed_min_mps=p.airspeed_min_mps, airspeed_max_mps=p.airspeed_max_mps)
         rd = p.radius_m
         # direction of f (§3-§4): psi_d = theta - phi + pi, phi = 2 atan(rd/r)
         psi_c = theta - 2.0 * np.arctan(rd / r) + math.pi
@@ -186,8 +179,7 @@ def closed_loop_rates(
     else:
         nx, ny, txh, tyh, v, r, theta, rp, thp, _ = _adaptive_command(t, y, mode, p, speeds)
         n_abs = np.hypot(nx, ny)
-        u1 = np.clip(n_abs, p.airspeed_min_mps, p.airspeed_max_mps)
-        clipped = u1 != n_abs
+        u1, clipped = airspeed_command(n_abs, airspeed_min_mps=p.airspeed_min_mps, airspeed_max_mps=p.airspeed_max_mps)
         psi_c = np.arctan2(ny, nx)
         dy[0] = u1 * cpsi + p.wind_mps[0]
         dy[1] = u1 * spsi + p.wind_mps[1]
@@ -206,10 +198,11 @@ def closed_loop_rates(
         nxm, nym = _adaptive_command(t - h, y - h * dy, mode, p, speeds)[:2]
         ndx, ndy = (nxp - nxm) / (2 * h), (nyp - nym) / (2 * h)
         psi_c_dot = (nx * ndy - ny * ndx) / np.maximum(n_abs * n_abs, 1e-12)
-    psi_e = wrap(psi - psi_c)
-    u2 = np.clip(-p.heading_gain_per_s * psi_e + psi_c_dot, -p.turn_rate_max_radps, p.turn_rate_max_radps)
+    gains = {"gain_per_s": p.heading_gain_per_s, "turn_rate_max_radps": p.turn_rate_max_radps}
     if p.heading_capture == "loiter":
-        u2 = np.where(mode.loiter_phase == TRACK, u2, -mode.loiter_sign * p.turn_rate_max_radps)
+        u2 = phase_rate_command(psi, psi_c, psi_c_dot, mode.loiter_phase, mode.loiter_sign, **gains)
+    else:
+        u2 = heading_rate_command(psi, psi_c, psi_c_dot, **gains)
     dy[2] = u2
     out = LoopOutputs(
         airspeed_mps=u1,
@@ -229,7 +222,7 @@ def initial_mode(t: float, y: F64, p: LoopParams) -> LoopMode:
     """Mode at the start: continuous bearings (§9.2), adaptation off, loiter phase from psi_e0."""
     if y.shape[0] != state_rows(p):
         raise ValueError(f"state must have {state_rows(p)} rows for this mission, got {y.shape[0]}")
-    tx, ty = _target(t, p)
+    tx, ty = track_position(t, position_m=p.target_position_m, velocity_mps=p.target_velocity_mps)
     theta = np.arctan2(y[1] - ty, y[0] - tx)
     ref = continuous_ring_bearings(theta) if p.architecture == "ring" else theta
     shape = theta.shape

@@ -1,17 +1,49 @@
-"""Unicycle kinematics with wind (CONTROL_SPEC §2), for plants that hold commands between ticks.
+"""Unicycle kinematics with wind and the constant-velocity target track (CONTROL_SPEC §2).
 
 Inertial ENU metres, heading rad from +x CCW, airspeed m/s, turn rate rad/s, wind m/s.
+:func:`track_position` is the one place that moves a point along a constant-velocity track:
+the target ``p_T(t) = p_T(0) + V_T t`` of every law, monitor and recorder, and the
+prediction of a neighbour from its last sample.
 """
 
 from __future__ import annotations
 
+from typing import TypeAlias
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["unicycle_hold_step", "unicycle_rates"]
+__all__ = ["Coord", "airspeed_command", "track_position", "unicycle_hold_step", "unicycle_rates"]
 
 F64 = NDArray[np.float64]
+Coord: TypeAlias = float | F64
+"""A coordinate or time: a Python float, or an array (per vehicle, per sample) that broadcasts."""
 _STRAIGHT_RADPS = 1e-9
+
+
+def track_position(
+    t_s: Coord, *, position_m: tuple[Coord, Coord], velocity_mps: tuple[Coord, Coord], t0_s: Coord = 0.0
+) -> tuple[Coord, Coord]:
+    """Position (ENU m) at mission time ``t_s`` of a point at ``position_m`` at ``t0_s``, moving at
+    the constant ``velocity_mps`` (m/s): ``p(t) = p(t0) + V (t - t0)`` (CONTROL_SPEC §2).
+
+    With the defaults this is the target track ``p_T(t) = p_T(0) + V_T t`` of a spec. Plain
+    arithmetic, so floats stay floats (the per-UAV path) and arrays of any shape broadcast.
+    """
+    dt = t_s - t0_s
+    return position_m[0] + velocity_mps[0] * dt, position_m[1] + velocity_mps[1] * dt
+
+
+def airspeed_command(
+    demand_mps: ArrayLike, *, airspeed_min_mps: ArrayLike, airspeed_max_mps: ArrayLike
+) -> tuple[F64, NDArray[np.bool_]]:
+    """u1 = clip(demand, vmin, vmax) (m/s, S-2; §7 step 4: a safety net) and where the clip acted.
+
+    The limits are floats or arrays broadcasting against the demand (one pair per UAV).
+    """
+    v = np.asarray(demand_mps, dtype=np.float64)
+    u1: F64 = np.clip(v, airspeed_min_mps, airspeed_max_mps)
+    return u1, u1 != v
 
 
 def unicycle_rates(

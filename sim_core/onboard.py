@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from sim_core.angles import TWO_PI, wrap
 from sim_core.closed_loop import LoopMode, LoopOutputs, LoopParams, advance_mode, closed_loop_rates
-from sim_core.kinematics import unicycle_hold_step
+from sim_core.kinematics import track_position, unicycle_hold_step
 from sim_core.spacing import chain_speed_local, ring_speed_local
 
 __all__ = ["LocalSpacing", "Track", "initial_gaps", "onboard_tick"]
@@ -50,8 +50,10 @@ class Track:
         return cls(z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
 
     def position_at(self, t_s: float) -> tuple[F64, F64]:
-        dt = t_s - self.t_s
-        return self.x_m + self.vx_mps * dt, self.y_m + self.vy_mps * dt
+        x, y = track_position(
+            t_s, position_m=(self.x_m, self.y_m), velocity_mps=(self.vx_mps, self.vy_mps), t0_s=self.t_s
+        )
+        return np.asarray(x), np.asarray(y)
 
 
 def initial_gaps(raw_gap_rad: F64) -> F64:
@@ -96,8 +98,8 @@ class LocalSpacing:
     def _polar(self, track: Track, t: float) -> tuple[F64, F64]:
         p = self.p
         x, y = track.position_at(t)
-        rx = x - (p.target_position_m[0] + p.target_velocity_mps[0] * t)
-        ry = y - (p.target_position_m[1] + p.target_velocity_mps[1] * t)
+        tx, ty = track_position(t, position_m=p.target_position_m, velocity_mps=p.target_velocity_mps)
+        rx, ry = x - tx, y - ty
         return np.arctan2(ry, rx), np.maximum(rx * rx + ry * ry, 1.0)
 
     def gaps(self, t: float, theta: F64) -> tuple[F64, F64, F64, F64]:

@@ -16,7 +16,8 @@ from numpy.typing import NDArray
 from sim_core.angles import TWO_PI, wrap_scalar
 from sim_core.closed_loop import DIFF_STEP_S, LoopMode, LoopOutputs, LoopParams
 from sim_core.guidance import MIN_RANGE_M
-from sim_core.heading import TRACK
+from sim_core.heading import TRACK, heading_rate_command_scalar
+from sim_core.kinematics import track_position
 
 __all__ = ["scalar_rates"]
 
@@ -46,8 +47,7 @@ def _speeds(theta: list[float], r2: list[float], p: LoopParams) -> list[float]:
 
 
 def _geometry(t: float, xs: list[float], ys: list[float], ref: list[float], p: LoopParams):  # type: ignore[no-untyped-def]
-    tx = p.target_position_m[0] + p.target_velocity_mps[0] * t
-    ty = p.target_position_m[1] + p.target_velocity_mps[1] * t
+    tx, ty = track_position(t, position_m=p.target_position_m, velocity_mps=p.target_velocity_mps)
     rx = [x - tx for x in xs]
     ry = [y - ty for y in ys]
     r2 = [max(a * a + b * b, _R2_MIN) for a, b in zip(rx, ry, strict=True)]
@@ -153,11 +153,15 @@ def scalar_rates(t: float, y: F64, mode: LoopMode, p: LoopParams) -> tuple[F64, 
             ndx, ndy = (nxp[i] - nxm[i]) / (2 * h), (nyp[i] - nym[i]) / (2 * h)
             psi_c_dots.append((nx[i] * ndy - ny[i] * ndx) / max(nx[i] * nx[i] + ny[i] * ny[i], 1e-12))
     for i in range(n):
-        if loiter and phase[i] != TRACK:
-            u2 = -sign[i] * wmax
-        else:
-            pe = wrap_scalar(s[2][i] - psics[i])
-            u2 = min(max(-k * pe + psi_c_dots[i], -wmax), wmax)
+        u2 = heading_rate_command_scalar(
+            s[2][i],
+            psics[i],
+            psi_c_dots[i],
+            phase[i] if loiter else TRACK,
+            sign[i],
+            gain_per_s=k,
+            turn_rate_max_radps=wmax,
+        )
         u2s[i] = u2
         dy[2][i] = u2
     out = LoopOutputs(

@@ -28,6 +28,7 @@ from sim_core.closed_loop import (
     wrap_heading_state,
 )
 from sim_core.integrators import rk4_step
+from sim_core.kinematics import track_position
 from sim_core.metrics import MetricsAccumulator, RunMetrics, spacing_errors
 from sim_core.mission import MissionSpec, slot_order
 
@@ -130,8 +131,9 @@ class _Recorder:
         r["estimate_x_mps"].append(out.estimate_x_mps)
         r["estimate_y_mps"].append(out.estimate_y_mps)
         r["spacing_error_rad"].append(spacing_errors(out.bearing_rad, architecture=p.architecture))
-        r["target_x_m"].append(np.array(p.target_position_m[0] + p.target_velocity_mps[0] * t))
-        r["target_y_m"].append(np.array(p.target_position_m[1] + p.target_velocity_mps[1] * t))
+        tx, ty = track_position(t, position_m=p.target_position_m, velocity_mps=p.target_velocity_mps)
+        r["target_x_m"].append(np.array(tx))
+        r["target_y_m"].append(np.array(ty))
 
     def series(self) -> TimeSeries:
         return TimeSeries(**{k: np.asarray(np.stack(v)) for k, v in self.rows.items()})

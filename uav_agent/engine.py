@@ -18,8 +18,8 @@ import numpy as np
 from sim_core.angles import wrap
 from sim_core.closed_loop import LoopMode, LoopParams, initial_mode, state_rows
 from sim_core.guidance import desired_heading, desired_heading_rate
-from sim_core.heading import heading_error
-from sim_core.kinematics import unicycle_hold_step
+from sim_core.heading import heading_rate_command
+from sim_core.kinematics import track_position, unicycle_hold_step
 from sim_core.onboard import LocalSpacing, Track, initial_gaps, onboard_tick
 from uav_agent.vehicle import Sample, Vehicle
 
@@ -76,7 +76,9 @@ def _target_arrays(vs: Sequence[Vehicle], p: LoopParams) -> tuple[np.ndarray, np
             t = v.mission.spec.target
             px[i], py[i], vx[i], vy[i] = t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]
         else:
-            px[i], py[i] = tgt.x_m - tgt.vx_mps * tgt.t_s, tgt.y_m - tgt.vy_mps * tgt.t_s
+            px[i], py[i] = track_position(
+                0.0, position_m=(tgt.x_m, tgt.y_m), velocity_mps=(tgt.vx_mps, tgt.vy_mps), t0_s=tgt.t_s
+            )
             vx[i], vy[i] = tgt.vx_mps, tgt.vy_mps
     return px, py, vx, vy
 
@@ -115,7 +117,8 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
     err = spacing.spacing_error_rad(t, out.bearing_rad, out.range_m**2)
     # range and bearing of the new state (t + dt), the instant the published state refers to
     t1 = t + cfg.control_dt_s
-    rx, ry = y2[0] - (px + tvx * t1), y2[1] - (py + tvy * t1)
+    tx1, ty1 = track_position(t1, position_m=(px, py), velocity_mps=(tvx, tvy))
+    rx, ry = y2[0] - tx1, y2[1] - ty1
     range1 = np.hypot(rx, ry)
     bearing1 = out.bearing_rad + wrap(np.arctan2(ry, rx) - out.bearing_rad)
     # write back through Python lists (one conversion per array, not one numpy scalar per field)
@@ -226,11 +229,12 @@ def _tick_free(vs: Sequence[Vehicle], dt: float) -> None:
         rd = np.array([v.home_radius_m for v in vs])
         wx = np.array([v.wind_mps[0] for v in vs])
         wy = np.array([v.wind_mps[1] for v in vs])
+        gain = np.array([v.heading_gain_per_s for v in vs])
         rx, ry = x - hx, y - hy
         psi_d = desired_heading(rx, ry, radius_m=rd)
         rate = desired_heading_rate(rx, ry, u1 * np.cos(psi) + wx, u1 * np.sin(psi) + wy, radius_m=rd)
-        # heading law of §6 with each vehicle's own turn-rate limit
-        home_u2 = np.clip(-0.5 * heading_error(psi, psi_d) + rate, -wmax, wmax)
+        # heading law of §6 with each vehicle's own gain and turn-rate limit
+        home_u2 = heading_rate_command(psi, psi_d, rate, gain_per_s=gain, turn_rate_max_radps=wmax)
         u2 = np.where(ret, home_u2, u2)
     wind_x = np.array([v.wind_mps[0] for v in vs])
     wind_y = np.array([v.wind_mps[1] for v in vs])

@@ -30,10 +30,12 @@ from sim_core.closed_loop import LoopParams
 from sim_core.mission import MissionSpec
 from sim_core.simulate import loop_params
 
-__all__ = ["HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle"]
+__all__ = ["DEFAULT_HEADING_GAIN_PER_S", "HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle"]
 
 HOME_LOITER_FACTOR = 4.0
 """Return-home circle radius = this x minimum turn radius (rd >= 4 rho_min: flyable from any start, §4)."""
+DEFAULT_HEADING_GAIN_PER_S: float = MissionSpec.model_fields["heading_gain_per_s"].default
+"""Heading-law gain of a vehicle that has not been assigned a mission yet: the MissionSpec default."""
 
 
 @dataclass(slots=True)
@@ -93,6 +95,8 @@ class Vehicle:
     parked: bool = False
     cruise_mps: float = 20.0
     turn_rate_max_radps: float = 0.3
+    heading_gain_per_s: float = DEFAULT_HEADING_GAIN_PER_S
+    """Gain k of the §6 heading law (1/s) for free flight (return home): the last mission's, else the spec default."""
     wind_mps: tuple[float, float] = (0.0, 0.0)
     mode: str = "idle"
     mission: Assignment | None = None
@@ -198,6 +202,7 @@ class Vehicle:
         self.wind_mps = spec.wind_mps
         self.cruise_mps = spec.nominal_airspeed_mps
         self.turn_rate_max_radps = spec.turn_rate_max_radps
+        self.heading_gain_per_s = spec.heading_gain_per_s
         self.neighbours = {k: v for k, v in self.neighbours.items() if k in cmd.neighbour_ids}
         self.gap_prev_rad = self.gap_next_rad = math.nan  # re-initialised from the next samples
         if clock_changed:

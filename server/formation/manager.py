@@ -70,6 +70,7 @@ from server.formation.mission import Mission, MissionNotFound, plan_detail
 from server.formation.regap import GapRefreshWatch
 from sim_core.angles import wrap_scalar
 from sim_core.formation import SlotPlan, insert_by_bearing, plan_for_spec, plan_formation, without
+from sim_core.kinematics import track_position
 from sim_core.mission import MissionSpec, UavSpec, initial_bearings, slot_order
 
 __all__ = ["FormationManager", "JoinError", "OperationResult"]
@@ -527,8 +528,8 @@ class FormationManager:
         if st.mission_id == m.id and st.bearing_rad is not None:
             return st.bearing_rad
         t = m.spec.target
-        dx = st.x_m - (t.position_m[0] + t.velocity_mps[0] * target_t_s)
-        dy = st.y_m - (t.position_m[1] + t.velocity_mps[1] * target_t_s)
+        tx, ty = track_position(target_t_s, position_m=t.position_m, velocity_mps=t.velocity_mps)
+        dx, dy = st.x_m - tx, st.y_m - ty
         if math.hypot(dx, dy) < 1e-9:
             return None
         return math.atan2(dy, dx)

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from sim_core.guidance import desired_heading
-from sim_core.heading import LOITER, TRACK, heading_rate_command, loiter_capture_command
+from sim_core.heading import (
+    LOITER,
+    TRACK,
+    heading_rate_command,
+    heading_rate_command_scalar,
+    loiter_capture_command,
+    phase_rate_command,
+)
 from sim_core.mission import MissionSpec
 from sim_core.simulate import simulate
 
@@ -64,3 +71,66 @@ def test_capture_from_600_600_for_24_headings(mode: str) -> None:
         assert worst == pytest.approx(10.75, abs=0.3)
     else:
         assert worst == pytest.approx(17.2, abs=0.3)
+
+
+def _scalar_reference(psi: np.ndarray, psi_d: np.ndarray, rate: np.ndarray, k: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The per-UAV twin applied element by element (plain floats, no numpy in the law)."""
+    out = np.empty(psi.shape)
+    for idx in np.ndindex(psi.shape):
+        out[idx] = heading_rate_command_scalar(
+            float(psi[idx]),
+            float(psi_d[idx]),
+            float(rate[idx]),
+            gain_per_s=float(k[idx]),
+            turn_rate_max_radps=float(w[idx]),
+        )
+    return out
+
+
+@pytest.mark.parametrize("shape", [(1,), (4,), (1000,), (10, 5)])
+def test_batched_state_and_per_uav_limits_match_the_scalar_twin(shape: tuple[int, ...]) -> None:
+    """State of any leading batch shape; gain and turn-rate limit one per UAV (last axis), broadcast."""
+    rng = np.random.default_rng(sum(shape))
+    n = shape[-1]
+    psi = rng.uniform(-4.0, 4.0, shape)
+    psi_d = rng.uniform(-math.pi, math.pi, shape)
+    rate = rng.uniform(-0.2, 0.2, shape)
+    k = rng.uniform(0.1, 2.0, n)
+    w = rng.uniform(0.05, 0.6, n)
+    u2 = heading_rate_command(psi, psi_d, rate, gain_per_s=k, turn_rate_max_radps=w)
+    assert u2.shape == shape
+    kb, wb = np.broadcast_to(k, shape), np.broadcast_to(w, shape)
+    assert np.array_equal(u2, _scalar_reference(psi, psi_d, rate, kb, wb))
+    assert np.all(np.abs(u2) <= wb)  # each UAV within its own limit
+    # unsaturated entries follow -k psi_e + psi_d_dot exactly (§6); saturated ones sit on their own limit
+    pe = np.angle(np.exp(1j * (psi - psi_d)))
+    free = np.abs(-kb * pe + rate) < wb
+    assert np.allclose(u2[free], (-kb * pe + rate)[free], rtol=0, atol=1e-12)
+    assert np.array_equal(np.abs(u2[~free]), wb[~free])
+    if n > 1:  # a scalar limit is the same as an array of equal limits
+        same = heading_rate_command(psi, psi_d, rate, gain_per_s=0.5, turn_rate_max_radps=0.3)
+        assert np.array_equal(
+            same,
+            heading_rate_command(psi, psi_d, rate, gain_per_s=np.full(n, 0.5), turn_rate_max_radps=np.full(n, 0.3)),
+        )
+
+
+def test_phase_command_with_per_uav_limits() -> None:
+    """LOITER turns at each UAV's own limit against sign(psi_e0); TRACK flies the feedback law."""
+    psi = np.array([[1.0, -1.0, 0.2], [0.5, 0.5, 0.5]])
+    phase = np.array([[LOITER, LOITER, TRACK], [TRACK, LOITER, TRACK]], dtype=np.int8)
+    sign = np.array([[1.0, -1.0, 0.0], [0.0, 1.0, 0.0]])
+    w = np.array([0.1, 0.2, 0.3])
+    u2 = phase_rate_command(psi, 0.0, 0.01, phase, sign, gain_per_s=0.5, turn_rate_max_radps=w)
+    assert u2.ravel().tolist() == pytest.approx([-0.1, 0.2, -0.09, -0.1, -0.2, -0.24], abs=1e-15)
+    for idx in np.ndindex(psi.shape):
+        twin = heading_rate_command_scalar(
+            float(psi[idx]),
+            0.0,
+            0.01,
+            int(phase[idx]),
+            float(sign[idx]),
+            gain_per_s=0.5,
+            turn_rate_max_radps=float(w[idx[1]]),
+        )
+        assert twin == u2[idx]

@@ -227,3 +227,33 @@ def test_ring_gaps_from_the_assignment_survive_late_neighbours() -> None:
     assert not v.degraded
     assert math.degrees(v.gap_prev_rad) == pytest.approx(181.05, abs=0.5)  # not -178.95
     assert v.gap_prev_rad + v.gap_next_rad + (cmds["b"].gap_next_rad or 0.0) == pytest.approx(2 * math.pi, abs=0.01)
+
+
+@pytest.mark.parametrize("gain", [None, 2.0])
+def test_return_home_flies_the_heading_law_with_the_missions_gain(gain: float | None) -> None:
+    """Return home: u2 = sat(-k psi_e + psi_d_dot) (CONTROL_SPEC §6) with k the assigned spec's
+    heading_gain_per_s (the MissionSpec default 0.5 before any assignment)."""
+    from sim_core.guidance import desired_heading, desired_heading_rate
+    from sim_core.mission import MissionSpec
+
+    v = Vehicle("uav-1", 0.0, 0.0, 0.0)
+    k = 0.5
+    if gain is not None:
+        spec = MissionSpec.model_validate({**load_preset("paper-4uav-chain").model_dump(), "heading_gain_per_s": gain})
+        cmds = dict(plan_assignments(spec, mission_id="m", t0_ns=0, time_scale=1.0, target_id="t"))
+        assert v.handle(cmds["uav-1"], 0, dt_s=0.05) == (True, "")
+        k = gain
+    assert v.heading_gain_per_s == k
+    assert v.handle(_cmd("return"), 0, dt_s=0.05) == (True, "")
+    v.x_m, v.y_m = 2500.0, -1500.0
+    psi_d = float(desired_heading(v.x_m, v.y_m, radius_m=v.home_radius_m))
+    v.heading_rad = psi_d + 0.05
+    u1 = v.cruise_mps
+    rate = float(
+        desired_heading_rate(
+            v.x_m, v.y_m, u1 * math.cos(v.heading_rad), u1 * math.sin(v.heading_rad), radius_m=v.home_radius_m
+        )
+    )
+    advance([v], int(0.05e9), 0.0, CFG, EngineStats(), lambda _: None)
+    assert abs(-k * 0.05 + rate) < v.turn_rate_max_radps  # unsaturated: the gain shows
+    assert v.turn_rate_radps == pytest.approx(-k * 0.05 + rate, abs=1e-12)
