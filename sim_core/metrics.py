@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,7 +22,8 @@ __all__ = [
     "SPACING_TOL_RAD",
     "MetricsAccumulator",
     "RunMetrics",
-    "min_pairwise_separation",
+    "close_pairs",
+    "min_separation",
     "settle_time",
     "spacing_errors",
 ]
@@ -29,8 +31,6 @@ __all__ = [
 F64 = NDArray[np.float64]
 RADIUS_TOL_M = 1.0
 SPACING_TOL_RAD = math.radians(1.0)
-MAX_PAIRWISE_N = 512
-"""Above this fleet size the O(n^2) separation metric is not computed (reported as None)."""
 
 
 def spacing_errors(theta_rad: F64, *, architecture: str) -> F64:
@@ -42,17 +42,164 @@ def spacing_errors(theta_rad: F64, *, architecture: str) -> F64:
     return chain_errors(theta_rad, spacing_rad=TWO_PI / theta_rad.shape[-1])
 
 
-def min_pairwise_separation(x_m: F64, y_m: F64) -> F64:
-    """Minimum horizontal distance (m) between any two UAVs along the last axis; inf for n < 2."""
-    n = x_m.shape[-1]
+_CELL_BITS: Final = 21
+"""Bits per cell coordinate in the grid key (row | cell x | cell y); cells per axis stay below 2^20."""
+_MAX_CELLS: Final = float(1 << (_CELL_BITS - 1))
+_MAX_ROWS: Final = 1 << (63 - 2 * _CELL_BITS)
+DIRECT_PAIRS_MAX_N: Final = 32
+"""Up to this many UAVs the closest pair is read off all n(n-1)/2 pairs (faster than the grid there)."""
+_DIRECT_CHUNK: Final = 1 << 21
+"""Pair distances held at once by the direct evaluation (rows are taken in chunks of this size)."""
+_HALF_NEIGHBOURHOOD: Final = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
+"""The cell itself and four of its eight neighbours: every unordered pair of adjacent cells once."""
+
+
+def _consecutive_bound2(x: F64, y: F64) -> F64:
+    """Squared distance of the closest pair among neighbours in the order along each row's axis
+    of larger extent: an upper bound on the closest pair (an actual pair's distance), (B, n) -> (B,).
+    """
+    wide_x = (x.max(axis=-1) - x.min(axis=-1)) >= (y.max(axis=-1) - y.min(axis=-1))
+    order = np.argsort(np.where(wide_x[:, None], x, y), axis=-1)
+    xs, ys = np.take_along_axis(x, order, -1), np.take_along_axis(y, order, -1)
+    dx, dy = np.diff(xs, axis=-1), np.diff(ys, axis=-1)
+    bound: F64 = (dx * dx + dy * dy).min(axis=-1)
+    return bound
+
+
+def _grid_pairs(x: F64, y: F64, cell_m: F64) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Candidate pairs (flat indices into the (B, n) rows, same row, each once): every pair closer
+    than its row's ``cell_m`` (B,) along both axes is among them (uniform grid, half neighbourhood)."""
+    b, n = x.shape
+    x0, y0 = x.min(axis=-1, keepdims=True), y.min(axis=-1, keepdims=True)
+    extent = np.maximum(x.max(axis=-1) - x0[:, 0], y.max(axis=-1) - y0[:, 0])
+    # cells a hair larger than asked (rounding never splits a pair over two cells), at most 2^20 a side
+    cell = np.maximum(np.maximum(cell_m, extent / _MAX_CELLS) * (1.0 + 1e-9), np.finfo(np.float64).tiny)[:, None]
+    cx = np.floor((x - x0) / cell).astype(np.int64)
+    cy = np.floor((y - y0) / cell).astype(np.int64) + 1  # + 1: the neighbour below stays >= 0
+    key = (np.arange(b, dtype=np.int64)[:, None] << (2 * _CELL_BITS)) | (cx << _CELL_BITS) | cy
+    flat = key.ravel()
+    order = np.argsort(flat, kind="stable")
+    ks = flat[order]
+    # the occupied cells: key, first and one-past-last position in sorted order, and each point's cell
+    first = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
+    cells = ks[first]
+    ends = np.append(first[1:], ks.size)
+    cell_of = np.cumsum(np.concatenate(([False], ks[1:] != ks[:-1])))
+    pos = np.arange(b * n)
+    found_a: list[NDArray[np.intp]] = []
+    found_b: list[NDArray[np.intp]] = []
+    for ox, oy in _HALF_NEIGHBOURHOOD:
+        if (ox, oy) == (0, 0):  # later points of the same cell
+            lo, hi = pos + 1, ends[cell_of]
+        else:
+            want = cells + ((ox << _CELL_BITS) + oy)
+            at = np.minimum(np.searchsorted(cells, want), cells.size - 1)
+            hit = cells[at] == want
+            lo = np.where(hit, first[at], 0)[cell_of]
+            hi = np.where(hit, ends[at], 0)[cell_of]
+        count = np.maximum(hi - lo, 0)
+        total = int(count.sum())
+        if total == 0:
+            continue
+        start = np.cumsum(count) - count
+        second = np.repeat(lo, count) + (np.arange(total) - np.repeat(start, count))
+        found_a.append(order[np.repeat(pos, count)])
+        found_b.append(order[second])
+    if not found_a:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
+    return np.concatenate(found_a), np.concatenate(found_b)
+
+
+def _pair_d2(x: F64, y: F64, a: NDArray[np.intp], b: NDArray[np.intp]) -> F64:
+    xf, yf = x.ravel(), y.ravel()
+    dx, dy = xf[a] - xf[b], yf[a] - yf[b]
+    d2: F64 = dx * dx + dy * dy
+    return d2
+
+
+def _row_min(rows: int, n: int, a: NDArray[np.intp], d2: F64) -> F64:
+    best = np.full(rows, np.inf)
+    np.minimum.at(best, a // n, d2)
+    return best
+
+
+def _all_pairs_min2(x: F64, y: F64) -> F64:
+    """Squared closest-pair distance per row of (B, n) over all n(n-1)/2 pairs, rows in chunks."""
+    i, j = np.triu_indices(x.shape[1], 1)
+    step = max(1, _DIRECT_CHUNK // i.size)
+    out = np.empty(x.shape[0])
+    for k in range(0, x.shape[0], step):
+        dx, dy = x[k : k + step, i] - x[k : k + step, j], y[k : k + step, i] - y[k : k + step, j]
+        out[k : k + step] = (dx * dx + dy * dy).min(axis=-1)
+    return out
+
+
+def _min_separation2(x: F64, y: F64) -> F64:
+    """Squared closest-pair distance per row of (B, n), n >= 2.
+
+    Grid cells as large as an upper bound of the closest pair (so it lies in adjacent cells:
+    exact) and no larger (few points per cell); rows with coincident points are 0 at once.
+    """
+    if x.shape[1] <= DIRECT_PAIRS_MAX_N:
+        return _all_pairs_min2(x, y)
+    best = _consecutive_bound2(x, y)
+    rows = np.flatnonzero(best > 0.0)
+    for k in range(0, rows.size, _MAX_ROWS):
+        sel = rows[k : k + _MAX_ROWS]
+        xs, ys = x[sel], y[sel]
+        a, b = _grid_pairs(xs, ys, np.sqrt(best[sel]))
+        best[sel] = _row_min(sel.size, x.shape[1], a, _pair_d2(xs, ys, a, b))
+    return best
+
+
+def min_separation(x_m: F64, y_m: F64) -> F64:
+    """Minimum horizontal distance (m) between any two UAVs along the last axis; inf for n < 2.
+
+    ``x_m``, ``y_m``: ENU metres, shape ``(*batch, n)``; returns ``(*batch,)``. Exact. Above
+    :data:`DIRECT_PAIRS_MAX_N` UAVs in O(n log n) plus the pairs in adjacent cells of a grid as
+    fine as the closest pair allows (about n for any set of bounded density), never the n^2
+    pair matrix; small fleets (the paper's, a Monte Carlo batch of them) read all pairs.
+    """
+    x = np.asarray(x_m, dtype=np.float64)
+    y = np.asarray(y_m, dtype=np.float64)
+    batch, n = x.shape[:-1], x.shape[-1]
     if n < 2:
-        return np.full(x_m.shape[:-1], np.inf)
-    dx = x_m[..., :, None] - x_m[..., None, :]
-    dy = y_m[..., :, None] - y_m[..., None, :]
-    d2 = dx * dx + dy * dy
-    iu = np.triu_indices(n, 1)
-    sep: F64 = np.sqrt(d2[..., iu[0], iu[1]].min(axis=-1))
+        return np.full(batch, np.inf)
+    sep: F64 = np.sqrt(_min_separation2(x.reshape(-1, n), y.reshape(-1, n))).reshape(batch)
     return sep
+
+
+def close_pairs(
+    x_m: F64, y_m: F64, z_m: F64, *, horizontal_m: float, vertical_m: float
+) -> tuple[float, NDArray[np.int64], NDArray[np.int64]]:
+    """Minimum horizontal separation and the close pairs of one set of UAVs (ENU m, shape (n,)).
+
+    Returns ``(min_sep_m, i, j)``: the minimum horizontal distance over all pairs (``inf`` for
+    n < 2) and the index pairs ``i < j``, each once, with horizontal distance < ``horizontal_m``
+    and ``|z_i - z_j| < vertical_m`` (separation alerts, DESIGN §1). Exact; cost as
+    :func:`min_separation` with cells of at least ``horizontal_m``.
+    """
+    if not (math.isfinite(horizontal_m) and horizontal_m >= 0 and vertical_m >= 0):
+        raise ValueError(f"horizontal_m and vertical_m must be finite and >= 0, got {horizontal_m}, {vertical_m}")
+    x = np.asarray(x_m, dtype=np.float64)
+    y = np.asarray(y_m, dtype=np.float64)
+    z = np.asarray(z_m, dtype=np.float64)
+    if x.ndim != 1 or x.shape != y.shape or x.shape != z.shape:
+        raise ValueError(f"x_m, y_m, z_m must be one-dimensional of one length, got {x.shape}, {y.shape}, {z.shape}")
+    empty = np.zeros(0, dtype=np.int64)
+    if x.shape[0] < 2:
+        return math.inf, empty, empty
+    xr, yr = x[None], y[None]
+    # cells of at least H hold every close pair in adjacent cells, and the closest pair (its
+    # distance is at most the bound): exact
+    cell = np.maximum(horizontal_m, np.sqrt(_consecutive_bound2(xr, yr)))
+    a, b = _grid_pairs(xr, yr, cell)
+    d2 = _pair_d2(xr, yr, a, b)
+    best = _row_min(1, x.shape[0], a, d2)
+    close = (d2 < horizontal_m * horizontal_m) & (np.abs(z[a] - z[b]) < vertical_m)
+    i, j = a[close].astype(np.int64), b[close].astype(np.int64)
+    return math.sqrt(float(best[0])), np.minimum(i, j), np.maximum(i, j)
 
 
 def settle_time(t_s: F64, ok: NDArray[np.bool_]) -> float | None:
@@ -115,7 +262,7 @@ class MetricsAccumulator:
         self.u2_max = np.zeros(batch_shape)
         self.violations = np.zeros(batch_shape, dtype=np.int64)
         self.min_sep = np.full(batch_shape, np.inf)
-        self.track_separation = 2 <= n <= MAX_PAIRWISE_N
+        self.track_separation = n >= 2
         self.last_r_err = np.zeros(batch_shape)
         self.last_s_err = np.zeros(batch_shape)
         self.last_gaps = np.zeros((*batch_shape, n))
@@ -168,7 +315,7 @@ class MetricsAccumulator:
         bad = self._clip[:k] | (u1 < self.vmin - 1e-9) | (u1 > self.vmax + 1e-9) | (np.abs(u2) > self.wmax + 1e-9)
         self.violations += bad.any(axis=-1).sum(axis=0)
         if self.track_separation:
-            self.min_sep = np.minimum(self.min_sep, min_pairwise_separation(b["x"], b["y"]).min(axis=0))
+            self.min_sep = np.minimum(self.min_sep, min_separation(b["x"], b["y"]).min(axis=0))
         self._k = 0
 
     def result(self, index: tuple[int, ...] = ()) -> RunMetrics:

@@ -29,26 +29,9 @@ seconds. Then one ``mission.converged`` event whose ``t_s`` is the time the cond
 once per formation (re-armed by :meth:`MissionMonitor.replan`). A later break only shows as
 ``converged: False`` in the metrics.
 
-Alerts, one per (kind, set of UAVs), raised and cleared with hysteresis so a 10 Hz feed does not spam:
-
-* ``separation`` — a pair with horizontal distance < H and vertical distance < V (UAVs on separate
-  altitude layers do not alert, CONTROL_SPEC §11.12); cleared only when horizontal > 1.1 H or
-  vertical > 1.1 V;
-* ``constraint`` — airspeed outside ``[airspeed_min_mps, airspeed_max_mps]`` or
-  ``|turn_rate_radps| > turn_rate_max_radps`` (CONTROL_SPEC §2, S-2/S-3) by more than
-  ``constraint_tolerance`` (m/s, rad/s);
-* ``link`` — the UAV's link is ``stale`` or ``lost`` (server.fleet.registry);
-* ``degraded`` — the state says ``degraded``: the agent lacks some input, e.g. a neighbour's state.
-
-``constraint``, ``link`` and ``degraded`` clear once their condition has been observed absent for
-``clear_after_s`` mission seconds. An alert whose UAV sends nothing (no state; no link entry) keeps
-its status: nothing is observed, nothing changes. While an alert stays raised its ``detail`` may be
-updated without an event (a constraint's numbers), except a link alert whose link changes (stale ->
-lost, lost -> stale): that is an ``alert.updated`` event, so a lost link is announced as such.
-
-The separation search is vectorised: UAVs are sorted along the axis of larger extent and compared
-with the k-th next UAV for growing blocks of k until the gap along that axis exceeds both the
-alert distance and the best distance found (exact; no Python loop over pairs).
+Alerts (separation, constraint, link, degraded) and their hysteresis are kept by
+:class:`server.live.alerts.AlertBook`; the minimum separation and the close pairs come from
+:func:`sim_core.metrics.close_pairs` (exact and sub-quadratic: a uniform grid, never the n^2 matrix).
 """
 
 from __future__ import annotations
@@ -56,43 +39,24 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Final, Literal, TypeAlias
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from protocol.messages import UavState
 from server.fleet.registry import LinkState
+from server.live.alerts import ALERT_KINDS, HOLD_EPS_S, AlertBook, AlertKind, Event
 from sim_core.angles import TWO_PI
 from sim_core.formation import SlotPlan
+from sim_core.kinematics import track_position
 from sim_core.metrics import spacing_errors
 from sim_core.mission import MissionSpec
 from sim_core.spacing import chain_errors
 
-__all__ = [
-    "ALERT_KINDS",
-    "AlertKind",
-    "Event",
-    "MissionMonitor",
-    "MonitorUpdate",
-    "close_pairs",
-]
+__all__ = ["ALERT_KINDS", "AlertKind", "Event", "MissionMonitor", "MonitorUpdate"]
 
 F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
-
-AlertKind: TypeAlias = Literal["separation", "constraint", "link", "degraded"]
-ALERT_KINDS: Final[tuple[AlertKind, ...]] = ("separation", "constraint", "link", "degraded")
-Event: TypeAlias = tuple[str, dict[str, Any]]
-"""(event type, JSON-ready detail), e.g. ``("alert.raised", {...})``."""
-
-SEPARATION_CLEAR_FACTOR: Final = 1.1
-"""A separation alert clears only beyond 1.1 H horizontally or 1.1 V vertically."""
-_HOLD_EPS_S: Final = 1e-9
-_BLOCK_MIN: Final = 8
-_BLOCK_MAX: Final = 256
-
-_AlertKey: TypeAlias = tuple[str, tuple[str, ...]]
 
 
 @dataclass(frozen=True)
@@ -101,60 +65,6 @@ class MonitorUpdate:
 
     metrics: dict[str, Any]
     events: list[Event]
-
-
-def close_pairs(x_m: F64, y_m: F64, z_m: F64, *, horizontal_m: float, vertical_m: float) -> tuple[float, I64, I64]:
-    """Minimum horizontal separation and the close pairs of a set of UAVs (ENU m, shape (n,)).
-
-    Returns ``(min_sep_m, i, j)``: the minimum horizontal distance over all pairs (``inf`` for
-    n < 2) and the index pairs ``i < j`` with horizontal distance < ``horizontal_m`` and
-    ``|z_i - z_j| < vertical_m``. Exact; cost about n times the number of UAVs within
-    ``max(horizontal_m, min_sep_m)`` along the sort axis.
-    """
-    n = int(x_m.shape[0])
-    empty = np.zeros(0, dtype=np.int64)
-    if n < 2:
-        return math.inf, empty, empty
-    a, b = (x_m, y_m) if np.ptp(x_m) >= np.ptp(y_m) else (y_m, x_m)
-    order = np.argsort(a, kind="stable").astype(np.int64)
-    a_s, b_s, z_s = a[order], b[order], z_m[order]
-    # padding past the end: infinitely far along the sort axis and vertically, so never close
-    a_p = np.concatenate([a_s, np.full(n, np.inf)])
-    b_p = np.concatenate([b_s, np.zeros(n)])
-    z_p = np.concatenate([z_s, np.full(n, np.inf)])
-    h2 = horizontal_m * horizontal_m
-    best2 = math.inf
-    found_i: list[I64] = []
-    found_j: list[I64] = []
-    k0, block = 1, _BLOCK_MIN
-    while k0 < n:
-        k1 = min(k0 + block, n)
-        m = n - k0  # rows that have a partner at offset k0
-        rows = np.arange(m)[:, None]
-        cols = rows + np.arange(k0, k1)[None, :]
-        da = a_p[cols] - a_s[:m, None]
-        db = b_p[cols] - b_s[:m, None]
-        d2 = da * da + db * db
-        best2 = min(best2, float(d2.min()))
-        close = (d2 < h2) & (np.abs(z_p[cols] - z_s[:m, None]) < vertical_m)
-        if close.any():
-            r, c = np.nonzero(close)
-            found_i.append(order[r])
-            found_j.append(order[cols[r, c]])
-        # sorted: a_s[i + k] - a_s[i] grows with k, so no later offset can be closer than this gap
-        gap = float(da[:, -1].min())
-        if gap >= max(horizontal_m, math.sqrt(best2)):
-            break
-        k0, block = k1, min(2 * block, _BLOCK_MAX)
-    if not found_i:
-        return math.sqrt(best2), empty, empty
-    i, j = np.concatenate(found_i), np.concatenate(found_j)
-    lo, hi = np.minimum(i, j), np.maximum(i, j)
-    return math.sqrt(best2), lo, hi
-
-
-_JUDGED_MODES: Final = ("tracking", "hold")
-"""Modes whose airspeed and turn rate are checked against the spec's limits."""
 
 
 def _aligned(
@@ -233,8 +143,12 @@ class MissionMonitor:
         self.hold_s = hold_s
         self.constraint_tolerance = constraint_tolerance
         self.clear_after_s = clear_after_s
-        self._alerts: dict[_AlertKey, dict[str, Any]] = {}
-        self._last_bad_t: dict[_AlertKey, float] = {}
+        self._alerts = AlertBook(
+            separation_horizontal_m=separation_horizontal_m,
+            separation_vertical_m=separation_vertical_m,
+            constraint_tolerance=constraint_tolerance,
+            clear_after_s=clear_after_s,
+        )
         self._pending: list[Event] = []
         self._last_t_s: float | None = None
         self._set_formation(spec, slot_ids, plans)
@@ -264,6 +178,7 @@ class MissionMonitor:
         self._theta_d = theta_d
         self._natural_spacing = natural
         self._index = {u: s for s, u in enumerate(ids)}
+        self._alerts.set_formation(ids)
         self._hold_start: float | None = None
         self._converged_at: float | None = None
 
@@ -285,62 +200,7 @@ class MissionMonitor:
         """
         self._set_formation(spec, slot_ids, plans)
         t = self._last_t_s if self._last_t_s is not None else 0.0
-        for key in [k for k in self._alerts if any(u not in self._index for u in k[1])]:
-            alert = self._alerts[key]
-            if key[0] == "link" and links is not None and links.get(key[1][0]) == "lost" and alert["link"] != "lost":
-                alert.update(detail="link lost", link="lost")
-                self._pending.append(("alert.updated", {**alert, "uav_ids": list(key[1]), "t_s": t}))
-            self._clear(key, t, "left the formation", self._pending)
-
-    # --- alerts -------------------------------------------------------------------------------
-
-    def _raise(self, key: _AlertKey, t_s: float, detail: str, extra: dict[str, Any], out: list[Event]) -> None:
-        alert = {"kind": key[0], "uav_ids": list(key[1]), "detail": detail, "raised_at_s": t_s, **extra}
-        self._alerts[key] = alert
-        self._last_bad_t[key] = t_s
-        out.append(("alert.raised", {**alert, "uav_ids": list(key[1]), "t_s": t_s}))
-
-    def _clear(self, key: _AlertKey, t_s: float, reason: str, out: list[Event]) -> None:
-        alert = self._alerts.pop(key)
-        self._last_bad_t.pop(key, None)
-        out.append(
-            (
-                "alert.cleared",
-                {
-                    "kind": key[0],
-                    "uav_ids": list(key[1]),
-                    "detail": reason,
-                    "raised_at_s": alert["raised_at_s"],
-                    "t_s": t_s,
-                },
-            )
-        )
-
-    def _observe(
-        self, key: _AlertKey, bad: bool, t_s: float, detail: str, extra: dict[str, Any], out: list[Event]
-    ) -> None:
-        """Time-hysteresis alert (constraint, link, degraded): raise at once, clear after ``clear_after_s``."""
-        alert = self._alerts.get(key)
-        if bad:
-            if alert is None:
-                self._raise(key, t_s, detail, extra, out)
-                return
-            self._last_bad_t[key] = t_s
-            if alert["detail"] != detail:
-                self._alerts[key] = {**alert, "detail": detail, **extra}
-        elif alert is not None and t_s - self._last_bad_t.get(key, t_s) >= self.clear_after_s - _HOLD_EPS_S:
-            self._clear(key, t_s, f"{key[0]} condition absent for {self.clear_after_s:g} s", out)
-
-    def _constraint_detail(self, airspeed: float, turn_rate: float) -> str:
-        spec, tol = self.spec, self.constraint_tolerance
-        parts = []
-        if airspeed > spec.airspeed_max_mps + tol:
-            parts.append(f"airspeed {airspeed:.2f} m/s above max {spec.airspeed_max_mps:g} m/s")
-        if airspeed < spec.airspeed_min_mps - tol:
-            parts.append(f"airspeed {airspeed:.2f} m/s below min {spec.airspeed_min_mps:g} m/s")
-        if abs(turn_rate) > spec.turn_rate_max_radps + tol:
-            parts.append(f"|turn rate| {abs(turn_rate):.4f} rad/s above max {spec.turn_rate_max_radps:g} rad/s")
-        return "; ".join(parts)
+        self._alerts.drop_departed(links, t, self._pending)
 
     # --- update -------------------------------------------------------------------------------
 
@@ -383,8 +243,9 @@ class MissionMonitor:
         degraded = data[:, 9] == 1.0
         # target track at the state's time (this mission's clock) or at t_s (CONTROL_SPEC §2)
         t_track = np.where(own, st_t, t_s)
-        (px, py), (vx, vy) = spec.target.position_m, spec.target.velocity_mps
-        dx, dy = x - (px + vx * t_track), y - (py + vy * t_track)
+        vx, vy = spec.target.velocity_mps
+        tx, ty = track_position(t_track, position_m=spec.target.position_m, velocity_mps=(vx, vy))
+        dx, dy = x - tx, y - ty
         r_calc = np.hypot(dx, dy)
         with np.errstate(invalid="ignore"):
             b_calc = np.where(r_calc > 1e-9, np.arctan2(dy, dx), nan)
@@ -411,7 +272,7 @@ class MissionMonitor:
         else:
             if self._hold_start is None or t_s < self._hold_start:
                 self._hold_start = t_s
-            converged = t_s - self._hold_start >= self.hold_s - _HOLD_EPS_S
+            converged = t_s - self._hold_start >= self.hold_s - HOLD_EPS_S
             if converged and self._converged_at is None:
                 self._converged_at = self._hold_start
                 events.append(
@@ -427,9 +288,9 @@ class MissionMonitor:
                     )
                 )
 
-        min_sep = self._update_separation(x, y, z, present, t_s, events)
-        self._update_states(got, airspeed, turn, degraded, present, t_s, events)
-        self._update_links(link_of, t_s, events)
+        min_sep = self._alerts.update_separation(x, y, z, present, t_s, events)
+        self._alerts.update_states(spec, got, airspeed, turn, degraded, present, t_s, events)
+        self._alerts.update_links(link_of, t_s, events)
 
         metrics: dict[str, Any] = {
             "t_s": t_s,
@@ -443,7 +304,7 @@ class MissionMonitor:
             "min_separation_m": min_sep,
             "converged": converged,
             "converged_at_s": self._converged_at,
-            "alerts": list(self._alerts.values()),
+            "alerts": self._alerts.raised(),
         }
         return MonitorUpdate(metrics=metrics, events=events)
 
@@ -454,99 +315,3 @@ class MissionMonitor:
         if self._natural_spacing:
             return spacing_errors(theta, architecture=self.spec.architecture)
         return chain_errors(theta, spacing_rad=self._theta_d)  # a chain with its own theta_d
-
-    def _update_separation(
-        self, x: F64, y: F64, z: F64, present: NDArray[np.bool_], t_s: float, events: list[Event]
-    ) -> float | None:
-        """Raise new separation alerts, clear raised ones beyond the hysteresis; the min separation (m)."""
-        valid = present & np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-        idx = np.flatnonzero(valid)
-        H, V = self.separation_horizontal_m, self.separation_vertical_m
-        min_sep, pi, pj = close_pairs(x[idx], y[idx], z[idx], horizontal_m=H, vertical_m=V)
-        ids = self.slot_ids
-        now: set[_AlertKey] = set()
-        for a, b in zip(idx[pi].tolist(), idx[pj].tolist(), strict=True):
-            ua, ub = ids[a], ids[b]
-            key: _AlertKey = ("separation", (ua, ub) if ua < ub else (ub, ua))
-            now.add(key)
-            if key not in self._alerts:
-                h = math.hypot(x[a] - x[b], y[a] - y[b])
-                v = abs(z[a] - z[b])
-                self._raise(
-                    key,
-                    t_s,
-                    f"horizontal {h:.1f} m < {H:g} m and vertical {v:.1f} m < {V:g} m",
-                    {"horizontal_m": h, "vertical_m": v},
-                    events,
-                )
-        for key in [k for k in self._alerts if k[0] == "separation" and k not in now]:
-            sa, sb = self._index[key[1][0]], self._index[key[1][1]]
-            if not (valid[sa] and valid[sb]):
-                continue  # not observed: keep the alert
-            h = math.hypot(x[sa] - x[sb], y[sa] - y[sb])
-            v = abs(z[sa] - z[sb])
-            if h > SEPARATION_CLEAR_FACTOR * H or v > SEPARATION_CLEAR_FACTOR * V:
-                self._clear(key, t_s, f"separated: horizontal {h:.1f} m, vertical {v:.1f} m", events)
-        return min_sep if math.isfinite(min_sep) else None
-
-    def _update_states(
-        self,
-        got: list[UavState | None],
-        airspeed: F64,
-        turn: F64,
-        degraded: NDArray[np.bool_],
-        present: NDArray[np.bool_],
-        t_s: float,
-        events: list[Event],
-    ) -> None:
-        """Constraint and degraded alerts (CONTROL_SPEC §2 limits; the agent's ``degraded`` flag)."""
-        spec, tol = self.spec, self.constraint_tolerance
-        # limits bind a vehicle in flight: one parked at its start point until t0 ("assigned",
-        # airspeed 0) or one that left the formation is not a violation
-        flying = np.array([st is not None and st.mode in _JUDGED_MODES for st in got], dtype=bool)
-        with np.errstate(invalid="ignore"):
-            violates = (
-                present
-                & flying
-                & (
-                    (airspeed > spec.airspeed_max_mps + tol)
-                    | (airspeed < spec.airspeed_min_mps - tol)
-                    | (np.abs(turn) > spec.turn_rate_max_radps + tol)
-                )
-            )
-        ids = self.slot_ids
-        watched = {k[1][0] for k in self._alerts if k[0] in ("constraint", "degraded")}
-        candidates = set(np.flatnonzero(violates | degraded).tolist()) | {self._index[u] for u in watched}
-        for s in sorted(candidates):
-            if got[s] is None:
-                continue
-            uid = ids[s]
-            a, w = float(airspeed[s]), float(turn[s])
-            self._observe(
-                ("constraint", (uid,)),
-                bool(violates[s]),
-                t_s,
-                self._constraint_detail(a, w) if violates[s] else "",
-                {"airspeed_mps": a, "turn_rate_radps": w},
-                events,
-            )
-            self._observe(
-                ("degraded", (uid,)),
-                bool(degraded[s]),
-                t_s,
-                "the agent lacks some input (e.g. a neighbour's state)",
-                {},
-                events,
-            )
-
-    def _update_links(self, link_of: list[LinkState | None], t_s: float, events: list[Event]) -> None:
-        """Link alerts for formation UAVs whose link is stale or lost (server.fleet.registry)."""
-        for uid, link in zip(self.slot_ids, link_of, strict=True):
-            key: _AlertKey = ("link", (uid,))
-            if link is None or (link == "active" and key not in self._alerts):
-                continue
-            before = self._alerts.get(key)
-            self._observe(key, link != "active", t_s, f"link {link}", {"link": link}, events)
-            after = self._alerts.get(key)
-            if before is not None and after is not None and after["link"] != before["link"]:
-                events.append(("alert.updated", {**after, "uav_ids": [uid], "t_s": t_s}))

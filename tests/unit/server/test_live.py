@@ -17,9 +17,9 @@ import pytest
 
 from protocol import UavState
 from server.fleet.registry import LinkState
-from server.live.monitor import ALERT_KINDS, MissionMonitor, MonitorUpdate, close_pairs
+from server.live.monitor import ALERT_KINDS, MissionMonitor, MonitorUpdate
 from sim_core.formation import plan_formation
-from sim_core.metrics import min_pairwise_separation, spacing_errors
+from sim_core.metrics import close_pairs, spacing_errors
 from sim_core.mission import MissionSpec
 
 StateFactory = Callable[..., UavState]
@@ -460,6 +460,12 @@ def test_invalid_formation_is_refused() -> None:
 # --- separation search against brute force --------------------------------------------------
 
 
+def _brute_min_sep(x: np.ndarray, y: np.ndarray) -> float:
+    """O(n^2) reference: the smallest distance over all pairs i < j."""
+    d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
+    return float(np.sqrt(d2[np.triu_indices(x.shape[0], 1)].min()))
+
+
 def _brute_pairs(x: np.ndarray, y: np.ndarray, z: np.ndarray, h: float, v: float) -> set[tuple[int, int]]:
     d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
     close = (d2 < h * h) & (np.abs(z[:, None] - z[None, :]) < v)
@@ -500,7 +506,7 @@ def test_close_pairs_match_brute_force(n: int, layout: str) -> None:
         x, y = rng.integers(0, 5, n).astype(float) * 20, rng.integers(0, 5, n).astype(float) * 20
     z = rng.uniform(100, 200, n)
     min_sep, i, j = close_pairs(x, y, z, horizontal_m=50.0, vertical_m=30.0)
-    assert min_sep == pytest.approx(float(min_pairwise_separation(x, y)), rel=1e-12, abs=1e-12)
+    assert min_sep == pytest.approx(float(_brute_min_sep(x, y)), rel=1e-12, abs=1e-12)
     got = list(zip(i.tolist(), j.tolist(), strict=True))
     assert len(got) == len(set(got))  # each pair once
     assert set(got) == _brute_pairs(x, y, z, 50.0, 30.0)
@@ -514,7 +520,7 @@ def test_2000_uav_monitor_min_separation_matches_brute_force(make_state: StateFa
     mon = _monitor("chain", ids=ids)
     states = {u: make_state(u, float(x[k]), float(y[k]), z_m=float(z[k])) for k, u in enumerate(ids)}
     upd = mon.update(states, _active(ids), 0.0)
-    assert upd.metrics["min_separation_m"] == pytest.approx(float(min_pairwise_separation(x, y)), rel=1e-12)
+    assert upd.metrics["min_separation_m"] == pytest.approx(float(_brute_min_sep(x, y)), rel=1e-12)
     pairs = {tuple(sorted((int(a[4:]), int(b[4:])))) for a, b in (e[1]["uav_ids"] for e in upd.events)}
     assert pairs == _brute_pairs(x, y, z, 50.0, 30.0)
     assert len(upd.metrics["alerts"]) == len(pairs) > 0
@@ -552,3 +558,31 @@ def test_a_vehicle_parked_until_t0_is_not_a_constraint_violation(make_state: Sta
     flying = _states(make_state, [0, 90, 180, 270], t_s=1.0, airspeed_mps=0.0)
     raised = _events(mon.update(flying, _active(), 1.0), "constraint")
     assert [d["uav_ids"] for _, d in raised] == [[u] for u in IDS]
+
+
+def test_alert_book_on_its_own_separation_hysteresis_and_link_updates() -> None:
+    """server.live.alerts.AlertBook without a monitor: raise < H, keep up to 1.1 H, clear beyond;
+    a link going stale -> lost is an alert.updated; leaving the formation clears."""
+    from server.live.alerts import AlertBook, Event
+
+    book = AlertBook(
+        separation_horizontal_m=50.0, separation_vertical_m=30.0, constraint_tolerance=0.0, clear_after_s=2.0
+    )
+    book.set_formation(["a", "b"])
+    present = np.array([True, True])
+    z = np.array([100.0, 110.0])
+    out: list[Event] = []
+    for t, gap, kinds in ((0.0, 40.0, ["alert.raised"]), (1.0, 54.0, []), (2.0, 56.0, ["alert.cleared"])):
+        out.clear()
+        sep = book.update_separation(np.array([0.0, gap]), np.zeros(2), z, present, t, out)
+        assert sep == gap and [e[0] for e in out] == kinds
+    out.clear()
+    book.update_links(["stale", None], 3.0, out)
+    book.update_links(["lost", None], 3.5, out)
+    assert [(e[0], e[1]["link"]) for e in out] == [("alert.raised", "stale"), ("alert.updated", "lost")]
+    assert [a["kind"] for a in book.raised()] == ["link"]
+    out.clear()
+    book.set_formation(["b"])
+    book.drop_departed(None, 4.0, out)
+    assert [(e[0], e[1]["uav_ids"], e[1]["detail"]) for e in out] == [("alert.cleared", ["a"], "left the formation")]
+    assert book.raised() == []
