@@ -3,8 +3,9 @@ repository functions and the batched telemetry writer, on SQLite (default) or Po
 
 Modules: :mod:`~server.store.models` (schema), :mod:`~server.store.db` (engines),
 :mod:`~server.store.migrate` (``upgrade``/``current_revision``), :mod:`~server.store.repo`
-(queries; records in :mod:`~server.store.records`; the telemetry ones in
-:mod:`~server.store.telemetry`, re-exported by ``repo``; what both share in
+(every query, re-exported from one module per resource: :mod:`~server.store.missions`,
+:mod:`~server.store.uavs`, :mod:`~server.store.events`, :mod:`~server.store.api_tokens`,
+:mod:`~server.store.telemetry`; records in :mod:`~server.store.records`; what they share in
 :mod:`~server.store.sql`), :mod:`~server.store.writer`
 (:class:`TelemetryWriter`), :mod:`~server.store.tokens` (API token format and hashing),
 :mod:`~server.store.decimate` (the telemetry decimation rule), :mod:`~server.store.errors`,
