@@ -27,12 +27,15 @@ from functools import cached_property
 
 from protocol.control import ControlParams
 from protocol.messages import Command
+from protocol.mission import MissionSpec
 from sim_core.closed_loop import LoopParams, loop_params
 
-__all__ = ["HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle"]
+__all__ = ["DEFAULT_HEADING_GAIN_PER_S", "HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle"]
 
 HOME_LOITER_FACTOR = 4.0
 """Return-home circle radius = this x minimum turn radius (rd >= 4 rho_min: flyable from any start, §4)."""
+DEFAULT_HEADING_GAIN_PER_S: float = MissionSpec.model_fields["heading_gain_per_s"].default
+"""Heading-law gain of a vehicle that has not been assigned a mission yet: the MissionSpec default."""
 
 
 @dataclass(slots=True)
@@ -96,6 +99,8 @@ class Vehicle:
     parked: bool = False
     cruise_mps: float = 20.0
     turn_rate_max_radps: float = 0.3
+    heading_gain_per_s: float = DEFAULT_HEADING_GAIN_PER_S
+    """Gain k of the §6 heading law (1/s) for free flight (return home): the last mission's, else the spec default."""
     wind_mps: tuple[float, float] = (0.0, 0.0)
     mode: str = "idle"
     mission: Assignment | None = None
@@ -198,6 +203,7 @@ class Vehicle:
         self.wind_mps = control.wind_mps
         self.cruise_mps = control.nominal_mps
         self.turn_rate_max_radps = control.turn_rate_max_radps
+        self.heading_gain_per_s = control.heading_gain_per_s
         self.neighbours = {k: v for k, v in self.neighbours.items() if k in cmd.neighbour_ids}
         self.gap_prev_rad = self.gap_next_rad = math.nan  # re-initialised from the next samples
         if clock_changed:

@@ -29,6 +29,7 @@ from server.formation.mission import Mission, plan_detail
 from server.formation.outcomes import OperationResult, reason_of, results_detail
 from server.formation.regap import GapRefreshWatch
 from sim_core.formation import SlotPlan, plan_formation, without
+from sim_core.kinematics import track_position
 
 __all__ = [
     "Replanner",
@@ -58,8 +59,8 @@ def current_bearing_rad(registry: FleetRegistry, uav_id: str, m: Mission, *, tar
     if st.mission_id == m.id and st.bearing_rad is not None:
         return st.bearing_rad
     t = m.spec.target
-    dx = st.x_m - (t.position_m[0] + t.velocity_mps[0] * target_t_s)
-    dy = st.y_m - (t.position_m[1] + t.velocity_mps[1] * target_t_s)
+    tx, ty = track_position(target_t_s, position_m=t.position_m, velocity_mps=t.velocity_mps)
+    dx, dy = st.x_m - tx, st.y_m - ty
     if math.hypot(dx, dy) < 1e-9:
         return None
     return math.atan2(dy, dx)
