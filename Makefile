@@ -1,11 +1,16 @@
 # Skyring — every target creates .venv and installs what it needs, so a fresh machine
-# needs only Python >= 3.11 and make.
+# needs only Python >= 3.11, Node >= 20.19 with npm (the console in web/), and make.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: run sim test bench lint install clean
+.PHONY: run sim test bench lint install clean web web-test
+
+# The operator console (web/): `npm ci` when the lock file changes, a build when a source does.
+WEB_DEPS := web/node_modules/.installed
+WEB_BUILT := web/dist/.built
+WEB_SRC := $(wildcard web/src/*.ts web/src/*/*.ts web/src/*.css) web/index.html web/vite.config.ts web/tsconfig.json
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -17,7 +22,20 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 install: $(STAMP)
 
-run: $(STAMP)
+$(WEB_DEPS): web/package.json web/package-lock.json
+	cd web && npm ci --no-audit --no-fund
+	touch $@
+
+$(WEB_BUILT): $(WEB_DEPS) $(WEB_SRC)
+	cd web && npm run build
+	touch $@
+
+web: $(WEB_BUILT)
+
+web-test: $(WEB_DEPS)
+	cd web && npm test
+
+run: $(STAMP) $(WEB_BUILT)
 	$(BIN)/skyring demo
 
 sim: $(STAMP)
@@ -27,9 +45,10 @@ sim: $(STAMP)
 	$(BIN)/skyring sim --preset single-uav-800 --out out/single-uav-800
 	@echo "figures and CSV written under out/"
 
-test: $(STAMP)
+test: $(STAMP) $(WEB_BUILT)
 	$(BIN)/ruff check .
 	$(BIN)/mypy sim_core skyring protocol uav_agent server
+	cd web && npm test
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -46,4 +65,4 @@ lint: $(STAMP)
 	$(BIN)/mypy sim_core skyring protocol uav_agent server
 
 clean:
-	rm -rf $(VENV) out build *.egg-info
+	rm -rf $(VENV) out build *.egg-info web/dist web/node_modules

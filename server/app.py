@@ -4,8 +4,8 @@ Settings are built here (or passed in), never at import time. The lifespan start
 :class:`~server.station.Station` (store migrations, Zenoh, writer, manager, recovery) in a worker
 thread, then its asyncio side (the live fan-out); on shutdown it closes WebSocket clients,
 then stops every part in reverse order. The routers are one per resource under ``/api/v1``;
-``/healthz``, ``/readyz`` and ``/metrics`` are also at the root. The dashboard (``web/``), when
-built, is served at ``/``.
+``/healthz``, ``/readyz`` and ``/metrics`` are also at the root. The operator console (``web/``) is
+served at ``/`` (server.api.console).
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
-from fastapi.responses import RedirectResponse
 
 from server.api.audit import AuditMiddleware
 from server.api.auth import route_refusal
+from server.api.console import mount_console
 from server.api.errors import ErrorBody, install_error_handlers
 from server.api.routes.audit import router as audit_router
 from server.api.routes.feasibility import router as feasibility_router
@@ -108,7 +108,7 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
     ):
         app.include_router(router)
     _one_error_shape_in_openapi(app)
-    _mount_dashboard(app, web_dir)
+    mount_console(app, web_dir)
     return app
 
 
@@ -139,17 +139,3 @@ def _one_error_shape_in_openapi(app: FastAPI) -> None:
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]
-
-
-def _mount_dashboard(app: FastAPI, web_dir: Path | None) -> None:
-    """Serve the built dashboard at ``/`` when there is one; otherwise ``/`` points at the API docs."""
-    from fastapi.staticfiles import StaticFiles
-
-    root = web_dir if web_dir is not None else Path(__file__).resolve().parent.parent / "web" / "dist"
-    if (root / "index.html").is_file():
-        app.mount("/", StaticFiles(directory=root, html=True), name="dashboard")
-        return
-
-    @app.get("/", include_in_schema=False)
-    async def index() -> RedirectResponse:
-        return RedirectResponse("/docs")

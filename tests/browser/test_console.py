@@ -1,0 +1,130 @@
+"""The operator console against a real ground station, in Chromium (tests/browser/conftest.py).
+
+In file order: a bad token is refused with its reason; a viewer sees the draft mission but the
+start control is disabled with the reason, and the API refuses it when forced; an infeasible
+field shows its condition; an operator starts the ring, the 4 UAVs appear on the circle and
+move (the map's pixels change), the charts get points, one UAV is held and the mission aborted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+
+import pytest
+from playwright.sync_api import expect
+
+from tests.browser.conftest import UAVS, Station, Watched, api
+from tests.integration.system.conftest import wait_until
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_a_bad_token_shows_the_reason(watched: Watched) -> None:
+    page = watched.page
+    watched.expected.append(("/api/v1/missions", 401))
+    expect(page.get_by_role("button", name="Sign in")).to_be_visible()
+    watched.sign_in("skr_nope_not-a-real-token")
+    expect(page.locator("#signin-msg")).to_contain_text("Sign-in refused: invalid token", timeout=10_000)
+    expect(page.locator("#role")).to_have_text("not signed in")
+    assert page.evaluate("sessionStorage.length") == 0, "a refused token must not be kept"
+    watched.shot("01-bad-token")
+
+
+def test_a_viewer_cannot_start_a_mission(watched: Watched, station: Station) -> None:
+    page = watched.page
+    watched.expected.append((f"/api/v1/missions/{station.mission_id}/start", 403))
+    watched.sign_in(station.tokens["viewer"])
+    expect(page.locator("#role")).to_have_text("signed in as viewer", timeout=10_000)
+    assert station.tokens["viewer"] not in page.url, "the token must never be in the page URL"
+    page.get_by_role("tab", name="Missions").click()
+    start = page.get_by_role("button", name="Start mission")
+    expect(start).to_be_disabled()
+    expect(start).to_have_attribute("title", "needs the operator role; you are signed in as viewer")
+    expect(page.locator(".missions-panel h3").first).to_contain_text(station.mission_id)
+    forced = page.evaluate(
+        """async ([id]) => {
+            const tok = sessionStorage.getItem("skyring.console.token");
+            const headers = {Authorization: `Bearer ${tok}`};
+            const r = await fetch(`/api/v1/missions/${id}/start`, {method: "POST", headers});
+            return [r.status, await r.json()];
+        }""",
+        [station.mission_id],
+    )
+    assert forced[0] == 403 and forced[1]["code"] == "forbidden", forced
+    assert "role viewer may not" in forced[1]["detail"]
+    watched.shot("02-viewer-start-disabled")
+
+
+def test_an_infeasible_field_shows_its_reason(watched: Watched, station: Station) -> None:
+    page = watched.page
+    watched.sign_in(station.tokens["operator"])
+    expect(page.locator("#role")).to_have_text("signed in as operator", timeout=10_000)
+    page.get_by_role("tab", name="Missions").click()
+    expect(page.locator(".feas")).to_contain_text("feasible: spacing 90.0°", timeout=10_000)
+    page.get_by_label("Turn rate max (rad/s)").fill("0.05")
+    note = page.locator("#n-f-turn_rate_max_radps")
+    expect(note).to_contain_text("infeasible", timeout=10_000)
+    expect(note).to_contain_text("turn_rate_max_radps")
+    expect(page.locator(".feas")).to_contain_text("not feasible")
+    expect(page.get_by_role("button", name="Create mission")).to_be_disabled()
+    page.get_by_label("Standoff radius r_d (m)").fill("-3")
+    expect(page.locator("#n-f-standoff_radius_m")).to_contain_text("greater than 0", timeout=10_000)
+    watched.shot("03-infeasible-field")
+
+
+def _map_digest(watched: Watched) -> str:
+    return hashlib.sha256(watched.page.locator("#map").screenshot()).hexdigest()
+
+
+def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, station: Station) -> None:
+    page = watched.page
+    watched.sign_in(station.tokens["operator"])
+    expect(page.locator("#role")).to_have_text("signed in as operator", timeout=10_000)
+    page.get_by_role("tab", name="Missions").click()
+    page.get_by_label("Time scale (mission s per wall s)").fill("5")
+    page.get_by_role("button", name="Start mission").click()
+    expect(page.locator(".missions-panel .results")).to_contain_text("started", timeout=30_000)
+    expect(page.locator("#feed")).to_have_text("feed: live", timeout=15_000)
+
+    page.get_by_role("tab", name="Fleet").click()
+    for u in UAVS:
+        row = page.locator(f'.trow[data-id="{u}"]')
+        expect(row).to_be_visible(timeout=15_000)
+        expect(row.locator(".c-link")).to_contain_text("active", timeout=10_000)
+    expect(page.locator(".chips")).to_contain_text("4 active")
+    watched.shot("04-running-fleet")
+    before = _map_digest(watched)
+    time.sleep(1.5)
+    after = _map_digest(watched)
+    assert before != after, "the map did not change in 1.5 s of a running mission"
+    for chart in ("radius", "spacing", "airspeed", "turn", "separation"):
+        assert wait_until(
+            lambda c=chart: int(page.locator(f"#chart-{c}").get_attribute("data-points") or 0) >= 5, 15
+        ), chart
+    # On the circle: each UAV's r - r_d in the table is the API's live metric for it.
+    metrics = api(station, "GET", f"/api/v1/missions/{station.mission_id}/metrics", "viewer").json()
+    for u in UAVS:
+        shown = page.locator(f'.trow[data-id="{u}"] .c-radius_error_m').inner_text()
+        assert shown != "–", f"no radius error for {u}"
+        assert abs(float(shown) - metrics["radius_error_m"][u]) < 60, (u, shown, metrics["radius_error_m"][u])
+    watched.shot("05-running-map-charts")
+
+    page.get_by_role("checkbox", name="select uav-2").check()
+    page.get_by_role("button", name="Hold selected").click()
+    dialog = page.locator("dialog#confirm")
+    expect(dialog).to_contain_text("uav-2")
+    watched.shot("06-hold-confirm")
+    dialog.get_by_role("button", name="Confirm").click()
+    expect(page.locator(".fleet .results")).to_contain_text("uav-2: hold ok", timeout=15_000)
+    expect(page.locator('.trow[data-id="uav-2"] .c-mode')).to_have_text("hold", timeout=10_000)
+    watched.shot("07-held")
+
+    page.get_by_role("tab", name="Missions").click()
+    page.get_by_role("button", name="Abort mission").click()
+    expect(dialog).to_contain_text(station.mission_id)
+    dialog.get_by_role("button", name="Confirm").click()
+    expect(page.locator(".missions-panel .results")).to_contain_text("aborted", timeout=30_000)
+    r = api(station, "GET", f"/api/v1/missions/{station.mission_id}", "viewer")
+    assert r.json()["state"] == "aborted"
+    watched.shot("08-aborted")

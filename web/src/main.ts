@@ -1,0 +1,335 @@
+/**
+ * The console's shell: sign-in, the header's honest states (feed, readiness, role), the hash
+ * route (`#/mission/<id>/<tab>`), the render loop and the wiring between the modules. The
+ * network (feed worker, REST polls) writes the store; the render loop reads it: the map every
+ * animation frame, the table, events and status four times a second, the charts twice.
+ */
+import "./style.css";
+import { Api, ApiError, type Mission, type MissionEvent, type Role } from "./api";
+import { Charts, type WindowS } from "./charts";
+import { el, guard, setText } from "./dom";
+import type { WorkerIn, WorkerOut } from "./feed/frames";
+import type { FeedStatus } from "./feed/ws";
+import { MapView } from "./map";
+import { EventsPanel } from "./panels/events";
+import { GraphPanel } from "./panels/graph";
+import { MissionsPanel } from "./panels/missions";
+import { clearToken, loadToken, NEEDS, probeRole, refusal, saveToken } from "./session";
+import { SpecForm } from "./specform";
+import { Store } from "./store";
+import { FleetTable } from "./table";
+
+const $ = <T extends HTMLElement>(id: string): T => document.getElementById(id) as T;
+const TABS = ["fleet", "events", "graph", "missions"] as const;
+type Tab = (typeof TABS)[number];
+
+let token: string | null = loadToken(sessionStorage);
+let role: Role | null = null;
+const api = new Api(() => token);
+const store = new Store();
+let mission: Mission | null = null;
+let missionId: string | null = null;
+let tab: Tab = "fleet";
+let ready: { ready: boolean; why: string } = { ready: false, why: "not checked yet" };
+let worker: Worker | null = null;
+
+// ---- confirmation dialog -------------------------------------------------------------------
+const dialog = $<HTMLDialogElement>("confirm");
+function confirmDialog(title: string, lines: string[]): Promise<boolean> {
+  setText($("confirm-title"), title);
+  $("confirm-body").replaceChildren(...lines.filter(Boolean).map((l) => el("p", { text: l })));
+  dialog.showModal();
+  return new Promise((resolve) => {
+    dialog.addEventListener("close", () => resolve(dialog.returnValue === "ok"), { once: true });
+  });
+}
+
+// ---- modules ---------------------------------------------------------------------------------
+const map = new MapView($<HTMLCanvasElement>("map"), store, $("readout"));
+const table = new FleetTable(store, api, confirmDialog);
+const events = new EventsPanel(store);
+const graph = new GraphPanel();
+const missions = new MissionsPanel(api, confirmDialog);
+const form = new SpecForm(api);
+const charts = new Charts([...document.querySelectorAll<HTMLElement>(".chart")], $("chart-key"));
+$("panel-fleet").append(table.root);
+$("panel-events").append(events.root);
+$("panel-graph").append(graph.root);
+$("panel-missions").append(missions.root, el("h3", { text: "New mission" }), form.root);
+const focusUav = (id: string) => {
+  if (!map.centreOn(id)) setText($("readout"), `${id} has no position yet`);
+};
+table.onFocusUav = focusUav;
+events.onFocusUav = focusUav;
+table.onSelect = (ids) => {
+  map.selected = new Set(ids);
+  charts.update(store, mission?.spec ?? null, [...ids], true);
+};
+missions.onOpen = (id) => navigate(id, "fleet");
+missions.onChanged = () => void refreshMissions();
+form.onCreated = (id) => {
+  void refreshMissions();
+  navigate(id, "missions");
+};
+
+// ---- sign-in and role ----------------------------------------------------------------------
+function applyRole(): void {
+  const write = refusal(role, NEEDS.missionWrite);
+  table.setCommandReason(refusal(role, NEEDS.uavCommand));
+  missions.setWriteReason(write);
+  form.setWriteReason(write);
+  setText($("role"), role ? `signed in as ${role}` : "not signed in");
+  $("signin").hidden = role !== null;
+  $("signout").hidden = role === null;
+  if (role) form.schedule();
+}
+
+async function signIn(candidate: string): Promise<void> {
+  const msg = $("signin-msg");
+  setText(msg, "checking the token…");
+  const previous = token;
+  token = candidate;
+  try {
+    role = await probeRole(api);
+  } catch (e) {
+    token = previous;
+    role = null;
+    clearToken(sessionStorage);
+    setText(msg, `Sign-in refused: ${e instanceof ApiError ? e.detail : String(e)}`);
+    applyRole();
+    return;
+  }
+  saveToken(sessionStorage, candidate);
+  setText(msg, "");
+  ($("token") as HTMLInputElement).value = "";
+  applyRole();
+  connectFeed();
+  await refreshMissions();
+  route();
+}
+
+function signOut(): void {
+  token = null;
+  role = null;
+  clearToken(sessionStorage);
+  post({ cmd: "close" });
+  mission = null;
+  missionId = null;
+  store.reset();
+  applyRole();
+  renderMission();
+}
+
+$("signin").addEventListener("submit", (e) => {
+  e.preventDefault();
+  const v = ($("token") as HTMLInputElement).value.trim();
+  if (v) void signIn(v);
+  else setText($("signin-msg"), "enter an access token");
+});
+$("signout").addEventListener("click", signOut);
+
+// ---- live feed (Web Worker) ------------------------------------------------------------------
+function post(m: WorkerIn): void {
+  worker?.postMessage(m);
+}
+
+function connectFeed(): void {
+  if (!worker) {
+    worker = new Worker(new URL("./feed/worker.ts", import.meta.url), { type: "module" });
+    worker.onmessage = (ev: MessageEvent<WorkerOut>) => onFeed(ev.data);
+  }
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  // Browsers cannot set headers on a WebSocket: the API takes ?token= (docs/api.md); it is
+  // never put in the page's own URL.
+  post({ cmd: "connect", url: `${proto}//${location.host}/api/v1/ws?token=${encodeURIComponent(token ?? "")}` });
+  if (missionId) post({ cmd: "subscribe", mission_id: missionId, max_rate_hz: 10 });
+}
+
+function onFeed(m: WorkerOut): void {
+  if (m.kind === "status") store.feed = m.status;
+  else if (m.kind === "dropped") store.framesDropped += m.count;
+  else if (m.kind === "info") {
+    if (m.op === "error") feedError = JSON.parse(m.detail).detail ?? m.detail;
+  } else if (m.mission_id !== missionId) return;
+  else if (m.kind === "state") store.applyState(m.cols);
+  else if (m.kind === "metrics") store.applyMetrics(m.metrics);
+  else if (m.kind === "event") {
+    const e = m.event as unknown as MissionEvent;
+    store.applyEvent(e);
+    if (/^mission\.(replanned|started|aborted|completed|recovered)|^uav\.(joined|removed|lost)/.test(e.type)) void refreshMission(true);
+  }
+}
+let feedError = "";
+
+function feedWords(f: FeedStatus, nowMs: number): [string, string] {
+  switch (f.state) {
+    case "connecting":
+      return ["connecting…", "warn"];
+    case "live": {
+      const idle = Number.isFinite(store.lastFrameMs) ? (nowMs - store.lastFrameMs) / 1000 : Infinity;
+      if (mission?.state === "running" && idle > 2) return [`live — no data for ${Number.isFinite(idle) ? idle.toFixed(0) : "∞"} s`, "warn"];
+      return ["live", "good"];
+    }
+    case "reconnecting":
+      return [`reconnecting (attempt ${f.attempt}): ${f.reason}`, "bad"];
+    case "closed":
+      return [`closed: ${f.reason}`, "bad"];
+  }
+}
+
+// ---- missions and routing ------------------------------------------------------------------
+let allMissions: Mission[] = [];
+async function refreshMissions(): Promise<void> {
+  if (!role) return;
+  try {
+    allMissions = (await api.missions()).missions;
+  } catch (e) {
+    setText($("signin-msg"), e instanceof ApiError ? e.detail : String(e));
+    return;
+  }
+  if (!missionId && allMissions.length) {
+    const pick = [...allMissions].reverse().find((m) => m.state === "running") ?? allMissions[allMissions.length - 1];
+    navigate(pick.id, tab, true);
+  }
+  renderMission();
+}
+
+async function refreshMission(withGraph = false): Promise<void> {
+  if (!missionId || !role) return;
+  const id = missionId;
+  try {
+    const m = await api.mission(id);
+    if (id !== missionId) return;
+    mission = m;
+    map.radius_m = Number(m.spec.standoff_radius_m) || 0;
+    const tp = (m.spec.target as { position_m?: [number, number] } | undefined)?.position_m;
+    map.plannedTarget = tp ? { x: tp[0], y: tp[1] } : null;
+    map.emptyText = m.state === "draft" ? `mission ${m.id} is a draft: no UAV flies it yet (start it in Missions)` : `waiting for the first state of mission ${m.id}`;
+    if (withGraph || map.edges.length === 0) {
+      const g = await api.graph(id);
+      map.edges = g.edges;
+      graph.show(g);
+    }
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 404) {
+      mission = null;
+      graph.show(null, `mission ${id} does not exist (deleted?)`);
+    }
+  }
+  renderMission();
+}
+
+async function openMission(id: string): Promise<void> {
+  if (missionId && missionId !== id) post({ cmd: "unsubscribe", mission_id: missionId });
+  missionId = id;
+  mission = null;
+  map.edges = [];
+  store.reset();
+  post({ cmd: "subscribe", mission_id: id, max_rate_hz: 10 });
+  await refreshMission(true);
+  try {
+    for (const e of (await api.events(id, 1000)).events) store.applyEvent(e);
+  } catch {
+    /* the feed still delivers new events */
+  }
+}
+
+function renderMission(): void {
+  missions.show(allMissions, mission);
+  setText($("mission-title"), mission ? `${mission.name} · ${mission.id} · ${mission.state} · ${mission.architecture}` : "no mission open");
+}
+
+function navigate(id: string | null, t: Tab, replace = false): void {
+  const h = id ? `#/mission/${id}/${t}` : `#/${t}`;
+  if (replace) history.replaceState(null, "", h);
+  else location.hash = h;
+  route();
+}
+
+function route(): void {
+  const m = /^#\/(?:mission\/([a-z0-9-]+)\/)?(\w+)?/.exec(location.hash);
+  const id = m?.[1] ?? missionId;
+  tab = (TABS as readonly string[]).includes(m?.[2] ?? "") ? (m![2] as Tab) : tab;
+  for (const t of TABS) {
+    const b = $(`tab-${t}`);
+    b.setAttribute("aria-selected", String(t === tab));
+    b.tabIndex = t === tab ? 0 : -1;
+    $(`panel-${t}`).hidden = t !== tab;
+  }
+  if (role && id && id !== missionId) void openMission(id);
+}
+window.addEventListener("hashchange", route);
+for (const t of TABS) $(`tab-${t}`).addEventListener("click", () => navigate(missionId, t));
+$("tabs").addEventListener("keydown", (e) => {
+  const i = TABS.indexOf(tab);
+  const d = e.key === "ArrowRight" ? 1 : e.key === "ArrowLeft" ? -1 : 0;
+  if (!d) return;
+  const next = TABS[(i + d + TABS.length) % TABS.length];
+  navigate(missionId, next);
+  $(`tab-${next}`).focus();
+});
+
+// ---- map toolbar, chart window ---------------------------------------------------------------
+$("fit").addEventListener("click", () => map.fit());
+$("zoom-in").addEventListener("click", () => map.camera.zoomAt(1.25));
+$("zoom-out").addEventListener("click", () => map.camera.zoomAt(0.8));
+const follow = $<HTMLInputElement>("follow");
+follow.addEventListener("change", () => (map.follow = follow.checked));
+$<HTMLSelectElement>("window").addEventListener("change", (e) => {
+  const v = (e.target as HTMLSelectElement).value;
+  charts.win = (v === "all" ? "all" : Number(v)) as WindowS;
+  charts.update(store, mission?.spec ?? null, [...table.selected], true);
+});
+
+// ---- polls and the render loop -------------------------------------------------------------
+async function pollReady(): Promise<void> {
+  try {
+    const r = await api.readiness();
+    const bad = Object.entries(r.checks).filter(([, v]) => v !== true && v !== "ok" && !(typeof v === "object" && v !== null && (v as { ok?: boolean }).ok === true));
+    ready = { ready: r.ready, why: r.ready ? "" : bad.map(([k]) => k).join(", ") || "starting" };
+  } catch (e) {
+    ready = { ready: false, why: e instanceof ApiError ? e.detail : String(e) };
+  }
+}
+setInterval(() => void pollReady(), 3000);
+setInterval(() => {
+  void refreshMission();
+  void refreshMissions();
+}, 4000);
+void pollReady();
+
+let lastSlow = 0;
+let lastCharts = 0;
+function frame(now: number): void {
+  map.draw(now);
+  follow.checked = map.follow;
+  if (now - lastSlow > 250) {
+    lastSlow = now;
+    table.refresh(mission);
+    events.render();
+    const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
+    const feed = $("feed");
+    setText(feed, `feed: ${words}`);
+    feed.className = `pill ${cls}`;
+    const rd = $("ready");
+    setText(rd, ready.ready ? "server ready" : `server not ready: ${ready.why}`);
+    rd.className = `pill ${ready.ready ? "good" : "bad"}`;
+    const dr = $("dropped");
+    dr.hidden = store.framesDropped === 0;
+    setText(dr, `frames dropped: ${store.framesDropped}`);
+    setText($("feed-error"), feedError ? `server said: ${feedError}` : "");
+    setText($("tline"), Number.isFinite(store.lastT) ? `t = ${store.lastT.toFixed(1)} s` : "t = –");
+  }
+  if (now - lastCharts > 500) {
+    lastCharts = now;
+    charts.update(store, mission?.spec ?? null, [...table.selected]);
+  }
+  requestAnimationFrame(frame);
+}
+requestAnimationFrame(frame);
+
+applyRole();
+route();
+graph.show(null);
+guard($<HTMLButtonElement>("signin-button"), "");
+if (token) void signIn(token);

@@ -1,0 +1,447 @@
+/**
+ * The tactical map (canvas, local ENU metres, no tiles): target, the r_d circle, the
+ * information-architecture edges (arrow j → i when UAV i listens to UAV j, from the mission's
+ * graph), each UAV as a heading glyph with its id and a fading trail, coloured by link with the
+ * word beside any UAV that is not active and a dashed ring when degraded; scale bar; cursor
+ * readout. Pan (drag, arrow keys), zoom (wheel, + / -), fit (F), follow target (T).
+ *
+ * Trails are drawn incrementally on their own layer: each new state frame fades the layer a
+ * little and adds only the newest segment per UAV; the layer is restroked from the store's
+ * rings only when the camera moves. `draw()` is called by the render loop; it reads the store.
+ */
+import type { Link } from "./api";
+import { Camera, formatMetres, niceLength } from "./view";
+import { TRAIL, type Store } from "./store";
+
+export const LINK_COLOUR: Record<Link, string> = { active: "#2f9e55", stale: "#d98a00", lost: "#d0453a" };
+const FADE = 1 / TRAIL;
+
+export class MapView {
+  readonly camera = new Camera();
+  follow = true;
+  radius_m = 0;
+  /** [listener, source] pairs of the graph (i listens to j). */
+  edges: [string, string][] = [];
+  selected = new Set<string>();
+  /** The spec's target at t = 0 (m, ENU), drawn until a UAV's range and bearing place it. */
+  plannedTarget: { x: number; y: number } | null = null;
+  /** What the map says while it has no UAV. */
+  emptyText = "no mission open";
+  private trails: HTMLCanvasElement;
+  private tctx: CanvasRenderingContext2D;
+  private ctx: CanvasRenderingContext2D;
+  private seenState = -1;
+  private seenCamera = -1;
+  private cursor: { x: number; y: number } | null = null;
+  private dragging: { x: number; y: number } | null = null;
+  private dpr = 1;
+  private fittedOnce = false;
+  private lastCam: { cx: number; cy: number; scale: number; w: number; h: number } | null = null;
+  private spare: HTMLCanvasElement = document.createElement("canvas");
+  private residual: [number, number] = [0, 0];
+
+  constructor(
+    private readonly canvas: HTMLCanvasElement,
+    private readonly store: Store,
+    private readonly readout: HTMLElement,
+  ) {
+    this.ctx = canvas.getContext("2d")!;
+    this.trails = document.createElement("canvas");
+    this.tctx = this.trails.getContext("2d")!;
+    this.bind();
+  }
+
+  private bind(): void {
+    const c = this.canvas;
+    c.addEventListener("pointerdown", (e) => {
+      this.dragging = { x: e.clientX, y: e.clientY };
+      c.setPointerCapture(e.pointerId);
+    });
+    c.addEventListener("pointerup", (e) => {
+      this.dragging = null;
+      c.releasePointerCapture(e.pointerId);
+    });
+    c.addEventListener("pointermove", (e) => {
+      const r = c.getBoundingClientRect();
+      this.cursor = { x: e.clientX - r.left, y: e.clientY - r.top };
+      if (this.dragging) {
+        this.follow = false;
+        this.camera.panPx(e.clientX - this.dragging.x, e.clientY - this.dragging.y);
+        this.dragging = { x: e.clientX, y: e.clientY };
+      }
+      this.updateReadout();
+    });
+    c.addEventListener("pointerleave", () => {
+      this.cursor = null;
+      this.updateReadout();
+    });
+    c.addEventListener(
+      "wheel",
+      (e) => {
+        e.preventDefault();
+        const r = c.getBoundingClientRect();
+        this.camera.zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
+      },
+      { passive: false },
+    );
+    c.addEventListener("keydown", (e) => {
+      const step = 60;
+      const keys: Record<string, () => void> = {
+        ArrowLeft: () => this.pan(step, 0),
+        ArrowRight: () => this.pan(-step, 0),
+        ArrowUp: () => this.pan(0, step),
+        ArrowDown: () => this.pan(0, -step),
+        "+": () => this.camera.zoomAt(1.25),
+        "=": () => this.camera.zoomAt(1.25),
+        "-": () => this.camera.zoomAt(0.8),
+        f: () => this.fit(),
+        t: () => (this.follow = !this.follow),
+      };
+      const k = keys[e.key];
+      if (k) {
+        e.preventDefault();
+        k();
+      }
+    });
+  }
+
+  private pan(dx: number, dy: number): void {
+    this.follow = false;
+    this.camera.panPx(dx, dy);
+  }
+
+  private updateReadout(): void {
+    if (!this.cursor) {
+      this.readout.textContent = "cursor: off the map";
+      return;
+    }
+    const x = this.camera.wx(this.cursor.x);
+    const y = this.camera.wy(this.cursor.y);
+    this.readout.textContent = `cursor: x ${x.toFixed(0)} m east, y ${y.toFixed(0)} m north (ENU)`;
+  }
+
+  /** Centre the map on a UAV (stops following the target). */
+  centreOn(uavId: string): boolean {
+    const i = this.store.index.get(uavId);
+    if (i === undefined || !Number.isFinite(this.store.x[i])) return false;
+    this.follow = false;
+    this.camera.centre(this.store.x[i], this.store.y[i]);
+    return true;
+  }
+
+  /** Show every UAV and the r_d circle. */
+  fit(): void {
+    const s = this.store;
+    let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+    const add = (x: number, y: number) => {
+      if (!Number.isFinite(x) || !Number.isFinite(y)) return;
+      x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y);
+    };
+    for (let i = 0; i < s.ids.length; i++) add(s.x[i], s.y[i]);
+    const t = s.target ?? this.plannedTarget;
+    if (t) {
+      add(t.x - this.radius_m, t.y - this.radius_m);
+      add(t.x + this.radius_m, t.y + this.radius_m);
+    }
+    if (x0 <= x1) this.camera.fit(x0, y0, x1, y1);
+  }
+
+  private resize(): boolean {
+    const dpr = window.devicePixelRatio || 1;
+    const w = Math.max(1, Math.round(this.canvas.clientWidth));
+    const h = Math.max(1, Math.round(this.canvas.clientHeight));
+    if (this.canvas.width !== Math.round(w * dpr) || this.canvas.height !== Math.round(h * dpr) || dpr !== this.dpr) {
+      this.dpr = dpr;
+      this.canvas.width = this.trails.width = this.spare.width = Math.round(w * dpr);
+      this.canvas.height = this.trails.height = this.spare.height = Math.round(h * dpr);
+      this.camera.resize(w, h);
+      return true;
+    }
+    return false;
+  }
+
+  draw(nowMs: number): void {
+    const s = this.store;
+    this.resize();
+    if (!this.fittedOnce && s.ids.length > 0 && s.target) {
+      this.fit();
+      this.fittedOnce = true;
+    }
+    if (!this.fittedOnce && s.ids.length === 0 && this.plannedTarget && this.radius_m > 0 && this.camera.width > 1) {
+      const p = this.plannedTarget;
+      this.camera.fit(p.x - this.radius_m * 1.5, p.y - this.radius_m * 1.5, p.x + this.radius_m * 1.5, p.y + this.radius_m * 1.5);
+    }
+    if (this.follow && s.target) this.camera.centre(s.target.x, s.target.y);
+    const cam = this.camera;
+    const last = this.lastCam;
+    if (cam.version !== this.seenCamera) {
+      if (last && last.scale === cam.scale && last.w === cam.width && last.h === cam.height && s.stateVersion === this.seenState + 1) {
+        // A pure translation (following the target): move the layer, add the new segments.
+        this.shiftTrails((last.cx - cam.cx) * cam.scale * this.dpr, (cam.cy - last.cy) * cam.scale * this.dpr);
+        this.addTrailSegments(nowMs);
+      } else if (last && last.scale === cam.scale && last.w === cam.width && last.h === cam.height && s.stateVersion === this.seenState) {
+        this.shiftTrails((last.cx - cam.cx) * cam.scale * this.dpr, (cam.cy - last.cy) * cam.scale * this.dpr);
+      } else {
+        this.restrokeTrails(nowMs);
+      }
+      this.seenCamera = cam.version;
+      this.seenState = s.stateVersion;
+      this.lastCam = { cx: cam.cx, cy: cam.cy, scale: cam.scale, w: cam.width, h: cam.height };
+    } else if (s.stateVersion !== this.seenState) {
+      if (s.stateVersion === this.seenState + 1) this.addTrailSegments(nowMs);
+      else this.restrokeTrails(nowMs); // several frames since the last draw: their segments too
+      this.seenState = s.stateVersion;
+    }
+    const ctx = this.ctx;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = "#0f1720";
+    ctx.fillRect(0, 0, this.canvas.width, this.canvas.height);
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    this.drawGrid();
+    const target = s.target ?? this.plannedTarget;
+    if (target) this.drawTarget(target.x, target.y);
+    this.drawEdges();
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.drawImage(this.trails, 0, 0);
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    this.drawUavs(nowMs);
+    this.drawScaleBar();
+    if (s.ids.length === 0) {
+      ctx.fillStyle = "#b8c7d6";
+      ctx.font = "14px system-ui, sans-serif";
+      ctx.textAlign = "center";
+      ctx.fillText(this.emptyText, cam.width / 2, 40);
+      ctx.textAlign = "start";
+    }
+  }
+
+  private trailStroke(ctx: CanvasRenderingContext2D, link: Link, path: Path2D, alpha = 1): void {
+    ctx.globalAlpha = alpha;
+    ctx.strokeStyle = LINK_COLOUR[link];
+    ctx.lineWidth = 1.5;
+    ctx.stroke(path);
+  }
+
+  private shiftTrails(dxPx: number, dyPx: number): void {
+    const a = this.trails;
+    const b = this.spare;
+    if (b.width !== a.width || b.height !== a.height) {
+      b.width = a.width;
+      b.height = a.height;
+    }
+    const bctx = b.getContext("2d")!;
+    bctx.setTransform(1, 0, 0, 1, 0, 0);
+    bctx.clearRect(0, 0, b.width, b.height);
+    // Whole pixels only (no resampling blur); the remainder is carried to the next shift.
+    const tx = dxPx + this.residual[0];
+    const ty = dyPx + this.residual[1];
+    const rx = Math.round(tx);
+    const ry = Math.round(ty);
+    this.residual = [tx - rx, ty - ry];
+    bctx.drawImage(a, rx, ry);
+    this.trails = b;
+    this.spare = a;
+    this.tctx = bctx;
+  }
+
+  private restrokeTrails(nowMs: number): void {
+    this.residual = [0, 0];
+    const s = this.store;
+    const ctx = this.tctx;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, this.trails.width, this.trails.height);
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    const cam = this.camera;
+    // Segment k (from point k+1 to point k, k = 0 newest) fades as the layer would have faded it.
+    for (let k = TRAIL - 2; k >= 0; k--) {
+      const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
+      for (let i = 0; i < s.ids.length; i++) {
+        const a = s.trailPoint(i, k + 1);
+        const b = s.trailPoint(i, k);
+        if (!a || !b) continue;
+        const p = paths[s.link(i, nowMs)];
+        p.moveTo(cam.sx(a[0]), cam.sy(a[1]));
+        p.lineTo(cam.sx(b[0]), cam.sy(b[1]));
+      }
+      const alpha = (1 - FADE) ** k;
+      for (const l of ["active", "stale", "lost"] as Link[]) this.trailStroke(ctx, l, paths[l], alpha);
+    }
+    ctx.globalAlpha = 1;
+  }
+
+  private addTrailSegments(nowMs: number): void {
+    const s = this.store;
+    const ctx = this.tctx;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.globalCompositeOperation = "destination-out";
+    ctx.fillStyle = `rgba(0,0,0,${FADE})`;
+    ctx.fillRect(0, 0, this.trails.width, this.trails.height);
+    ctx.globalCompositeOperation = "source-over";
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    const cam = this.camera;
+    const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
+    for (let i = 0; i < s.ids.length; i++) {
+      if (s.arrivedMs[i] < s.lastFrameMs) continue; // not in this frame
+      const a = s.trailPoint(i, 1);
+      const b = s.trailPoint(i, 0);
+      if (!a || !b) continue;
+      const p = paths[s.link(i, nowMs)];
+      p.moveTo(cam.sx(a[0]), cam.sy(a[1]));
+      p.lineTo(cam.sx(b[0]), cam.sy(b[1]));
+    }
+    for (const l of ["active", "stale", "lost"] as Link[]) this.trailStroke(ctx, l, paths[l]);
+    ctx.globalAlpha = 1;
+  }
+
+  private drawGrid(): void {
+    const ctx = this.ctx;
+    const cam = this.camera;
+    const step = niceLength(cam.scale, 160);
+    ctx.strokeStyle = "#1c2a38";
+    ctx.lineWidth = 1;
+    ctx.beginPath();
+    for (let x = Math.floor(cam.wx(0) / step) * step; x <= cam.wx(cam.width); x += step) {
+      ctx.moveTo(Math.round(cam.sx(x)) + 0.5, 0);
+      ctx.lineTo(Math.round(cam.sx(x)) + 0.5, cam.height);
+    }
+    for (let y = Math.floor(cam.wy(cam.height) / step) * step; y <= cam.wy(0); y += step) {
+      ctx.moveTo(0, Math.round(cam.sy(y)) + 0.5);
+      ctx.lineTo(cam.width, Math.round(cam.sy(y)) + 0.5);
+    }
+    ctx.stroke();
+  }
+
+  private drawTarget(x: number, y: number): void {
+    const ctx = this.ctx;
+    const cam = this.camera;
+    const px = cam.sx(x);
+    const py = cam.sy(y);
+    if (this.radius_m > 0) {
+      ctx.strokeStyle = "#5b7fa6";
+      ctx.setLineDash([6, 6]);
+      ctx.lineWidth = 1.25;
+      ctx.beginPath();
+      ctx.arc(px, py, this.radius_m * cam.scale, 0, 2 * Math.PI);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.fillStyle = "#8fb0d6";
+      ctx.font = "12px system-ui, sans-serif";
+      ctx.fillText(`r_d ${formatMetres(this.radius_m)}`, px + this.radius_m * cam.scale * 0.71 + 4, py - this.radius_m * cam.scale * 0.71);
+    }
+    ctx.strokeStyle = "#f2f2f2";
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.moveTo(px - 8, py); ctx.lineTo(px + 8, py); ctx.moveTo(px, py - 8); ctx.lineTo(px, py + 8);
+    ctx.stroke();
+    ctx.beginPath();
+    ctx.arc(px, py, 4, 0, 2 * Math.PI);
+    ctx.stroke();
+    ctx.fillStyle = "#f2f2f2";
+    ctx.fillText("target", px + 8, py + 16);
+  }
+
+  private drawEdges(): void {
+    if (this.edges.length === 0 || this.edges.length > 4000) return;
+    const s = this.store;
+    const cam = this.camera;
+    const ctx = this.ctx;
+    ctx.strokeStyle = "rgba(160, 190, 230, 0.55)";
+    ctx.fillStyle = "rgba(160, 190, 230, 0.8)";
+    ctx.lineWidth = 1;
+    for (const [listener, source] of this.edges) {
+      const i = s.index.get(listener);
+      const j = s.index.get(source);
+      if (i === undefined || j === undefined) continue;
+      let ax = cam.sx(s.x[j]), ay = cam.sy(s.y[j]), bx = cam.sx(s.x[i]), by = cam.sy(s.y[i]);
+      const len = Math.hypot(bx - ax, by - ay);
+      if (!(len > 24)) continue;
+      const ux = (bx - ax) / len, uy = (by - ay) / len;
+      // Offset to the right of the direction so i→j and j→i are both visible.
+      ax += -uy * 3 + ux * 12; ay += ux * 3 + uy * 12; bx += -uy * 3 - ux * 12; by += ux * 3 - uy * 12;
+      ctx.beginPath();
+      ctx.moveTo(ax, ay);
+      ctx.lineTo(bx, by);
+      ctx.stroke();
+      ctx.beginPath();
+      ctx.moveTo(bx, by);
+      ctx.lineTo(bx - ux * 8 - uy * 4, by - uy * 8 + ux * 4);
+      ctx.lineTo(bx - ux * 8 + uy * 4, by - uy * 8 - ux * 4);
+      ctx.closePath();
+      ctx.fill();
+    }
+  }
+
+  private drawUavs(nowMs: number): void {
+    const s = this.store;
+    const cam = this.camera;
+    const ctx = this.ctx;
+    const n = s.ids.length;
+    const size = n > 200 ? 5 : 8;
+    const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
+    const degraded = new Path2D();
+    const labels: [number, number, string, Link, boolean][] = [];
+    const showIds = n <= 64 || cam.scale > 1.5;
+    for (let i = 0; i < n; i++) {
+      if (!Number.isFinite(s.x[i])) continue;
+      const px = cam.sx(s.x[i]);
+      const py = cam.sy(s.y[i]);
+      if (px < -20 || py < -20 || px > cam.width + 20 || py > cam.height + 20) continue;
+      const link = s.link(i, nowMs);
+      const h = -s.heading[i]; // screen y is down: a CCW world angle is CW on screen
+      const c = Math.cos(h), sn = Math.sin(h);
+      const p = paths[link];
+      p.moveTo(px + c * size * 1.6, py + sn * size * 1.6);
+      p.lineTo(px - c * size + sn * size * 0.8, py - sn * size - c * size * 0.8);
+      p.lineTo(px - c * size * 0.4, py - sn * size * 0.4);
+      p.lineTo(px - c * size - sn * size * 0.8, py - sn * size + c * size * 0.8);
+      p.closePath();
+      if (s.degraded[i]) {
+        degraded.moveTo(px + size * 2.2, py);
+        degraded.arc(px, py, size * 2.2, 0, 2 * Math.PI);
+      }
+      if (showIds || link !== "active" || s.degraded[i] || this.selected.has(s.ids[i])) labels.push([px, py, s.ids[i], link, s.degraded[i] === 1]);
+    }
+    for (const l of ["active", "stale", "lost"] as Link[]) {
+      ctx.fillStyle = LINK_COLOUR[l];
+      ctx.globalAlpha = l === "active" ? 1 : 0.75;
+      ctx.fill(paths[l]);
+    }
+    ctx.globalAlpha = 1;
+    ctx.strokeStyle = "#ffd54a";
+    ctx.setLineDash([3, 3]);
+    ctx.lineWidth = 1.5;
+    ctx.stroke(degraded);
+    ctx.setLineDash([]);
+    ctx.font = "12px system-ui, sans-serif";
+    for (const [px, py, id, link, deg] of labels.slice(0, 300)) {
+      const words = [id, link === "active" ? "" : link, deg ? "degraded" : ""].filter(Boolean).join(" · ");
+      ctx.fillStyle = link === "active" ? "#d7e3f0" : LINK_COLOUR[link];
+      ctx.fillText(words, px + size + 6, py - size);
+      if (this.selected.has(id)) {
+        ctx.strokeStyle = "#ffffff";
+        ctx.lineWidth = 1;
+        ctx.beginPath();
+        ctx.arc(px, py, size * 2.8, 0, 2 * Math.PI);
+        ctx.stroke();
+      }
+    }
+  }
+
+  private drawScaleBar(): void {
+    const ctx = this.ctx;
+    const cam = this.camera;
+    const m = niceLength(cam.scale);
+    const px = m * cam.scale;
+    const x0 = 16;
+    const y0 = cam.height - 18;
+    ctx.strokeStyle = "#e8eef5";
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.moveTo(x0, y0 - 5); ctx.lineTo(x0, y0); ctx.lineTo(x0 + px, y0); ctx.lineTo(x0 + px, y0 - 5);
+    ctx.stroke();
+    ctx.fillStyle = "#e8eef5";
+    ctx.font = "12px system-ui, sans-serif";
+    ctx.fillText(formatMetres(m), x0 + px + 6, y0);
+    ctx.fillText("N ↑  ENU, metres", cam.width - 118, 18);
+  }
+}

@@ -1,0 +1,79 @@
+import { describe, expect, it } from "vitest";
+import { stateColumns } from "../src/feed/frames";
+import { Store, TRAIL } from "../src/store";
+
+function sample(id: string, t: number, x: number, y: number, extra: Record<string, unknown> = {}) {
+  return { kind: "uav_state", v: 1, uav_id: id, seq: 1, t_s: t, stamp_ns: 0, x_m: x, y_m: y, z_m: 120, heading_rad: 0,
+    airspeed_mps: 20, turn_rate_radps: 0.05, vx_mps: 0, vy_mps: 0, mode: "tracking", mission_id: "m-1", slot: 0,
+    degraded: false, range_m: Math.hypot(x - 100, y - 50), bearing_rad: Math.atan2(y - 50, x - 100), ...extra };
+}
+
+describe("Store", () => {
+  it("keeps the newest state per UAV, a bounded trail and places the target from range and bearing", () => {
+    let now = 0;
+    const st = new Store(() => now);
+    for (let k = 0; k < 30; k++) {
+      now = k * 100;
+      st.applyState(stateColumns([sample("uav-1", k * 0.1, 400 + k, 50), sample("uav-2", k * 0.1, 100, 350 - k)]));
+    }
+    expect(st.ids).toEqual(["uav-1", "uav-2"]);
+    expect(st.x[0]).toBe(429);
+    expect(st.trailLen[0]).toBe(TRAIL);
+    expect(st.trailPoint(0, 0)).toEqual([429, 50]);
+    expect(st.trailPoint(0, TRAIL - 1)).toEqual([429 - (TRAIL - 1), 50]);
+    expect(st.trailPoint(0, TRAIL)).toBeNull();
+    expect(st.target!.x).toBeCloseTo(100, 6);
+    expect(st.target!.y).toBeCloseTo(50, 6);
+    expect(st.turnSeries.length).toBe(30);
+  });
+
+  it("ignores a sample older than the one it holds", () => {
+    const st = new Store(() => 0);
+    st.applyState(stateColumns([sample("uav-1", 5, 1, 1)]));
+    st.applyState(stateColumns([sample("uav-1", 4, 9, 9)]));
+    expect(st.x[0]).toBe(1);
+  });
+
+  it("ages links on its own clock: stale after 1 s, lost after 3 s; the server can only make it worse", () => {
+    let now = 0;
+    const st = new Store(() => now);
+    st.applyState(stateColumns([sample("uav-1", 0, 1, 1)]));
+    expect(st.link(0, 999)).toBe("active");
+    expect(st.link(0, 1001)).toBe("stale");
+    expect(st.link(0, 3001)).toBe("lost");
+    st.applyEvent({ type: "uav.lost", mission_id: "m-1", detail: { uav_id: "uav-1" }, t_s: 0, stamp_ns: 0 });
+    expect(st.link(0, 10)).toBe("lost"); // fresh by age, lost by the server's word
+    now = 50;
+    st.applyState(stateColumns([sample("uav-1", 0.1, 1, 1)]));
+    expect(st.link(0, 60)).toBe("active"); // heard again
+    expect(st.linkCounts(2000)).toEqual({ active: 0, stale: 1, lost: 0 });
+  });
+
+  it("pins alerts until cleared and takes the metrics' list as the truth", () => {
+    const st = new Store(() => 0);
+    const raised = { kind: "separation", uav_ids: ["uav-1", "uav-2"], detail: "12 m", raised_at_s: 3, t_s: 3 };
+    st.applyEvent({ type: "alert.raised", mission_id: "m-1", detail: raised, t_s: 3, stamp_ns: 0 });
+    expect([...st.alerts.keys()]).toEqual(["separation:uav-1,uav-2"]);
+    expect(st.alertedUavs().get("uav-2")).toEqual(["separation"]);
+    st.applyEvent({ type: "alert.cleared", mission_id: "m-1", detail: { ...raised, detail: "gone" }, t_s: 4, stamp_ns: 0 });
+    expect(st.alerts.size).toBe(0);
+    st.applyMetrics({ t_s: 5, radius_error_m: { "uav-1": 2.5, "uav-3": null }, spacing_error_deg: {}, airspeed_mps: {},
+      min_separation_m: 80, alerts: [{ kind: "link", uav_ids: ["uav-3"], detail: "stale", raised_at_s: 4.5 }] });
+    expect([...st.alerts.keys()]).toEqual(["link:uav-3"]);
+    expect(st.radius.cols[st.index.get("uav-1")!][0]).toBe(2.5);
+    expect(Number.isNaN(st.radius.cols[st.index.get("uav-3")!][0])).toBe(true);
+    expect(st.minSep.cols[0][0]).toBe(80);
+  });
+
+  it("applies a 1000-UAV frame quickly (the feed's 10 Hz budget is 100 ms)", () => {
+    const st = new Store(() => 0);
+    const frames = Array.from({ length: 20 }, (_, k) =>
+      stateColumns(Array.from({ length: 1000 }, (_, i) => sample(`uav-${i}`, k * 0.1, 300 * Math.cos(i + k * 0.01), 300 * Math.sin(i + k * 0.01)))),
+    );
+    const t0 = performance.now();
+    for (const f of frames) st.applyState(f);
+    const perFrame = (performance.now() - t0) / frames.length;
+    expect(st.ids.length).toBe(1000);
+    expect(perFrame).toBeLessThan(20); // generous: ~1 ms here
+  });
+});
