@@ -130,8 +130,9 @@ _LOOPBACK = re.compile(r"^(https?|wss?)://127\.0\.0\.1(:\d+)?/")
 
 
 @pytest.fixture
-def watched(browser: Browser, station: Station) -> Iterator[Watched]:
-    context = browser.new_context(viewport={"width": 1600, "height": 900})
+def watched(browser: Browser, station: Station, request: pytest.FixtureRequest) -> Iterator[Watched]:
+    size = getattr(request, "param", (1600, 900))
+    context = browser.new_context(viewport={"width": size[0], "height": size[1]})
     w = Watched(context.new_page(), context)
 
     def route(r: Route, req: Request) -> None:

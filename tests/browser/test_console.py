@@ -31,6 +31,7 @@ def test_a_bad_token_shows_the_reason(watched: Watched) -> None:
     watched.shot("01-bad-token")
 
 
+@pytest.mark.parametrize("watched", [(1280, 720)], indirect=True, ids=["1280x720"])
 def test_a_viewer_cannot_start_a_mission(watched: Watched, station: Station) -> None:
     page = watched.page
     watched.expected.append((f"/api/v1/missions/{station.mission_id}/start", 403))
@@ -119,6 +120,18 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     expect(page.locator(".fleet .results")).to_contain_text("uav-2: hold ok", timeout=15_000)
     expect(page.locator('.trow[data-id="uav-2"] .c-mode')).to_have_text("hold", timeout=10_000)
     watched.shot("07-held")
+
+    page.get_by_role("tab", name="Graph").click()
+    expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")
+    expect(page.locator(".graph-panel table.matrix").first).to_contain_text("uav-1")
+    watched.shot("07b-graph")
+    page.get_by_role("tab", name="Events").click()
+    history = page.locator(".events li")
+    expect(history.filter(has_text="mission.started").first).to_be_visible(timeout=10_000)
+    expect(page.locator(".events li button").first).to_be_visible()
+    page.locator(".events li button", has_text="uav-2").first.click()
+    expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
+    watched.shot("07c-events")
 
     page.get_by_role("tab", name="Missions").click()
     page.get_by_role("button", name="Abort mission").click()

@@ -69,12 +69,13 @@ class Chart {
 
   update(store: Store, spec: Record<string, unknown> | null, win: WindowS, selected: string[], force: boolean): void {
     const s = this.family.series(store);
-    if (!force && s.version === this.seen) return;
+    const resized = this.host.clientWidth !== this.builtW || this.host.clientHeight !== this.builtH;
+    if (!force && !resized && s.version === this.seen) return;
     this.seen = s.version;
     const n = this.family.perUav ? store.ids.length : 1;
     const envelope = this.family.perUav && n > ENVELOPE_ABOVE;
     const shown = envelope ? selected.filter((id) => store.index.has(id)).slice(0, 6) : [];
-    const layout = `${envelope ? "env" : n}:${shown.join(",")}:${this.host.clientWidth}`;
+    const layout = `${envelope ? "env" : n}:${shown.join(",")}:${this.host.clientWidth}x${this.host.clientHeight}`;
     const from = win === "all" || !Number.isFinite(s.lastT()) ? 0 : s.firstIndex(s.lastT() - win);
     const to = s.length;
     const data: (number | null)[][] = [Array.from(s.t.subarray(from, to))];
@@ -83,7 +84,7 @@ class Chart {
       data.push(gapped(s.cols[0] ?? new Float32Array(0), from, to));
       labels.push(["min separation", "#4fc3f7", 1.5]);
     } else if (envelope) {
-      labels.push(["min", "#607d8b", 1], ["median", "#4fc3f7", 2], ["max", "#607d8b", 1]);
+      labels.push(["min", "#b0bec5", 1], ["median", "#4fc3f7", 2], ["max", "#b0bec5", 1]);
       for (const c of s.env) data.push(gapped(c, from, to));
       shown.forEach((id, k) => {
         data.push(gapped(s.cols[store.index.get(id)!] ?? new Float32Array(s.capacity).fill(NaN), from, to));
@@ -107,11 +108,15 @@ class Chart {
   }
 
   private limits: Limits = { lines: [] };
+  private builtW = -1;
+  private builtH = -1;
 
   private make(labels: [string, string, number][], spec: Record<string, unknown> | null): uPlot {
     this.limits = this.family.limits(spec);
-    const width = Math.max(200, this.host.clientWidth - 4);
-    const height = Math.max(90, this.host.clientHeight - 48);
+    this.builtW = this.host.clientWidth;
+    this.builtH = this.host.clientHeight;
+    const width = Math.max(100, this.host.clientWidth - 4);
+    const height = Math.max(80, this.host.clientHeight - 40);
     const opts: uPlot.Options = {
       title: `${this.family.title} (${this.family.unit})`,
       width,
@@ -123,7 +128,12 @@ class Chart {
         { stroke: "#b8c7d6", grid: { stroke: "#1e2b38" }, label: "mission time (s)", labelSize: 18, size: 30 },
         { stroke: "#b8c7d6", grid: { stroke: "#1e2b38" }, size: 50 },
       ],
-      series: [{ label: "t (s)" }, ...labels.map(([label, stroke, width]) => ({ label, stroke, width, spanGaps: false, points: { show: false } }))],
+      series: [
+        { label: "t (s)" },
+        ...labels.map(([label, stroke, width]) => ({
+          label, stroke, width, spanGaps: false, points: { show: false }, dash: label === "min" || label === "max" ? [4, 3] : undefined,
+        })),
+      ],
       hooks: { drawClear: [(u: uPlot) => this.drawLimits(u)] },
     };
     this.host.replaceChildren();
@@ -196,7 +206,7 @@ export class Charts {
     const n = store.ids.length;
     const items: [string, string][] =
       n > ENVELOPE_ABOVE
-        ? [["min / max", "#607d8b"], ["median", "#4fc3f7"], ...selected.filter((id) => store.index.has(id)).slice(0, 6).map((id, k): [string, string] => [id, PALETTE[k % PALETTE.length]])]
+        ? [["min / max (dashed)", "#b0bec5"], ["median", "#4fc3f7"], ...selected.filter((id) => store.index.has(id)).slice(0, 6).map((id, k): [string, string] => [id, PALETTE[k % PALETTE.length]])]
         : store.ids.map((id, i): [string, string] => [id, PALETTE[i % PALETTE.length]]);
     const text = items.map(([l, c]) => `${l}:${c}`).join("|");
     if (text === this.keyText) return;

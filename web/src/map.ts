@@ -5,16 +5,15 @@
  * word beside any UAV that is not active and a dashed ring when degraded; scale bar; cursor
  * readout. Pan (drag, arrow keys), zoom (wheel, + / -), fit (F), follow target (T).
  *
- * Trails are drawn incrementally on their own layer: each new state frame fades the layer a
- * little and adds only the newest segment per UAV; the layer is restroked from the store's
- * rings only when the camera moves. `draw()` is called by the render loop; it reads the store.
+ * Trails are their own incremental layer (trails.ts). `draw()` is called by the render loop
+ * every animation frame; it reads the store and redraws only when something changed.
  */
 import type { Link } from "./api";
 import { Camera, formatMetres, niceLength } from "./view";
-import { TRAIL, type Store } from "./store";
+import type { Store } from "./store";
+import { TrailLayer } from "./trails";
 
 export const LINK_COLOUR: Record<Link, string> = { active: "#2f9e55", stale: "#d98a00", lost: "#d0453a" };
-const FADE = 1 / TRAIL;
 
 export class MapView {
   readonly camera = new Camera();
@@ -27,18 +26,14 @@ export class MapView {
   plannedTarget: { x: number; y: number } | null = null;
   /** What the map says while it has no UAV. */
   emptyText = "no mission open";
-  private trails: HTMLCanvasElement;
-  private tctx: CanvasRenderingContext2D;
+  private trails: TrailLayer;
   private ctx: CanvasRenderingContext2D;
-  private seenState = -1;
-  private seenCamera = -1;
   private cursor: { x: number; y: number } | null = null;
   private dragging: { x: number; y: number } | null = null;
   private dpr = 1;
   private fittedOnce = false;
-  private lastCam: { cx: number; cy: number; scale: number; w: number; h: number } | null = null;
-  private spare: HTMLCanvasElement = document.createElement("canvas");
-  private residual: [number, number] = [0, 0];
+  private drawnKey = "";
+  private drawnMs = -Infinity;
 
   constructor(
     private readonly canvas: HTMLCanvasElement,
@@ -46,8 +41,13 @@ export class MapView {
     private readonly readout: HTMLElement,
   ) {
     this.ctx = canvas.getContext("2d")!;
-    this.trails = document.createElement("canvas");
-    this.tctx = this.trails.getContext("2d")!;
+    // The trail layer is its own canvas under the map (the browser composites the two), so a
+    // redraw of the glyphs never copies the trails.
+    const layer = document.createElement("canvas");
+    layer.className = "trails";
+    layer.setAttribute("aria-hidden", "true");
+    canvas.before(layer);
+    this.trails = new TrailLayer(layer, store, this.camera, LINK_COLOUR);
     this.bind();
   }
 
@@ -143,7 +143,10 @@ export class MapView {
       add(t.x - this.radius_m, t.y - this.radius_m);
       add(t.x + this.radius_m, t.y + this.radius_m);
     }
-    if (x0 <= x1) this.camera.fit(x0, y0, x1, y1);
+    // A quarter more on each side: the UAVs keep moving after the fit.
+    const mx = (x1 - x0) * 0.25;
+    const my = (y1 - y0) * 0.25;
+    if (x0 <= x1) this.camera.fit(x0 - mx, y0 - my, x1 + mx, y1 + my);
   }
 
   private resize(): boolean {
@@ -152,17 +155,22 @@ export class MapView {
     const h = Math.max(1, Math.round(this.canvas.clientHeight));
     if (this.canvas.width !== Math.round(w * dpr) || this.canvas.height !== Math.round(h * dpr) || dpr !== this.dpr) {
       this.dpr = dpr;
-      this.canvas.width = this.trails.width = this.spare.width = Math.round(w * dpr);
-      this.canvas.height = this.trails.height = this.spare.height = Math.round(h * dpr);
+      this.canvas.width = this.trails.canvas.width = Math.round(w * dpr);
+      this.canvas.height = this.trails.canvas.height = Math.round(h * dpr);
       this.camera.resize(w, h);
       return true;
     }
     return false;
   }
 
+  /** Redraw when the data, the view or the selection changed, and at least every 250 ms (links age). */
   draw(nowMs: number): void {
     const s = this.store;
-    this.resize();
+    const resized = this.resize();
+    const key = `${s.stateVersion}:${s.fleetVersion}:${this.camera.version}:${this.edges.length}:${[...this.selected].join()}:${this.follow}:${this.radius_m}`;
+    if (!resized && key === this.drawnKey && nowMs - this.drawnMs < 250) return;
+    this.drawnKey = key;
+    this.drawnMs = nowMs;
     if (!this.fittedOnce && s.ids.length > 0 && s.target) {
       this.fit();
       this.fittedOnce = true;
@@ -171,39 +179,21 @@ export class MapView {
       const p = this.plannedTarget;
       this.camera.fit(p.x - this.radius_m * 1.5, p.y - this.radius_m * 1.5, p.x + this.radius_m * 1.5, p.y + this.radius_m * 1.5);
     }
-    if (this.follow && s.target) this.camera.centre(s.target.x, s.target.y);
-    const cam = this.camera;
-    const last = this.lastCam;
-    if (cam.version !== this.seenCamera) {
-      if (last && last.scale === cam.scale && last.w === cam.width && last.h === cam.height && s.stateVersion === this.seenState + 1) {
-        // A pure translation (following the target): move the layer, add the new segments.
-        this.shiftTrails((last.cx - cam.cx) * cam.scale * this.dpr, (cam.cy - last.cy) * cam.scale * this.dpr);
-        this.addTrailSegments(nowMs);
-      } else if (last && last.scale === cam.scale && last.w === cam.width && last.h === cam.height && s.stateVersion === this.seenState) {
-        this.shiftTrails((last.cx - cam.cx) * cam.scale * this.dpr, (cam.cy - last.cy) * cam.scale * this.dpr);
-      } else {
-        this.restrokeTrails(nowMs);
-      }
-      this.seenCamera = cam.version;
-      this.seenState = s.stateVersion;
-      this.lastCam = { cx: cam.cx, cy: cam.cy, scale: cam.scale, w: cam.width, h: cam.height };
-    } else if (s.stateVersion !== this.seenState) {
-      if (s.stateVersion === this.seenState + 1) this.addTrailSegments(nowMs);
-      else this.restrokeTrails(nowMs); // several frames since the last draw: their segments too
-      this.seenState = s.stateVersion;
+    if (this.follow && s.target) {
+      // Follow with a one-pixel dead band: the target estimate's jitter must not move the view.
+      const c = this.camera;
+      if (Math.abs(s.target.x - c.cx) * c.scale >= 1 || Math.abs(s.target.y - c.cy) * c.scale >= 1) c.centre(s.target.x, s.target.y);
     }
+    const cam = this.camera;
+    this.trails.update(nowMs, this.dpr);
     const ctx = this.ctx;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.fillStyle = "#0f1720";
-    ctx.fillRect(0, 0, this.canvas.width, this.canvas.height);
+    ctx.clearRect(0, 0, this.canvas.width, this.canvas.height); // transparent: the trail layer is below
     ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     this.drawGrid();
     const target = s.target ?? this.plannedTarget;
     if (target) this.drawTarget(target.x, target.y);
     this.drawEdges();
-    ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.drawImage(this.trails, 0, 0);
-    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     this.drawUavs(nowMs);
     this.drawScaleBar();
     if (s.ids.length === 0) {
@@ -213,84 +203,6 @@ export class MapView {
       ctx.fillText(this.emptyText, cam.width / 2, 40);
       ctx.textAlign = "start";
     }
-  }
-
-  private trailStroke(ctx: CanvasRenderingContext2D, link: Link, path: Path2D, alpha = 1): void {
-    ctx.globalAlpha = alpha;
-    ctx.strokeStyle = LINK_COLOUR[link];
-    ctx.lineWidth = 1.5;
-    ctx.stroke(path);
-  }
-
-  private shiftTrails(dxPx: number, dyPx: number): void {
-    const a = this.trails;
-    const b = this.spare;
-    if (b.width !== a.width || b.height !== a.height) {
-      b.width = a.width;
-      b.height = a.height;
-    }
-    const bctx = b.getContext("2d")!;
-    bctx.setTransform(1, 0, 0, 1, 0, 0);
-    bctx.clearRect(0, 0, b.width, b.height);
-    // Whole pixels only (no resampling blur); the remainder is carried to the next shift.
-    const tx = dxPx + this.residual[0];
-    const ty = dyPx + this.residual[1];
-    const rx = Math.round(tx);
-    const ry = Math.round(ty);
-    this.residual = [tx - rx, ty - ry];
-    bctx.drawImage(a, rx, ry);
-    this.trails = b;
-    this.spare = a;
-    this.tctx = bctx;
-  }
-
-  private restrokeTrails(nowMs: number): void {
-    this.residual = [0, 0];
-    const s = this.store;
-    const ctx = this.tctx;
-    ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.clearRect(0, 0, this.trails.width, this.trails.height);
-    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
-    const cam = this.camera;
-    // Segment k (from point k+1 to point k, k = 0 newest) fades as the layer would have faded it.
-    for (let k = TRAIL - 2; k >= 0; k--) {
-      const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
-      for (let i = 0; i < s.ids.length; i++) {
-        const a = s.trailPoint(i, k + 1);
-        const b = s.trailPoint(i, k);
-        if (!a || !b) continue;
-        const p = paths[s.link(i, nowMs)];
-        p.moveTo(cam.sx(a[0]), cam.sy(a[1]));
-        p.lineTo(cam.sx(b[0]), cam.sy(b[1]));
-      }
-      const alpha = (1 - FADE) ** k;
-      for (const l of ["active", "stale", "lost"] as Link[]) this.trailStroke(ctx, l, paths[l], alpha);
-    }
-    ctx.globalAlpha = 1;
-  }
-
-  private addTrailSegments(nowMs: number): void {
-    const s = this.store;
-    const ctx = this.tctx;
-    ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.globalCompositeOperation = "destination-out";
-    ctx.fillStyle = `rgba(0,0,0,${FADE})`;
-    ctx.fillRect(0, 0, this.trails.width, this.trails.height);
-    ctx.globalCompositeOperation = "source-over";
-    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
-    const cam = this.camera;
-    const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
-    for (let i = 0; i < s.ids.length; i++) {
-      if (s.arrivedMs[i] < s.lastFrameMs) continue; // not in this frame
-      const a = s.trailPoint(i, 1);
-      const b = s.trailPoint(i, 0);
-      if (!a || !b) continue;
-      const p = paths[s.link(i, nowMs)];
-      p.moveTo(cam.sx(a[0]), cam.sy(a[1]));
-      p.lineTo(cam.sx(b[0]), cam.sy(b[1]));
-    }
-    for (const l of ["active", "stale", "lost"] as Link[]) this.trailStroke(ctx, l, paths[l]);
-    ctx.globalAlpha = 1;
   }
 
   private drawGrid(): void {
@@ -345,9 +257,8 @@ export class MapView {
     const s = this.store;
     const cam = this.camera;
     const ctx = this.ctx;
-    ctx.strokeStyle = "rgba(160, 190, 230, 0.55)";
-    ctx.fillStyle = "rgba(160, 190, 230, 0.8)";
-    ctx.lineWidth = 1;
+    const lines = new Path2D();
+    const heads = new Path2D();
     for (const [listener, source] of this.edges) {
       const i = s.index.get(listener);
       const j = s.index.get(source);
@@ -358,17 +269,18 @@ export class MapView {
       const ux = (bx - ax) / len, uy = (by - ay) / len;
       // Offset to the right of the direction so i→j and j→i are both visible.
       ax += -uy * 3 + ux * 12; ay += ux * 3 + uy * 12; bx += -uy * 3 - ux * 12; by += ux * 3 - uy * 12;
-      ctx.beginPath();
-      ctx.moveTo(ax, ay);
-      ctx.lineTo(bx, by);
-      ctx.stroke();
-      ctx.beginPath();
-      ctx.moveTo(bx, by);
-      ctx.lineTo(bx - ux * 8 - uy * 4, by - uy * 8 + ux * 4);
-      ctx.lineTo(bx - ux * 8 + uy * 4, by - uy * 8 - ux * 4);
-      ctx.closePath();
-      ctx.fill();
+      lines.moveTo(ax, ay);
+      lines.lineTo(bx, by);
+      heads.moveTo(bx, by);
+      heads.lineTo(bx - ux * 8 - uy * 4, by - uy * 8 + ux * 4);
+      heads.lineTo(bx - ux * 8 + uy * 4, by - uy * 8 - ux * 4);
+      heads.closePath();
     }
+    ctx.strokeStyle = "rgba(160, 190, 230, 0.55)";
+    ctx.fillStyle = "rgba(160, 190, 230, 0.8)";
+    ctx.lineWidth = 1;
+    ctx.stroke(lines);
+    ctx.fill(heads);
   }
 
   private drawUavs(nowMs: number): void {

@@ -58,12 +58,16 @@ export class Store {
   trail = new Float32Array(0);
   trailHead = new Uint8Array(0);
   trailLen = new Uint8Array(0);
+  /** Samples taken per UAV since the store was reset (the trail layer draws what is new). */
+  count = new Float64Array(0);
 
   target: { x: number; y: number } | null = null;
   lastT = NaN;
   lastFrameMs = NaN;
   stateVersion = 0;
   fleetVersion = 0;
+  /** Bumped by every reset (another mission shown): layers drawn from older data start again. */
+  epoch = 0;
 
   radius = new Series();
   spacing = new Series();
@@ -84,9 +88,10 @@ export class Store {
 
   /** Forget every UAV, series and event (another mission is shown). */
   reset(): void {
-    const keep = { feed: this.feed, v: Math.max(this.fleetVersion, this.stateVersion, this.eventsVersion) + 1 };
+    const keep = { feed: this.feed, v: Math.max(this.fleetVersion, this.stateVersion, this.eventsVersion) + 1, epoch: this.epoch + 1 };
     Object.assign(this, new Store(this.now));
     this.feed = keep.feed;
+    this.epoch = keep.epoch;
     this.fleetVersion = this.stateVersion = this.eventsVersion = keep.v;
   }
 
@@ -109,6 +114,7 @@ export class Store {
     this.trail = grow(this.trail, n * TRAIL * 2);
     this.trailHead = grow(this.trailHead, n, 0);
     this.trailLen = grow(this.trailLen, n, 0);
+    this.count = grow(this.count, n, 0);
     this.modes.push("?");
     this.serverLink.push(null);
     this.fleetVersion += 1;
@@ -145,6 +151,7 @@ export class Store {
       this.trail[(i * TRAIL + head) * 2] = c.x_m[k];
       this.trail[(i * TRAIL + head) * 2 + 1] = c.y_m[k];
       if (this.trailLen[i] < TRAIL) this.trailLen[i] += 1;
+      this.count[i] += 1;
       if (Number.isFinite(c.range_m[k]) && Number.isFinite(c.bearing_rad[k])) {
         tx += c.x_m[k] - c.range_m[k] * Math.cos(c.bearing_rad[k]);
         ty += c.y_m[k] - c.range_m[k] * Math.sin(c.bearing_rad[k]);

@@ -185,6 +185,7 @@ export class FleetTable {
       setText(cells[1].firstElementChild!, row.id);
       setText(cells[2], Number.isFinite(row.slot) ? String(row.slot) : "–");
       setText(cells[3], row.neighbours || "–");
+      if ((cells[3] as HTMLElement).title !== row.neighbours) (cells[3] as HTMLElement).title = row.neighbours;
       setText(cells[4], row.mode);
       setText(cells[5], `${row.link} (${Number.isFinite(row.age_s) ? `${row.age_s.toFixed(1)} s` : "never"})`);
       setText(cells[6], fmt(row.radius_error_m, 2));
