@@ -114,6 +114,8 @@ class Watched:
     expected: list[tuple[str, int]] = field(default_factory=lambda: [("/api/v1/tokens", 403)])
     """(path, status) of refusals the page causes on purpose; Chromium logs each failed load as a
     console error. The role probe (GET /api/v1/tokens → 403 for a non-admin, console/session.ts) is one."""
+    tolerated: list[re.Pattern[str]] = field(default_factory=list)
+    """Console errors a test causes on purpose (e.g. a refused connection while the server is down)."""
 
     def shot(self, name: str) -> Path:
         SHOTS.mkdir(parents=True, exist_ok=True)
@@ -149,6 +151,8 @@ def watched(browser: Browser, station: Station, request: pytest.FixtureRequest) 
         failed = re.match(r"Failed to load resource: the server responded with a status of (\d+)", msg.text)
         url = str(msg.location.get("url", ""))
         if failed and any(url.split("?")[0].endswith(p) and int(failed[1]) == st for p, st in w.expected):
+            return
+        if any(t.search(msg.text) for t in w.tolerated):
             return
         w.errors.append(f"{msg.text} ({url})")
 

@@ -9,6 +9,7 @@ move (the map's pixels change), the charts get points, one UAV is held and the m
 from __future__ import annotations
 
 import hashlib
+import re
 import time
 
 import pytest
@@ -133,6 +134,14 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
     watched.shot("07c-events")
 
+    # A killed agent host: its UAVs are never shown as fresh — the word, not only the colour.
+    station.system.kill("host-b")
+    page.get_by_role("tab", name="Fleet").click()
+    for u in UAVS[2:]:
+        expect(page.locator(f'.trow[data-id="{u}"] .c-link')).to_contain_text("lost", timeout=10_000)
+    expect(page.locator(".chips")).to_contain_text("2 lost")
+    watched.shot("07d-host-killed")
+
     page.get_by_role("tab", name="Missions").click()
     page.get_by_role("button", name="Abort mission").click()
     expect(dialog).to_contain_text(station.mission_id)
@@ -141,3 +150,24 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     r = api(station, "GET", f"/api/v1/missions/{station.mission_id}", "viewer")
     assert r.json()["state"] == "aborted"
     watched.shot("08-aborted")
+
+
+def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watched: Watched, station: Station) -> None:
+    page = watched.page
+    # While the server is down, Chromium logs each refused request and WebSocket; nothing else may appear.
+    watched.tolerated += [
+        re.compile(
+            r"net::ERR_(CONNECTION_REFUSED|CONNECTION_RESET|CONNECTION_CLOSED|SOCKET_NOT_CONNECTED|EMPTY_RESPONSE)"
+        ),
+        re.compile(r"WebSocket connection to 'ws://127\.0\.0\.1"),
+    ]
+    watched.sign_in(station.tokens["viewer"])
+    expect(page.locator("#feed")).to_have_text("feed: live", timeout=15_000)
+    station.system.stop("server")
+    expect(page.locator("#feed")).to_contain_text("reconnecting (attempt", timeout=15_000)
+    expect(page.locator("#ready")).to_contain_text("server not ready", timeout=15_000)
+    watched.shot("10-server-down")
+    station.system.serve()
+    expect(page.locator("#feed")).to_have_text("feed: live", timeout=40_000)
+    expect(page.locator("#ready")).to_have_text("server ready", timeout=15_000)
+    watched.shot("11-server-back")

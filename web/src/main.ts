@@ -285,8 +285,9 @@ $<HTMLSelectElement>("window").addEventListener("change", (e) => {
 async function pollReady(): Promise<void> {
   try {
     const r = await api.readiness();
-    const bad = Object.entries(r.checks).filter(([, v]) => v !== true && v !== "ok" && !(typeof v === "object" && v !== null && (v as { ok?: boolean }).ok === true));
-    ready = { ready: r.ready, why: r.ready ? "" : bad.map(([k]) => k).join(", ") || "starting" };
+    // /readyz checks are words per part: "ok", or what is wrong with it (server/station.py).
+    const bad = Object.entries(r.checks).filter(([, v]) => v !== "ok");
+    ready = { ready: r.ready, why: r.ready ? "" : bad.map(([k, v]) => `${k} ${String(v)}`).join(", ") || "starting" };
   } catch (e) {
     ready = { ready: false, why: e instanceof ApiError ? e.detail : String(e) };
   }
@@ -310,9 +311,11 @@ function frame(now: number): void {
     const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
     const feed = $("feed");
     setText(feed, `feed: ${words}`);
+    feed.title = feed.textContent ?? "";
     feed.className = `pill ${cls}`;
     const rd = $("ready");
     setText(rd, ready.ready ? "server ready" : `server not ready: ${ready.why}`);
+    rd.title = rd.textContent ?? "";
     rd.className = `pill ${ready.ready ? "good" : "bad"}`;
     const dr = $("dropped");
     dr.hidden = store.framesDropped === 0;

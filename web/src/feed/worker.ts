@@ -27,11 +27,8 @@ function onMessage(msg: Record<string, unknown>, bytes: number): void {
     case "dropped":
       post({ kind: "dropped", count: Number(msg.count) || 0 });
       break;
-    case "error":
-    case "subscribed":
+    default: // error, subscribed, pong, server_info and any op a later API adds
       post({ kind: "info", op: String(msg.op), detail: JSON.stringify(msg) });
-      break;
-    default:
       break;
   }
 }
