@@ -38,6 +38,7 @@ const dialog = $<HTMLDialogElement>("confirm");
 function confirmDialog(title: string, lines: string[]): Promise<boolean> {
   setText($("confirm-title"), title);
   $("confirm-body").replaceChildren(...lines.filter(Boolean).map((l) => el("p", { text: l })));
+  dialog.returnValue = ""; // Escape keeps the previous value: never let it confirm
   dialog.showModal();
   return new Promise((resolve) => {
     dialog.addEventListener("close", () => resolve(dialog.returnValue === "ok"), { once: true });

@@ -15,6 +15,28 @@ import { TrailLayer } from "./trails";
 
 export const LINK_COLOUR: Record<Link, string> = { active: "#2f9e55", stale: "#d98a00", lost: "#d0453a" };
 
+type Label = [number, number, string, Link, boolean];
+const LABEL_W = 70;
+const LABEL_H = 16;
+
+/** Labels for the map, at most 300: every selected, lost, stale or degraded UAV (its word must show,
+ * overlap or not), then active ones where they do not overlap another label (a coarse grid). */
+export function placeLabels(labels: Label[], selected: Set<string>): Label[] {
+  const rank = (l: Label) => (selected.has(l[2]) ? 0 : l[3] === "lost" ? 1 : l[3] === "stale" ? 2 : l[4] ? 3 : 4);
+  const taken = new Set<string>();
+  const out: Label[] = [];
+  for (const l of [...labels].sort((a, b) => rank(a) - rank(b))) {
+    const gx = Math.floor(l[0] / LABEL_W);
+    const gy = Math.floor(l[1] / LABEL_H);
+    const cells = [`${gx},${gy}`, `${gx + 1},${gy}`];
+    if (rank(l) === 4 && cells.some((c) => taken.has(c))) continue;
+    cells.forEach((c) => taken.add(c));
+    out.push(l);
+    if (out.length >= 300) break;
+  }
+  return out;
+}
+
 export class MapView {
   readonly camera = new Camera();
   follow = true;
@@ -291,8 +313,7 @@ export class MapView {
     const size = n > 200 ? 5 : 8;
     const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
     const degraded = new Path2D();
-    const labels: [number, number, string, Link, boolean][] = [];
-    const showIds = n <= 64 || cam.scale > 1.5;
+    const labels: Label[] = [];
     for (let i = 0; i < n; i++) {
       if (!Number.isFinite(s.x[i])) continue;
       const px = cam.sx(s.x[i]);
@@ -311,7 +332,7 @@ export class MapView {
         degraded.moveTo(px + size * 2.2, py);
         degraded.arc(px, py, size * 2.2, 0, 2 * Math.PI);
       }
-      if (showIds || link !== "active" || s.degraded[i] || this.selected.has(s.ids[i])) labels.push([px, py, s.ids[i], link, s.degraded[i] === 1]);
+      labels.push([px, py, s.ids[i], link, s.degraded[i] === 1]);
     }
     for (const l of ["active", "stale", "lost"] as Link[]) {
       ctx.fillStyle = LINK_COLOUR[l];
@@ -325,7 +346,7 @@ export class MapView {
     ctx.stroke(degraded);
     ctx.setLineDash([]);
     ctx.font = "12px system-ui, sans-serif";
-    for (const [px, py, id, link, deg] of labels.slice(0, 300)) {
+    for (const [px, py, id, link, deg] of placeLabels(labels, this.selected)) {
       const words = [id, link === "active" ? "" : link, deg ? "degraded" : ""].filter(Boolean).join(" · ");
       ctx.fillStyle = link === "active" ? "#d7e3f0" : LINK_COLOUR[link];
       ctx.fillText(words, px + size + 6, py - size);

@@ -77,6 +77,7 @@ export class Store {
   metrics: Record<string, unknown> | null = null;
 
   events: MissionEvent[] = [];
+  private eventKeys = new Set<string>();
   eventsVersion = 0;
   alerts = new Map<string, Alert>();
 
@@ -210,8 +211,15 @@ export class Store {
 
   /** One mission event (WebSocket or `GET .../events`): history, alerts, the server's link word. */
   applyEvent(e: MissionEvent): void {
+    // The history (GET) and the feed overlap for a moment after a subscribe: each event once.
+    const key = `${e.type}|${e.stamp_ns}|${e.t_s}|${JSON.stringify(e.detail ?? {})}`;
+    if (this.eventKeys.has(key)) return;
+    this.eventKeys.add(key);
     this.events.push(e);
-    if (this.events.length > MAX_EVENTS) this.events.splice(0, this.events.length - MAX_EVENTS);
+    if (this.events.length > MAX_EVENTS) {
+      this.events.splice(0, this.events.length - MAX_EVENTS);
+      if (this.eventKeys.size > 2 * MAX_EVENTS) this.eventKeys = new Set([...this.eventKeys].slice(-MAX_EVENTS));
+    }
     const d = e.detail ?? {};
     if (e.type === "alert.raised" || e.type === "alert.updated") this.noteAlert(d);
     else if (e.type === "alert.cleared") this.alerts.delete(alertKey(String(d.kind), (d.uav_ids as string[]) ?? []));

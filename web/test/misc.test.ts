@@ -92,3 +92,27 @@ describe("camera", () => {
     expect(niceLength(0.2, 120)).toBe(500);
   });
 });
+
+describe("map labels", async () => {
+  const { placeLabels } = await import("../src/map");
+  it("never hides a lost, stale or selected UAV's word behind an active one", () => {
+    const labels: Parameters<typeof placeLabels>[0] = [
+      [100, 100, "uav-a", "active", false],
+      [102, 101, "uav-b", "lost", false],
+      [104, 102, "uav-c", "stale", false],
+      [400, 100, "uav-d", "active", false],
+      [103, 100, "uav-e", "active", false],
+    ];
+    const ids = placeLabels(labels, new Set()).map((l) => l[2]);
+    expect(ids).toContain("uav-b");
+    expect(ids).toContain("uav-c");
+    expect(ids).toContain("uav-d");
+    expect(ids).not.toContain("uav-a"); // same cell as the lost one
+    const sel = placeLabels(labels, new Set(["uav-e"])).map((l) => l[2]);
+    expect(sel[0]).toBe("uav-e");
+  });
+  it("places at most 300", () => {
+    const many: Parameters<typeof placeLabels>[0] = Array.from({ length: 2000 }, (_, i) => [i * 100, 0, `u${i}`, "active", false]);
+    expect(placeLabels(many, new Set()).length).toBe(300);
+  });
+});

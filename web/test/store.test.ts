@@ -65,6 +65,15 @@ describe("Store", () => {
     expect(st.minSep.cols[0][0]).toBe(80);
   });
 
+  it("keeps each event once when the history and the feed overlap", () => {
+    const st = new Store(() => 0);
+    const e = { type: "mission.started", mission_id: "m-1", detail: { n: 4 }, t_s: 0, stamp_ns: 17 };
+    st.applyEvent(e);
+    st.applyEvent({ ...e, detail: { n: 4 } });
+    st.applyEvent({ ...e, stamp_ns: 18 });
+    expect(st.events.map((x) => x.stamp_ns)).toEqual([17, 18]);
+  });
+
   it("applies a 1000-UAV frame quickly (the feed's 10 Hz budget is 100 ms)", () => {
     const st = new Store(() => 0);
     const frames = Array.from({ length: 20 }, (_, k) =>
