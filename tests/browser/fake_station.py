@@ -164,6 +164,7 @@ def app(web_dist: Path, n: int) -> Starlette:
         await socket.send_text(
             json.dumps({"op": "subscribed", "mission_id": msg["mission_id"], "channels": ["state"], "max_rate_hz": 10})
         )
+        await socket.send_text(json.dumps({"op": "dropped", "count": 3}))  # as a slow client would be told
         t0 = time.monotonic()
         try:
             while True:

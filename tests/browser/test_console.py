@@ -74,6 +74,23 @@ def test_an_infeasible_field_shows_its_reason(watched: Watched, station: Station
     expect(page.locator("#n-f-standoff_radius_m")).to_contain_text("greater than 0", timeout=10_000)
     watched.shot("03-infeasible-field")
 
+    # Made feasible again, the form creates a draft, which opens; then it is deleted.
+    page.get_by_label("Standoff radius r_d (m)").fill("300")
+    page.get_by_label("Turn rate max (rad/s)").fill("0.3")
+    page.get_by_label("Name", exact=True).fill("browser-made")
+    create = page.get_by_role("button", name="Create mission")
+    expect(create).to_be_enabled(timeout=10_000)
+    create.click()
+    title = page.locator(".missions-panel h3").first
+    expect(title).to_contain_text("browser-made", timeout=10_000)
+    expect(title).to_contain_text("draft")
+    made = title.inner_text().split(" — ")[1]
+    page.get_by_role("button", name="Delete mission").click()
+    expect(page.locator("dialog#confirm")).to_contain_text(made)
+    page.locator("dialog#confirm").get_by_role("button", name="Confirm").click()
+    expect(page.locator(".missions-panel .results")).to_contain_text(f"deleted {made}", timeout=10_000)
+    assert api(station, "GET", f"/api/v1/missions/{made}", "viewer").status_code == 404
+
 
 def _map_digest(watched: Watched) -> str:
     return hashlib.sha256(watched.page.locator("#map").screenshot()).hexdigest()
@@ -81,6 +98,7 @@ def _map_digest(watched: Watched) -> str:
 
 def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, station: Station) -> None:
     page = watched.page
+    page.goto(f"{station.base}/#/mission/{station.mission_id}/missions")
     watched.sign_in(station.tokens["operator"])
     expect(page.locator("#role")).to_have_text("signed in as operator", timeout=10_000)
     page.get_by_role("tab", name="Missions").click()

@@ -65,6 +65,7 @@ def test_a_thousand_uavs_at_10_hz_keep_the_console_responsive() -> None:
             page.get_by_role("button", name="Sign in").click()
             expect(page.locator("#role")).to_have_text("signed in as admin", timeout=10_000)
             expect(page.locator(".chips")).to_contain_text(f"{N} active", timeout=20_000)
+            expect(page.locator("#dropped")).to_have_text("frames dropped: 3")  # the server's notice, shown
             page.wait_for_timeout(2000)
             cpu0, t0 = chromium_cpu_s(others), time.monotonic()
             fps, worst_ms = page.evaluate(FPS)

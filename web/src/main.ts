@@ -105,8 +105,8 @@ async function signIn(candidate: string): Promise<void> {
   ($("token") as HTMLInputElement).value = "";
   applyRole();
   connectFeed();
+  route(); // a mission named in the hash wins over the automatic pick
   await refreshMissions();
-  route();
 }
 
 function signOut(): void {

@@ -198,7 +198,7 @@ export class FleetTable {
   private async command(op: UavOp): Promise<void> {
     const ids = [...this.selected].sort();
     if (ids.length === 0) return;
-    const ok = await this.confirmDialog(`${op} ${ids.length} UAV${ids.length === 1 ? "" : "s"}?`, [
+    const ok = await this.confirmDialog(`${op[0].toUpperCase()}${op.slice(1)} ${ids.length} UAV${ids.length === 1 ? "" : "s"}?`, [
       `Send “${op}” to: ${ids.join(", ")}`,
       op === "return" || op === "release" ? "They leave the formation; the mission is re-planned without them." : "",
     ]);

@@ -95,7 +95,7 @@ export class MissionsPanel {
       return;
     }
     if (op !== "start") {
-      const ok = await this.confirmDialog(`${op} mission ${m.id}?`, [`${m.name}: ${m.uavs.length || (m.spec.uavs as unknown[])?.length || 0} UAVs`]);
+      const ok = await this.confirmDialog(`${op[0].toUpperCase()}${op.slice(1)} mission ${m.id}?`, [`${m.name}: ${m.uavs.length || (m.spec.uavs as unknown[])?.length || 0} UAVs`]);
       if (!ok) return;
     }
     this.result.textContent = `${op} ${m.id}…`;
