@@ -119,6 +119,10 @@ class Settings(BaseSettings):
     ws_max_rate_hz: float = Field(10.0, gt=0, le=10, description="frames per second per client, at most 10")
     ws_queue_size: int = Field(256, ge=1, le=100_000)
     ws_max_message_bytes: int = Field(64 * 1024, ge=256, le=16 * 1024 * 1024)
+    web_dir: Path | None = Field(
+        None,
+        description="folder of the built console (index.html, assets/); default: web/dist of the source checkout",
+    )
     ws_compression: bool = Field(
         False,
         description="permessage-deflate on WebSocket frames: a few times fewer bytes for remote clients, "
@@ -130,6 +134,13 @@ class Settings(BaseSettings):
     def _finite(cls, v: Any) -> Any:
         if isinstance(v, float) and not math.isfinite(v):
             raise ValueError("must be a finite number")
+        return v
+
+    @field_validator("web_dir")
+    @classmethod
+    def _web_dir(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_dir():
+            raise ValueError(f"{v} is not a folder (the built console: web/dist after `make run`)")
         return v
 
     @field_validator("database_url")

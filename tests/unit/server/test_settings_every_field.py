@@ -34,6 +34,7 @@ MALFORMED: dict[str, str] = {
     "ws_queue_size": "0",
     "ws_max_message_bytes": "100",
     "ws_compression": "2",
+    "web_dir": "/nonexistent/skyring-web",
 }
 """One malformed value per field (a new setting without one here fails the first test)."""
 
