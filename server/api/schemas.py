@@ -387,6 +387,7 @@ class MissionMetricsOut(BaseModel):
     radius_error_max_m: float | None = None
     spacing_error_max_deg: float | None = None
     airspeed_mps: dict[str, float | None] | None = None
+    link: dict[str, str | None] | None = Field(None, description="per UAV: active, stale, lost (null: unknown)")
     min_separation_m: float | None = None
     converged: bool | None = None
     converged_at_s: float | None = None
@@ -412,6 +413,7 @@ class MissionMetricsOut(BaseModel):
                     "radius_error_max_m": 0.01,
                     "spacing_error_max_deg": None,
                     "airspeed_mps": {"uav-1": 20.0},
+                    "link": {"uav-1": "active"},
                     "min_separation_m": None,
                     "converged": True,
                     "converged_at_s": 60.3,

@@ -20,7 +20,8 @@ Metrics (JSON-ready: finite numbers, ``None`` where unknown; per-UAV dicts in sl
   has the error of the gap ahead of it, ``wrap(g_i - 2 pi/n)``, ``g_i = theta_{i+1} - theta_i``
   (the closing gap ``theta_1 + 2 pi - theta_n`` for the last slot). Unknown when the UAV's or the
   neighbour's bearing is;
-* horizontal minimum separation over all pairs (m), airspeed per UAV (m/s).
+* horizontal minimum separation over all pairs (m), airspeed per UAV (m/s), link per UAV
+  (``active`` / ``stale`` / ``lost`` of :mod:`server.fleet.registry`, ``None`` when unknown).
 
 Convergence: every formation UAV reporting (a state, and a link not stale or lost when the link is
 known), ``|radius error| < radius_tolerance_m`` and every spacing error ``< spacing_tolerance_deg``
@@ -36,7 +37,8 @@ Alerts, one per (kind, set of UAVs), raised and cleared with hysteresis so a 10 
   vertical > 1.1 V;
 * ``constraint`` — airspeed outside ``[airspeed_min_mps, airspeed_max_mps]`` or
   ``|turn_rate_radps| > turn_rate_max_radps`` (CONTROL_SPEC §2, S-2/S-3) by more than
-  ``constraint_tolerance`` (m/s, rad/s);
+  ``constraint_tolerance`` (m/s, rad/s), for a vehicle in flight: not one parked at its start
+  point before t0 (mode ``assigned``, or ``tracking`` with airspeed and turn rate 0 at ``t_s < 0``);
 * ``link`` — the UAV's link is ``stale`` or ``lost`` (server.fleet.registry);
 * ``degraded`` — the state says ``degraded``: the agent lacks some input, e.g. a neighbour's state.
 
@@ -440,6 +442,7 @@ class MissionMonitor:
             "radius_error_max_m": _max_abs(radius_err),
             "spacing_error_max_deg": _max_abs(spacing_err_deg),
             "airspeed_mps": dict(zip(ids, _nan_to_none(airspeed), strict=True)),
+            "link": dict(zip(ids, link_of, strict=True)),
             "min_separation_m": min_sep,
             "converged": converged,
             "converged_at_s": self._converged_at,
@@ -501,9 +504,10 @@ class MissionMonitor:
     ) -> None:
         """Constraint and degraded alerts (CONTROL_SPEC §2 limits; the agent's ``degraded`` flag)."""
         spec, tol = self.spec, self.constraint_tolerance
-        # limits bind a vehicle in flight: one parked at its start point until t0 ("assigned",
-        # airspeed 0) or one that left the formation is not a violation
-        flying = np.array([st is not None and st.mode in _JUDGED_MODES for st in got], dtype=bool)
+        # limits bind a vehicle in flight: one parked at its start point until t0 (mode "assigned",
+        # or "tracking" once started but before t0: airspeed and turn rate 0 at a negative mission
+        # time of this mission, as uav_agent publishes it) or one that left the formation is not a violation
+        flying = np.array([st is not None and st.mode in _JUDGED_MODES and not self._parked(st) for st in got])
         with np.errstate(invalid="ignore"):
             violates = (
                 present
@@ -538,6 +542,16 @@ class MissionMonitor:
                 {},
                 events,
             )
+
+    def _parked(self, st: UavState) -> bool:
+        """A vehicle of this mission held at its start point before t0 (DESIGN §7: ``t_s < 0``)."""
+        return (
+            st.mission_id is not None
+            and st.mission_id == self.mission_id
+            and st.t_s < 0.0
+            and st.airspeed_mps == 0.0
+            and st.turn_rate_radps == 0.0
+        )
 
     def _update_links(self, link_of: list[LinkState | None], t_s: float, events: list[Event]) -> None:
         """Link alerts for formation UAVs whose link is stale or lost (server.fleet.registry)."""

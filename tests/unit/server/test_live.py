@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from protocol import UavState
+from protocol import Command, UavState
 from server.fleet.registry import LinkState
 from server.live.monitor import ALERT_KINDS, MissionMonitor, MonitorUpdate, close_pairs
 from sim_core.formation import plan_formation
@@ -426,12 +426,14 @@ def test_metrics_and_events_are_json_ready(make_state: StateFactory) -> None:
         "radius_error_max_m",
         "spacing_error_max_deg",
         "airspeed_mps",
+        "link",
         "min_separation_m",
         "converged",
         "converged_at_s",
         "alerts",
     }
     assert set(m) == expected
+    assert m["link"] == {"uav-1": "stale", "uav-2": None, "uav-3": None, "uav-4": None}
     assert m["spacing_error_deg"]["uav-2"] is None and m["spacing_error_deg"]["uav-1"] is None
     assert m["radius_error_m"]["uav-2"] == pytest.approx(-RD)
     assert {a["kind"] for a in m["alerts"]} <= set(ALERT_KINDS)
@@ -552,3 +554,59 @@ def test_a_vehicle_parked_until_t0_is_not_a_constraint_violation(make_state: Sta
     flying = _states(make_state, [0, 90, 180, 270], t_s=1.0, airspeed_mps=0.0)
     raised = _events(mon.update(flying, _active(), 1.0), "constraint")
     assert [d["uav_ids"] for _, d in raised] == [[u] for u in IDS]
+
+
+def test_a_started_vehicle_parked_until_t0_is_not_a_violation(make_state: StateFactory) -> None:
+    """Once started (mode tracking) an agent still holds its vehicle at the start point until t0 and
+    publishes airspeed and turn rate 0 at t_s < 0: no alert. A state of another mission, or one
+    flying before t0 at 0 m/s airspeed, is judged."""
+    mon = _monitor()
+    parked = _states(make_state, SQUARE, t_s=-0.3, airspeed_mps=0.0, turn_rate_radps=0.0)
+    assert _events(mon.update(parked, _active(), -0.3), "constraint") == []
+    turning = _states(make_state, SQUARE, t_s=-0.2, airspeed_mps=0.0, turn_rate_radps=0.5)
+    assert len(_events(mon.update(turning, _active(), -0.2), "constraint")) == 4
+
+
+def test_a_clean_start_as_the_agents_fly_it_raises_no_alert() -> None:
+    """The paper's 4-UAV ring flown by the agent's own engine and state builder (uav_agent), started
+    with t0 1 s ahead, every published state fed to the monitor: no alert from before t0 to 5 s after
+    (it raised one constraint alert per UAV, "airspeed 0.00 m/s below min", just before t0)."""
+    from sim_core.formation import plan_for_spec
+    from sim_core.presets import load_preset
+    from uav_agent.engine import EngineConfig, EngineStats, advance
+    from uav_agent.host import AgentHost
+    from uav_agent.swarm import plan_assignments
+    from uav_agent.vehicle import Sample, Vehicle
+
+    spec = load_preset("paper-4uav-ring")
+    plans = plan_for_spec(spec)
+    mon = MissionMonitor(spec, [p.uav_id for p in plans], plans, mission_id="m-clean")
+    now_ns = 1_800_000_000_000_000_000
+    t0_ns = now_ns + 1_000_000_000
+    vehicles = {u.id: Vehicle(u.id, u.position_m[0], u.position_m[1], u.heading_rad, parked=True) for u in spec.uavs}
+    for uav_id, cmd in plan_assignments(spec, mission_id="m-clean", t0_ns=t0_ns, time_scale=1.0, target_id="t"):
+        v = vehicles[uav_id]
+        assert v.handle(cmd, now_ns, dt_s=0.05) == (True, "")
+        start = Command(op="start", command_id=f"s-{uav_id}", stamp_ns=now_ns, t_s=0.0, mission_id="m-clean")
+        assert v.handle(start, now_ns, dt_s=0.05) == (True, "") and v.mode == "tracking"
+    cfg, stats = EngineConfig(), EngineStats()
+    latest: dict[str, UavState] = {}
+    host = AgentHost.__new__(AgentHost)  # state_of reads only the vehicle: no session needed
+    events: list[tuple[str, dict[str, Any]]] = []
+    seen_t: list[float] = []
+
+    def on_due(v: Vehicle) -> None:
+        st = latest[v.uav_id] = host.state_of(v, now_ns)
+        seen_t.append(st.t_s)
+        sample = Sample(st.x_m, st.y_m, st.vx_mps, st.vy_mps, st.t_s, st.seq, now_ns * 1e-9)
+        for w in vehicles.values():  # what the agents' neighbour subscriptions deliver (DESIGN §1)
+            if w.mission is not None and v.uav_id in w.mission.neighbour_ids:
+                w.neighbours[v.uav_id] = sample
+
+    while now_ns < t0_ns + 5_000_000_000:
+        now_ns += 20_000_000
+        advance(list(vehicles.values()), now_ns, now_ns * 1e-9, cfg, stats, on_due)
+        if len(latest) == len(vehicles) and now_ns % 100_000_000 == 0:
+            events += mon.update(latest, dict.fromkeys(latest, "active"), (now_ns - t0_ns) * 1e-9).events
+    assert min(seen_t) < 0.0 < max(seen_t)  # parked states before t0 were fed, and flying ones after
+    assert [e for e in events if e[0].startswith("alert.")] == []
