@@ -2,7 +2,8 @@
 
 Settings are built here (or passed in), never at import time. The lifespan starts a
 :class:`~server.station.Station` (store migrations, Zenoh, writer, manager, recovery) in a worker
-thread, then its asyncio side (the live fan-out); on shutdown it closes WebSocket clients,
+thread, then its asyncio side (the live fan-out); it first puts the secret-redacting filter on every
+log handler (:mod:`server.logredact`); on shutdown it closes WebSocket clients,
 then stops every part in reverse order. The routers are one per resource under ``/api/v1``;
 ``/healthz``, ``/readyz`` and ``/metrics`` are also at the root. The dashboard (``web/``), when
 built, is served at ``/``.
@@ -20,6 +21,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 
+from server import logredact
 from server.api.audit import AuditMiddleware
 from server.api.auth import route_refusal
 from server.api.errors import ErrorBody, install_error_handlers
@@ -28,6 +30,8 @@ from server.api.routes.feasibility import router as feasibility_router
 from server.api.routes.health import router as health_router
 from server.api.routes.mission_data import router as mission_data_router
 from server.api.routes.missions import router as missions_router
+from server.api.routes.presets import router as presets_router
+from server.api.routes.session import router as session_router
 from server.api.routes.tokens import router as tokens_router
 from server.api.routes.uavs import router as uavs_router
 from server.api.routes.ws import router as ws_router
@@ -62,6 +66,7 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        logredact.install()  # uvicorn has set its handlers up by now: no token in any log line
         station = Station(cfg, version=version)
         try:
             await asyncio.to_thread(station.start)
@@ -87,6 +92,8 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
             {"name": "mission data", "description": "graph, telemetry, metrics and events of a mission"},
             {"name": "uavs", "description": "the fleet and its commands"},
             {"name": "feasibility", "description": "validate a MissionSpec without creating it"},
+            {"name": "presets", "description": "the mission specifications shipped with the server"},
+            {"name": "session", "description": "who the caller is; one-use tickets for the WebSocket"},
             {"name": "tokens", "description": "API tokens (admin)"},
             {"name": "audit", "description": "the audit trail of every write (admin)"},
             {"name": "health", "description": "liveness, readiness, Prometheus metrics"},
@@ -101,6 +108,8 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
         mission_data_router,
         uavs_router,
         feasibility_router,
+        presets_router,
+        session_router,
         tokens_router,
         audit_router,
         health_router,

@@ -157,7 +157,9 @@ class Station:
             max_message_bytes=s.ws_max_message_bytes,
             mission_exists=functools.partial(mission_exists, self.engine),
         )
-        self.events = EventLog(self.engine, publish=self.hub.publish_events)
+        self.events = EventLog(
+            self.engine, publish=self.hub.publish_events, publish_station=self.hub.publish_station_events
+        )
         self.session = zenoh.open(self._zenoh_config())
         # with storage in its own process, states come from it, decoded once (server.ingest.relay)
         self.bus = ZenohBus(self.session, self.keys, subscribe_states=self.storage is None)

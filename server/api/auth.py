@@ -11,6 +11,8 @@ creates, starts, aborts and commands; an admin also manages tokens.
   revoked token from the cache at once; a token revoked by another process is refused at
   the latest ``cache_ttl_s`` later. ``last_used_at`` is written at most once per cache
   period (on each cache miss). With auth disabled every caller is :data:`ANONYMOUS_ADMIN`.
+  It also holds the one-use WebSocket tickets (:attr:`Authenticator.tickets`,
+  :meth:`Authenticator.redeem_ticket`); forgetting a token drops its tickets.
 * :meth:`Authenticator.bootstrap_admin` makes sure the first start leaves an admin token:
   ``SKYRING_ADMIN_TOKEN`` stored as a static token (:mod:`server.store.tokens`), or a
   generated one whose plaintext the caller prints once.
@@ -36,6 +38,7 @@ from sqlalchemy import Engine
 from starlette.requests import HTTPConnection, Request
 
 from server.api.errors import ApiError
+from server.services.tickets import TicketBook
 from server.store import repo
 from server.store.db import writes
 from server.store.errors import AlreadyExists
@@ -124,6 +127,8 @@ class Authenticator:
         self._lock = threading.Lock()
         self._cache: dict[str, _Entry] = {}
         self._generation = 0  # bumped by every invalidation; a look-up that raced one is not cached
+        self.tickets: TicketBook[Principal] = TicketBook(clock=clock)
+        """One-use WebSocket tickets (:mod:`server.services.tickets`); a revoked token's go with it."""
 
     @property
     def enabled(self) -> bool:
@@ -157,6 +162,12 @@ class Authenticator:
                 self._store(key, _Entry(principal, self._clock() + self._ttl_s))
         return principal
 
+    def redeem_ticket(self, ticket: str) -> Principal | None:
+        """The principal a one-use WebSocket ticket was issued to (the ticket is used up), or None."""
+        if not self._enabled:
+            return ANONYMOUS_ADMIN
+        return self.tickets.redeem(ticket)
+
     def revoke(self, token_id: str, *, keep_last_admin: bool = True) -> bool:
         """Revoke a token and drop it from the cache; False if there is no such active token.
 
@@ -173,12 +184,14 @@ class Authenticator:
             self._generation += 1
             for key in [k for k, e in self._cache.items() if e.principal.token_id == token_id]:
                 del self._cache[key]
+        self.tickets.forget(token_id)
 
     def clear(self) -> None:
         """Drop the whole cache."""
         with self._lock:
             self._generation += 1
             self._cache.clear()
+        self.tickets.clear()
 
     def bootstrap_admin(self, admin_token: str | None) -> str | None:
         """Make sure an admin token exists (first start); the plaintext to print once, or None.

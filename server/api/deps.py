@@ -4,7 +4,8 @@ Routes take the service they call as a dependency (``missions: MissionsDep``) an
 into the station's parts (:data:`StationDep`, the station itself, is for the health probes,
 which report on those parts). Each alias answers 503 ``unavailable`` while the ground station is
 starting. :data:`TokensDep` needs only the station's ``engine`` and ``auth`` (an app that
-serves the token routes alone, as the auth tests build, has no other part).
+serves the token routes alone, as the auth tests build, has no other part), :data:`TicketsDep`
+only its ``auth``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from server.services.events import EventLog
 from server.services.fleet import FleetService
 from server.services.mission_data import MissionData
 from server.services.missions import MissionService
+from server.services.tickets import TicketBook
 from server.services.tokens import TokenService
 from server.station import Station
 
@@ -28,6 +30,7 @@ __all__ = [
     "FleetDep",
     "MissionsDep",
     "StationDep",
+    "TicketsDep",
     "TokensDep",
     "get_services",
     "get_station",
@@ -80,9 +83,18 @@ def _tokens(request: Request) -> TokenService:
     return TokenService(station.engine, station.auth)
 
 
+def _tickets(request: Request) -> TicketBook[Any]:
+    book = getattr(getattr(_station(request), "auth", None), "tickets", None)
+    if not isinstance(book, TicketBook):
+        raise ApiError(503, "the ground station is starting", "unavailable")
+    return book
+
+
 StationDep = Annotated[Station, Depends(get_station)]
 MissionsDep = Annotated[MissionService, Depends(_missions)]
 DataDep = Annotated[MissionData, Depends(_data)]
 FleetDep = Annotated[FleetService, Depends(_fleet)]
 EventsDep = Annotated[EventLog, Depends(_events)]
 TokensDep = Annotated[TokenService, Depends(_tokens)]
+TicketsDep = Annotated[TicketBook[Any], Depends(_tickets)]
+"""The one-use WebSocket tickets (held by the station's Authenticator: a revoked token's go with it)."""

@@ -90,6 +90,7 @@ SERVICE_ERRORS: dict[type[se.ServiceError], tuple[int, str]] = {
     se.MissionNotFound: (404, "not_found"),
     se.UavNotFound: (404, "not_found"),
     se.TokenNotFound: (404, "not_found"),
+    se.PresetNotFound: (404, "not_found"),
     se.InvalidState: (409, "invalid_state"),
     se.JoinRefused: (409, "join_refused"),
     se.StartFailed: (409, "start_failed"),

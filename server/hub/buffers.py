@@ -36,16 +36,21 @@ for long:
   with their own clocks) has no rounds to wait for: when less than half of a frame's samples
   were of its newest round, the next flushes go on the period alone (judged again at each one).
 
-:class:`OutQueue` — what is waiting to go out on one socket: a small control lane (acks,
-errors, pongs; sent first) and a data lane of ``size`` frames. A full lane drops its oldest
-message; drops are counted and reported by :meth:`OutQueue.pop` as one ``dropped`` notice
-ahead of the next message. Used from the event loop only.
+:class:`OutQueue` — what is waiting to go out on one socket, in three lanes: control (acks,
+errors, pongs; sent first), events (``event`` and ``station_event`` frames) and data (``state``
+and ``metrics`` frames, ``size`` of them). Events and data leave in the order they were queued,
+but each lane has its own bound: a slow client's state frames push out its oldest state frames,
+never an event (DESIGN §5: every event is delivered; foxglove's lesson, STYLE). A full lane
+drops its oldest message; drops are counted by kind and mission and reported by
+:meth:`OutQueue.pop` as one ``dropped`` notice ahead of the next message
+(:func:`server.hub.messages.dropped_notice`), so a client that lost events knows to fetch them
+(``GET /missions/{id}/events?after_id=``). Used from the event loop only.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Iterable, Mapping
 from typing import Any, TypeAlias
 
@@ -77,6 +82,7 @@ MAX_AGE_PERIODS = 0.25
 FLUSH_SLACK_S = 0.002
 """A flush that leaves at most this long after it became due keeps the schedule (see :meth:`Subscription.flush`)."""
 _ROUND_KEYS_PER_S = 1000.0  # t_s values are grouped into rounds by the millisecond
+_Item: TypeAlias = tuple[int, str, str | None, str]  # (arrival seq, op, mission_id, text)
 
 
 class Subscription:
@@ -255,53 +261,79 @@ def _round_key(sample: Sample) -> int | None:
 class OutQueue:
     """The messages waiting for one socket (module docstring); items are ``(op, mission_id | None, text)``."""
 
-    def __init__(self, size: int, *, control_size: int = CONTROL_LANE_SIZE) -> None:
-        if size < 1 or control_size < 1:
-            raise ValueError(f"queue sizes must be >= 1, got {size} and {control_size}")
+    def __init__(self, size: int, *, control_size: int = CONTROL_LANE_SIZE, event_size: int | None = None) -> None:
+        """Lane bounds: ``size`` state and metrics frames, ``event_size`` events (default ``size``), replies."""
+        events = size if event_size is None else event_size
+        if size < 1 or control_size < 1 or events < 1:
+            raise ValueError(f"queue sizes must be >= 1, got {size}, {events} and {control_size}")
         self.size = size
-        self._data: deque[tuple[str, str | None, str]] = deque()
-        self._control: deque[tuple[str, str | None, str]] = deque()
+        self.event_size = events
+        self._data: deque[_Item] = deque()
+        self._events: deque[_Item] = deque()
+        self._control: deque[_Item] = deque()
         self._control_size = control_size
-        self.unreported_drops = 0
+        self._seq = 0  # arrival order across the event and data lanes
+        self._drops: Counter[tuple[str, str | None]] = Counter()  # (op, mission_id) -> dropped, unreported
 
     def __len__(self) -> int:
-        return len(self._data) + len(self._control)
+        return len(self._data) + len(self._events) + len(self._control)
+
+    @property
+    def unreported_drops(self) -> int:
+        """Messages dropped since the last ``dropped`` notice."""
+        return sum(self._drops.values())
 
     def put_control(self, op: str, text: str) -> int:
         """Queue an ack, error or pong; returns the number of messages dropped to make room (0 or 1)."""
-        return self._put(self._control, self._control_size, (op, None, text))
+        return self._put(self._control, self._control_size, (0, op, None, text))
+
+    def put_event(self, mission_id: str | None, text: str, *, op: str = "event") -> int:
+        """Queue an event frame (its own lane: state frames never push one out); returns the drops (0 or 1)."""
+        return self._put(self._events, self.event_size, self._item(op, mission_id, text))
 
     def put_data(self, op: str, mission_id: str, text: str) -> int:
-        """Queue a frame of ``mission_id``; returns the number of messages dropped to make room (0 or 1)."""
-        return self._put(self._data, self.size, (op, mission_id, text))
+        """Queue a state or metrics frame of ``mission_id``; returns the number dropped to make room (0 or 1)."""
+        return self._put(self._data, self.size, self._item(op, mission_id, text))
 
-    def add_drops(self, count: int) -> None:
+    def add_drops(self, count: int, *, op: str = "event", mission_id: str | None = None) -> None:
         """Count messages dropped before they reached this queue (a subscription's held events)."""
-        self.unreported_drops += count
+        if count:
+            self._drops[(op, mission_id)] += count
 
-    def _put(self, lane: deque[tuple[str, str | None, str]], size: int, item: tuple[str, str | None, str]) -> int:
+    def _item(self, op: str, mission_id: str | None, text: str) -> _Item:
+        self._seq += 1
+        return (self._seq, op, mission_id, text)
+
+    def _put(self, lane: deque[_Item], size: int, item: _Item) -> int:
         dropped = 0
         if len(lane) >= size:
-            lane.popleft()
-            self.unreported_drops += 1
+            _, op, mission_id, _ = lane.popleft()
+            self._drops[(op, mission_id)] += 1
             dropped = 1
         lane.append(item)
         return dropped
 
     def purge(self, mission_id: str) -> int:
         """Forget the queued frames of ``mission_id`` (after an unsubscribe); returns how many."""
-        before = len(self._data)
-        self._data = deque(item for item in self._data if item[1] != mission_id)
-        return before - len(self._data)
+        before = len(self._data) + len(self._events)
+        self._data = deque(item for item in self._data if item[2] != mission_id)
+        self._events = deque(item for item in self._events if item[2] != mission_id)
+        return before - len(self._data) - len(self._events)
 
     def pop(self) -> tuple[str, str] | None:
-        """The next ``(op, text)`` to send: a pending ``dropped`` notice, then control, then data; None if empty."""
-        if self.unreported_drops:
-            text = wm.encode(wm.dropped(self.unreported_drops))
-            self.unreported_drops = 0
+        """The next ``(op, text)`` to send: a pending ``dropped`` notice, then control, then events and
+        data frames in the order they were queued; None if empty."""
+        if self._drops:
+            text = wm.encode(wm.dropped_notice(self._drops))
+            self._drops = Counter()
             return "dropped", text
-        lane = self._control or self._data
-        if not lane:
+        if self._control:
+            lane = self._control
+        elif self._events and (not self._data or self._events[0][0] < self._data[0][0]):
+            lane = self._events
+        elif self._data:
+            lane = self._data
+        else:
             return None
-        op, _, text = lane.popleft()
+        _, op, _, text = lane.popleft()
         return op, text

@@ -16,7 +16,13 @@ Each connection (:meth:`Hub.serve`) runs three tasks on the event loop:
 - *ticker* — flushes each subscription when due (at most ``max_rate_hz`` times a second, the
   client's rate clamped to the hub's) into the client's bounded :class:`~server.hub.buffers.OutQueue`;
 - *sender* — writes that queue to the socket. A slow client only fills its own queue, which
-  drops its oldest frames and then tells it ``{"op": "dropped", "count": N}``.
+  drops its oldest frames — state frames push out state frames, never events
+  (:class:`~server.hub.buffers.OutQueue`) — and then tells it ``{"op": "dropped", "count": N, ...}``
+  with the kinds and missions dropped.
+
+:meth:`Hub.publish_station_events` feeds the *station channel* (``subscribe_station``): every
+mission's lifecycle and the ``uav.*`` events of UAVs in no mission, chosen by
+:func:`server.services.events.for_station`.
 
 Whichever task ends first ends the connection: the others are cancelled and awaited, the
 client is unregistered, and the socket is closed (bounded in time) unless the peer closed it.
@@ -32,17 +38,24 @@ import itertools
 import logging
 import math
 import threading
-from collections import deque
+import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import msgspec
-from starlette.websockets import WebSocketDisconnect, WebSocketDisconnected
 
 from server.clock import Clock, SystemClock
 from server.hub import messages as wm
 from server.hub.buffers import OutQueue, Subscription
+from server.hub.client import (
+    _GONE,
+    CLOSE_GOING_AWAY,
+    CLOSE_INTERNAL_ERROR,
+    CLOSE_POLICY_VIOLATION,
+    CLOSE_TOO_BIG,
+    Client,
+    WebSocketLike,
+)
 
 __all__ = [
     "CLOSE_GOING_AWAY",
@@ -55,54 +68,12 @@ __all__ = [
 
 log = logging.getLogger("skyring.server.hub")
 
-CLOSE_GOING_AWAY = 1001
-CLOSE_POLICY_VIOLATION = 1008
-CLOSE_TOO_BIG = 1009
-CLOSE_INTERNAL_ERROR = 1011
-
 MAX_SUBSCRIPTIONS = 64
 """Missions one connection may subscribe to at once."""
 _IDLE_TICK_S = 0.25  # the ticker's longest sleep (it is woken early by a new subscription)
 _MIN_TICK_S = 0.001
 _CLOSE_TIMEOUT_S = 2.0  # a close frame to a client that does not read may never be written
 _CLOSE_ALL_TIMEOUT_S = 5.0
-_GONE = (OSError, WebSocketDisconnect, WebSocketDisconnected)  # raised by send/receive once the peer is gone
-
-
-class WebSocketLike(Protocol):
-    """The part of :class:`starlette.websockets.WebSocket` the hub uses (an accepted connection)."""
-
-    async def receive(self) -> Mapping[str, Any]:
-        """The next ASGI message: ``websocket.receive`` (``text`` or ``bytes``) or ``websocket.disconnect``."""
-        ...
-
-    async def send_text(self, data: str) -> None: ...
-
-    async def close(self, code: int = 1000, reason: str | None = None) -> None: ...
-
-
-@dataclass(eq=False)
-class _Client:
-    """One connection's state; ``subs`` is guarded by the hub's lock, the rest is event-loop only."""
-
-    id: int
-    principal: str
-    queue: OutQueue
-    subs: dict[str, Subscription] = field(default_factory=dict)
-    wake_sender: asyncio.Event = field(default_factory=asyncio.Event)
-    wake_ticker: asyncio.Event = field(default_factory=asyncio.Event)
-    stop: asyncio.Event = field(default_factory=asyncio.Event)
-    finished: asyncio.Event = field(default_factory=asyncio.Event)
-    recent_s: deque[float] = field(default_factory=deque)
-    loop: asyncio.AbstractEventLoop | None = None
-    close_code: int | None = None
-    close_reason: str = ""
-    peer_closed: bool = False
-
-    def request_close(self, code: int, reason: str) -> None:
-        if self.close_code is None:
-            self.close_code, self.close_reason = code, reason
-        self.stop.set()
 
 
 class Hub:
@@ -118,11 +89,13 @@ class Hub:
         flood_messages_per_s: int = 50,
         mission_exists: Callable[[str], bool] | None = None,
         clock: Clock | None = None,
+        session_id: str | None = None,
     ) -> None:
         """Limits: ``max_rate_hz`` frames per second per subscription (0 < rate ≤ 10, DESIGN §5),
         ``queue_size`` messages per client, ``max_message_bytes`` per client message,
         ``flood_messages_per_s`` client messages in any one second. ``mission_exists`` (cheap,
-        non-blocking) refuses subscriptions to unknown missions; ``clock`` gives monotonic seconds.
+        non-blocking) refuses subscriptions to unknown missions; ``clock`` gives monotonic seconds
+        and the wall clock of ``server_time_ns``; ``session_id`` names this server run (default: random).
         """
         if not (math.isfinite(max_rate_hz) and 0.0 < max_rate_hz <= 10.0):
             raise ValueError(f"max_rate_hz must be in (0, 10] frames per second, got {max_rate_hz}")
@@ -134,6 +107,7 @@ class Hub:
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
         self.version = version
+        self.session_id = session_id or uuid.uuid4().hex
         self.max_rate_hz = float(max_rate_hz)
         self.queue_size = queue_size
         self.max_message_bytes = max_message_bytes
@@ -142,10 +116,19 @@ class Hub:
         self._clock: Clock = clock or SystemClock()
         self._lock = threading.Lock()
         self._ids = itertools.count(1)
-        self._clients: dict[int, _Client] = {}
+        self._clients: dict[int, Client] = {}
         self._by_mission: dict[str, dict[int, Subscription]] = {}
         self._closing = False
-        self._counts = {"messages_sent": 0, "dropped": 0, "closed_flood": 0, "closed_too_big": 0, "errors_sent": 0}
+        self._station_clients: dict[int, Client] = {}
+        self._counts = {
+            "messages_sent": 0,
+            "dropped": 0,
+            "events_dropped": 0,
+            "replies_dropped": 0,
+            "closed_flood": 0,
+            "closed_too_big": 0,
+            "errors_sent": 0,
+        }
 
     # -- producers (any thread) -------------------------------------------------------------
 
@@ -166,7 +149,7 @@ class Hub:
             for uav_id, sample in zip(ids, samples, strict=True)
         ]
         now_s = self._clock.monotonic_s()
-        completed: list[_Client] = []
+        completed: list[Client] = []
         with self._lock:
             for client_id, sub in self._by_mission.get(mission_id, {}).items():
                 if sub.offer_states(items, now_s=now_s):
@@ -186,7 +169,25 @@ class Hub:
         with self._lock:
             for sub in self._by_mission.get(mission_id, {}).values():
                 for event in copies:
-                    self._counts["dropped"] += sub.offer_event(event)
+                    dropped = sub.offer_event(event)
+                    self._counts["dropped"] += dropped
+                    self._counts["events_dropped"] += dropped
+
+    def publish_station_events(self, events: Iterable[Mapping[str, Any]]) -> None:
+        """Events of the station channel (a mission's lifecycle, a UAV of no mission) to every client
+        subscribed to it, in order, never coalesced; at most ``queue_size`` held per client between ticks."""
+        if not self._station_clients:  # unlocked peek: cheap when nobody watches
+            return
+        copies = [dict(e) for e in events]
+        woken: list[Client] = []
+        with self._lock:
+            for client in self._station_clients.values():
+                dropped = client.hold_station(copies, self.queue_size)
+                self._counts["dropped"] += dropped
+                self._counts["events_dropped"] += dropped
+                woken.append(client)
+        for client in woken:
+            self._wake_ticker(client)
 
     def publish_metrics(self, mission_id: str, metrics: Mapping[str, Any]) -> None:
         """The latest metrics of ``mission_id``; at most one metrics frame per subscription flush."""
@@ -198,7 +199,7 @@ class Hub:
                 sub.offer_metrics(copy)
 
     @staticmethod
-    def _wake_ticker(client: _Client) -> None:
+    def _wake_ticker(client: Client) -> None:
         """Wake a client's ticker from any thread (a round completed); a no-op once its loop is closed."""
         loop = client.loop
         if loop is None:
@@ -209,7 +210,9 @@ class Hub:
     # -- introspection ----------------------------------------------------------------------
 
     def stats(self) -> dict[str, int]:
-        """Counters since start: clients (now), messages_sent, dropped, closed_flood, closed_too_big, errors_sent."""
+        """Counters since start: clients (now), messages_sent, dropped (frames for slow clients: state,
+        metrics, events), events_dropped (the events among them), replies_dropped (acks, errors,
+        pongs of a client that asks faster than it reads), closed_flood, closed_too_big, errors_sent."""
         with self._lock:
             return {"clients": len(self._clients), **self._counts}
 
@@ -220,13 +223,15 @@ class Hub:
 
     # -- connections (event loop) -----------------------------------------------------------
 
-    async def serve(self, websocket: WebSocketLike, principal_name: str) -> None:
-        """Run one accepted connection until it closes (module docstring); never raises for a client's doing."""
-        client = _Client(
+    async def serve(self, websocket: WebSocketLike, principal_name: str, *, role: str | None = None) -> None:
+        """Run one accepted connection until it closes (module docstring); never raises for a client's doing.
+        ``role``: the principal's (shown in ``server_info``)."""
+        client = Client(
             id=next(self._ids),
             principal=principal_name,
             queue=OutQueue(self.queue_size),
             loop=asyncio.get_running_loop(),
+            role=role,
         )
         with self._lock:
             closing = self._closing
@@ -240,6 +245,9 @@ class Hub:
             max_rate_hz=self.max_rate_hz,
             queue_size=self.queue_size,
             max_message_bytes=self.max_message_bytes,
+            role=role,
+            session_id=self.session_id,
+            server_time_ns=self._clock.wall_ns(),
         )
         client.queue.put_control("server_info", wm.encode(info))
         tasks = [
@@ -283,9 +291,10 @@ class Hub:
 
     # -- internals --------------------------------------------------------------------------
 
-    def _forget(self, client: _Client) -> None:
+    def _forget(self, client: Client) -> None:
         with self._lock:
             self._clients.pop(client.id, None)
+            self._station_clients.pop(client.id, None)
             for mission_id in client.subs:
                 self._unindex(mission_id, client.id)
             client.subs.clear()
@@ -303,21 +312,14 @@ class Hub:
         except (TimeoutError, *_GONE) as e:  # the peer is gone or not reading: nothing more to do
             log.debug("ws close %d not delivered: %r", code, e)
 
-    def _reply(self, client: _Client, message: dict[str, Any]) -> None:
+    def _reply(self, client: Client, message: dict[str, Any]) -> None:
         dropped = client.queue.put_control(str(message["op"]), wm.encode(message))
-        if dropped:
+        if dropped:  # not frames for a slow client: a client asking faster than it reads
             with self._lock:
-                self._counts["dropped"] += dropped
+                self._counts["replies_dropped"] += dropped
         client.wake_sender.set()
 
-    def _flooding(self, client: _Client, now_s: float) -> bool:
-        recent = client.recent_s
-        recent.append(now_s)
-        while recent and recent[0] <= now_s - 1.0:
-            recent.popleft()
-        return len(recent) > self.flood_messages_per_s
-
-    async def _read(self, client: _Client, websocket: WebSocketLike) -> None:
+    async def _read(self, client: Client, websocket: WebSocketLike) -> None:
         while True:
             message = await websocket.receive()
             kind = message.get("type")
@@ -326,7 +328,7 @@ class Hub:
                 return
             if kind != "websocket.receive":
                 continue
-            if self._flooding(client, self._clock.monotonic_s()):
+            if client.flooding(self._clock.monotonic_s(), self.flood_messages_per_s):
                 with self._lock:
                     self._counts["closed_flood"] += 1
                 client.request_close(
@@ -351,15 +353,17 @@ class Hub:
                 continue
             self._handle(client, request)
 
-    def _handle(self, client: _Client, request: wm.ClientMessage) -> None:
+    def _handle(self, client: Client, request: wm.ClientMessage) -> None:
         if isinstance(request, wm.Ping):
-            self._reply(client, wm.pong())
+            self._reply(client, wm.pong(session_id=self.session_id, server_time_ns=self._clock.wall_ns()))
+        elif isinstance(request, wm.StationSubscription):
+            self._station(client, on=request.on)
         elif isinstance(request, wm.Unsubscribe):
             self._unsubscribe(client, request.mission_id)
         else:
             self._subscribe(client, request)
 
-    def _subscribe(self, client: _Client, request: wm.Subscribe) -> None:
+    def _subscribe(self, client: Client, request: wm.Subscribe) -> None:
         mission_id = request.mission_id
         if mission_id not in client.subs and len(client.subs) >= MAX_SUBSCRIPTIONS:
             self._reply(client, wm.error(f"at most {MAX_SUBSCRIPTIONS} missions per connection"))
@@ -381,7 +385,7 @@ class Hub:
         self._reply(client, wm.subscribed(mission_id, request.channels, rate))
         client.wake_ticker.set()
 
-    def _known(self, client: _Client, mission_id: str) -> bool:
+    def _known(self, client: Client, mission_id: str) -> bool:
         """Ask ``mission_exists``; on False or on its failure (logged) the client gets an error."""
         if self._mission_exists is None:
             return True
@@ -395,7 +399,21 @@ class Hub:
             self._reply(client, wm.error(f"no mission {mission_id!r}"))
         return bool(exists)
 
-    def _unsubscribe(self, client: _Client, mission_id: str) -> None:
+    def _station(self, client: Client, *, on: bool) -> None:
+        with self._lock:
+            was = client.station
+            client.station = on
+            if on:
+                self._station_clients[client.id] = client
+            else:
+                self._station_clients.pop(client.id, None)
+                client.station_events.clear()
+        if on:
+            self._reply(client, wm.station_subscribed())
+        elif not was:
+            self._reply(client, wm.error("not subscribed to the station channel"))
+
+    def _unsubscribe(self, client: Client, mission_id: str) -> None:
         with self._lock:
             sub = client.subs.pop(mission_id, None)
             if sub is not None:
@@ -405,22 +423,20 @@ class Hub:
             return
         client.queue.purge(mission_id)
 
-    async def _tick(self, client: _Client) -> None:
+    async def _tick(self, client: Client) -> None:
         while True:
             client.wake_ticker.clear()
             now_s = self._clock.monotonic_s()
             with self._lock:
                 batches = [(sub.mission_id, sub.flush(now_s)) for sub in client.subs.values() if sub.due(now_s)]
-                event_drops = sum(sub.take_unreported_drops() for sub in client.subs.values())
+                held_drops = [(sub.mission_id, sub.take_unreported_drops()) for sub in client.subs.values()]
                 next_due_s = min((sub.wake_s() for sub in client.subs.values()), default=now_s + _IDLE_TICK_S)
-            client.queue.add_drops(event_drops)
-            queue_drops = 0
-            for mission_id, messages in batches:
-                for message in messages:
-                    queue_drops += client.queue.put_data(str(message["op"]), mission_id, wm.encode(message))
-            if queue_drops:
+                station, station_drops = client.take_station()
+            queue_drops, event_drops = client.enqueue(batches, held_drops, station, station_drops)
+            if queue_drops or event_drops:
                 with self._lock:
-                    self._counts["dropped"] += queue_drops
+                    self._counts["dropped"] += queue_drops + event_drops
+                    self._counts["events_dropped"] += event_drops
             if len(client.queue) or client.queue.unreported_drops:
                 client.wake_sender.set()
             sleep_s = min(max(next_due_s - now_s, _MIN_TICK_S), _IDLE_TICK_S)
@@ -430,7 +446,7 @@ class Hub:
             except TimeoutError:
                 pass
 
-    async def _send(self, client: _Client, websocket: WebSocketLike) -> None:
+    async def _send(self, client: Client, websocket: WebSocketLike) -> None:
         while True:
             item = client.queue.pop()
             if item is None:

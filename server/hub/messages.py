@@ -8,11 +8,16 @@ Client → server:
   ``channels`` a non-empty subset of :data:`CHANNELS` (all three when omitted), ``max_rate_hz``
   frames per second, finite and > 0 (the hub's maximum when omitted; larger values are clamped);
 - ``{"op": "unsubscribe", "mission_id": ID}``;
-- ``{"op": "ping"}`` — answered with ``{"op": "pong"}``; since the hub handles a client's messages
-  in order, a pong also tells the client that everything it sent before was applied.
+- ``{"op": "ping"}`` — answered with ``{"op": "pong", "session_id": ..., "server_time_ns": ...}``;
+  since the hub handles a client's messages in order, a pong also tells the client that
+  everything it sent before was applied;
+- ``{"op": "subscribe_station"}`` / ``{"op": "unsubscribe_station"}`` — the station channel:
+  every mission's lifecycle events and the ``uav.*`` events of UAVs in no mission, as
+  ``station_event`` frames (the fleet view without polling).
 
 Server → client: ``server_info`` (first, once), ``subscribed``, ``state``, ``event``, ``metrics``,
-``dropped``, ``error``, ``pong`` — built by the functions below so their keys live in one place.
+``station_event``, ``dropped``, ``error``, ``pong`` — built by the functions below so their keys
+live in one place.
 
 :func:`parse_client_message` is strict: unknown ops and unknown fields are refused with a
 :class:`ProtocolError` whose message is the ``detail`` sent back to the client. :func:`encode`
@@ -36,9 +41,11 @@ __all__ = [
     "ClientMessage",
     "Ping",
     "ProtocolError",
+    "StationSubscription",
     "Subscribe",
     "Unsubscribe",
     "dropped",
+    "dropped_notice",
     "encode",
     "error",
     "event_frame",
@@ -47,6 +54,8 @@ __all__ = [
     "pong",
     "server_info",
     "state_frame",
+    "station_event_frame",
+    "station_subscribed",
     "subscribed",
 ]
 
@@ -57,6 +66,8 @@ _FIELDS: dict[str, frozenset[str]] = {
     "subscribe": frozenset({"op", "mission_id", "channels", "max_rate_hz"}),
     "unsubscribe": frozenset({"op", "mission_id"}),
     "ping": frozenset({"op"}),
+    "subscribe_station": frozenset({"op"}),
+    "unsubscribe_station": frozenset({"op"}),
 }
 
 
@@ -88,7 +99,14 @@ class Ping:
     """Ask for a ``pong``."""
 
 
-ClientMessage = Subscribe | Unsubscribe | Ping
+@dataclass(frozen=True, slots=True)
+class StationSubscription:
+    """Start (``on``) or stop the station channel."""
+
+    on: bool
+
+
+ClientMessage = Subscribe | Unsubscribe | Ping | StationSubscription
 
 
 def parse_client_message(text: str) -> ClientMessage:
@@ -110,6 +128,8 @@ def parse_client_message(text: str) -> ClientMessage:
         raise ProtocolError(f"unknown field {unknown[0][:_MAX_ECHO]!r} for op {op!r}")
     if op == "ping":
         return Ping()
+    if op in ("subscribe_station", "unsubscribe_station"):
+        return StationSubscription(on=op == "subscribe_station")
     mission_id = _mission_id(raw)
     if op == "unsubscribe":
         return Unsubscribe(mission_id)
@@ -202,8 +222,19 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
-def server_info(version: str, *, max_rate_hz: float, queue_size: int, max_message_bytes: int) -> dict[str, Any]:
-    """The first message of every connection: the server version and the hub's limits."""
+def server_info(
+    version: str,
+    *,
+    max_rate_hz: float,
+    queue_size: int,
+    max_message_bytes: int,
+    role: str | None,
+    session_id: str,
+    server_time_ns: int,
+) -> dict[str, Any]:
+    """The first message of every connection: the server version, the hub's limits, the client's
+    ``role`` (viewer, operator, admin; None when unknown), the server's ``session_id`` (new at each
+    start: tells a reconnect from a restarted server) and its wall clock ``server_time_ns`` (UNIX ns)."""
     return {
         "op": "server_info",
         "version": version,
@@ -212,7 +243,11 @@ def server_info(version: str, *, max_rate_hz: float, queue_size: int, max_messag
             "max_rate_hz": max_rate_hz,
             "queue_size": queue_size,
             "max_message_bytes": max_message_bytes,
+            "station": True,
         },
+        "role": role,
+        "session_id": session_id,
+        "server_time_ns": server_time_ns,
     }
 
 
@@ -241,11 +276,38 @@ def dropped(count: int) -> dict[str, Any]:
     return {"op": "dropped", "count": count}
 
 
+def dropped_notice(drops: Mapping[tuple[str, str | None], int]) -> dict[str, Any]:
+    """The ``dropped`` notice for ``(op, mission_id) -> count``: ``count`` (all of them, as
+    :func:`dropped`), ``kinds`` (count per op: ``state``, ``metrics``, ``event``, ``pong`` ...) and
+    ``missions`` (per mission, count per op; replies and station events belong to none)."""
+    out = dropped(sum(drops.values()))
+    kinds: dict[str, int] = {}
+    missions: dict[str, dict[str, int]] = {}
+    for (op, mission_id), n in sorted(drops.items(), key=lambda kv: (kv[0][0], kv[0][1] or "")):
+        kinds[op] = kinds.get(op, 0) + n
+        if mission_id is not None:
+            per = missions.setdefault(mission_id, {})
+            per[op] = per.get(op, 0) + n
+    out["kinds"] = kinds
+    out["missions"] = missions
+    return out
+
+
 def error(detail: str) -> dict[str, Any]:
     """A refused client message; the connection stays open."""
     return {"op": "error", "detail": detail}
 
 
-def pong() -> dict[str, Any]:
-    """The answer to a ping."""
-    return {"op": "pong"}
+def pong(*, session_id: str, server_time_ns: int) -> dict[str, Any]:
+    """The answer to a ping, with the server's ``session_id`` and wall clock (UNIX ns) as in :func:`server_info`."""
+    return {"op": "pong", "session_id": session_id, "server_time_ns": server_time_ns}
+
+
+def station_subscribed() -> dict[str, Any]:
+    """Ack of ``subscribe_station``."""
+    return {"op": "subscribed", "mission_id": None, "channels": ["station"]}
+
+
+def station_event_frame(event: Mapping[str, Any]) -> dict[str, Any]:
+    """One event of the station channel: a mission's lifecycle, or a UAV of no mission (``mission_id`` null)."""
+    return {"op": "station_event", "mission_id": event.get("mission_id"), "event": event}

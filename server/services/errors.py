@@ -7,6 +7,7 @@ Each message is the one sentence an operator reads (the API shows it as ``detail
     ├── MissionNotFound(LookupError)     no such mission (or an id that breaks the id rule)
     ├── UavNotFound(LookupError)         no such UAV heard
     ├── TokenNotFound(LookupError)       no such API token, or it is revoked already
+    ├── PresetNotFound(LookupError)      no shipped preset of that name
     ├── InvalidState(ValueError)         the mission's state does not allow it (MissionStateError)
     ├── JoinRefused(ValueError)          a UAV that cannot join, refused before any command
     ├── StartFailed(ValueError)          commands went out, no UAV started; .results per UAV
@@ -44,6 +45,7 @@ __all__ = [
     "JoinRefused",
     "LastAdminToken",
     "MissionNotFound",
+    "PresetNotFound",
     "ServiceError",
     "StartFailed",
     "TokenNotFound",
@@ -67,6 +69,10 @@ class UavNotFound(ServiceError, LookupError):
 
 class TokenNotFound(ServiceError, LookupError):
     """No API token with that id, or it is revoked already."""
+
+
+class PresetNotFound(ServiceError, LookupError):
+    """No shipped preset of that name."""
 
 
 class InvalidState(ServiceError, ValueError):

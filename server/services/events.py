@@ -3,7 +3,8 @@
 Every event of the ground station — the formation manager's (``mission.started``,
 ``uav.lost``, ...), the live monitors' alerts (emitted through the manager) and the API's audits
 (:mod:`server.api.audit`) — goes through one :class:`EventLog`: it is stored in ``events``, then
-sent to its mission's WebSocket subscribers (the hub's ``publish_events``). The manager's events
+sent to its mission's WebSocket subscribers (the hub's ``publish_events``) and, for lifecycle and
+fleet news (:func:`for_station`), to the station channel's. The manager's events
 are queued as they are emitted (:meth:`EventLog.queue`, the manager's ``on_event``) and stored
 together, ONE transaction per job or tick (:meth:`EventLog.flush`: a fleet of 2000 UAVs found at
 start is 2000 events); an audit is stored at once (:meth:`EventLog.record`).
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -31,7 +33,18 @@ from sqlalchemy import Engine
 from protocol import GcsEvent
 from server.store import EventRecord, repo, writes
 
-__all__ = ["ACTOR", "MAX_PENDING_EVENTS", "EmittedEventOut", "EventLog", "EventOut", "Publish"]
+__all__ = [
+    "ACTOR",
+    "MAX_PENDING_EVENTS",
+    "STATION_TYPES",
+    "EmittedEventOut",
+    "EventFilter",
+    "EventLog",
+    "EventOut",
+    "Publish",
+    "PublishStation",
+    "for_station",
+]
 
 log = logging.getLogger("skyring.server.events")
 
@@ -42,6 +55,18 @@ MAX_PENDING_EVENTS = 100_000
 
 Publish = Callable[[str, list[dict[str, Any]]], None]
 """Sends a mission's stored events (their :class:`EventOut` JSON) to its subscribers (``Hub.publish_events``)."""
+PublishStation = Callable[[list[dict[str, Any]]], None]
+"""Sends station-channel events (:func:`for_station`) to its subscribers (``Hub.publish_station_events``)."""
+STATION_TYPES = ("mission.", "uav.")
+"""Event type prefixes of the station channel (:func:`for_station`)."""
+
+
+def for_station(event: EventOut) -> bool:
+    """Whether an event goes on the WebSocket station channel: every mission's lifecycle
+    (``mission.*``) and the ``uav.*`` events of UAVs in no mission (the fleet view's news)."""
+    if event.type.startswith("mission."):
+        return True
+    return event.type.startswith("uav.") and event.mission_id is None
 
 
 class EventOut(BaseModel):
@@ -92,21 +117,40 @@ def _row(ev: GcsEvent) -> dict[str, Any]:
     return {"type": ev.type, "mission_id": ev.mission_id, "detail": ev.detail, "t_s": ev.t_s, "stamp_ns": ev.stamp_ns}
 
 
+@dataclass(frozen=True)
+class EventFilter:
+    """Which events of a mission to read: types starting with ``type_prefix``, stored after event
+    ``after_id`` (ids grow as events are stored: a client that missed some fills the gap), mission
+    time ``t_s`` in [since_s, until_s] (s)."""
+
+    type_prefix: str | None = None
+    after_id: int | None = None
+    since_s: float | None = None
+    until_s: float | None = None
+
+
 class EventLog:
     """Stores events and fans them out (module docstring).
 
-    ``engine``: the store. ``publish``: the hub's ``publish_events`` (None: stored only).
+    ``engine``: the store. ``publish``: the hub's ``publish_events`` (None: stored only);
+    ``publish_station``: the hub's ``publish_station_events`` (:func:`for_station` chooses).
     :meth:`queue` and :meth:`flush` are called from the manager thread; :meth:`record` and the
     reads from any thread.
     """
 
     def __init__(
-        self, engine: Engine, *, publish: Publish | None = None, max_pending: int = MAX_PENDING_EVENTS
+        self,
+        engine: Engine,
+        *,
+        publish: Publish | None = None,
+        publish_station: PublishStation | None = None,
+        max_pending: int = MAX_PENDING_EVENTS,
     ) -> None:
         if max_pending < 1:
             raise ValueError(f"max_pending must be >= 1, got {max_pending}")
         self.engine = engine
         self._publish = publish
+        self._publish_station = publish_station
         self._max_pending = max_pending
         self._pending: list[GcsEvent] = []
         self.dropped = 0
@@ -172,15 +216,30 @@ class EventLog:
                     by_mission.setdefault(out.mission_id, []).append(out.model_dump())
             for mission_id, items in by_mission.items():
                 self._publish(mission_id, items)
+        if self._publish_station is not None:
+            station = [out.model_dump() for out in stored if for_station(out)]
+            if station:
+                self._publish_station(station)
         return stored
 
     # -- reads ------------------------------------------------------------------------------
     def of_mission(
-        self, mission_id: str | None, *, limit: int, offset: int, type_prefix: str | None = None
+        self,
+        mission_id: str | None,
+        *,
+        limit: int,
+        offset: int,
+        type_prefix: str | None = None,
+        where: EventFilter | None = None,
     ) -> list[EventOut]:
-        """A page of a mission's events (None: of no mission), oldest first (``repo.list_events``)."""
+        """A page of a mission's events (None: of no mission), oldest first; ``where`` narrows it
+        further (:class:`EventFilter`; ``repo.list_events``)."""
+        w = where or EventFilter()
         with self.engine.connect() as conn:
-            records = repo.list_events(conn, mission_id, limit=limit, offset=offset, type_prefix=type_prefix)
+            records = repo.list_events(
+                conn, mission_id, limit=limit, offset=offset, type_prefix=type_prefix or w.type_prefix,
+                after_id=w.after_id, since_s=w.since_s, until_s=w.until_s,
+            )  # fmt: skip
         return [EventOut.of(r) for r in records]
 
     def of_type(self, type_prefix: str, *, limit: int, offset: int) -> list[EventOut]:

@@ -19,7 +19,7 @@ from typing import Any
 from sqlalchemy import Engine
 
 from server.services.errors import InvalidParameter
-from server.services.events import EventLog, EventOut
+from server.services.events import EventFilter, EventLog, EventOut
 from server.services.missions import MissionService, MissionView
 from server.store import repo
 from sim_core.formation import graph_of, plan_for_spec
@@ -133,7 +133,8 @@ class MissionData:
             out.update({k: v for k, v in live.items() if k not in out})
         return out
 
-    def events(self, mission_id: str, *, type_prefix: str | None, limit: int, offset: int) -> list[EventOut]:
-        """A page of the mission's events, oldest first (only types starting with ``type_prefix``)."""
+    def events(self, mission_id: str, where: EventFilter, *, limit: int, offset: int) -> list[EventOut]:
+        """A page of the mission's events, oldest first, those ``where`` chooses (its window checked)."""
         self.missions.get(mission_id)
-        return self.events_log.of_mission(mission_id, limit=limit, offset=offset, type_prefix=type_prefix)
+        _window(where.since_s, where.until_s)
+        return self.events_log.of_mission(mission_id, limit=limit, offset=offset, where=where)

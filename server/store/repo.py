@@ -541,14 +541,30 @@ _INSERT_EVENTS: Final = insert(_events).returning(_events.c.id, sort_by_paramete
 
 
 def list_events(
-    conn: Executor, mission_id: str | None, *, limit: int = 100, offset: int = 0, type_prefix: str | None = None
+    conn: Executor,
+    mission_id: str | None,
+    *,
+    limit: int = 100,
+    offset: int = 0,
+    type_prefix: str | None = None,
+    after_id: int | None = None,
+    since_s: float | None = None,
+    until_s: float | None = None,
 ) -> list[EventRecord]:
     """A mission's events (``None``: events of no mission) in (stamp_ns, id) order: the time
     they happened, ties in the order they were stored; only types starting with ``type_prefix``
-    when given (filtered before the page is cut)."""
+    when given, only those stored after the event ``after_id`` (ids grow as events are stored),
+    only those whose mission time ``t_s`` is in [since_s, until_s] (events without one are left
+    out when a bound is given) — all filtered before the page is cut."""
     stmt = select(*_events.c).where(eq_or_null(_events.c.mission_id, mission_id))
     if type_prefix:
         stmt = stmt.where(_events.c.type.startswith(type_prefix, autoescape=True))
+    if after_id is not None:
+        stmt = stmt.where(_events.c.id > after_id)
+    if since_s is not None:
+        stmt = stmt.where(_events.c.t_s >= since_s)
+    if until_s is not None:
+        stmt = stmt.where(_events.c.t_s <= until_s)
     return _events_page(conn, stmt, limit, offset)
 
 

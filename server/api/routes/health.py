@@ -72,6 +72,16 @@ class StationCollector(Collector):
         yield CounterMetricFamily(
             "skyring_ws_dropped", "WebSocket messages dropped for slow clients", value=float(hub.get("dropped", 0))
         )
+        yield CounterMetricFamily(
+            "skyring_ws_events_dropped",
+            "WebSocket event frames among the dropped ones (the client is told, and can fetch them)",
+            value=float(hub.get("events_dropped", 0)),
+        )
+        yield CounterMetricFamily(
+            "skyring_ws_replies_dropped",
+            "WebSocket replies (pongs, acks, errors) dropped for clients that ask faster than they read",
+            value=float(hub.get("replies_dropped", 0)),
+        )
         if st.storage is not None:
             yield CounterMetricFamily(
                 "skyring_storage_worker_restarts", "storage worker restarts", value=float(st.storage.restarts)

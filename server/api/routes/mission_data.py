@@ -16,6 +16,7 @@ from server.api.deps import DataDep
 from server.api.errors import ERROR_RESPONSES
 from server.api.routes.missions import MAX_OFFSET
 from server.api.schemas import EventsOut, GraphOut, MissionMetricsOut, TelemetryOut
+from server.services.events import EventFilter
 from server.services.mission_data import csv_text
 from server.store import repo
 
@@ -113,6 +114,12 @@ def get_events(
     type_prefix: Annotated[str | None, Query(alias="type", max_length=64, description="only types starting so")] = None,
     limit: Annotated[int, Query(ge=1, le=repo.MAX_PAGE)] = 1000,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
+    after_id: Annotated[
+        int | None, Query(ge=0, le=2**62, description="only events stored after this one (fills a gap)")
+    ] = None,
+    since_s: FiniteS = None,
+    until_s: FiniteS = None,
 ) -> EventsOut:
-    events = data.events(mission_id, type_prefix=type_prefix, limit=limit, offset=offset)
+    where = EventFilter(type_prefix=type_prefix, after_id=after_id, since_s=since_s, until_s=until_s)
+    events = data.events(mission_id, where, limit=limit, offset=offset)
     return EventsOut(mission_id=mission_id, events=events, count=len(events))

@@ -27,7 +27,8 @@ SPEC: dict[str, Any] = {
     ],
 }
 
-# (method, path, json body, least role). {m} is a draft mission made per test, {u} a UAV id never heard.
+# (method, path, json body, least role). {m} is a draft mission made per test, {u} a UAV id never heard,
+# {p} a shipped preset.
 ROUTES: list[tuple[str, str, Any, str]] = [
     ("GET", "/api/v1/missions", None, "viewer"),
     ("POST", "/api/v1/missions", SPEC, "operator"),
@@ -46,6 +47,10 @@ ROUTES: list[tuple[str, str, Any, str]] = [
     ("GET", "/api/v1/uavs/{u}", None, "viewer"),
     ("POST", "/api/v1/uavs/{u}/commands", {"op": "hold"}, "operator"),
     ("POST", "/api/v1/feasibility", SPEC, "viewer"),
+    ("GET", "/api/v1/presets", None, "viewer"),
+    ("GET", "/api/v1/presets/{p}", None, "viewer"),
+    ("GET", "/api/v1/whoami", None, "viewer"),
+    ("POST", "/api/v1/ws-tickets", None, "viewer"),
     ("GET", "/api/v1/tokens", None, "admin"),
     ("POST", "/api/v1/tokens", {"name": "matrix", "role": "viewer"}, "admin"),
     ("DELETE", "/api/v1/tokens/tok-unknown", None, "admin"),
@@ -73,7 +78,7 @@ def _draft(station: Station) -> str:
 @pytest.mark.parametrize(("method", "path", "body", "least"), ROUTES, ids=[f"{m} {p}" for m, p, _, _ in ROUTES])
 @pytest.mark.parametrize("role", [None, *ROLES], ids=["no-token", *ROLES])
 def test_route_access(station: Station, method: str, path: str, body: Any, least: str, role: str | None) -> None:
-    url = path.format(m=_draft(station), u="uav-never-heard")
+    url = path.format(m=_draft(station), u="uav-never-heard", p="paper-4uav-ring")
     r = station.call(method, url, role, json=body)
     if role is None:
         assert r.status_code == 401, r.text
@@ -101,7 +106,10 @@ def _served(routes: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
 
 def test_the_matrix_covers_every_route_of_the_app(station: Station) -> None:
     """A route added to the app without a line in ROUTES or PUBLIC fails here."""
-    tabled = {(m, p.replace("{m}", "{mission_id}").replace("{u}", "{uav_id}")) for m, p, _, _ in ROUTES}
+    tabled = {
+        (m, p.replace("{m}", "{mission_id}").replace("{u}", "{uav_id}").replace("{p}", "{name}"))
+        for m, p, _, _ in ROUTES
+    }
     tabled = {(m, "/api/v1/tokens/{token_id}" if p.startswith("/api/v1/tokens/") else p) for m, p in tabled}
     tabled |= set(PUBLIC)
     served: set[tuple[str, str]] = set()
@@ -123,7 +131,7 @@ def test_a_bad_body_is_judged_after_the_caller(
 ) -> None:
     """FastAPI parses a body before any dependency runs: the caller must still get 401/403 first,
     and the audit must name who sent it."""
-    url = path.format(m=_draft(station), u="uav-never-heard")
+    url = path.format(m=_draft(station), u="uav-never-heard", p="paper-4uav-ring")
     headers = {**station.auth(role), "Content-Type": "application/json"}
     r = station.client.request(method, url, content=payload, headers=headers)
     want = 401 if role is None else 403 if RANK[role] < RANK[least] else 422

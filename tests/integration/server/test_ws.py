@@ -35,10 +35,19 @@ GOOD = "good-token"
 
 
 class FakeAuth:
-    """Accepts only ``good-token`` (as a viewer: every role may subscribe)."""
+    """Accepts only ``good-token`` (as a viewer: every role may subscribe), and the one-use ticket ``good-ticket``."""
+
+    def __init__(self) -> None:
+        self.tickets = {"good-ticket"}
 
     def authenticate(self, token: str | None) -> SimpleNamespace | None:
         return SimpleNamespace(name="alice", role="viewer") if token == GOOD else None
+
+    def redeem_ticket(self, ticket: str) -> SimpleNamespace | None:
+        if ticket not in self.tickets:
+            return None
+        self.tickets.discard(ticket)
+        return SimpleNamespace(name="bob", role="operator")
 
 
 @dataclass
@@ -167,6 +176,7 @@ def test_server_info_first_then_subscribe_ack(live: LiveServer) -> None:
         for via in ("header", "query"):
             async with open_ws(live.url, via=via) as ws:
                 info = await recv(ws)
+                assert abs(info["server_time_ns"] - time.time_ns()) < 60e9
                 assert info == {
                     "op": "server_info",
                     "version": "test-1",
@@ -175,7 +185,11 @@ def test_server_info_first_then_subscribe_ack(live: LiveServer) -> None:
                         "max_rate_hz": 10.0,
                         "queue_size": 256,
                         "max_message_bytes": 65536,
+                        "station": True,
                     },
+                    "role": "viewer",
+                    "session_id": live.hub.session_id,
+                    "server_time_ns": info["server_time_ns"],
                 }
                 await ws.send(
                     json.dumps({"op": "subscribe", "mission_id": "m-1", "channels": ["state"], "max_rate_hz": 4})
@@ -187,7 +201,13 @@ def test_server_info_first_then_subscribe_ack(live: LiveServer) -> None:
                     "max_rate_hz": 4.0,
                 }
                 await ws.send('{"op":"ping"}')
-                assert await recv(ws) == {"op": "pong"}
+                pong = await recv(ws)
+                assert pong["server_time_ns"] >= info["server_time_ns"]
+                assert pong == {
+                    "op": "pong",
+                    "session_id": live.hub.session_id,
+                    "server_time_ns": pong["server_time_ns"],
+                }
 
     run(main)
 
@@ -314,7 +334,11 @@ def test_garbage_gets_errors_and_the_connection_stays_usable(live: LiveServer) -
         ("this is not json", "message is not valid JSON"),
         (b"\x00\x01binary", "binary frames are not accepted: send JSON text"),
         ("[1, 2, 3]", "message must be a JSON object, got an array"),
-        ('{"op": "launch"}', "unknown op 'launch' (expected one of ping, subscribe, unsubscribe)"),
+        (
+            '{"op": "launch"}',
+            "unknown op 'launch' (expected one of ping, subscribe, subscribe_station, unsubscribe, "
+            "unsubscribe_station)",
+        ),
         ('{"op": "subscribe", "mission_id": "../etc"}', "mission id '../etc'"),
         ('{"op": "subscribe", "mission_id": "m-1", "max_rate_hz": NaN}', "max_rate_hz must be a finite number > 0"),
         ('{"op": "subscribe", "mission_id": "m-1", "channels": ["video"]}', "unknown channel 'video'"),
@@ -434,5 +458,34 @@ def test_shutdown_closes_clients_with_1001(live: LiveServer) -> None:
         assert live.hub.stats()["clients"] == 0
         async with open_ws(live.url) as late:  # after close the hub refuses new connections
             assert await closed_code(late) == 1001
+
+    run(main)
+
+
+def test_browser_logins_subprotocol_and_one_use_ticket(live: LiveServer) -> None:
+    """Issue 14: ``skyring.v1, bearer.<token>`` logs in and only ``skyring.v1`` is echoed; a ticket works
+    once; ``bearer.`` without ``skyring.v1``, a bad subprotocol token or a used ticket gets 4401."""
+
+    async def main() -> None:
+        async with connect(live.url, subprotocols=["skyring.v1", f"bearer.{GOOD}"]) as ws:  # type: ignore[list-item]
+            assert ws.subprotocol == "skyring.v1"
+            assert ws.response is not None and ws.response.headers["Sec-WebSocket-Protocol"] == "skyring.v1"
+            info = await recv(ws)
+            assert info["op"] == "server_info" and info["role"] == "viewer"
+            assert isinstance(info["session_id"], str) and info["session_id"] == live.hub.session_id
+            assert abs(info["server_time_ns"] - time.time_ns()) < 60e9
+        async with connect(f"{live.url}?ticket=good-ticket") as ws:
+            info = await recv(ws)
+            assert info["op"] == "server_info" and info["role"] == "operator"
+        cases = [
+            ({"uri": f"{live.url}?ticket=good-ticket"}, "invalid ticket: unknown, used or expired"),
+            ({"uri": live.url, "subprotocols": ["skyring.v1", "bearer.nope"]}, "invalid token"),
+            ({"uri": live.url, "subprotocols": [f"bearer.{GOOD}"]}, "offer the 'skyring.v1' subprotocol"),
+        ]
+        for kwargs, detail in cases:
+            async with connect(**kwargs) as ws:  # type: ignore[arg-type]
+                first = await recv(ws)
+                assert first["op"] == "error" and first["detail"].startswith(detail), first
+                assert await closed_code(ws) == 4401
 
     run(main)

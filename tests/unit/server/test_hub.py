@@ -42,7 +42,11 @@ def test_parse_subscribe_full_and_defaults() -> None:
         ('"subscribe"', "message must be a JSON object, got a string"),
         ('{"mission_id":"m-1"}', "message needs an 'op' string"),
         ('{"op":7}', "message needs an 'op' string"),
-        ('{"op":"launch"}', "unknown op 'launch' (expected one of ping, subscribe, unsubscribe)"),
+        (
+            '{"op":"launch"}',
+            "unknown op 'launch' (expected one of ping, subscribe, subscribe_station, unsubscribe, "
+            "unsubscribe_station)",
+        ),
         ('{"op":"ping","x":1}', "unknown field 'x' for op 'ping'"),
         ('{"op":"subscribe","mission_id":"m-1","chanels":["state"]}', "unknown field 'chanels' for op 'subscribe'"),
         ('{"op":"subscribe"}', "mission_id must be a string, got nothing"),
@@ -76,7 +80,16 @@ def test_encode_is_standard_json() -> None:
 
 
 def test_server_info_shape() -> None:
-    assert wm.server_info("1.2.3", max_rate_hz=10.0, queue_size=256, max_message_bytes=65536) == {
+    info = wm.server_info(
+        "1.2.3",
+        max_rate_hz=10.0,
+        queue_size=256,
+        max_message_bytes=65536,
+        role="operator",
+        session_id="s-1",
+        server_time_ns=1_765_700_000_000_000_000,
+    )
+    assert info == {
         "op": "server_info",
         "version": "1.2.3",
         "capabilities": {
@@ -84,7 +97,11 @@ def test_server_info_shape() -> None:
             "max_rate_hz": 10.0,
             "queue_size": 256,
             "max_message_bytes": 65536,
+            "station": True,
         },
+        "role": "operator",
+        "session_id": "s-1",
+        "server_time_ns": 1_765_700_000_000_000_000,
     }
 
 
@@ -202,7 +219,10 @@ def test_out_queue_drops_oldest_and_reports_once() -> None:
     assert sum(q.put_data("event", "m-1", f"d{i}") for i in range(5)) == 2
     assert q.put_control("pong", "c0") == 0
     q.add_drops(4)
-    assert q.pop() == ("dropped", '{"op":"dropped","count":6}')
+    assert q.pop() == (
+        "dropped",
+        '{"op":"dropped","count":6,"kinds":{"event":6},"missions":{"m-1":{"event":2}}}',
+    )
     assert [q.pop() for _ in range(4)] == [("pong", "c0"), ("event", "d2"), ("event", "d3"), ("event", "d4")]
     assert q.pop() is None
     q.put_data("state", "m-1", "a")
@@ -233,6 +253,8 @@ def test_publish_validates_samples_even_without_subscribers() -> None:
         "clients": 0,
         "messages_sent": 0,
         "dropped": 0,
+        "events_dropped": 0,
+        "replies_dropped": 0,
         "closed_flood": 0,
         "closed_too_big": 0,
         "errors_sent": 0,
