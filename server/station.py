@@ -135,7 +135,9 @@ class Station:
             max_message_bytes=s.ws_max_message_bytes,
             mission_exists=functools.partial(mission_exists, self.engine),
         )
-        self.events = EventLog(self.engine, publish=self.hub.publish_events)
+        self.events = EventLog(
+            self.engine, publish=self.hub.publish_events, publish_station=self.hub.publish_station_events
+        )
         self.bus = ZenohBus(self.session, self.keys, states=self.ingest)
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)

@@ -53,6 +53,17 @@ _JUDGED_MODES: Final = ("tracking", "hold")
 _AlertKey: TypeAlias = tuple[str, tuple[str, ...]]
 
 
+def parked(st: UavState, mission_id: str | None) -> bool:
+    """A vehicle of mission ``mission_id`` held at its start point before t0 (DESIGN §7: ``t_s < 0``)."""
+    return (
+        mission_id is not None
+        and st.mission_id == mission_id
+        and st.t_s < 0.0
+        and st.airspeed_mps == 0.0
+        and st.turn_rate_radps == 0.0
+    )
+
+
 class AlertBook:
     """The raised alerts of one formation and their hysteresis (see the module docstring).
 
@@ -192,12 +203,17 @@ class AlertBook:
         present: NDArray[np.bool_],
         t_s: float,
         out: list[Event],
+        *,
+        mission_id: str | None = None,
     ) -> None:
         """Constraint and degraded alerts (CONTROL_SPEC §2 limits of ``spec``; the agent's ``degraded`` flag)."""
         tol = self.constraint_tolerance
-        # limits bind a vehicle in flight: one parked at its start point until t0 ("assigned",
-        # airspeed 0) or one that left the formation is not a violation
-        flying = np.array([st is not None and st.mode in _JUDGED_MODES for st in got], dtype=bool)
+        # limits bind a vehicle in flight: one parked at its start point until t0 (mode "assigned",
+        # or "tracking" once started but before t0: airspeed and turn rate 0 at a negative mission
+        # time of this mission, as uav_agent publishes it) or one that left the formation is not a violation
+        flying = np.array(
+            [st is not None and st.mode in _JUDGED_MODES and not parked(st, mission_id) for st in got], dtype=bool
+        )
         with np.errstate(invalid="ignore"):
             violates = (
                 present

@@ -20,7 +20,8 @@ Metrics (JSON-ready: finite numbers, ``None`` where unknown; per-UAV dicts in sl
   has the error of the gap ahead of it, ``wrap(g_i - 2 pi/n)``, ``g_i = theta_{i+1} - theta_i``
   (the closing gap ``theta_1 + 2 pi - theta_n`` for the last slot). Unknown when the UAV's or the
   neighbour's bearing is;
-* horizontal minimum separation over all pairs (m), airspeed per UAV (m/s).
+* horizontal minimum separation over all pairs (m), airspeed per UAV (m/s), link per UAV
+  (``active`` / ``stale`` / ``lost`` of :mod:`server.fleet.registry`, ``None`` when unknown).
 
 Convergence: every formation UAV reporting (a state, and a link not stale or lost when the link is
 known), ``|radius error| < radius_tolerance_m`` and every spacing error ``< spacing_tolerance_deg``
@@ -289,7 +290,9 @@ class MissionMonitor:
                 )
 
         min_sep = self._alerts.update_separation(x, y, z, present, t_s, events)
-        self._alerts.update_states(spec, got, airspeed, turn, degraded, present, t_s, events)
+        self._alerts.update_states(
+            spec, got, airspeed, turn, degraded, present, t_s, events, mission_id=self.mission_id
+        )
         self._alerts.update_links(link_of, t_s, events)
 
         metrics: dict[str, Any] = {
@@ -301,6 +304,7 @@ class MissionMonitor:
             "radius_error_max_m": _max_abs(radius_err),
             "spacing_error_max_deg": _max_abs(spacing_err_deg),
             "airspeed_mps": dict(zip(ids, _nan_to_none(airspeed), strict=True)),
+            "link": dict(zip(ids, link_of, strict=True)),
             "min_separation_m": min_sep,
             "converged": converged,
             "converged_at_s": self._converged_at,
