@@ -110,6 +110,11 @@ class Settings(BaseSettings):
     command_attempts: int = Field(3, ge=1, le=10)
     separation_horizontal_m: float = Field(50.0, gt=0, le=10_000)
     separation_vertical_m: float = Field(30.0, gt=0, le=10_000)
+    fleet_admit_tokenless: bool = Field(
+        False,
+        description="list and command UAVs heard only through their states, without a liveliness token "
+        "(scripted test fleets; agents declare tokens)",
+    )
     ingest_process: bool = Field(True, description="store telemetry in a separate process (server.ingest.worker)")
     writer_batch_size: int = Field(
         10_000, ge=1, le=100_000, description="rows per transaction at most (a batch ends after writer_max_delay_s too)"

@@ -67,7 +67,7 @@ from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
 from server.ingest.source import IngestSource, open_ingest
-from server.ingest.states import LiveBuffer
+from server.ingest.states import GatedStates, LiveBuffer, StateGate
 from server.services import Services, build_services
 from server.services.events import EventLog
 from server.services.missions import mission_exists
@@ -80,6 +80,8 @@ log = logging.getLogger("skyring.server")
 
 _FREEZE_EVERY_S = 10.0
 """Long-lived objects are frozen (``gc.freeze``) at most this often, when the fleet or missions change."""
+_GATED = ("assigned", "running")
+"""Missions whose states the plausibility gate judges with their own limits (the others: the fleet's)."""
 _FANOUT_PERIOD_S = 0.005
 """Newest states are handed to the hub this often (the hub batches frames to each client's rate)."""
 
@@ -136,11 +138,14 @@ class Station:
             mission_exists=functools.partial(mission_exists, self.engine),
         )
         self.events = EventLog(self.engine, publish=self.hub.publish_events)
-        self.bus = ZenohBus(self.session, self.keys, states=self.ingest)
+        self.gate = StateGate()  # implausible states reach none of the station's consumers (issue 15)
+        self.bus = ZenohBus(self.session, self.keys, states=GatedStates(self.ingest, self.gate))
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)
-        self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
-        self.inbox = BusInbox(self.bus)
+        self.registry = FleetRegistry(
+            stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s, admit_tokenless=s.fleet_admit_tokenless
+        )
+        self.inbox = BusInbox(self.bus, gate=self.gate)
         self.registry.set_hearing(self.ingest.health().hearing)  # a worker's feed: once it relays states
         self.manager = FormationManager(
             self.bus,
@@ -258,6 +263,7 @@ class Station:
         self.registry.set_hearing(h.hearing, h.deaf_since_mono_s)
         if not self.recovered:
             return
+        self.gate.follow((m.id, m.spec, m.time_scale) for m in self.manager.missions() if m.state in _GATED)
         self.supervisor.step()
         self.services.live.update(time.time_ns())
         self.services.jobs.settle()

@@ -11,7 +11,9 @@ exactly the vehicles that read that key. A state one of the host's own vehicles 
 out over Zenoh to other sessions only, and to the host's readers of its key directly, as the
 sample they would have decoded (same numbers, no loopback and no second decode); the host's
 subscribers take samples from other sessions only (``Locality.REMOTE``), so nothing is
-delivered twice. The control loop thread applies commands, steps the vehicles
+delivered twice. A neighbour state from another session that is implausible after the last one
+accepted from that neighbour (:mod:`protocol.plausible`, the mission's limits) is ignored and
+counted by kind (``implausible`` in the stats). The control loop thread applies commands, steps the vehicles
 (:mod:`uav_agent.engine`) and publishes. A bad payload is counted and logged at most once per
 second per source, never fatal. ``{prefix}/agent/{host_id}/stats`` answers with counters.
 """
@@ -44,8 +46,9 @@ from protocol import (
     decode,
     encode,
 )
+from protocol.plausible import PlausibilityTracker, fix_of
 from uav_agent.engine import EngineConfig, EngineStats, advance
-from uav_agent.vehicle import Sample, Vehicle
+from uav_agent.vehicle import Sample, Vehicle, neighbour_limits
 
 __all__ = ["AgentHost", "HostStats"]
 
@@ -121,6 +124,8 @@ class AgentHost:
         self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
         self._lock = threading.Lock()  # guards vehicles against the stats queryable's reader thread
         self._stats_q: Any = None
+        self.plausible = PlausibilityTracker()
+        """Neighbour states judged (issue 15): their baselines and the implausible ones by kind."""
         self.latency_ns: deque[int] = deque(maxlen=50_000)
         """Recent neighbour-state latencies: receive wall time minus the sender's stamp_ns (for a
         neighbour in this host: the time from the loop pass's stamp to the hand-over)."""
@@ -242,12 +247,15 @@ class AgentHost:
         for key, sub in self._subs.items():
             who, readers = sub.who, sub.readers
             while (sample := sub.subscriber.try_recv()) is not None:
-                got = self._decode(who, sample.payload.to_bytes(), mono_s)
+                got = self._decode(who, sample.payload.to_bytes(), mono_s, readers)
+                if got is None:
+                    continue  # implausible: ignored, counted
                 for v in readers:
                     self._take(v, key, who, got)
 
-    def _decode(self, who: str, data: bytes, mono_s: float) -> Sample | DecodeError:
-        """The sample in a payload from ``who`` (a neighbour's id or "target"), or why it is not one."""
+    def _decode(self, who: str, data: bytes, mono_s: float, readers: list[Vehicle]) -> Sample | DecodeError | None:
+        """The sample in a payload from ``who`` (a neighbour's id or "target"), or why it is not one
+        (None: an implausible neighbour state, counted in :attr:`plausible`)."""
         try:
             if who == "target":
                 t = decode(data, TargetState)
@@ -255,6 +263,8 @@ class AgentHost:
             u = decode(data, UavState)
             if u.uav_id != who:
                 raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
+            if self.plausible.check(who, fix_of(u, mono_s), neighbour_limits(readers)) is not None:
+                return None
             self.latency_ns.append(time.time_ns() - u.stamp_ns)
             return Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, mono_s)
         except DecodeError as e:
@@ -409,6 +419,7 @@ class AgentHost:
             "host_id": self.host_id,
             "vehicles": per,
             "malformed": {"total": self.malformed.total, "by_source": self.malformed.counts()},
+            "implausible": dict(self.plausible.quarantined),
             "published": self.stats.published,
             "publish_errors": self.stats.publish_errors,
             "commands": self.stats.commands,

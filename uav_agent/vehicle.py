@@ -28,9 +28,10 @@ from functools import cached_property
 from protocol.control import ControlParams
 from protocol.messages import Command
 from protocol.mission import MissionSpec
+from protocol.plausible import FLEET_LIMITS, PlausibilityLimits, limits_for
 from sim_core.closed_loop import LoopParams, loop_params
 
-__all__ = ["DEFAULT_HEADING_GAIN_PER_S", "HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle"]
+__all__ = ["DEFAULT_HEADING_GAIN_PER_S", "HOME_LOITER_FACTOR", "Assignment", "Sample", "Vehicle", "neighbour_limits"]
 
 HOME_LOITER_FACTOR = 4.0
 """Return-home circle radius = this x minimum turn radius (rd >= 4 rho_min: flyable from any start, §4)."""
@@ -71,6 +72,17 @@ class Assignment:
     params: LoopParams
     gap_prev_rad: float | None = None
     gap_next_rad: float | None = None
+
+    @cached_property
+    def plausibility(self) -> PlausibilityLimits:
+        """What a neighbour of this mission can do (issue 15: an implausible neighbour state is ignored)."""
+        c = self.control
+        return limits_for(
+            airspeed_max_mps=c.airspeed_max_mps,
+            turn_rate_max_radps=c.turn_rate_max_radps,
+            wind_mps=c.wind_mps,
+            time_scale=self.time_scale,
+        )
 
     @cached_property  # control and neighbours never change (a re-plan is a new Assignment; start may move the clock)
     def ahead_id(self) -> str | None:
@@ -270,3 +282,12 @@ class Vehicle:
     def home_radius_m(self) -> float:
         """Radius of the return-home loiter circle (m)."""
         return HOME_LOITER_FACTOR * self.cruise_mps / self.turn_rate_max_radps
+
+
+def neighbour_limits(readers: list[Vehicle]) -> PlausibilityLimits:
+    """The limits a neighbour state read by ``readers`` is judged with: the first one's mission's
+    (neighbours fly the same mission), else the fleet's (:mod:`protocol.plausible`)."""
+    for v in readers:
+        if v.mission is not None:
+            return v.mission.plausibility
+    return FLEET_LIMITS

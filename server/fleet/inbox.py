@@ -11,6 +11,10 @@ are dropped and counted in :attr:`BusInbox.dropped` if the owner stops draining)
 keeps its receipt time, so the order in which a batch is applied does not change the link
 states: the registry keeps the newest receipt time, and a deleted token stays lost until the
 token appears again, whatever samples of that UAV are still queued.
+
+Given the station's :class:`~server.ingest.states.StateGate`, a drain also hands the registry the
+states it quarantined (:meth:`~server.fleet.registry.FleetRegistry.observe_implausible`); a state
+of a UAV the registry does not admit (no token, not expected) is dropped there and counted.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from protocol import UavState
 from server.bus.base import Bus, Registration
 from server.clock import Clock, SystemClock
 from server.fleet.registry import FleetRegistry
+from server.ingest.states import StateGate
 
 __all__ = ["BusInbox", "DrainStats"]
 
@@ -58,8 +63,11 @@ class BusInbox:
     queue of liveliness changes. Use as a context manager, or :meth:`close`, to unregister.
     """
 
-    def __init__(self, bus: Bus, *, clock: Clock | None = None, max_liveliness: int = 100_000) -> None:
+    def __init__(
+        self, bus: Bus, *, clock: Clock | None = None, max_liveliness: int = 100_000, gate: StateGate | None = None
+    ) -> None:
         self.clock: Clock = clock if clock is not None else SystemClock()
+        self.gate = gate
         self._lock = threading.Lock()
         self._states: dict[str, _Stamped] = {}
         self._alive: deque[_Alive] = deque()
@@ -94,10 +102,17 @@ class BusInbox:
         with self._lock:
             states, self._states = self._states, {}
             alive, self._alive = self._alive, deque()
+        for change in alive:  # first: a token heard in this drain admits its UAV's states
+            if change.alive:
+                registry.observe_liveliness(change.uav_id, True, mono_s=change.mono_s, wall_ns=change.wall_ns)
         for item in states.values():
-            registry.observe_state(item.state, mono_s=item.mono_s, wall_ns=item.wall_ns)
+            if registry.admits(item.state.uav_id):
+                registry.observe_state(item.state, mono_s=item.mono_s, wall_ns=item.wall_ns)
         for change in alive:
             registry.observe_liveliness(change.uav_id, change.alive, mono_s=change.mono_s, wall_ns=change.wall_ns)
+        if self.gate is not None:
+            for uav_id, (count, kind) in self.gate.take_quarantined().items():
+                registry.observe_implausible(uav_id, count, kind)
         return DrainStats(len(states), len(alive))
 
     def close(self) -> None:

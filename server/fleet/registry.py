@@ -14,6 +14,14 @@ When the ground station cannot hear states at all (its feed of them is down:
 :meth:`FleetRegistry.set_hearing`), links hold still, and the time spent deaf does not count in
 any UAV's age.
 
+Admission (issue 15): a UAV never seen before joins the registry (and so can be listed and
+commanded) only through its liveliness token or an expectation (:meth:`FleetRegistry.expect`: a
+mission names it); a state of an id the registry does not know is counted in
+:attr:`FleetRegistry.unknown_states` and dropped (:meth:`FleetRegistry.admits`), unless
+``admit_tokenless`` (scripted test fleets without tokens). States the plausibility gate quarantined
+(:class:`server.ingest.states.StateGate`) never reach :meth:`FleetRegistry.observe_state`; they are
+counted on the record by :meth:`FleetRegistry.observe_implausible` for the live alerts.
+
 Ages are measured on a monotonic clock (seconds), so a wall-clock step cannot lose a UAV;
 ``last_seen_ns`` is the wall time (UNIX ns) of the last receipt, for people and the API.
 The registry is pure logic: observations carry their receipt times (or take them from the
@@ -61,6 +69,10 @@ class UavRecord:
     """State samples received."""
     changed_ns: int = 0
     """Wall time of the last link change."""
+    quarantined: int = 0
+    """States of this UAV quarantined as implausible (never its ``last_state``)."""
+    quarantine_kind: str = ""
+    """The kind of the last one (:data:`protocol.plausible.KINDS`)."""
 
     @property
     def mission_id(self) -> str | None:
@@ -90,9 +102,17 @@ class FleetRegistry:
 
     ``stale_after_s`` and ``lost_after_s``: wall seconds without a state sample
     (0 < stale < lost, finite). ``clock``: receipt times when an observation gives none.
+    ``admit_tokenless``: a state alone makes a UAV known (module docstring, admission).
     """
 
-    def __init__(self, *, clock: Clock | None = None, stale_after_s: float = 1.0, lost_after_s: float = 3.0) -> None:
+    def __init__(
+        self,
+        *,
+        clock: Clock | None = None,
+        stale_after_s: float = 1.0,
+        lost_after_s: float = 3.0,
+        admit_tokenless: bool = True,
+    ) -> None:
         if not (math.isfinite(stale_after_s) and math.isfinite(lost_after_s) and 0.0 < stale_after_s < lost_after_s):
             raise ValueError(f"need 0 < stale_after_s < lost_after_s (finite), got {stale_after_s} and {lost_after_s}")
         self.clock: Clock = clock if clock is not None else SystemClock()
@@ -102,6 +122,9 @@ class FleetRegistry:
         self._reported: set[str] = set()
         self._hearing = True
         self._deaf_since_mono_s = 0.0
+        self.admit_tokenless = admit_tokenless
+        self.unknown_states = 0
+        """States dropped because their UAV is not known (no token, not expected)."""
 
     # -- observations -----------------------------------------------------------------------
     def observe_state(self, state: UavState, *, mono_s: float | None = None, wall_ns: int | None = None) -> UavRecord:
@@ -111,6 +134,20 @@ class FleetRegistry:
         rec.samples += 1
         self._seen(rec, mono_s, wall_ns)
         return rec
+
+    def admits(self, uav_id: str) -> bool:
+        """Whether a state of ``uav_id`` may be observed (module docstring, admission); counts a refusal."""
+        if self.admit_tokenless or uav_id in self._records:
+            return True
+        self.unknown_states += 1
+        return False
+
+    def observe_implausible(self, uav_id: str, count: int, kind: str) -> None:
+        """``count`` states of ``uav_id`` were quarantined, the last one for ``kind`` (unknown UAVs: ignored)."""
+        rec = self._records.get(uav_id)
+        if rec is not None:
+            rec.quarantined += count
+            rec.quarantine_kind = kind
 
     def observe_liveliness(
         self, uav_id: str, alive: bool, *, mono_s: float | None = None, wall_ns: int | None = None

@@ -37,7 +37,7 @@ from sqlalchemy import Engine
 from protocol import Keys, MalformedCounter, UavState
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
 from server.bus.zenoh_bus import ZenohStates
-from server.ingest.states import SeqCounter, ingest_report, store
+from server.ingest.states import SeqCounter, StateGate, ingest_report, store
 from server.ingest.storage_process import StorageProcess, router_endpoint_for, telemetry_counters
 from server.settings import Settings
 from server.store import TelemetryWriter
@@ -96,7 +96,7 @@ class LocalIngest:
 
     def __init__(self, session: zenoh.Session, keys: Keys, writer: TelemetryWriter) -> None:
         self.writer = writer
-        self.counter = SeqCounter()
+        self.counter = SeqCounter(StateGate())  # implausible states are not stored
         self.malformed = MalformedCounter()
         self._states = ZenohStates(session, keys, self.malformed)
         self._states.on_states(self._store)  # first: stored before anyone else sees it

@@ -10,6 +10,13 @@
   :func:`ingest_report` is the counters of that path (the worker's report line, in-process ``/metrics``).
 * :class:`LiveBuffer` (the ground station) keeps the newest state per UAV of each mission for the
   live fan-out; :meth:`LiveBuffer.take` is drained every few ms by the WebSocket hub's feeder.
+* :class:`StateGate` quarantines implausible states (:mod:`protocol.plausible`: impossible motion
+  for the mission's limits, a ``seq`` far back, a ``t_s`` jump; issue 15): a :class:`SeqCounter`
+  given one counts and stores only the states it admits (a quarantined state is not stored, and
+  moves no ``seq`` baseline: gaps and out-of-order counts stay right under a spoofed sequence), and
+  :class:`GatedStates` puts one in front of the ground station's consumers (live buffer, fleet
+  registry, live metrics), which then never see a quarantined state. The gate counts them by kind
+  and keeps, per UAV, those not yet taken by the fleet inbox (:meth:`StateGate.take_quarantined`).
 
 Both take a batch under one lock and are registered on a state source
 (:class:`server.bus.base.StateSource`), so they run on its thread (Zenoh's, the worker's drain,
@@ -21,15 +28,28 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import msgspec
 
 from protocol import MalformedCounter, UavState
+from protocol.mission import MissionSpec
+from protocol.plausible import FLEET_LIMITS, KINDS, ImplausibleKind, PlausibilityLimits, PlausibilityTracker, fix_of
+from protocol.plausible import limits_for as _limits_for
+from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
 from server.store import TelemetryWriter
 
-__all__ = ["LiveBuffer", "SeqCounter", "ingest_report", "state_sample", "store"]
+__all__ = [
+    "GatedStates",
+    "LiveBuffer",
+    "SeqCounter",
+    "StateGate",
+    "ingest_report",
+    "mission_limits",
+    "state_sample",
+    "store",
+]
 
 _RESTART_BACK = 1000
 """A ``seq`` this far below the previous one is an agent that restarted: its new numbering is followed."""
@@ -40,10 +60,114 @@ def state_sample(state: UavState) -> dict[str, Any]:
     return msgspec.structs.asdict(state)
 
 
-class SeqCounter:
-    """Samples received, seq gaps and out-of-order samples, per UAV (module docstring); thread-safe."""
+def mission_limits(spec: MissionSpec, time_scale: float | None = None) -> PlausibilityLimits:
+    """The plausibility limits of a mission: its largest airspeed plus its wind, its turn-rate limit."""
+    return _limits_for(
+        airspeed_max_mps=spec.airspeed_max_mps,
+        turn_rate_max_radps=spec.turn_rate_max_radps,
+        wind_mps=spec.wind_mps,
+        time_scale=time_scale,
+    )
 
-    def __init__(self) -> None:
+
+class StateGate:
+    """Quarantine of implausible states (module docstring; :mod:`protocol.plausible`); thread-safe.
+
+    A state of a mission set with :meth:`set_limits` is judged with that mission's limits, any other
+    with :data:`~protocol.plausible.FLEET_LIMITS`. ``clock``: the receipt clock (monotonic s)."""
+
+    def __init__(self, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self._lock = threading.Lock()
+        self._clock = clock
+        self._tracker = PlausibilityTracker()
+        self._limits: dict[str, PlausibilityLimits] = {}
+        self._pending: dict[str, tuple[int, ImplausibleKind]] = {}
+        self._followed: dict[str, tuple[MissionSpec, float, PlausibilityLimits]] = {}
+
+    def set_limits(self, by_mission: Mapping[str, PlausibilityLimits]) -> None:
+        """The limits of each mission by id (replacing the previous ones)."""
+        with self._lock:
+            self._limits = dict(by_mission)
+
+    def follow(self, missions: Iterable[tuple[str, MissionSpec, float]]) -> None:
+        """Judge the states of these missions ``(id, spec, time_scale)`` with :func:`mission_limits`
+        (every other state with the fleet's); limits are rebuilt only for a new spec or time scale."""
+        known = self._followed
+        now: dict[str, tuple[MissionSpec, float, PlausibilityLimits]] = {}
+        for mid, spec, scale in missions:
+            had = known.get(mid)
+            if had is not None and had[0] is spec and had[1] == scale:
+                now[mid] = had
+            else:
+                now[mid] = (spec, scale, mission_limits(spec, scale))
+        if now.keys() != known.keys() or any(now[k] is not known[k] for k in now):
+            self.set_limits({k: v[2] for k, v in now.items()})
+        self._followed = now
+
+    def admit(self, states: Sequence[UavState]) -> Sequence[UavState]:
+        """The plausible ones of ``states`` received together, in order (``states`` itself when all are)."""
+        now = self._clock()
+        out: list[UavState] = []
+        with self._lock:
+            check, limits, pending = self._tracker.check, self._limits, self._pending
+            for st in states:
+                mission = st.mission_id
+                lim = limits.get(mission, FLEET_LIMITS) if mission is not None else FLEET_LIMITS
+                kind = check(st.uav_id, fix_of(st, now), lim)
+                if kind is None:
+                    out.append(st)
+                else:
+                    before = pending.get(st.uav_id)
+                    pending[st.uav_id] = ((before[0] if before is not None else 0) + 1, kind)
+        return states if len(out) == len(states) else out
+
+    def take_quarantined(self) -> dict[str, tuple[int, ImplausibleKind]]:
+        """Per UAV, the states quarantined since the last call and the kind of the last one."""
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        return pending
+
+    def counts(self) -> dict[str, int]:
+        """Quarantined states by kind (every kind of :data:`~protocol.plausible.KINDS`), and ``restarts`` followed."""
+        with self._lock:
+            q = self._tracker.quarantined
+            return {**{k: q[k] for k in KINDS}, "restarts": self._tracker.restarts}
+
+
+class GatedStates:
+    """A :class:`~server.bus.base.StateSource` that delivers what ``gate`` admits of ``source``'s batches.
+
+    Registers on ``source`` once (each state is judged once, whatever the consumers); :meth:`close`
+    unregisters."""
+
+    def __init__(self, source: StateSource, gate: StateGate) -> None:
+        self.gate = gate
+        self._callbacks = StateCallbacks()
+        self._reg = source.on_states(self._deliver)
+
+    def _deliver(self, states: Sequence[UavState]) -> None:
+        admitted = self.gate.admit(states)
+        if admitted:
+            self._callbacks.deliver(admitted)
+
+    def on_state(self, callback: StateCallback) -> Registration:
+        return self._callbacks.on_state(callback)
+
+    def on_states(self, callback: StatesCallback) -> Registration:
+        return self._callbacks.on_states(callback)
+
+    def close(self) -> None:
+        """Stop taking states from the source (idempotent)."""
+        self._reg.cancel()
+
+
+class SeqCounter:
+    """Samples received, seq gaps and out-of-order samples, per UAV (module docstring); thread-safe.
+
+    ``gate``: count only what it admits (:meth:`on_states` returns that); without one, every state."""
+
+    def __init__(self, gate: StateGate | None = None) -> None:
+        self.gate = gate
         self._lock = threading.Lock()
         self._last_seq: dict[str, int] = {}
         self.received = 0
@@ -54,11 +178,14 @@ class SeqCounter:
         """Count one decoded state."""
         self.on_states((state,))
 
-    def on_states(self, states: Sequence[UavState]) -> None:
-        """Count decoded states received together, in arrival order (one lock for all)."""
+    def on_states(self, states: Sequence[UavState]) -> Sequence[UavState]:
+        """Count decoded states received together, in arrival order (one lock for all); those admitted."""
+        received = len(states)
+        if self.gate is not None:
+            states = self.gate.admit(states)
         with self._lock:
             last_seq = self._last_seq
-            self.received += len(states)
+            self.received += received
             for state in states:
                 uav, seq = state.uav_id, state.seq
                 last = last_seq.get(uav)
@@ -70,6 +197,7 @@ class SeqCounter:
                     self.out_of_order += 1
                     if seq < last - _RESTART_BACK:
                         last_seq[uav] = seq
+        return states
 
     def counters(self) -> dict[str, int]:
         """``received``, ``gaps``, ``out_of_order`` and the UAVs tracked."""
@@ -120,16 +248,21 @@ def store(states: Sequence[UavState], counter: SeqCounter, writer: TelemetryWrit
     ``block_s``: how long to wait for room in the writer's queue (0: never, a full queue drops,
     counted there; the storage worker waits instead: back-pressure, not loss)."""
     now = time.time_ns()
-    counter.on_states(states)
-    writer.offer_many(states, received_ns=now, block_s=block_s)
+    admitted = counter.on_states(states)  # a quarantined state is not stored
+    if admitted:
+        writer.offer_many(admitted, received_ns=now, block_s=block_s)
 
 
 def ingest_report(counter: SeqCounter, malformed: MalformedCounter, writer: TelemetryWriter) -> dict[str, Any]:
     """The counters of one ingest: the writer's :meth:`~server.store.TelemetryWriter.stats`, and
-    ``received`` (malformed included), ``decoded``, ``malformed``, ``gaps``, ``out_of_order``, ``uavs``."""
+    ``received`` (malformed included), ``decoded``, ``malformed``, ``gaps``, ``out_of_order``, ``uavs``
+    and, when ``counter`` has a gate, ``quarantined_{kind}`` (:data:`~protocol.plausible.KINDS`)."""
     c = counter.counters()
     bad = malformed.total
+    gate = counter.gate
+    quarantined = {f"quarantined_{k}": n for k, n in gate.counts().items() if k in KINDS} if gate is not None else {}
     return {
+        **quarantined,
         **writer.stats(),
         "received": c["received"] + bad,
         "decoded": c["received"],

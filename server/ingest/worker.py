@@ -70,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from protocol.zenoh_config import build_config
     from server.bus.zenoh_bus import decode_state_sample
     from server.ingest.relay import RelaySender
-    from server.ingest.states import SeqCounter, ingest_report, store
+    from server.ingest.states import SeqCounter, StateGate, ingest_report, store
     from server.store import TelemetryWriter, make_engine
 
     try:
@@ -90,7 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"ingest worker: error: {e}\n")
         return 2
     malformed = MalformedCounter()
-    counter = SeqCounter()
+    counter = SeqCounter(StateGate())  # implausible states are not stored and move no seq baseline
     stop = threading.Event()
     relay: RelaySender | None = None
     if args.relay_fd is not None:

@@ -12,9 +12,12 @@ mission seconds). Alerts, one per (kind, set of UAVs):
   ``|turn_rate_radps| > turn_rate_max_radps`` (CONTROL_SPEC §2, S-2/S-3) by more than
   ``constraint_tolerance`` (m/s, rad/s), judged only for UAVs flying the mission (tracking, hold);
 * ``link`` — the UAV's link is ``stale`` or ``lost`` (server.fleet.registry);
-* ``degraded`` — the state says ``degraded``: the agent lacks some input, e.g. a neighbour's state.
+* ``degraded`` — the state says ``degraded``: the agent lacks some input, e.g. a neighbour's state;
+* ``implausible_state`` — states of the UAV were quarantined as implausible (issue 15: impossible
+  motion, ``seq`` far back, ``t_s`` jump; :class:`server.ingest.states.StateGate`): raised once per
+  episode, naming the UAV and the kind of the last one.
 
-``constraint``, ``link`` and ``degraded`` clear once their condition has been observed absent for
+``constraint``, ``link``, ``degraded`` and ``implausible_state`` clear once their condition has been observed absent for
 ``clear_after_s`` mission seconds. An alert whose UAV sends nothing (no state; no link entry) keeps
 its status: nothing is observed, nothing changes. While an alert stays raised its ``detail`` may be
 updated without an event (a constraint's numbers), except a link alert whose link changes (stale ->
@@ -38,8 +41,8 @@ from sim_core.metrics import close_pairs
 __all__ = ["ALERT_KINDS", "SEPARATION_CLEAR_FACTOR", "AlertBook", "AlertKind", "Event"]
 
 F64 = NDArray[np.float64]
-AlertKind: TypeAlias = Literal["separation", "constraint", "link", "degraded"]
-ALERT_KINDS: Final[tuple[AlertKind, ...]] = ("separation", "constraint", "link", "degraded")
+AlertKind: TypeAlias = Literal["separation", "constraint", "link", "degraded", "implausible_state"]
+ALERT_KINDS: Final[tuple[AlertKind, ...]] = ("separation", "constraint", "link", "degraded", "implausible_state")
 Event: TypeAlias = tuple[str, dict[str, Any]]
 """(event type, JSON-ready detail), e.g. ``("alert.raised", {...})``."""
 
@@ -76,6 +79,7 @@ class AlertBook:
         self._last_bad_t: dict[_AlertKey, float] = {}
         self.slot_ids: list[str] = []
         self._index: dict[str, int] = {}
+        self._quarantined_seen: dict[str, int] = {}
 
     def set_formation(self, slot_ids: Sequence[str]) -> None:
         """The formation's UAVs in slot order (the arrays of the update methods follow it)."""
@@ -244,3 +248,23 @@ class AlertBook:
             after = self._alerts.get(key)
             if before is not None and after is not None and after["link"] != before["link"]:
                 out.append(("alert.updated", {**after, "uav_ids": [uid], "t_s": t_s}))
+
+    def update_implausible(self, quarantined: Mapping[str, tuple[int, str]], t_s: float, out: list[Event]) -> None:
+        """``implausible_state`` alerts: ``quarantined`` is, per formation UAV, its running count of
+        quarantined states and the kind of the last one (the fleet registry's record). A count that
+        grew since the last call is an implausible observation; one that did not, a plausible one."""
+        seen = self._quarantined_seen
+        for uid in self.slot_ids:
+            entry = quarantined.get(uid)
+            if entry is None:
+                continue
+            count, kind = entry
+            key: _AlertKey = ("implausible_state", (uid,))
+            before = seen.get(uid)
+            seen[uid] = count
+            if before is None:  # the first look sets the baseline: counts from before the formation are old news
+                before = count
+            grew = count > before
+            if grew or key in self._alerts:
+                detail = f"{count - before} state(s) quarantined, last for {kind}" if grew else ""
+                self._observe(key, grew, t_s, detail, {"quarantine_kind": kind, "quarantined": count}, out)

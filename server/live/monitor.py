@@ -29,7 +29,7 @@ seconds. Then one ``mission.converged`` event whose ``t_s`` is the time the cond
 once per formation (re-armed by :meth:`MissionMonitor.replan`). A later break only shows as
 ``converged: False`` in the metrics.
 
-Alerts (separation, constraint, link, degraded) and their hysteresis are kept by
+Alerts (separation, constraint, link, degraded, implausible_state) and their hysteresis are kept by
 :class:`server.live.alerts.AlertBook`; the minimum separation and the close pairs come from
 :func:`sim_core.metrics.close_pairs` (exact and sub-quadratic: a uniform grid, never the n^2 matrix).
 """
@@ -204,10 +204,18 @@ class MissionMonitor:
 
     # --- update -------------------------------------------------------------------------------
 
-    def update(self, states: Mapping[str, UavState], links: Mapping[str, LinkState], t_s: float) -> MonitorUpdate:
+    def update(
+        self,
+        states: Mapping[str, UavState],
+        links: Mapping[str, LinkState],
+        t_s: float,
+        quarantined: Mapping[str, tuple[int, str]] | None = None,
+    ) -> MonitorUpdate:
         """Metrics and events for the latest ``states`` (by UAV id) and ``links`` at mission time ``t_s``.
 
         Entries for UAVs outside the formation are ignored; formation UAVs may be missing.
+        ``quarantined``: per UAV, its count of quarantined states and the last kind (the
+        ``implausible_state`` alerts, :meth:`~server.live.alerts.AlertBook.update_implausible`).
         """
         if not math.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s!r}")
@@ -291,6 +299,8 @@ class MissionMonitor:
         min_sep = self._alerts.update_separation(x, y, z, present, t_s, events)
         self._alerts.update_states(spec, got, airspeed, turn, degraded, present, t_s, events)
         self._alerts.update_links(link_of, t_s, events)
+        if quarantined is not None:
+            self._alerts.update_implausible(quarantined, t_s, events)
 
         metrics: dict[str, Any] = {
             "t_s": t_s,

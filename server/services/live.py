@@ -74,14 +74,16 @@ class LiveMetrics:
             monitor = entry[2]
             states = {}
             links = {}
+            quarantined = {}
             for u in m.slot_ids:
                 rec = self.registry.get(u)
                 if rec is None:
                     continue
                 links[u] = rec.link
+                quarantined[u] = (rec.quarantined, rec.quarantine_kind)
                 if rec.last_state is not None:
                     states[u] = rec.last_state
-            update = monitor.update(states, links, m.mission_time_s(now_ns))
+            update = monitor.update(states, links, m.mission_time_s(now_ns), quarantined)
             for type_, detail in update.events:
                 self.manager.emit(type_, m, detail)
             payload = {"mission_id": m.id, "state": m.state, "version": m.version, **update.metrics}

@@ -14,6 +14,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_l
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
+from protocol.plausible import KINDS
 from server.api.deps import StationDep
 from server.api.schemas import HealthOut, ReadyOut
 from server.fleet.registry import LINK_STATES
@@ -71,6 +72,16 @@ class StationCollector(Collector):
         for state, n in by_state.items():
             missions.add_metric([state], n)
         yield missions
+        quarantined = CounterMetricFamily(
+            "skyring_states_quarantined",
+            "UAV states quarantined by the station: implausible by kind, or of a UAV not known (unknown_uav)",
+            labels=["kind"],
+        )
+        for kind, n in st.gate.counts().items():
+            if kind in KINDS:
+                quarantined.add_metric([kind], float(n))
+        quarantined.add_metric(["unknown_uav"], float(st.registry.unknown_states))
+        yield quarantined
         hub = st.hub.stats()
         yield GaugeMetricFamily("skyring_ws_clients", "connected WebSocket clients", value=float(hub.get("clients", 0)))
         yield CounterMetricFamily(

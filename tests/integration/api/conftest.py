@@ -100,6 +100,7 @@ class Station:
 
 
 def open_station(database_url: str, **settings_: Any) -> Iterator[Station]:
+    settings_.setdefault("fleet_admit_tokenless", True)  # the scripted fleet declares no liveliness tokens
     port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     settings = load_settings(

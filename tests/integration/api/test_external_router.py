@@ -21,8 +21,9 @@ def test_the_station_hears_the_fleet_through_an_external_router(tmp_path: Path) 
     endpoint = f"tcp/127.0.0.1:{port}"
     try:
         settings = load_settings(
-            database_url=f"sqlite:///{tmp_path / 's.db'}", zenoh_connect=[endpoint], admin_token=ADMIN_TOKEN
-        )
+            database_url=f"sqlite:///{tmp_path / 's.db'}", zenoh_connect=[endpoint], admin_token=ADMIN_TOKEN,
+            fleet_admit_tokenless=True,  # the stand-in agent below declares no liveliness token
+        )  # fmt: skip
         assert not settings.embedded_router
         with TestClient(create_app(settings)) as client:
             headers = {"Authorization": f"Bearer {ADMIN_TOKEN}"}

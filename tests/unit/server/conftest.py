@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -11,6 +12,7 @@ from protocol import UavState
 from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
 from server.fleet.registry import FleetRegistry
+from server.store import TelemetryWriter, make_engine, upgrade
 
 StateFactory = Callable[..., UavState]
 
@@ -57,3 +59,15 @@ def make_state() -> StateFactory:
         return UavState(**base)
 
     return make
+
+
+@pytest.fixture
+def writer(tmp_path: Path) -> Iterator[TelemetryWriter]:
+    """A real telemetry writer on a fresh SQLite file (short batches)."""
+    url = f"sqlite:///{tmp_path / 'ingest.db'}"
+    upgrade(url)
+    engine = make_engine(url)
+    w = TelemetryWriter(engine, max_delay_s=0.02)
+    yield w
+    w.close()
+    engine.dispose()

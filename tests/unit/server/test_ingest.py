@@ -3,27 +3,13 @@ on a real SQLite file (store), and the counters of that path (ingest_report)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from pathlib import Path
-
-import pytest
+from collections.abc import Callable
 
 from protocol import MalformedCounter, UavState
 from server.ingest.states import LiveBuffer, SeqCounter, ingest_report, state_sample, store
-from server.store import TelemetryWriter, make_engine, repo, upgrade
+from server.store import TelemetryWriter, repo
 
 StateFactory = Callable[..., UavState]
-
-
-@pytest.fixture
-def writer(tmp_path: Path) -> Iterator[TelemetryWriter]:
-    url = f"sqlite:///{tmp_path / 'ingest.db'}"
-    upgrade(url)
-    engine = make_engine(url)
-    w = TelemetryWriter(engine, max_delay_s=0.02)
-    yield w
-    w.close()
-    engine.dispose()
 
 
 def test_every_sample_is_stored_and_gaps_are_counted_from_seq(

@@ -109,7 +109,16 @@ PUBLIC = {
     ],
     "server.bus.zenoh_bus": ["ZenohBus", "ZenohStates", "decode_state_sample"],
     "server.ingest.source": ["IngestHealth", "IngestSource", "LocalIngest", "RelayedIngest", "open_ingest"],
-    "server.ingest.states": ["LiveBuffer", "SeqCounter", "ingest_report", "state_sample", "store"],
+    "server.ingest.states": [
+        "GatedStates",
+        "LiveBuffer",
+        "SeqCounter",
+        "StateGate",
+        "ingest_report",
+        "mission_limits",
+        "state_sample",
+        "store",
+    ],
     "server.services": ["Services", "build_services"],
     "server.services.errors": [
         "CommandNoReply",

@@ -26,6 +26,7 @@ MALFORMED: dict[str, str] = {
     "command_attempts": "1.5",
     "separation_horizontal_m": "0",
     "separation_vertical_m": "nan",
+    "fleet_admit_tokenless": "sometimes",
     "ingest_process": "perhaps",
     "writer_batch_size": "0",
     "writer_max_delay_s": "later",

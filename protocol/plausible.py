@@ -1,0 +1,223 @@
+"""Is a UAV state physically possible after the previous one? The one judge of the station and the agents (issue 15).
+
+A state is judged against the last *accepted* state of the same UAV (its baseline), with the
+mission's limits (:class:`PlausibilityLimits`, from :func:`limits_for`; :data:`FLEET_LIMITS` when
+the mission is unknown). It is rejected, with one of :data:`KINDS`, when:
+
+* ``seq_back`` — its ``seq`` is more than ``seq_window`` below the baseline's;
+* ``time_jump`` — its sender stamp ran ahead of the receipt clock by more than ``stamp_jump_s``
+  (wall s), or went back by more than that on a newer ``seq``; or, on the same mission clock
+  (same mission and mode), its ``t_s`` went back by more than ``time_jump_s`` on a newer ``seq``,
+  or forward by more than ``time_scale x`` the stamps' advance plus ``time_jump_s``
+  (DESIGN §7: ``t_s`` runs at ``time_scale`` mission seconds per wall second; an agent that catches
+  up publishes several states with one stamp, but never ahead of its clock);
+* ``speed`` — it moved further than ``margin x speed_max_mps x |dt| + slack_m`` (ENU metres;
+  ``dt`` in mission seconds on the same clock, else the larger of the receipt and stamp intervals
+  x ``time_scale``: an assign or a start may move the clock, never the aircraft);
+* ``turn`` — on the same clock, its heading turned by more than ``margin x turn_rate_max_radps x
+  |dt| + turn_slack_rad`` (judged only while that bound is below pi: beyond, any heading is possible).
+
+A ``seq`` at or below the baseline's within the window (a duplicate or a reordered sample) is
+judged for motion with ``|dt|`` but never becomes the baseline.
+
+Restarts (:class:`PlausibilityTracker`): an agent that restarts numbers its states from 0 again
+(``uav_agent.host``, docs/wire.md). When nothing was accepted from a UAV for ``restart_silence_s``
+(receipt time) and a state comes whose ``seq`` is below the baseline's, it is a restart: it becomes
+the new baseline at once (counted in :attr:`PlausibilityTracker.restarts`). Any other rejected
+state is a candidate for a new track: ``restart_run`` candidates in a row, each plausible after the
+previous one, received ``restart_silence_s`` or more after the last accepted state, are adopted
+(a moved clock or a baseline a liar poisoned costs at most that long). While the genuine source
+keeps publishing, its accepted states keep the baseline fresh, so a lying source on the same key
+can never take it over this way.
+
+Pure scalar maths (no numpy, no I/O); times: ``t_s`` mission seconds, ``stamp_ns`` UNIX ns,
+``received_s`` any monotonic clock of the receiver in seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Final, Literal, NamedTuple, TypeAlias
+
+from protocol.clock import TIME_SCALE_MAX
+from protocol.messages import UavState
+
+__all__ = [
+    "FLEET_LIMITS",
+    "KINDS",
+    "Fix",
+    "ImplausibleKind",
+    "PlausibilityLimits",
+    "PlausibilityTracker",
+    "fix_of",
+    "judge",
+    "limits_for",
+]
+
+ImplausibleKind: TypeAlias = Literal["speed", "turn", "seq_back", "time_jump"]
+KINDS: Final[tuple[ImplausibleKind, ...]] = ("speed", "turn", "seq_back", "time_jump")
+
+
+@dataclass(frozen=True, slots=True)
+class PlausibilityLimits:
+    """What a UAV can do, with margins (module docstring). Speeds m/s per mission second, rates rad/s."""
+
+    speed_max_mps: float
+    """Largest ground speed: the largest airspeed plus the wind bound."""
+    turn_rate_max_radps: float
+    time_scale: float | None = None
+    """Mission seconds per wall second of the UAV's clock (None: unknown, at most TIME_SCALE_MAX)."""
+    margin: float = 1.5
+    slack_m: float = 5.0
+    turn_slack_rad: float = 0.05
+    seq_window: int = 100
+    time_jump_s: float = 2.0
+    """Mission seconds ``t_s`` may run off its stamps."""
+    stamp_jump_s: float = 5.0
+    """Wall seconds the sender's stamps may run ahead of the receipt clock (bursts after a stall)."""
+    restart_silence_s: float = 1.0
+    restart_run: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("speed_max_mps", "turn_rate_max_radps", "margin", "time_jump_s", "stamp_jump_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        for name in ("slack_m", "turn_slack_rad", "restart_silence_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if self.time_scale is not None and not (0 < self.time_scale <= TIME_SCALE_MAX):
+            raise ValueError(f"time_scale must be in (0, {TIME_SCALE_MAX:g}], got {self.time_scale!r}")
+        if self.seq_window < 0 or self.restart_run < 1:
+            raise ValueError(f"need seq_window >= 0 and restart_run >= 1, got {self.seq_window}, {self.restart_run}")
+
+
+def limits_for(
+    *,
+    airspeed_max_mps: float,
+    turn_rate_max_radps: float,
+    wind_mps: tuple[float, float] = (0.0, 0.0),
+    time_scale: float | None = None,
+) -> PlausibilityLimits:
+    """The limits of a mission (MissionSpec / ControlParams fields; CONTROL_SPEC §2 S-2, S-3)."""
+    return PlausibilityLimits(
+        speed_max_mps=airspeed_max_mps + math.hypot(*wind_mps),
+        turn_rate_max_radps=turn_rate_max_radps,
+        time_scale=time_scale,
+    )
+
+
+FLEET_LIMITS: Final = PlausibilityLimits(speed_max_mps=150.0, turn_rate_max_radps=2.0)
+"""For a state whose mission the judge does not know: beyond any fixed-wing of this class."""
+
+
+class Fix(NamedTuple):
+    """What the judge reads of one state (ENU m, rad, mission s, UNIX ns, receiver monotonic s)."""
+
+    seq: int
+    t_s: float
+    stamp_ns: int
+    x_m: float
+    y_m: float
+    heading_rad: float
+    """NaN when unknown (no turn check)."""
+    mission_id: str | None
+    mode: str
+    received_s: float
+
+
+def fix_of(state: UavState, received_s: float) -> Fix:
+    """What the judge reads of ``state``, received at ``received_s`` (the receiver's monotonic s)."""
+    s = state
+    return Fix(s.seq, s.t_s, s.stamp_ns, s.x_m, s.y_m, s.heading_rad, s.mission_id, s.mode, received_s)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def judge(prev: Fix, new: Fix, limits: PlausibilityLimits) -> ImplausibleKind | None:
+    """Why ``new`` cannot follow the accepted ``prev`` under ``limits``, or None (module docstring)."""
+    lim = limits
+    if new.seq < prev.seq - lim.seq_window:
+        return "seq_back"
+    newer = new.seq > prev.seq
+    d_recv = new.received_s - prev.received_s
+    d_stamp = (new.stamp_ns - prev.stamp_ns) * 1e-9
+    if d_stamp > max(d_recv, 0.0) + lim.stamp_jump_s or (newer and d_stamp < -lim.stamp_jump_s):
+        return "time_jump"
+    scale = lim.time_scale if lim.time_scale is not None else TIME_SCALE_MAX
+    same_clock = new.mission_id == prev.mission_id and new.mode == prev.mode
+    if same_clock:
+        dt = new.t_s - prev.t_s
+        if (newer and dt < -lim.time_jump_s) or dt > scale * max(d_stamp, 0.0) + lim.time_jump_s:
+            return "time_jump"
+        dt_abs = abs(dt)
+    else:  # the stamps are bounded by the receipt clock above: a liar gains stamp_jump_s at most
+        dt_abs = scale * max(abs(d_recv), abs(d_stamp))
+    dist = math.hypot(new.x_m - prev.x_m, new.y_m - prev.y_m)
+    if dist > lim.margin * lim.speed_max_mps * dt_abs + lim.slack_m:
+        return "speed"
+    if same_clock and math.isfinite(new.heading_rad) and math.isfinite(prev.heading_rad):
+        allowed = lim.margin * lim.turn_rate_max_radps * dt_abs + lim.turn_slack_rad
+        if allowed < math.pi and abs(_wrap(new.heading_rad - prev.heading_rad)) > allowed:
+            return "turn"
+    return None
+
+
+@dataclass(slots=True)
+class _Track:
+    accepted: Fix
+    candidate: Fix | None = None
+    run: int = 0
+
+
+@dataclass
+class PlausibilityTracker:
+    """The baseline of each UAV and the counts of what was rejected (module docstring). Not thread-safe."""
+
+    quarantined: Counter[str] = field(default_factory=Counter)
+    """Rejected states by kind."""
+    restarts: int = 0
+    """Restarts followed (a seq restart after silence, or a new track adopted)."""
+    _tracks: dict[str, _Track] = field(default_factory=dict)
+
+    def check(self, uav_id: str, fix: Fix, limits: PlausibilityLimits) -> ImplausibleKind | None:
+        """Judge ``fix`` of ``uav_id``: None if accepted (the baseline follows it when newer), else the kind."""
+        tr = self._tracks.get(uav_id)
+        if tr is None:
+            self._tracks[uav_id] = _Track(fix)
+            return None
+        prev = tr.accepted
+        kind = judge(prev, fix, limits)
+        if kind is None:
+            if fix.seq > prev.seq:
+                tr.accepted = fix
+            tr.candidate, tr.run = None, 0
+            return None
+        silent = fix.received_s - prev.received_s >= limits.restart_silence_s
+        if silent and fix.seq < prev.seq:
+            self._adopt(tr, fix)
+            return None
+        cand = tr.candidate
+        tr.run = tr.run + 1 if cand is not None and fix.seq > cand.seq and judge(cand, fix, limits) is None else 1
+        tr.candidate = fix
+        if silent and tr.run >= limits.restart_run:
+            self._adopt(tr, fix)
+            return None
+        self.quarantined[kind] += 1
+        return kind
+
+    def _adopt(self, tr: _Track, fix: Fix) -> None:
+        tr.accepted, tr.candidate, tr.run = fix, None, 0
+        self.restarts += 1
+
+    def forget(self, uav_id: str) -> None:
+        """Drop the baseline of ``uav_id`` (its next state is accepted as a new one)."""
+        self._tracks.pop(uav_id, None)
+
+    def __len__(self) -> int:
+        return len(self._tracks)
