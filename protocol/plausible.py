@@ -211,6 +211,15 @@ class PlausibilityTracker:
         self.quarantined[kind] += 1
         return kind
 
+    def accept(self, uav_id: str, fix: Fix) -> None:
+        """Take ``fix`` of ``uav_id`` as its baseline unjudged (a state the receiver knows to be genuine,
+        e.g. an agent host's own vehicle's)."""
+        tr = self._tracks.get(uav_id)
+        if tr is None:
+            self._tracks[uav_id] = _Track(fix)
+        else:
+            tr.accepted, tr.candidate, tr.run = fix, None, 0
+
     def _adopt(self, tr: _Track, fix: Fix) -> None:
         tr.accepted, tr.candidate, tr.run = fix, None, 0
         self.restarts += 1

@@ -378,6 +378,7 @@ class AgentHost:
         if sub is None:
             return
         sample = Sample(state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.t_s, state.seq, mono_s)
+        self.plausible.accept(v.uav_id, fix_of(state, mono_s))  # the baseline a remote claim is judged against
         self.latency_ns.append(time.time_ns() - now_ns)
         for r in sub.readers:
             self._take(r, links.state_key, sub.who, sample)

@@ -20,7 +20,9 @@ mission names it); a state of an id the registry does not know is counted in
 :attr:`FleetRegistry.unknown_states` and dropped (:meth:`FleetRegistry.admits`), unless
 ``admit_tokenless`` (scripted test fleets without tokens). States the plausibility gate quarantined
 (:class:`server.ingest.states.StateGate`) never reach :meth:`FleetRegistry.observe_state`; they are
-counted on the record by :meth:`FleetRegistry.observe_implausible` for the live alerts.
+counted on the record by :meth:`FleetRegistry.observe_implausible` for the live alerts: a UAV is
+``implausible`` from a quarantine until ``implausible_hold_s`` wall seconds pass without one (an
+episode is measured on the receipt clock, whatever the mission's time scale).
 
 Ages are measured on a monotonic clock (seconds), so a wall-clock step cannot lose a UAV;
 ``last_seen_ns`` is the wall time (UNIX ns) of the last receipt, for people and the API.
@@ -73,6 +75,10 @@ class UavRecord:
     """States of this UAV quarantined as implausible (never its ``last_state``)."""
     quarantine_kind: str = ""
     """The kind of the last one (:data:`protocol.plausible.KINDS`)."""
+    quarantined_mono_s: float = -math.inf
+    """Monotonic time of the last quarantine."""
+    implausible: bool = False
+    """A state was quarantined within ``implausible_hold_s`` (as of the last update)."""
 
     @property
     def mission_id(self) -> str | None:
@@ -103,6 +109,7 @@ class FleetRegistry:
     ``stale_after_s`` and ``lost_after_s``: wall seconds without a state sample
     (0 < stale < lost, finite). ``clock``: receipt times when an observation gives none.
     ``admit_tokenless``: a state alone makes a UAV known (module docstring, admission).
+    ``implausible_hold_s``: how long a UAV stays ``implausible`` after a quarantine (wall s).
     """
 
     def __init__(
@@ -112,6 +119,7 @@ class FleetRegistry:
         stale_after_s: float = 1.0,
         lost_after_s: float = 3.0,
         admit_tokenless: bool = True,
+        implausible_hold_s: float = 5.0,
     ) -> None:
         if not (math.isfinite(stale_after_s) and math.isfinite(lost_after_s) and 0.0 < stale_after_s < lost_after_s):
             raise ValueError(f"need 0 < stale_after_s < lost_after_s (finite), got {stale_after_s} and {lost_after_s}")
@@ -123,6 +131,7 @@ class FleetRegistry:
         self._hearing = True
         self._deaf_since_mono_s = 0.0
         self.admit_tokenless = admit_tokenless
+        self.implausible_hold_s = implausible_hold_s
         self.unknown_states = 0
         """States dropped because their UAV is not known (no token, not expected)."""
 
@@ -142,12 +151,15 @@ class FleetRegistry:
         self.unknown_states += 1
         return False
 
-    def observe_implausible(self, uav_id: str, count: int, kind: str) -> None:
-        """``count`` states of ``uav_id`` were quarantined, the last one for ``kind`` (unknown UAVs: ignored)."""
+    def observe_implausible(self, uav_id: str, count: int, kind: str, *, mono_s: float | None = None) -> None:
+        """``count`` states of ``uav_id`` were quarantined, the last one for ``kind`` at ``mono_s``
+        (default: now); a UAV the registry does not know is ignored."""
         rec = self._records.get(uav_id)
         if rec is not None:
             rec.quarantined += count
             rec.quarantine_kind = kind
+            rec.quarantined_mono_s = self.clock.monotonic_s() if mono_s is None else mono_s
+            rec.implausible = True
 
     def observe_liveliness(
         self, uav_id: str, alive: bool, *, mono_s: float | None = None, wall_ns: int | None = None
@@ -218,6 +230,7 @@ class FleetRegistry:
                 rec.changed_ns = wall
                 self._reported.add(uav_id)
             rec.link, rec.reason = link, reason
+            rec.implausible = now - rec.quarantined_mono_s <= self.implausible_hold_s
         return out
 
     def _judge(self, rec: UavRecord, now_mono_s: float) -> tuple[LinkState, str]:

@@ -15,7 +15,8 @@ mission seconds). Alerts, one per (kind, set of UAVs):
 * ``degraded`` — the state says ``degraded``: the agent lacks some input, e.g. a neighbour's state;
 * ``implausible_state`` — states of the UAV were quarantined as implausible (issue 15: impossible
   motion, ``seq`` far back, ``t_s`` jump; :class:`server.ingest.states.StateGate`): raised once per
-  episode, naming the UAV and the kind of the last one.
+  episode (the fleet registry holds a UAV implausible for a few wall seconds after each quarantine),
+  naming the UAV and the kind of the last one.
 
 ``constraint``, ``link``, ``degraded`` and ``implausible_state`` clear once their condition has been observed absent for
 ``clear_after_s`` mission seconds. An alert whose UAV sends nothing (no state; no link entry) keeps
@@ -79,7 +80,6 @@ class AlertBook:
         self._last_bad_t: dict[_AlertKey, float] = {}
         self.slot_ids: list[str] = []
         self._index: dict[str, int] = {}
-        self._quarantined_seen: dict[str, int] = {}
 
     def set_formation(self, slot_ids: Sequence[str]) -> None:
         """The formation's UAVs in slot order (the arrays of the update methods follow it)."""
@@ -249,22 +249,18 @@ class AlertBook:
             if before is not None and after is not None and after["link"] != before["link"]:
                 out.append(("alert.updated", {**after, "uav_ids": [uid], "t_s": t_s}))
 
-    def update_implausible(self, quarantined: Mapping[str, tuple[int, str]], t_s: float, out: list[Event]) -> None:
-        """``implausible_state`` alerts: ``quarantined`` is, per formation UAV, its running count of
-        quarantined states and the kind of the last one (the fleet registry's record). A count that
-        grew since the last call is an implausible observation; one that did not, a plausible one."""
-        seen = self._quarantined_seen
+    def update_implausible(
+        self, quarantined: Mapping[str, tuple[bool, int, str]], t_s: float, out: list[Event]
+    ) -> None:
+        """``implausible_state`` alerts: ``quarantined`` is, per formation UAV, whether it is implausible
+        now (a state quarantined within the fleet registry's hold time), its count of quarantined
+        states and the kind of the last one."""
         for uid in self.slot_ids:
             entry = quarantined.get(uid)
             if entry is None:
                 continue
-            count, kind = entry
+            bad, count, kind = entry
             key: _AlertKey = ("implausible_state", (uid,))
-            before = seen.get(uid)
-            seen[uid] = count
-            if before is None:  # the first look sets the baseline: counts from before the formation are old news
-                before = count
-            grew = count > before
-            if grew or key in self._alerts:
-                detail = f"{count - before} state(s) quarantined, last for {kind}" if grew else ""
-                self._observe(key, grew, t_s, detail, {"quarantine_kind": kind, "quarantined": count}, out)
+            if bad or key in self._alerts:
+                detail = f"{count} state(s) quarantined, last for {kind}"
+                self._observe(key, bad, t_s, detail, {"quarantine_kind": kind, "quarantined": count}, out)

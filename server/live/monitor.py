@@ -209,12 +209,13 @@ class MissionMonitor:
         states: Mapping[str, UavState],
         links: Mapping[str, LinkState],
         t_s: float,
-        quarantined: Mapping[str, tuple[int, str]] | None = None,
+        quarantined: Mapping[str, tuple[bool, int, str]] | None = None,
     ) -> MonitorUpdate:
         """Metrics and events for the latest ``states`` (by UAV id) and ``links`` at mission time ``t_s``.
 
         Entries for UAVs outside the formation are ignored; formation UAVs may be missing.
-        ``quarantined``: per UAV, its count of quarantined states and the last kind (the
+        ``quarantined``: per UAV, whether it is implausible now, its count of quarantined states and
+        the last kind (the
         ``implausible_state`` alerts, :meth:`~server.live.alerts.AlertBook.update_implausible`).
         """
         if not math.isfinite(t_s):

@@ -80,7 +80,7 @@ class LiveMetrics:
                 if rec is None:
                     continue
                 links[u] = rec.link
-                quarantined[u] = (rec.quarantined, rec.quarantine_kind)
+                quarantined[u] = (rec.implausible, rec.quarantined, rec.quarantine_kind)
                 if rec.last_state is not None:
                     states[u] = rec.last_state
             update = monitor.update(states, links, m.mission_time_s(now_ns), quarantined)

@@ -104,6 +104,7 @@ def test_chain_uses_local_information_only(offline_reference: dict[str, Any]) ->
         for v in s["vehicles"].values():
             assert all(n > 100 for n in v["received"].values())
         assert s["malformed"]["total"] == 0
+        assert s["implausible"] == {}  # a genuine flight never trips the plausibility gate (issue 15)
     out = _payload(metrics_from_states(spec, states, mission_id=swarm.mission_id))
     _check_against_offline(out, offline_reference["paper-4uav-chain"], "chain")
 
@@ -180,6 +181,7 @@ def test_garbage_on_every_key_is_counted_and_ignored(offline_reference: dict[str
         }.items()
     }
     assert sum(s["malformed"]["total"] for s in stats) > 500
+    assert all(s["implausible"] == {} for s in stats)  # garbage is malformed, never a plausible-looking state
     out = _payload(metrics_from_states(spec, states, mission_id=swarm.mission_id))
     _check_against_offline(out, offline_reference["paper-4uav-ring"], "ring under garbage")
 

@@ -170,6 +170,10 @@ def _ring_monitor(**kw: Any) -> tuple[MissionMonitor, list[str]]:
     return MissionMonitor(spec, ids, plans, mission_id="m1", **kw), ids
 
 
+def _implausible_events(upd: Any) -> list[tuple[str, dict[str, Any]]]:
+    return [e for e in upd.events if e[1].get("kind") == "implausible_state"]
+
+
 def test_one_implausible_state_alert_per_episode_cleared_once_plausible_for_a_while(
     make_state: StateFactory,
 ) -> None:
@@ -179,17 +183,38 @@ def test_one_implausible_state_alert_per_episode_cleared_once_plausible_for_a_wh
                       mode="tracking", slot=s)
         for s, u in enumerate(ids)
     }  # fmt: skip
-    links = dict.fromkeys(ids, "active")
-    q = {u: (0, "") for u in ids}
-    assert [e for e in mon.update(states, links, 0.0, q).events if e[1].get("kind") == "implausible_state"] == []  # type: ignore[arg-type]
+    links: dict[str, Any] = dict.fromkeys(ids, "active")
+    q = {u: (False, 0, "") for u in ids}
+    assert _implausible_events(mon.update(states, links, 0.0, q)) == []
     raised = []
-    for k in range(1, 11):  # 5 quarantined per tick for 1 s
-        q["uav-1"] = (5 * k, "speed")
-        raised += [e for e in mon.update(states, links, 0.1 * k, q).events if e[1].get("kind") == "implausible_state"]  # type: ignore[arg-type]
+    for k in range(1, 11):  # implausible for 1 s, 5 more quarantined per tick
+        q["uav-1"] = (True, 5 * k, "speed")
+        raised += _implausible_events(mon.update(states, links, 0.1 * k, q))
     assert [(t, d["uav_ids"], d["quarantine_kind"]) for t, d in raised] == [("alert.raised", ["uav-1"], "speed")]
-    assert "5 state(s) quarantined, last for speed" in raised[0][1]["detail"]
+    assert raised[0][1]["detail"] == "5 state(s) quarantined, last for speed"
+    assert (
+        mon.update(states, links, 1.05, q).metrics["alerts"][0]["detail"] == "50 state(s) quarantined, last for speed"
+    )
+    q["uav-1"] = (False, 50, "speed")
     later = []
     for k in range(11, 40):
-        later += [e for e in mon.update(states, links, 0.1 * k, q).events if e[1].get("kind") == "implausible_state"]  # type: ignore[arg-type]
-    # the last quarantine at t = 1.0: cleared at t = 3.0, once
-    assert [(t, d["t_s"]) for t, d in later] == [("alert.cleared", pytest.approx(3.0))]
+        later += _implausible_events(mon.update(states, links, 0.1 * k, q))
+    # implausible last at t = 1.05: cleared 2 s later, at the first update from t = 3.05 on, once
+    assert [(t, d["t_s"]) for t, d in later] == [("alert.cleared", pytest.approx(3.1))]
+
+
+def test_the_registry_holds_a_uav_implausible_for_a_while_in_wall_time(clock: ManualClock) -> None:
+    reg = FleetRegistry(clock=clock, implausible_hold_s=5.0)
+    reg.observe_liveliness("uav-1", True)
+    reg.observe_implausible("intruder-1", 3, "speed")  # unknown: ignored
+    assert reg.get("intruder-1") is None
+    reg.observe_implausible("uav-1", 3, "speed")
+    reg.observe_implausible("uav-1", 2, "turn")
+    rec = reg.get("uav-1")
+    assert rec is not None and (rec.quarantined, rec.quarantine_kind, rec.implausible) == (5, "turn", True)
+    clock.advance(4.9)
+    reg.update()
+    assert rec.implausible
+    clock.advance(0.2)
+    reg.update()
+    assert not rec.implausible and rec.quarantined == 5

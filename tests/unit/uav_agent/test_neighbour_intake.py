@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from protocol import UavState, encode
-from protocol.plausible import FLEET_LIMITS
+from protocol.plausible import FLEET_LIMITS, fix_of
 from uav_agent.host import AgentHost
 from uav_agent.vehicle import Sample, Vehicle, neighbour_limits
 
@@ -34,3 +34,18 @@ def test_an_implausible_neighbour_state_is_ignored_and_counted() -> None:
 
 def test_neighbours_are_judged_with_the_readers_mission_limits_else_the_fleets() -> None:
     assert neighbour_limits([Vehicle("uav-1", 500.0, 0.0, 0.0)]) is FLEET_LIMITS
+
+
+def test_a_remote_claim_on_a_local_vehicles_key_is_judged_against_its_own_states() -> None:
+    reader = Vehicle("uav-1", 500.0, 0.0, 0.0)
+    host: Any = AgentHost(None, [reader])  # type: ignore[arg-type]
+    for k in range(3):  # uav-2's own states, handed over in the host (never decoded)
+        st = UavState(
+            uav_id="uav-2", seq=k, t_s=0.1 * k, stamp_ns=STAMP0 + round(0.1 * k * 1e9), x_m=300.0 + 2.0 * k,
+            y_m=0.0, z_m=120.0, heading_rad=0.0, airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0,
+            mode="idle",
+        )  # fmt: skip
+        host.plausible.accept("uav-2", fix_of(st, 0.1 * k))
+    # the first remote state on uav-2's key is a lie: judged against the host's own, not taken as a baseline
+    assert host._decode("uav-2", _state(3, 5000.0, 0.3), 0.3, [reader]) is None
+    assert host.snapshot()["implausible"] == {"speed": 1}
