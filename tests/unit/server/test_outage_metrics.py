@@ -10,6 +10,7 @@ from prometheus_client import CollectorRegistry, generate_latest
 
 from server.api.routes.health import StationCollector
 from server.ingest.source import IngestHealth
+from server.ingest.states import StateGate
 from server.ingest.storage_process import COUNTER_KEYS, StorageProcess
 from server.station import Station
 from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
@@ -41,6 +42,8 @@ def test_the_collector_exposes_the_outage_counters_and_gauges() -> None:
         hub=SimpleNamespace(stats=lambda: {}),
         ingest=SimpleNamespace(health=lambda: IngestHealth("ok", True, None, None)),  # in-process storage
         worker=SimpleNamespace(ticks=0, max_tick_s=0.0),
+        gate=StateGate(),
+        registry=SimpleNamespace(unknown_states=0),
     )
     registry = CollectorRegistry(auto_describe=False)
     registry.register(StationCollector(cast(Station, station)))
