@@ -6,7 +6,11 @@
 * the store: Alembic ``upgrade`` at start, one engine and the :class:`~server.formation.persist.MissionPersister`;
 * one Zenoh session: an embedded router on ``settings.zenoh_listen`` (default
   ``tcp/127.0.0.1:7447``), or a client of the routers in ``SKYRING_ZENOH_CONNECT`` / the
-  Zenoh config file; on it the :class:`~server.bus.zenoh_bus.ZenohBus`;
+  Zenoh config file; on it the :class:`~server.bus.zenoh_bus.ZenohBus`. As a client, the station
+  watches its router link every tick (:mod:`server.bus.router_link`): while it has no router the
+  fleet registry holds its links as for a deaf storage feed, liveliness DELETEs are no news, and
+  ``/readyz``'s ``router`` check fails; when the router returns the tokens are re-read and
+  missions go on without a re-plan;
 * the ingest (:func:`server.ingest.source.open_ingest`), the bus's one source of states: by default
   a separate storage process decodes, counts and stores every sample (so that storing never
   competes for this interpreter's GIL with the API and the fleet watch) and relays the newest
@@ -44,6 +48,7 @@ import asyncio
 import contextlib
 import functools
 import gc
+import json
 import logging
 import math
 import sys
@@ -118,7 +123,8 @@ class Station:
         self.started_ns = time.time_ns()
         upgrade(s.database_url)
         self.engine = make_engine(s.database_url)
-        self.session = zenoh.open(self._zenoh_config())
+        config = self._zenoh_config()
+        self.session = zenoh.open(config)
         self.ingest: IngestSource = open_ingest(s, self.engine, self.session, self.keys)  # early: the worker starts
         self.auth = Authenticator(self.engine, enabled=s.auth_enabled)
         secret = s.admin_token.get_secret_value() if s.admin_token is not None else None
@@ -136,7 +142,8 @@ class Station:
             mission_exists=functools.partial(mission_exists, self.engine),
         )
         self.events = EventLog(self.engine, publish=self.hub.publish_events)
-        self.bus = ZenohBus(self.session, self.keys, states=self.ingest)
+        client = json.loads(config.get_json("mode")) == "client"  # of a separate router: watch the link
+        self.bus = ZenohBus(self.session, self.keys, states=self.ingest, router_required=client)
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)
         self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
@@ -254,8 +261,7 @@ class Station:
 
     def _tick(self) -> None:
         self.ingest.poll()  # restarts a dead storage worker
-        h = self.ingest.health()  # deaf since the last sign of a working feed, not since now:
-        self.registry.set_hearing(h.hearing, h.deaf_since_mono_s)
+        self.registry.set_hearing(*self._hearing())
         if not self.recovered:
             return
         self.supervisor.step()
@@ -265,6 +271,18 @@ class Station:
         if len(self.registry) <= 200 or self._ticks % 5 == 0:
             self.services.fleet.refresh()
         self._freeze_long_lived()
+
+    def _hearing(self) -> tuple[bool, float | None]:
+        """Whether the fleet can be heard now: the storage feed is up and, deployed, the router link
+        (:meth:`ZenohBus.poll_router <server.bus.zenoh_bus.ZenohBus.poll_router>`, observed here);
+        when not, deaf since the earliest last sign that the failed part worked (None: now)."""
+        h = self.ingest.health()
+        link = self.bus.poll_router()
+        if h.hearing and link.hearing:
+            return True, None
+        feed = None if h.hearing else h.deaf_since_mono_s
+        signs = [t for t in (feed, self.bus.router_deaf_since_mono_s) if t is not None]
+        return False, min(signs) if signs else None
 
     def _freeze_long_lived(self) -> None:
         """Move what the station holds for long (the app, the fleet's records, the missions and their
@@ -293,7 +311,8 @@ class Station:
 
     # -- health -----------------------------------------------------------------------------
     def readiness(self) -> dict[str, Any]:
-        """Checks for ``/readyz``: store reachable, Zenoh session open, writer and manager alive, recovery done."""
+        """Checks for ``/readyz``: store reachable, Zenoh session open, router link up (deployed as a client
+        of a separate router), writer and manager alive, recovery done."""
         checks: dict[str, str] = {}
         try:
             with self.engine.connect() as conn:
@@ -302,6 +321,7 @@ class Station:
         except Exception as e:
             checks["store"] = f"unreachable: {type(e).__name__}"
         checks["zenoh"] = "ok" if not self.session.is_closed() else "closed"
+        checks["router"] = self.bus.router_link.check(time.monotonic())  # always ok with an embedded router
         checks["writer"] = self.ingest.health().storing
         checks["manager"] = "ok" if self.worker.alive else "stopped"
         checks["recovery"] = (

@@ -19,6 +19,17 @@
 * Liveliness: ``session.liveliness().declare_subscriber(keys.all_alive_uavs, cb,
   history=True)``: tokens that exist already are reported at once, later ones as they
   appear (PUT) and go (DELETE).
+* The router link (``router_required=True``: the session is a client of a separate router,
+  :mod:`server.bus.router_link`): when the router goes, Zenoh drops every token learnt through it
+  and reports a DELETE for each. Such a DELETE is no news of the fleet: one that arrives with
+  ``session.info.routers_zid()`` empty is counted and not reported; one that arrives while the
+  router still looks connected is held by the :class:`~server.bus.router_link.RouterWatch` and
+  reported only once the link has stayed up for its hold time (the UAV stays alive as far as the
+  bus says until then). :meth:`ZenohBus.poll_router` (the owner's periodic call) observes the
+  link and releases the DELETEs confirmed; when the link returns, a ``liveliness().get`` on a
+  thread of its own re-reads the tokens (:meth:`ZenohBus.resync`): each one present is reported
+  alive again. A UAV whose token went during the outage is judged by its silence (the fleet
+  registry). Without ``router_required`` every DELETE is reported at once.
 
 Both subscriber callbacks run on Zenoh's threads. They decode and call the registered
 callbacks, which must hand the data over through a queue (:class:`server.fleet.inbox.BusInbox`).
@@ -29,6 +40,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import time
 
 import zenoh
 
@@ -57,6 +69,7 @@ from server.bus.base import (
     StatesCallback,
     StateSource,
 )
+from server.bus.router_link import RouterLinkState, RouterWatch
 
 __all__ = ["ZenohBus", "ZenohStates", "decode_state_sample"]
 
@@ -106,8 +119,10 @@ class ZenohBus:
 
     ``keys``: the key prefix. ``malformed``: where bad payloads are counted (a new counter by
     default; see :attr:`malformed`). ``states``: where states come from (default: a
-    :class:`ZenohStates` of its own on ``session``, counting into ``malformed``). Declares its
-    entities at construction; :meth:`close` (or leaving the ``with`` block) undeclares them.
+    :class:`ZenohStates` of its own on ``session``, counting into ``malformed``).
+    ``router_required``: the session is a client of a separate router (module docstring; False:
+    it runs the router, and its link is always ok). Declares its entities at construction;
+    :meth:`close` (or leaving the ``with`` block) undeclares them.
     """
 
     def __init__(
@@ -117,6 +132,7 @@ class ZenohBus:
         *,
         malformed: MalformedCounter | None = None,
         states: StateSource | None = None,
+        router_required: bool = False,
     ) -> None:
         self.session = session
         self.keys = keys
@@ -125,6 +141,8 @@ class ZenohBus:
         self._alive_lock = threading.Lock()
         self._alive: set[str] = set()
         self._closed = False
+        self._router = RouterWatch(required=router_required, now_mono_s=time.monotonic())
+        self._resync: threading.Thread | None = None
         self._events_pub = session.declare_publisher(
             keys.gcs_events, encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -185,12 +203,79 @@ class ZenohBus:
             self.malformed.record(str(sample.key_expr), "liveliness token key is not an alive-uav key")
             return
         alive = sample.kind == zenoh.SampleKind.PUT
+        if self._router.state.required:  # deployed: a DELETE may be the router's going (module docstring)
+            if alive:
+                self._router.revived(uav_id)
+            elif not self._router_connected():
+                self._router.unheeded()
+                log.debug("liveliness DELETE of %s while no router is connected: not taken as a loss", uav_id)
+                return
+            else:
+                self._router.hold(uav_id, time.monotonic())
+                return
+        self._report_alive(uav_id, alive)
+
+    def _report_alive(self, uav_id: str, alive: bool) -> None:
         with self._alive_lock:
             if alive:
                 self._alive.add(uav_id)
             else:
                 self._alive.discard(uav_id)
             self._liveliness.call(uav_id, alive)
+
+    # -- router link --------------------------------------------------------------------------
+    def _router_connected(self) -> bool:
+        if not self._router.state.required:
+            return True
+        try:
+            return bool(self.session.info.routers_zid())
+        except zenoh.ZError:  # a closed session reaches nothing
+            return False
+
+    def poll_router(self, now_mono_s: float | None = None) -> RouterLinkState:
+        """Observe the router link now (call it periodically from one thread; the station does every
+        tick, 10 Hz): report the held DELETEs it confirms; when it has just come back, re-read the
+        liveliness tokens on a thread of its own (:meth:`resync`)."""
+        now = time.monotonic() if now_mono_s is None else now_mono_s
+        came_back = self._router.observe(self._router_connected(), now)
+        for uav_id in self._router.confirmed(now):
+            self._report_alive(uav_id, False)
+        if came_back and not self._closed:
+            running = self._resync
+            if running is None or not running.is_alive():
+                self._resync = threading.Thread(target=self.resync, name="skyring-liveliness-resync", daemon=True)
+                self._resync.start()
+        return self._router.state
+
+    @property
+    def router_link(self) -> RouterLinkState:
+        """The router link as of the last :meth:`poll_router` (any thread)."""
+        return self._router.state
+
+    @property
+    def router_deaf_since_mono_s(self) -> float | None:
+        """While the fleet cannot be heard for want of a router: the last time one was seen (else None)."""
+        return self._router.deaf_since_mono_s
+
+    def resync(self, timeout_s: float = 2.0) -> set[str] | None:
+        """Re-read the liveliness tokens (``liveliness().get``) and report each one present as alive
+        (a sign of life, also for a UAV the bus already had); the ids present, or None if the get
+        failed. A token missing from the answer is not reported as gone: a restarted router may not
+        have heard from every agent host yet."""
+        present: set[str] = set()
+        try:
+            for reply in self.session.liveliness().get(self.keys.all_alive_uavs, timeout=timeout_s):
+                if reply.ok is not None and (uav_id := self.keys.parse_alive_uav(reply.ok.key_expr)) is not None:
+                    present.add(uav_id)
+        except zenoh.ZError as e:
+            log.warning("liveliness tokens not re-read after the router returned: %s", e)
+            return None
+        with self._alive_lock:
+            self._alive |= present
+            for uav_id in sorted(present):
+                self._liveliness.call(uav_id, True)
+        log.info("router link back: %d liveliness token(s) re-read", len(present))
+        return present
 
     # -- lifetime ---------------------------------------------------------------------------
     def close(self) -> None:

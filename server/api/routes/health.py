@@ -86,6 +86,20 @@ class StationCollector(Collector):
                 "1 while the storage worker relays states to the fleet watch (0: links are held)",
                 value=1.0 if ingest.hearing else 0.0,
             )
+        link = st.bus.router_link  # always linked with an embedded router
+        yield GaugeMetricFamily(
+            "skyring_zenoh_router_linked",
+            "1 while the station reaches its Zenoh router (0: links held, liveliness DELETEs no news)",
+            value=1.0 if link.linked else 0.0,
+        )
+        yield CounterMetricFamily(
+            "skyring_zenoh_router_losses", "times the station's Zenoh router link went", value=float(link.losses)
+        )
+        yield CounterMetricFamily(
+            "skyring_zenoh_unheeded_deletes",
+            "liveliness DELETEs received while no router was linked (not taken as losses)",
+            value=float(link.unheeded_deletes),
+        )
         yield CounterMetricFamily("skyring_manager_ticks", "fleet watch ticks", value=float(st.worker.ticks))
         yield GaugeMetricFamily(
             "skyring_manager_tick_max_seconds", "longest fleet watch tick", value=float(st.worker.max_tick_s)
@@ -100,7 +114,7 @@ async def healthz(station: StationDep) -> dict[str, Any]:
 
 @router.get(
     "/readyz",
-    summary="Readiness: store reachable, Zenoh up, writer and manager running, recovery done",
+    summary="Readiness: store reachable, Zenoh up, router linked, writer and manager running, recovery done",
     response_model=ReadyOut,
     responses={503: {"model": ReadyOut, "description": "not ready; checks say which part"}},
 )

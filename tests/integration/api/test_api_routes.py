@@ -325,7 +325,9 @@ def test_feasibility_reports_errors_and_warnings_without_creating(station: Stati
 def test_health_readiness_and_openapi(station: Station) -> None:
     assert station.call("GET", "/healthz", None).json()["status"] == "ok"
     ready = station.call("GET", "/readyz", None).json()
-    assert ready["ready"] is True and set(ready["checks"]) == {"store", "zenoh", "writer", "manager", "recovery"}
+    checks = {"store", "zenoh", "router", "writer", "manager", "recovery"}
+    assert ready["ready"] is True and set(ready["checks"]) == checks
+    assert ready["checks"]["router"] == "ok"  # the embedded router: always
     schema = station.call("GET", "/openapi.json", None).json()
     paths = schema["paths"]
     for p in ["/api/v1/missions", "/api/v1/missions/{mission_id}/start", "/api/v1/missions/{mission_id}/graph",

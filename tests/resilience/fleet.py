@@ -1,0 +1,131 @@
+"""A deployed fleet as real processes for the fault tests (DESIGN §1 "Deployed", §4):
+``skyring router`` on a free loopback port, ``skyring serve`` in client mode to it (temporary
+SQLite), ``skyring target`` and two ``skyring agent`` hosts (peers connected to the router), and
+a Zenoh peer of the test (:class:`Watcher`) that records every UAV state and reads the agent
+hosts' stats queryable (``{prefix}/agent/{host}/stats``, uav_agent/host.py) over the peers'
+direct links, so it keeps seeing the fleet while the router is down.
+
+:func:`deployed_fleet` starts it all and the paper's 4-UAV ring through the API, on the system
+tests' :class:`~tests.integration.system.conftest.System` (its ``system`` fixture stops every
+process afterwards).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from protocol import UavState, decode
+from protocol.presets import load_preset
+from protocol.zenoh_config import build_config
+from tests.integration.system.conftest import System, wait_until
+
+UAVS = ["uav-1", "uav-2", "uav-3", "uav-4"]
+HOSTS = {"host-a": ["uav-1", "uav-2"], "host-b": ["uav-3", "uav-4"]}
+"""Each ring neighbour pair (1-2, 2-3, 3-4, 4-1 in slot order ccw) spans both hosts at least twice."""
+
+
+def start_router(system: System, timeout_s: float = 30.0) -> float:
+    """(Re)start ``skyring router`` on ``system.zenoh_port``; wall seconds until it accepts TCP."""
+    t0 = time.monotonic()
+    system.spawn("router", ["router", "--listen", system.router])
+
+    def accepting() -> bool:
+        with socket.socket() as s:
+            s.settimeout(0.5)
+            return s.connect_ex(("127.0.0.1", system.zenoh_port)) == 0
+
+    assert wait_until(accepting, timeout_s, 0.05), system.log("router")
+    return time.monotonic() - t0
+
+
+class Watcher:
+    """A Zenoh peer of the test: every UAV state with its receipt time (monotonic s), and host stats."""
+
+    def __init__(self, router: str) -> None:
+        self.lock = threading.Lock()
+        self.states: list[tuple[float, UavState]] = []
+        self.session = zenoh.open(build_config(mode="peer", connect=[router]))
+        self.sub = self.session.declare_subscriber("skyring/uav/*/state", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        st = decode(sample.payload.to_bytes(), UavState)
+        with self.lock:
+            self.states.append((time.monotonic(), st))
+
+    def between(self, t0: float, t1: float) -> list[UavState]:
+        """States received between the monotonic times ``t0`` and ``t1``."""
+        with self.lock:
+            return [st for t, st in self.states if t0 <= t <= t1]
+
+    def host_stats(self, host: str) -> dict[str, Any]:
+        """The stats queryable's reply of agent host ``host`` (a few tries)."""
+        for _ in range(5):
+            for r in self.session.get(f"skyring/agent/{host}/stats", timeout=5.0):
+                if r.ok is not None:
+                    out: dict[str, Any] = json.loads(r.ok.payload.to_bytes())
+                    return out
+            time.sleep(0.2)
+        raise AssertionError(f"no stats from {host}")
+
+    def neighbour_samples(self) -> dict[str, int]:
+        """Per UAV, how many neighbour states its agent has taken in so far (target excluded)."""
+        out: dict[str, int] = {}
+        for host in HOSTS:
+            for uid, v in self.host_stats(host)["vehicles"].items():
+                out[uid] = sum(n for key, n in v["received"].items() if "/uav/" in key)
+        return out
+
+    def close(self) -> None:
+        self.sub.undeclare()  # type: ignore[no-untyped-call]
+        self.session.close()  # type: ignore[no-untyped-call]
+
+
+@dataclass
+class Deployed:
+    """A running mission of a deployed fleet."""
+
+    mission_id: str
+    watcher: Watcher
+
+
+def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Deployed:
+    """Router, client-mode server, target, two agent hosts, the paper's 4-UAV ring started at
+    ``time_scale``; returns once the station reports every UAV ``tracking`` the mission."""
+    start_router(system)
+    system.serve({"SKYRING_ZENOH_CONNECT": json.dumps([system.router])})
+    spec_path = tmp_path / "paper-4uav-ring.json"
+    spec_path.write_text(load_preset("paper-4uav-ring").model_dump_json())
+    system.target()
+    system.agents(spec_path, HOSTS)
+    watcher = Watcher(system.router)
+
+    def fleet() -> dict[str, dict[str, Any]]:
+        return {u["uav_id"]: u for u in system.api("GET", "/api/v1/uavs")["uavs"]}
+
+    assert wait_until(lambda: all(fleet().get(u, {}).get("link") == "active" for u in UAVS), 60), system.all_logs()
+    mission_id: str = system.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()))["id"]
+    system.api("POST", f"/api/v1/missions/{mission_id}/start", {"time_scale": time_scale})
+
+    def tracking() -> bool:
+        f = fleet()
+        return all(f[u]["mode"] == "tracking" and f[u]["mission_id"] == mission_id for u in UAVS)
+
+    assert wait_until(tracking, 30), system.all_logs()
+    return Deployed(mission_id, watcher)
+
+
+def event_types(system: System, mission_id: str, since_ns: int = 0) -> dict[str, list[dict[str, Any]]]:
+    """The mission's events stamped at or after ``since_ns``, by type."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for e in system.events(mission_id):
+        if e["stamp_ns"] >= since_ns:
+            out.setdefault(e["type"], []).append(e)
+    return out
