@@ -13,6 +13,7 @@ process afterwards).
 from __future__ import annotations
 
 import json
+import math
 import socket
 import threading
 import time
@@ -129,3 +130,16 @@ def event_types(system: System, mission_id: str, since_ns: int = 0) -> dict[str,
         if e["stamp_ns"] >= since_ns:
             out.setdefault(e["type"], []).append(e)
     return out
+
+
+def spacing_error_deg(states: list[UavState], ids: list[str]) -> float | None:
+    """Max |gap - 360/n| (deg) over the CCW gaps between the newest states of ``ids`` in slot order
+    (bearings and slots as the agents report them); None while one of them has no such state."""
+    newest = {st.uav_id: st for st in states if st.uav_id in ids and st.slot is not None and st.bearing_rad is not None}
+    if set(newest) != set(ids):
+        return None
+    by_slot = sorted(newest.values(), key=lambda st: st.slot or 0)
+    b = [st.bearing_rad or 0.0 for st in by_slot]
+    n = len(b)
+    gaps = [math.degrees((b[(i + 1) % n] - b[i]) % (2 * math.pi)) for i in range(n)]
+    return max(abs(g - 360.0 / n) for g in gaps)
