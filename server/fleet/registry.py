@@ -10,9 +10,10 @@ state messages. Each has a link state:
   (a sample still in flight after a kill must not revive it); a UAV that never had a token
   seen is judged on its samples alone.
 
-When the ground station cannot hear states at all (its feed of them is down:
-:meth:`FleetRegistry.set_hearing`), links hold still, and the time spent deaf does not count in
-any UAV's age.
+When the ground station cannot hear states at all (its feed of them is down, or, deployed, its
+own link to the router: :meth:`FleetRegistry.set_hearing`), links hold still, and the time spent
+deaf does not count in any UAV's age. (The token DELETEs a lost router link brings never get here:
+the bus does not report them, :mod:`server.bus.router_link`.)
 
 Ages are measured on a monotonic clock (seconds), so a wall-clock step cannot lose a UAV;
 ``last_seen_ns`` is the wall time (UNIX ns) of the last receipt, for people and the API.

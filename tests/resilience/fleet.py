@@ -17,6 +17,8 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,9 +99,11 @@ class Deployed:
     watcher: Watcher
 
 
-def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Deployed:
+@contextmanager
+def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Iterator[Deployed]:
     """Router, client-mode server, target, two agent hosts, the paper's 4-UAV ring started at
-    ``time_scale``; returns once the station reports every UAV ``tracking`` the mission."""
+    ``time_scale``; enters once the station reports every UAV ``tracking`` the mission and 2 s
+    later (every agent hears its neighbours); the watcher is closed on leaving."""
     start_router(system)
     system.serve({"SKYRING_ZENOH_CONNECT": json.dumps([system.router])})
     spec_path = tmp_path / "paper-4uav-ring.json"
@@ -107,7 +111,13 @@ def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Depl
     system.target()
     system.agents(spec_path, HOSTS)
     watcher = Watcher(system.router)
+    try:
+        yield _started(system, spec_path, watcher, time_scale)
+    finally:
+        watcher.close()
 
+
+def _started(system: System, spec_path: Path, watcher: Watcher, time_scale: float) -> Deployed:
     def fleet() -> dict[str, dict[str, Any]]:
         return {u["uav_id"]: u for u in system.api("GET", "/api/v1/uavs")["uavs"]}
 
@@ -120,6 +130,7 @@ def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Depl
         return all(f[u]["mode"] == "tracking" and f[u]["mission_id"] == mission_id for u in UAVS)
 
     assert wait_until(tracking, 30), system.all_logs()
+    time.sleep(2.0)
     return Deployed(mission_id, watcher)
 
 

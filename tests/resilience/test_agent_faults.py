@@ -74,10 +74,8 @@ def _reconverge_s(watcher: Watcher, ids: list[str], t0: float, timeout_s: float)
 def test_a_killed_agent_host_is_detected_replanned_around_and_the_survivors_reconverge(
     system: System, tmp_path: Path, resilience_report: Callable[[dict[str, Any]], str]
 ) -> None:
-    fleet = deployed_fleet(system, tmp_path, time_scale=TIME_SCALE)
-    mid, watcher = fleet.mission_id, fleet.watcher
-    try:
-        time.sleep(2.0)
+    with deployed_fleet(system, tmp_path, time_scale=TIME_SCALE) as fleet:
+        mid, watcher = fleet.mission_id, fleet.watcher
         kill_ns = time.time_ns()
         system.kill("host-b")
         killed = time.monotonic()
@@ -100,18 +98,14 @@ def test_a_killed_agent_host_is_detected_replanned_around_and_the_survivors_reco
         m = system.api("GET", f"/api/v1/missions/{mid}")
         assert m["state"] == "running" and sorted(u["uav_id"] for u in m["uavs"]) == SURVIVORS, m
         assert reconverge_s is not None, f"the survivors did not re-converge below {CONVERGED_DEG} deg"
-    finally:
-        watcher.close()
 
 
 def test_a_frozen_agent_host_goes_stale_then_lost_and_its_uavs_are_readmitted_when_it_continues(
     system: System, tmp_path: Path, resilience_report: Callable[[dict[str, Any]], str]
 ) -> None:
-    fleet = deployed_fleet(system, tmp_path, time_scale=TIME_SCALE)
-    mid, watcher = fleet.mission_id, fleet.watcher
-    host = system.procs["host-b"]
-    try:
-        time.sleep(2.0)
+    with deployed_fleet(system, tmp_path, time_scale=TIME_SCALE) as fleet:
+        mid, watcher = fleet.mission_id, fleet.watcher
+        host = system.procs["host-b"]
         stop_ns = time.time_ns()
         host.send_signal(signal.SIGSTOP)
         stopped = time.monotonic()
@@ -171,5 +165,3 @@ def test_a_frozen_agent_host_goes_stale_then_lost_and_its_uavs_are_readmitted_wh
         m = system.api("GET", f"/api/v1/missions/{mid}")
         assert m["state"] == "running" and sorted(u["uav_id"] for u in m["uavs"]) == UAVS, m
         assert reconverge_s is not None, f"the re-admitted ring did not re-converge below {CONVERGED_DEG} deg"
-    finally:
-        watcher.close()

@@ -9,7 +9,7 @@ reports the lost router link and recovers; the agents' neighbour links kept flow
 DESIGN §4), counted from the hosts' stats queryable and from the states a peer of the test hears.
 Figures (``RESILIENCE {json}``): ``detect_s`` (kill to ``/readyz`` router check failing),
 ``outage_s`` (kill to the new router accepting), ``resume_s`` (router accepting to ``/readyz``
-ready again with all four UAVs active), neighbour samples per UAV during the outage.
+ready again with a new state of each UAV heard, all four active), neighbour samples per UAV during the outage.
 """
 
 from __future__ import annotations
@@ -45,10 +45,8 @@ def _ready(system: System) -> dict[str, Any]:
 def test_a_router_restart_neither_loses_a_uav_nor_replans_and_the_mission_runs_on(
     system: System, tmp_path: Path, resilience_report: Callable[[dict[str, Any]], str]
 ) -> None:
-    fleet = deployed_fleet(system, tmp_path, time_scale=TIME_SCALE)
-    mid, watcher = fleet.mission_id, fleet.watcher
-    try:
-        time.sleep(2.0)  # every agent hears its neighbours
+    with deployed_fleet(system, tmp_path, time_scale=TIME_SCALE) as fleet:
+        mid, watcher = fleet.mission_id, fleet.watcher
         linked_before = _ready(system)["checks"].get("router") == "ok"
         before = watcher.neighbour_samples()
         kill_ns = time.time_ns()
@@ -61,11 +59,12 @@ def test_a_router_restart_neither_loses_a_uav_nor_replans_and_the_mission_runs_o
         time.sleep(max(0.0, DOWN_S - (time.monotonic() - killed)))
         restarted = time.monotonic()
         start_router(system)
-        accepting = time.monotonic()
+        accepting, accepting_ns = time.monotonic(), time.time_ns()
 
         def resumed() -> bool:
             fleet_now = {u["uav_id"]: u for u in system.api("GET", "/api/v1/uavs")["uavs"]}
-            return _ready(system)["status"] == 200 and all(fleet_now[u]["link"] == "active" for u in UAVS)
+            fresh = all(fleet_now[u]["link"] == "active" and fleet_now[u]["last_seen_ns"] > accepting_ns for u in UAVS)
+            return fresh and _ready(system)["status"] == 200
 
         assert wait_until(resumed, 30, 0.05), (_ready(system), system.all_logs())
         resume_s = time.monotonic() - accepting
@@ -105,8 +104,6 @@ def test_a_router_restart_neither_loses_a_uav_nor_replans_and_the_mission_runs_o
             assert len(sts) >= 0.7 * STATE_HZ * (restarted - killed - 0.5), (u, len(sts))
             assert all(st.mode == "tracking" and st.mission_id == mid for st in sts), u
             assert not any(st.degraded for st in sts), f"{u} lost its neighbours with the router"
-        # a ring UAV reads two neighbours at 10 Hz each: over the outage's span it took in most of them
+        # a ring UAV reads two neighbours at STATE_HZ each: over the outage's span it took in most of them
         for u, n in grown.items():
             assert n >= 0.7 * 2 * STATE_HZ * span_s, (u, n, span_s)
-    finally:
-        watcher.close()
