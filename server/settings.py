@@ -27,6 +27,7 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 from pydantic_settings import SettingsError as SourceError
 
 from protocol import validate_endpoint, validate_prefix
+from protocol.errors import one_line
 from protocol.zenoh_config import build_config, endpoint_address
 from server.store.db import normalize_url
 
@@ -217,12 +218,14 @@ def load_settings(env_file: Path | None = None, **overrides: Any) -> Settings:
     except SourceError as e:
         raise SettingsError(_undecodable(e)) from None
     except ValidationError as e:
-        first = e.errors()[0]
-        name = ".".join(str(p) for p in first["loc"])
-        upper = name.upper()  # a field's name, or an env file's own (prefixed) key
-        var = "settings" if not name else upper if upper.startswith("SKYRING_") else f"SKYRING_{upper}"
-        more = f" (+{e.error_count() - 1} more)" if e.error_count() > 1 else ""
-        raise SettingsError(f"{var}: {str(first['msg']).removeprefix('Value error, ')}{more}") from None
+        raise SettingsError(one_line(e, label=_variable)) from None
+
+
+def _variable(name: str) -> str:
+    """The ``SKYRING_*`` variable of a field's name or an env file's own (prefixed) key; ``settings``
+    for an error of the whole object."""
+    upper = name.upper()
+    return "settings" if not name else upper if upper.startswith("SKYRING_") else f"SKYRING_{upper}"
 
 
 def _undecodable(error: SourceError) -> str:

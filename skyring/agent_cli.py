@@ -19,6 +19,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from protocol import DEFAULT_ROUTER_ENDPOINT, Keys, add_zenoh_arguments, validate_id
+from protocol.errors import one_line, path_or_root
 from protocol.mission import MissionSpec
 from protocol.zenoh_config import build_config
 from skyring.runtime import fail, on_shutdown, positive_float, vec2
@@ -103,8 +104,7 @@ def run(args: argparse.Namespace) -> int:
             config_file=args.zenoh_config,
         )
     except ValidationError as e:
-        first = e.errors()[0]
-        return fail("agent", f"{args.from_spec}: {'.'.join(map(str, first['loc']))}: {first['msg']}")
+        return fail("agent", f"{args.from_spec}: {one_line(e, label=path_or_root)}")
     except (OSError, ValueError) as e:
         return fail("agent", str(e))
     import zenoh

@@ -16,6 +16,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from protocol.errors import one_line, path_or_root
 from protocol.feasibility import InfeasibleMission
 from protocol.mission import MissionSpec
 from protocol.presets import PRESET_DURATION_S, load_preset, preset_names
@@ -52,14 +53,6 @@ def add_parser(sub: Any, name: str) -> None:
 def _fail(msg: str) -> int:
     sys.stderr.write(f"skyring sim: error: {msg}\n")
     return 2
-
-
-def _describe_validation(err: ValidationError) -> str:
-    first = err.errors()[0]
-    path = ".".join(str(p) for p in first["loc"]) or "(root)"
-    msg = first["msg"].removeprefix("Value error, ")
-    more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
-    return f"{path}: {msg}{more}"
 
 
 def load_spec(args: argparse.Namespace) -> MissionSpec:
@@ -119,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         spec = load_spec(args)
     except ValidationError as e:
-        return _fail(_describe_validation(e))
+        return _fail(one_line(e, label=path_or_root))
     except InfeasibleMission as e:
         return _fail(str(e))
     except OSError as e:

@@ -19,6 +19,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from protocol import validate_endpoint
+from protocol.errors import one_line, path_or_root
 from protocol.mission import MissionSpec
 from protocol.presets import PRESET_DURATION_S, load_preset, preset_names
 from skyring.report import metrics_payload
@@ -55,8 +56,7 @@ def run(args: argparse.Namespace) -> int:
         if args.connect:
             validate_endpoint(args.connect)
     except ValidationError as e:
-        first = e.errors()[0]
-        return fail("swarm", f"{'.'.join(map(str, first['loc']))}: {first['msg'].removeprefix('Value error, ')}")
+        return fail("swarm", one_line(e, label=path_or_root))
     except (OSError, ValueError, KeyError) as e:
         return fail("swarm", str(e))
     duration = args.duration or PRESET_DURATION_S.get(args.preset or "", 1000.0)

@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from protocol import GcsEvent
+from protocol.errors import one_line
 from server.fleet.commands import UavResult
 from server.formation.mission import Mission
 
@@ -76,8 +77,6 @@ def results_detail(results: dict[str, UavResult]) -> dict[str, Any]:
 def reason_of(e: ValueError) -> str:
     """One line naming what is invalid (pydantic's errors with their locations)."""
     if isinstance(e, ValidationError):
-        return "; ".join(
-            f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" if err["loc"] else err["msg"] for err in e.errors()
-        )
+        return one_line(e, every=True)
     text = str(e).strip()
     return text.splitlines()[0] if text else type(e).__name__

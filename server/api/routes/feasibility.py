@@ -8,6 +8,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body
 from pydantic import ValidationError
 
+from protocol.errors import field_errors
 from protocol.mission import MissionSpec, slot_ids
 from server.api.auth import Viewer
 from server.api.errors import ERROR_RESPONSES
@@ -34,10 +35,7 @@ def feasibility(
     try:
         parsed = MissionSpec.model_validate(spec)
     except ValidationError as e:
-        errors = [
-            {"loc": ".".join(str(p) for p in err["loc"]), "msg": str(err["msg"]).removeprefix("Value error, ")}
-            for err in e.errors(include_url=False)
-        ]
+        errors = [{"loc": loc, "msg": msg} for loc, msg in field_errors(e)]
         return FeasibilityOut(feasible=False, errors=errors, warnings=[])
     report = parsed.feasibility()
     figures = {k: float(v) for k, v in report.figures.items() if math.isfinite(float(v))}
