@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Awaitable, Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, TypeAlias
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -22,6 +22,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from protocol.errors import one_line
 from server.services import errors as se
 
 __all__ = [
@@ -86,7 +87,10 @@ class ApiError(Exception):
         )
 
 
-SERVICE_ERRORS: dict[type[se.ServiceError], tuple[int, str]] = {
+Refusal: TypeAlias = se.ServiceError | se.MissionNotFound
+"""What a service refuses with: its own errors and the store's ``MissionNotFound``, which it shares."""
+
+SERVICE_ERRORS: dict[type[Refusal], tuple[int, str]] = {
     se.MissionNotFound: (404, "not_found"),
     se.UavNotFound: (404, "not_found"),
     se.TokenNotFound: (404, "not_found"),
@@ -104,7 +108,7 @@ SERVICE_ERRORS: dict[type[se.ServiceError], tuple[int, str]] = {
 """HTTP status and ``code`` of each service refusal; the detail is the refusal's message."""
 
 
-def from_service_error(exc: se.ServiceError) -> ApiError:
+def from_service_error(exc: Refusal) -> ApiError:
     """The API error of a service's refusal (:data:`SERVICE_ERRORS`; the nearest listed base class,
     else a 500 ``internal``). Refusals that carry per-UAV results add them as ``results``."""
     status, code = next((SERVICE_ERRORS[c] for c in type(exc).__mro__ if c in SERVICE_ERRORS), (500, "internal"))
@@ -116,13 +120,7 @@ def from_service_error(exc: se.ServiceError) -> ApiError:
 
 def validation_detail(errors: Sequence[Mapping[str, Any]]) -> str:
     """pydantic/FastAPI errors as one line: ``body.uavs.0.id: String should match ... (+2 more)``."""
-    if not errors:
-        return "invalid request"
-    first = errors[0]
-    loc = ".".join(str(p) for p in first.get("loc", ()))
-    msg = str(first.get("msg", "invalid")).removeprefix("Value error, ")
-    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
+    return one_line(errors, empty="invalid request")
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -148,7 +146,8 @@ def install_error_handlers(
         return exc.response()
 
     @app.exception_handler(se.ServiceError)
-    async def _refused(request: Request, exc: se.ServiceError) -> JSONResponse:
+    @app.exception_handler(se.MissionNotFound)
+    async def _refused(request: Request, exc: Refusal) -> JSONResponse:
         error = from_service_error(exc)
         if error.status >= 500 and error.code == "internal":
             log.error("unmapped service error on %s %s: %r", request.method, request.url.path, exc)

@@ -4,7 +4,6 @@ A caller may catch the precise class or the built-in (``except ValueError`` stil
 Each message is the one sentence an operator reads (the API shows it as ``detail``)::
 
     ServiceError                         (marker base: every refusal of a service)
-    ├── MissionNotFound(LookupError)     no such mission (or an id that breaks the id rule)
     ├── UavNotFound(LookupError)         no such UAV heard
     ├── TokenNotFound(LookupError)       no such API token, or it is revoked already
     ├── InvalidState(ValueError)         the mission's state does not allow it (MissionStateError)
@@ -18,6 +17,11 @@ Each message is the one sentence an operator reads (the API shows it as ``detail
     ├── InvalidValue(ValueError)         any other bad argument (a time scale out of range ...)
     └── Unavailable(RuntimeError)        the ground station is shutting down
 
+    MissionNotFound(LookupError)         no such mission (or an id that breaks the id rule): the
+                                         store's own class (server.store.errors), re-exported, not
+                                         a ServiceError; the services, the manager and the store
+                                         raise the same one, and the API's table maps it too
+
 :func:`translated` turns what the manager, the worker and the store raise into these (the
 services call it on every job); the API maps them to HTTP in one place (:mod:`server.api.errors`).
 """
@@ -28,11 +32,9 @@ from collections.abc import Mapping
 
 from server.fleet.commands import UavResult
 from server.formation.manager import JoinError
-from server.formation.mission import MissionNotFound as ManagedMissionNotFound
 from server.formation.mission import MissionStateError
 from server.formation.worker import WorkerStopped
-from server.store import MissionNotFound as StoredMissionNotFound
-from server.store.errors import LastAdmin
+from server.store.errors import LastAdmin, MissionNotFound
 
 __all__ = [
     "CommandNoReply",
@@ -55,10 +57,6 @@ __all__ = [
 
 class ServiceError(Exception):
     """Base of every refusal of a service (module docstring)."""
-
-
-class MissionNotFound(ServiceError, LookupError):
-    """No mission with that id (the message says why when the id itself is malformed)."""
 
 
 class UavNotFound(ServiceError, LookupError):
@@ -141,10 +139,8 @@ def _first_line(exc: BaseException) -> str:
 
 def translated(exc: BaseException) -> BaseException:
     """The service error for an exception of the layers below (``exc`` itself when it is none of theirs)."""
-    if isinstance(exc, ServiceError):
+    if isinstance(exc, ServiceError | MissionNotFound):
         return exc
-    if isinstance(exc, ManagedMissionNotFound | StoredMissionNotFound):
-        return MissionNotFound(str(exc))
     if isinstance(exc, MissionStateError):
         return InvalidState(str(exc))
     if isinstance(exc, JoinError):

@@ -30,7 +30,6 @@ from protocol.mission import MissionSpec
 from server.fleet.commands import UavResult
 from server.fleet.registry import LinkState
 from server.formation.manager import OperationResult
-from server.formation.mission import MissionNotFound as ManagedMissionNotFound
 from server.services.errors import JoinFailed, MissionNotFound, StartFailed
 from server.services.jobs import ManagerJobs
 from server.store import MissionRecord, MissionState, MissionUavRecord, repo
@@ -62,7 +61,7 @@ def checked_mission_id(mission_id: str) -> str:
     try:
         return validate_id(mission_id, what="mission id")
     except ValueError as e:
-        raise MissionNotFound(f"no mission {mission_id!r}: {e}") from None
+        raise MissionNotFound(mission_id, reason=str(e)) from None
 
 
 def mission_exists(engine: Engine, mission_id: str) -> bool:
@@ -105,7 +104,7 @@ class MissionService:
         with self.engine.connect() as conn:
             rec = repo.get_mission(conn, mission_id)
             if rec is None:
-                raise MissionNotFound(f"no mission {mission_id!r}")
+                raise MissionNotFound(mission_id)
             uavs = repo.list_mission_uavs(conn, mission_id)
         return MissionView(rec, uavs, self._links())
 
@@ -170,7 +169,7 @@ class MissionService:
 
         def job() -> None:
             # stored but not managed (not loadable at recovery): the row goes all the same
-            with contextlib.suppress(ManagedMissionNotFound):
+            with contextlib.suppress(MissionNotFound):
                 manager.forget(mission_id)  # MissionStateError while running or assigned
             persister.delete(mission_id)
 

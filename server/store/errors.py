@@ -37,10 +37,12 @@ class NotFound(StoreError, LookupError):
 
 
 class MissionNotFound(NotFound):
-    """No mission with this id: in the store or among the formation manager's missions (the one class)."""
+    """No mission with this id: in the store, among the formation manager's missions, or asked of a
+    service (the one class: :mod:`server.services.errors` re-exports it). ``reason``, when given,
+    says why the id cannot name one (it breaks the id rule)."""
 
-    def __init__(self, mission_id: str) -> None:
-        super().__init__(f"no mission {mission_id!r}")
+    def __init__(self, mission_id: str, *, reason: str = "") -> None:
+        super().__init__(f"no mission {mission_id!r}: {reason}" if reason else f"no mission {mission_id!r}")
         self.mission_id = mission_id
 
 

@@ -47,3 +47,23 @@ def test_a_refusal_raised_in_a_route_answers_the_error_shape() -> None:
                         "results": {}}  # fmt: skip
     r = client.get("/unlisted")
     assert (r.status_code, r.json()) == (500, {"detail": "internal error (logged on the server)", "code": "internal"})
+
+
+def test_mission_not_found_is_one_class_with_one_404_body() -> None:
+    from server.formation.mission import MissionNotFound as ManagedMissionNotFound
+    from server.store.errors import MissionNotFound as StoredMissionNotFound
+
+    assert se.MissionNotFound is StoredMissionNotFound is ManagedMissionNotFound
+    assert se.translated(err := se.MissionNotFound("m-1")) is err and isinstance(err, LookupError)
+    assert str(se.MissionNotFound("Bad!", reason="mission id must match ...")) == (
+        "no mission 'Bad!': mission id must match ..."
+    )
+    app = FastAPI()
+    install_error_handlers(app)
+
+    @app.get("/missions/{mission_id}")
+    def get(mission_id: str) -> None:
+        raise se.MissionNotFound(mission_id)  # as the manager and the store raise it
+
+    r = TestClient(app).get("/missions/m-nope")
+    assert (r.status_code, r.content) == (404, b'{"detail":"no mission \'m-nope\'","code":"not_found"}')
