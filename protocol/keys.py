@@ -17,6 +17,7 @@ the broken rule; parsers return ``None`` for a key that is not of their shape.
 from __future__ import annotations
 
 import re
+import uuid
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -28,6 +29,7 @@ __all__ = [
     "ID_PATTERN",
     "ID_REGEX",
     "Keys",
+    "new_mission_id",
     "validate_id",
     "validate_prefix",
 ]
@@ -36,6 +38,13 @@ DEFAULT_PREFIX = "skyring"
 ID_REGEX = r"^[a-z0-9][a-z0-9-]{0,62}$"
 """An id: lowercase letters, digits and ``-``, first a letter or digit, 1..63 characters."""
 ID_PATTERN = re.compile(ID_REGEX)
+
+
+def new_mission_id() -> str:
+    """A fresh mission id following the id rule: ``m-`` and 12 random hex digits (48 bits of a
+    UUID4). The one generator: the formation manager and the store both call it."""
+    return f"m-{uuid.uuid4().hex[:12]}"
+
 
 _MAX_ID_LEN = 63
 _MAX_PREFIX_LEN = 200

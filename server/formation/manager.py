@@ -62,6 +62,7 @@ from typing import Any, Literal
 
 from protocol import Command, CommandOp, GcsEvent, validate_id
 from protocol.clock import check_time_scale
+from protocol.keys import new_mission_id
 from protocol.messages import assign_command
 from protocol.mission import MissionSpec, UavSpec, initial_bearings, slot_ids
 from server.bus.base import Bus
@@ -121,7 +122,7 @@ class FormationManager:
     def create(self, spec: MissionSpec, mission_id: str | None = None, *, target_id: str = "target-1") -> Mission:
         """A new draft mission for ``spec`` (id: given, validated and unused, else generated)."""
         if mission_id is None:
-            mission_id = f"m-{uuid.uuid4().hex[:12]}"
+            mission_id = new_mission_id()
         validate_id(mission_id, what="mission id")
         validate_id(target_id, what="target id")
         if mission_id in self._missions:

@@ -7,7 +7,6 @@ open Session or Connection (``Executor``), never commits, returns frozen records
 from __future__ import annotations
 
 import math
-import uuid
 from collections.abc import Sequence
 from typing import Any, Final, NoReturn, cast
 
@@ -15,7 +14,7 @@ from sqlalchemy import Table, delete, insert, select, update
 from sqlalchemy.exc import IntegrityError
 
 from protocol.clock import check_time_scale
-from protocol.keys import validate_id
+from protocol.keys import new_mission_id, validate_id
 from protocol.mission import MissionSpec
 from server.store.errors import MissionExists, MissionNotFound, VersionConflict
 from server.store.models import MISSION_STATES, Mission, MissionState, MissionUav
@@ -41,11 +40,6 @@ DEFAULT_TARGET_ID: Final = "target-1"
 _missions = cast(Table, Mission.__table__)
 _mission_uavs = cast(Table, MissionUav.__table__)
 _MISSION_UAV_COLUMNS: Final = tuple(c for c in _mission_uavs.columns if c.name != "mission_id")
-
-
-def new_mission_id() -> str:
-    """A fresh mission id following the id rule: ``m-`` and 12 hex digits."""
-    return f"m-{uuid.uuid4().hex[:12]}"
 
 
 def _mission(row: Any) -> MissionRecord:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 import zenoh
 
-from protocol.keys import DEFAULT_PREFIX, Keys, validate_id, validate_prefix
+from protocol.keys import DEFAULT_PREFIX, Keys, new_mission_id, validate_id, validate_prefix
 
 K = Keys()
 
@@ -144,3 +145,9 @@ def test_validate_prefix_rejects_with_reason(bad: str, reason: str) -> None:
 def test_keys_is_frozen() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         K.prefix = "other"  # type: ignore[misc]
+
+
+def test_new_mission_id_follows_the_id_rule() -> None:
+    ids = {new_mission_id() for _ in range(200)}
+    assert len(ids) == 200
+    assert all(re.fullmatch(r"m-[0-9a-f]{12}", i) and validate_id(i) == i for i in ids)

@@ -83,6 +83,18 @@ def _start(manager: FormationManager, clock: ManualClock, preset: str, mission_i
     return manager.get(mission_id)
 
 
+def test_a_mission_created_without_an_id_gets_one_from_the_one_generator(
+    manager: FormationManager, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import server.formation.manager as manager_module
+    from protocol.keys import new_mission_id
+    from server.store import repo
+
+    assert manager_module.new_mission_id is new_mission_id is repo.new_mission_id
+    monkeypatch.setattr(manager_module, "new_mission_id", lambda: "m-0123456789ab")
+    assert manager.create(load_preset("paper-4uav-ring")).id == "m-0123456789ab"
+
+
 # -- start ----------------------------------------------------------------------------------
 @pytest.mark.parametrize(("preset", "order"), [("paper-4uav-chain", CHAIN_ORDER), ("paper-4uav-ring", RING_ORDER)])
 def test_start_assigns_the_planned_slots_neighbours_and_gaps(
