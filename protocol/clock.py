@@ -17,14 +17,16 @@ TIME_SCALE_MAX: Final = 1000.0
 """Largest accepted ``time_scale`` (DESIGN §7): the range is (0, TIME_SCALE_MAX]."""
 
 
-def check_time_scale(time_scale: float) -> float:
-    """Return ``time_scale`` if it is finite and in (0, 1000], else raise ValueError saying so.
+def check_time_scale(time_scale: float, *, name: str = "time_scale") -> float:
+    """Return ``time_scale`` if it is finite and in (0, 1000], else raise ValueError saying so
+    (``name``: what the message calls it, e.g. the CLI option ``--time-scale``).
 
     The one home of the range: the ground station, the store, the swarm and the target
-    simulator check with it, and the wire type :data:`protocol.fields.TimeScale` uses the bound.
+    simulator check with it, and the wire type :data:`protocol.fields.TimeScale` and the API's
+    start body use the bound.
     """
     if not (math.isfinite(time_scale) and 0.0 < time_scale <= TIME_SCALE_MAX):
-        raise ValueError(f"time_scale must be in (0, {TIME_SCALE_MAX:g}], got {time_scale}")
+        raise ValueError(f"{name} must be in (0, {TIME_SCALE_MAX:g}], got {time_scale}")
     return time_scale
 
 

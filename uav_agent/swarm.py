@@ -10,7 +10,6 @@ state; :func:`metrics_from_states` turns them into the ``skyring sim --json`` me
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import subprocess
 import sys
@@ -28,6 +27,7 @@ import numpy as np
 import zenoh
 
 from protocol import Command, CommandReply, DecodeError, Keys, UavState, decode
+from protocol.clock import check_time_scale
 from protocol.command_client import CommandClient, CommandPolicy, UavResult
 from protocol.messages import assign_command
 from protocol.mission import MissionSpec, layout, slot_order
@@ -210,9 +210,8 @@ class Swarm:
     ) -> None:
         if not 1 <= hosts <= spec.n_uavs:
             raise ValueError(f"--hosts must be in 1..{spec.n_uavs} (the spec's UAVs), got {hosts}")
-        if not (math.isfinite(time_scale) and 0 < time_scale <= 1000):
-            raise ValueError(f"--time-scale must be in (0, 1000], got {time_scale}")
-        self.spec, self.hosts, self.time_scale = spec, hosts, time_scale
+        self.spec, self.hosts = spec, hosts
+        self.time_scale = check_time_scale(time_scale, name="--time-scale")
         self.keys = Keys(prefix)
         self.connect = connect
         self.agent_args = list(agent_args)

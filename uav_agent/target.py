@@ -14,6 +14,7 @@ import zenoh
 
 from protocol import ENCODING, Keys, TargetState, encode
 from protocol.clock import check_time_scale
+from sim_core.kinematics import track_position
 
 __all__ = ["TargetSimulator"]
 
@@ -49,13 +50,15 @@ class TargetSimulator:
         self._stop = threading.Event()
 
     def state_at(self, t_s: float, now_ns: int) -> TargetState:
+        """The track at mission time ``t_s`` (CONTROL_SPEC §2, :func:`sim_core.kinematics.track_position`)."""
+        x_m, y_m = track_position(t_s, position_m=self.p0, velocity_mps=self.v)
         return TargetState(
             target_id=self.target_id,
             seq=self.seq,
             t_s=t_s,
             stamp_ns=now_ns,
-            x_m=self.p0[0] + self.v[0] * t_s,
-            y_m=self.p0[1] + self.v[1] * t_s,
+            x_m=float(x_m),
+            y_m=float(y_m),
             vx_mps=self.v[0],
             vy_mps=self.v[1],
         )

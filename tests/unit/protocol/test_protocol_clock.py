@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from protocol.clock import mission_time_s, now_ns
+from protocol.clock import TIME_SCALE_MAX, check_time_scale, mission_time_s, now_ns
 
 
 def test_mission_time_formula() -> None:
@@ -27,3 +27,15 @@ def test_now_ns_is_unix_epoch_nanoseconds() -> None:
     stamp = now_ns()
     assert isinstance(stamp, int)
     assert before <= stamp <= time.time_ns()
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, 1000.5, float("nan"), float("inf")])
+def test_check_time_scale_refuses_outside_its_range_by_the_callers_name(scale: float) -> None:
+    with pytest.raises(ValueError, match=r"^time_scale must be in \(0, 1000\], got "):
+        check_time_scale(scale)
+    with pytest.raises(ValueError, match=r"^--time-scale must be in \(0, 1000\], got "):
+        check_time_scale(scale, name="--time-scale")
+
+
+def test_check_time_scale_returns_an_accepted_scale() -> None:
+    assert [check_time_scale(s) for s in (1e-6, 1.0, TIME_SCALE_MAX)] == [1e-6, 1.0, 1000.0]
