@@ -6,6 +6,7 @@ function takes an open ``Session`` or ``Connection`` and never commits.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Mapping, Sequence
 from itertools import chain
 from typing import TYPE_CHECKING, Any, Final, cast
@@ -13,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Final, cast
 from sqlalchemy import ColumnElement, Connection, Select, Table, case, distinct, func, insert, or_, select
 
 from protocol.messages import UavState
+from protocol.telemetry import TELEMETRY_COLUMNS
 from server.store.decimate import decimation_stride
 from server.store.models import Telemetry
 from server.store.records import SeqCoverage, TelemetrySample
@@ -36,8 +38,13 @@ __all__ = [
 
 _telemetry = cast(Table, Telemetry.__table__)
 
-TELEMETRY_COLUMNS: Final[tuple[str, ...]] = tuple(c.name for c in _telemetry.columns if c.name != "id")
-"""Columns of a telemetry row as written (every column but the surrogate ``id``)."""
+_ORDERS: Final = {
+    "the telemetry table": tuple(c.name for c in _telemetry.columns if c.name != "id"),
+    "TelemetrySample": tuple(f.name for f in dataclasses.fields(TelemetrySample)),
+}
+for _what, _order in _ORDERS.items():  # each must follow the one definition (protocol.telemetry)
+    if _order != TELEMETRY_COLUMNS:
+        raise RuntimeError(f"{_what} has the columns {_order}, not TELEMETRY_COLUMNS {TELEMETRY_COLUMNS}")
 
 
 def telemetry_row(state: UavState, *, received_ns: int, mission_id: str | None) -> dict[str, Any]:
@@ -78,14 +85,6 @@ def telemetry_values(state: UavState, *, received_ns: int, mission_id: str | Non
     )  # fmt: skip
 
 
-_TELEMETRY_VALUES_ORDER: Final = (
-    "mission_id", "uav_id", "seq", "t_s", "stamp_ns", "received_ns", "x_m", "y_m", "z_m", "heading_rad",
-    "airspeed_mps", "turn_rate_radps", "vx_mps", "vy_mps", "mode", "slot", "degraded", "estimate_x_mps",
-    "estimate_y_mps", "range_m", "bearing_rad",
-)  # fmt: skip
-if _TELEMETRY_VALUES_ORDER != TELEMETRY_COLUMNS:  # the model and telemetry_values() must change together
-    raise RuntimeError(f"telemetry_values() order {_TELEMETRY_VALUES_ORDER} != columns {TELEMETRY_COLUMNS}")
-
 _insert_sql_cache: dict[tuple[str, str, int], str] = {}
 SQLITE_ROWS_PER_INSERT: Final = 256
 """Rows per multi-row ``INSERT`` on SQLite (21 columns: 5376 parameters, under SQLite's 32766)."""
@@ -102,8 +101,8 @@ def _telemetry_insert_sql(conn: Connection, n_rows: int) -> str:
         if mark is None:
             raise ValueError(f"unsupported DBAPI paramstyle {dialect.paramstyle!r} for the telemetry fast path")
         quote = dialect.identifier_preparer.quote
-        cols = ", ".join(quote(c) for c in _TELEMETRY_VALUES_ORDER)
-        group = "(" + ", ".join([mark] * len(_TELEMETRY_VALUES_ORDER)) + ")"
+        cols = ", ".join(quote(c) for c in TELEMETRY_COLUMNS)
+        group = "(" + ", ".join([mark] * len(TELEMETRY_COLUMNS)) + ")"
         sql = f"INSERT INTO {quote(_telemetry.name)} ({cols}) VALUES " + ", ".join([group] * n_rows)
         _insert_sql_cache[key] = sql
     return sql
@@ -147,7 +146,7 @@ def insert_telemetry_values(conn: Connection, rows: Sequence[tuple[Any, ...]]) -
 def _copy_telemetry(conn: Connection, rows: Sequence[tuple[Any, ...]]) -> None:
     """Stream ``rows`` into ``telemetry`` with COPY, inside the caller's transaction (psycopg 3)."""
     quote = conn.dialect.identifier_preparer.quote
-    sql = f"COPY {quote(_telemetry.name)} ({', '.join(quote(c) for c in _TELEMETRY_VALUES_ORDER)}) FROM STDIN"
+    sql = f"COPY {quote(_telemetry.name)} ({', '.join(quote(c) for c in TELEMETRY_COLUMNS)}) FROM STDIN"
     driver = cast("psycopg.Connection[Any]", conn.connection.driver_connection)
     with driver.cursor() as cur, cur.copy(sql) as copy:
         for row in rows:
