@@ -20,7 +20,7 @@ from server.clock import ManualClock
 from server.hub import fanout as hub_module
 from server.hub.buffers import EXPECT_WINDOW_S, FLUSH_SLACK_S, HOLD_PERIODS, MAX_AGE_PERIODS, Subscription
 from server.hub.fanout import Hub
-from tests.unit.server.test_hub import FakeSocket, _connect, _run, _until
+from tests.unit.server.hub.test_hub import FakeSocket, _connect, _run, _until
 
 PERIOD_S = 0.1
 STEP_S = 0.001
