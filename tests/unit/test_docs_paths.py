@@ -24,6 +24,8 @@ FOLDERS = (*PACKAGES, "tests", "bench", "deploy", "web", "docs")
 # not after a word character, "/" or ".": "var/skyring.db" is a file, not the module "skyring.db"
 DOTTED = re.compile(rf"(?<![\w/.-])(?:{'|'.join(PACKAGES)})(?:\.[A-Za-z_]\w*)+")
 PATH = re.compile(rf"(?<![\w/.-])(?:{'|'.join(FOLDERS)})/[\w./*-]*")
+WIRE_NAMES = frozenset({"skyring.v1"})
+"""Dotted names on the wire that are not modules: the WebSocket subprotocol (docs/api.md)."""
 LOGGER = re.compile(r"""getLogger\(\s*["']([\w.]+)["']|LOGGER_NAME[^=\n]*=\s*["']([\w.]+)["']""")
 
 
@@ -71,7 +73,7 @@ def test_the_docs_are_found_and_name_things() -> None:
 
 def test_every_dotted_name_in_the_docs_exists() -> None:
     stale = [f"{doc}:{n}: {name}" for doc, n, name in _mentions(DOTTED)
-             if name not in _loggers() and not _resolves(name)]  # fmt: skip
+             if name not in _loggers() | WIRE_NAMES and not _resolves(name)]  # fmt: skip
     assert stale == []
 
 

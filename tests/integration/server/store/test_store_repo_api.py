@@ -5,6 +5,8 @@ from types import ModuleType
 
 import pytest
 
+from protocol.clock import check_time_scale
+from protocol.messages import check_json_finite
 from server.store import api_tokens, events, missions, repo, sql, telemetry, uavs
 
 RESOURCE_MODULES = (missions, uavs, events, api_tokens, telemetry)
@@ -29,8 +31,8 @@ def test_shared_checks_name_the_argument() -> None:
     with pytest.raises(ValueError, match="offset must be >= 0"):
         sql.check_page(1, -1)
     with pytest.raises(ValueError, match=r"detail\.a\[1\] is nan"):
-        sql.check_json_finite({"a": [1.0, float("nan")]}, "detail")
+        check_json_finite({"a": [1.0, float("nan")]}, "detail")  # the one home, used by the store
     with pytest.raises(ValueError, match=r"t0_ns must be in 0\.\.2\^63-1"):
         sql.check_stamp_ns(-1, "t0_ns")
     with pytest.raises(ValueError, match=r"time_scale must be in \(0, 1000\]"):
-        sql.check_time_scale(0.0)
+        check_time_scale(0.0)  # the one home, used by the store

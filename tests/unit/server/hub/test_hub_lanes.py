@@ -11,7 +11,7 @@ from server.clock import ManualClock
 from server.hub import messages as wm
 from server.hub.buffers import OutQueue
 from server.hub.fanout import Hub
-from tests.unit.server.test_hub import FakeSocket, _connect, _run, _sample, _until
+from tests.unit.server.hub.test_hub import FakeSocket, _connect, _run, _sample, _until
 
 
 def test_state_frames_never_push_an_event_out() -> None:
