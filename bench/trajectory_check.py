@@ -2,8 +2,9 @@
 
 Refactors of the control laws must not move a single trajectory. This records, for every
 preset (protocol.presets) and the seed-numbered ring, the full offline time series on both
-the per-UAV scalar path and the vectorised numpy path, a 6-run Monte Carlo batch (numpy path,
-shape (6, n)), and the agents' own stepping (uav_agent.engine in-process, neighbour and
+the per-UAV scalar path, the vectorised numpy path and the compiled numba kernel (when numba
+is installed), a 6-run Monte Carlo batch (shape (6, n)) on the numpy path and on the kernel,
+and the agents' own stepping (uav_agent.engine in-process, neighbour and
 target samples exchanged every tick, then a ``return`` to home), and compares two recordings
 to a tolerance (default 1e-9 m / rad / m/s).
 
@@ -11,7 +12,8 @@ to a tolerance (default 1e-9 m / rad / m/s).
     PYTHONPATH=<new tree> python bench/trajectory_check.py compare /tmp/base.npz
 
 Prints one JSON object; ``compare`` exits 1 when
-any array differs by more than the tolerance or the sets of arrays differ.
+any array differs by more than the tolerance or the sets of arrays differ. A recording made
+before a backend existed holds no arrays of it: those are compared with the numpy path's.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from numpy.typing import NDArray
 from protocol import Command
 from protocol.mission import MissionSpec
 from protocol.presets import PRESET_DURATION_S, load_preset, preset_names
+from sim_core.simulate import numba_available
 from skyring.offline import simulate_spec, spec_initial_state
 from uav_agent.engine import EngineConfig, EngineStats, advance
 from uav_agent.swarm import plan_assignments
@@ -48,8 +51,9 @@ def _specs() -> dict[str, MissionSpec]:
 
 def _offline(name: str, spec: MissionSpec, out: dict[str, F64]) -> None:
     duration = PRESET_DURATION_S.get(name, 1000.0)
-    for backend in ("scalar", "numpy"):
-        res = simulate_spec(spec, duration_s=duration, dt_s=0.05, backend=backend)  # type: ignore[arg-type]
+    compiled = ("numba",) if numba_available() else ()
+    for backend in ("scalar", "numpy", *compiled):
+        res = simulate_spec(spec, duration_s=duration, dt_s=0.05, backend=backend)
         assert res.series is not None
         for key in SERIES:
             out[f"sim/{name}/{backend}/{key}"] = np.asarray(getattr(res.series, key))
@@ -57,10 +61,18 @@ def _offline(name: str, spec: MissionSpec, out: dict[str, F64]) -> None:
     s0 = np.repeat(spec_initial_state(spec)[None], 6, axis=0)
     s0[1:, :, :2] *= rng.uniform(0.6, 1.4, (5, spec.n_uavs, 1))
     s0[1:, :, 2] += rng.uniform(-np.pi, np.pi, (5, spec.n_uavs))
-    res = simulate_spec(spec, duration_s=min(duration, 600.0), dt_s=0.05, initial_states=s0, record=True)
-    assert res.series is not None
-    for key in SERIES:
-        out[f"mc/{name}/{key}"] = np.asarray(getattr(res.series, key))
+    for backend, prefix in (("numpy", "mc"), *((b, f"mc-{b}") for b in compiled)):
+        res = simulate_spec(
+            spec,
+            duration_s=min(duration, 600.0),
+            dt_s=0.05,
+            initial_states=s0,
+            record=True,
+            backend=backend,  # type: ignore[arg-type]
+        )
+        assert res.series is not None
+        for key in SERIES:
+            out[f"{prefix}/{name}/{key}"] = np.asarray(getattr(res.series, key))
 
 
 def _cmd(op: str) -> Command:
@@ -106,6 +118,11 @@ def record() -> dict[str, F64]:
     return out
 
 
+def _reference_key(key: str) -> str:
+    """The numpy path's array that a compiled-kernel array is held to when the recording has none."""
+    return key.replace("/numba/", "/numpy/").replace("mc-numba/", "mc/")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("action", choices=("save", "compare"))
@@ -121,10 +138,11 @@ def main() -> int:
     base = dict(np.load(a.path))
     worst: dict[str, float] = {}
     for key in sorted(set(base) | set(now)):
-        if key not in base or key not in now or base[key].shape != now[key].shape:
+        ref = key if key in base else _reference_key(key)
+        if ref not in base or key not in now or base[ref].shape != now[key].shape:
             worst[key] = float("inf")
             continue
-        worst[key] = float(np.max(np.abs(base[key] - now[key]), initial=0.0))
+        worst[key] = float(np.max(np.abs(base[ref] - now[key]), initial=0.0))
     max_diff = max(worst.values(), default=0.0)
     bad = {k: d for k, d in worst.items() if not d <= a.tolerance}
     print(

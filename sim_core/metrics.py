@@ -125,13 +125,18 @@ def _row_min(rows: int, n: int, a: NDArray[np.intp], d2: F64) -> F64:
 
 
 def _all_pairs_min2(x: F64, y: F64) -> F64:
-    """Squared closest-pair distance per row of (B, n) over all n(n-1)/2 pairs, rows in chunks."""
-    i, j = np.triu_indices(x.shape[1], 1)
-    step = max(1, _DIRECT_CHUNK // i.size)
-    out = np.empty(x.shape[0])
+    """Squared closest-pair distance per row of (B, n) over all n(n-1)/2 pairs, rows in chunks.
+
+    The pairs (i, i + s) for each offset s are two slices of a row: no index gathers.
+    """
+    n = x.shape[1]
+    step = max(1, _DIRECT_CHUNK // n)
+    out = np.full(x.shape[0], np.inf)
     for k in range(0, x.shape[0], step):
-        dx, dy = x[k : k + step, i] - x[k : k + step, j], y[k : k + step, i] - y[k : k + step, j]
-        out[k : k + step] = (dx * dx + dy * dy).min(axis=-1)
+        xs, ys, best = x[k : k + step], y[k : k + step], out[k : k + step]
+        for s in range(1, n):
+            dx, dy = xs[:, s:] - xs[:, :-s], ys[:, s:] - ys[:, :-s]
+            np.minimum(best, (dx * dx + dy * dy).min(axis=-1), out=best)
     return out
 
 
@@ -292,12 +297,36 @@ class MetricsAccumulator:
         if self._k == self.CHUNK:
             self._flush()
 
+    def update_block(
+        self,
+        t_s: F64,
+        x_m: F64,
+        y_m: F64,
+        range_m: F64,
+        bearing_rad: F64,
+        airspeed_mps: F64,
+        turn_rate_radps: F64,
+        airspeed_clipped: NDArray[np.bool_],
+    ) -> None:
+        """Add k consecutive samples at once: times (k,), arrays (k, *batch, n); same result as k updates."""
+        self._flush()
+        times = np.asarray(t_s, dtype=np.float64)
+        if times.size == 0:
+            return
+        self.times.extend(times.tolist())
+        b = {"x": x_m, "y": y_m, "r": range_m, "th": bearing_rad, "u1": airspeed_mps, "u2": turn_rate_radps}
+        self._reduce(len(self.times) - times.size, b, airspeed_clipped)
+
     def _flush(self) -> None:
         k = self._k
         if k == 0:
             return
-        base = len(self.times) - k
-        b = {name: arr[:k] for name, arr in self._buf.items()}
+        self._reduce(len(self.times) - k, {name: arr[:k] for name, arr in self._buf.items()}, self._clip[:k])
+        self._k = 0
+
+    def _reduce(self, base: int, b: dict[str, F64], clip: NDArray[np.bool_]) -> None:
+        """Fold the samples ``b`` (each (k, *batch, n)), the first at sample index ``base``, into the totals."""
+        k = clip.shape[0]
         r_err = np.abs(b["r"] - self.radius_m).max(axis=-1)
         s = np.abs(spacing_errors(b["th"], architecture=self.architecture))
         s_err = s.max(axis=-1) if s.shape[-1] else np.zeros(r_err.shape)
@@ -312,11 +341,10 @@ class MetricsAccumulator:
         self.u1_min = np.minimum(self.u1_min, u1.min(axis=(0, -1)))
         self.u1_max = np.maximum(self.u1_max, u1.max(axis=(0, -1)))
         self.u2_max = np.maximum(self.u2_max, np.abs(u2).max(axis=(0, -1)))
-        bad = self._clip[:k] | (u1 < self.vmin - 1e-9) | (u1 > self.vmax + 1e-9) | (np.abs(u2) > self.wmax + 1e-9)
+        bad = clip | (u1 < self.vmin - 1e-9) | (u1 > self.vmax + 1e-9) | (np.abs(u2) > self.wmax + 1e-9)
         self.violations += bad.any(axis=-1).sum(axis=0)
         if self.track_separation:
             self.min_sep = np.minimum(self.min_sep, min_separation(b["x"], b["y"]).min(axis=0))
-        self._k = 0
 
     def result(self, index: tuple[int, ...] = ()) -> RunMetrics:
         """Metrics of one batch member (``()`` when unbatched)."""

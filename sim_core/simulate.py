@@ -5,12 +5,16 @@ Plain inputs (DESIGN §2: sim_core never sees a MissionSpec): the loop parameter
 the initial states in slot order; ``skyring.offline`` runs a spec through it.
 One code path serves one UAV, a fleet and a Monte Carlo batch: initial states of shape
 ``(*batch, n, 3)`` (x m, y m, heading rad; inertial ENU, slot order) give state arrays
-``(7, *batch, n)``. For small unbatched fleets the per-UAV scalar loop
-(:mod:`sim_core.scalar_loop`) is faster than numpy and is selected automatically.
+``(7, *batch, n)``. Backends: ``"numpy"`` (the vectorised laws, the Monte Carlo batch path),
+``"scalar"`` (the per-UAV Python loop, :mod:`sim_core.scalar_loop`), ``"numba"`` (the whole
+loop compiled, :mod:`sim_core.kernel`; needs the numba package) and ``"auto"``: numba for an
+unbatched fleet of up to :data:`COMPILED_PATH_MAX_N` UAVs when numba is installed, else the
+scalar loop up to :data:`SCALAR_PATH_MAX_N`, else numpy. All agree to 1e-9 m.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -34,12 +38,24 @@ from sim_core.integrators import rk4_step
 from sim_core.kinematics import track_position
 from sim_core.metrics import MetricsAccumulator, RunMetrics, spacing_errors
 
-__all__ = ["SCALAR_PATH_MAX_N", "SimResult", "TimeSeries", "simulate"]
+__all__ = [
+    "BACKENDS",
+    "COMPILED_PATH_MAX_N",
+    "SCALAR_PATH_MAX_N",
+    "SimResult",
+    "TimeSeries",
+    "choose_backend",
+    "numba_available",
+    "simulate",
+]
 
 F64 = NDArray[np.float64]
 SCALAR_PATH_MAX_N = 16
-"""Unbatched fleets up to this size use the per-UAV scalar loop (numpy overhead dominates)."""
-Backend = Literal["auto", "numpy", "scalar"]
+"""Without numba, unbatched fleets up to this size use the per-UAV scalar loop (numpy overhead dominates)."""
+COMPILED_PATH_MAX_N = 10_000
+"""With numba, ``"auto"`` compiles unbatched fleets up to this size; batches stay on numpy."""
+Backend = Literal["auto", "numpy", "scalar", "numba"]
+BACKENDS: tuple[Backend, ...] = ("auto", "numpy", "scalar", "numba")
 
 
 @dataclass
@@ -114,6 +130,35 @@ def _with_mode(
     return rates_of(t, y, mode)
 
 
+def numba_available() -> bool:
+    """True when the compiled kernel can run (numba importable); imports numba on first use."""
+    if importlib.util.find_spec("numba") is None:
+        return False
+    from sim_core.kernel import NUMBA_AVAILABLE
+
+    return NUMBA_AVAILABLE
+
+
+def _scalar_track(p: LoopParams) -> bool:
+    return all(isinstance(v, int | float) for v in (*p.target_position_m, *p.target_velocity_mps))
+
+
+def choose_backend(backend: str, p: LoopParams, batch: tuple[int, ...], n_uavs: int) -> str:
+    """The backend ``simulate`` runs: ``backend`` itself, or the pick of ``"auto"`` (module docstring).
+
+    ValueError for an unknown name, RuntimeError for ``"numba"`` without numba installed.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "numba" and not numba_available():
+        raise RuntimeError("backend 'numba' needs the numba package (pip install numba); use 'numpy' or 'scalar'")
+    if backend != "auto":
+        return backend
+    if not batch and n_uavs <= COMPILED_PATH_MAX_N and _scalar_track(p) and numba_available():
+        return "numba"
+    return "scalar" if not batch and n_uavs <= SCALAR_PATH_MAX_N else "numpy"
+
+
 def simulate(
     params: LoopParams,
     initial_states: ArrayLike,
@@ -146,8 +191,8 @@ def simulate(
     batch = s0.shape[:-2]
     y = np.zeros((state_rows(p), *batch, n_uavs))
     y[0], y[1], y[2] = s0[..., 0], s0[..., 1], s0[..., 2]
-    use_scalar = backend == "scalar" or (backend == "auto" and not batch and n_uavs <= SCALAR_PATH_MAX_N)
-    if use_scalar:
+    chosen = choose_backend(backend, p, batch, n_uavs)
+    if chosen == "scalar":
         from sim_core.scalar_loop import scalar_rates
 
         def rates_of(t: float, yy: F64, mode: LoopMode) -> tuple[F64, LoopOutputs]:
@@ -166,8 +211,22 @@ def simulate(
         airspeed_limits_mps=(p.airspeed_min_mps, p.airspeed_max_mps),
         turn_rate_max_radps=p.turn_rate_max_radps,
     )
-    rec = _Recorder(record_every) if record else None
     n_steps = round(duration_s / dt_s)
+    if chosen == "numba":
+        from sim_core.compiled import run_compiled
+
+        y, out, rows = run_compiled(
+            p,
+            y,
+            mode,
+            n_steps=n_steps,
+            dt_s=dt_s,
+            acc=acc,
+            record_every=record_every if record else None,
+            progress=progress,
+        )
+        return _result(p, slot_ids, n_uavs, batch, acc, y, out, TimeSeries(**rows) if rows else None, chosen, n_steps)
+    rec = _Recorder(record_every) if record else None
     report_every = max(1, n_steps // 200)
     t = 0.0
     k1, out = rates_of(t, y, mode)
@@ -190,6 +249,21 @@ def simulate(
             progress(k / n_steps)
     if progress is not None:
         progress(1.0)
+    return _result(p, slot_ids, n_uavs, batch, acc, y, out, rec.series() if rec else None, chosen, n_steps)
+
+
+def _result(
+    p: LoopParams,
+    slot_ids: Sequence[str] | None,
+    n_uavs: int,
+    batch: tuple[int, ...],
+    acc: MetricsAccumulator,
+    y: F64,
+    out: LoopOutputs,
+    series: TimeSeries | None,
+    backend: str,
+    n_steps: int,
+) -> SimResult:
     idx = [()] if not batch else list(np.ndindex(*batch))
     return SimResult(
         params=p,
@@ -197,7 +271,7 @@ def simulate(
         metrics=[acc.result(i) for i in idx],
         final_state=y,
         final_outputs=out,
-        series=rec.series() if rec is not None else None,
-        backend="scalar" if use_scalar else "numpy",
+        series=series,
+        backend=backend,
         steps=n_steps,
     )
