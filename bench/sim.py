@@ -5,18 +5,29 @@ evaluations) on the vectorised numpy path and on the plain per-UAV Python loop (
 baseline), the real-time factor of ``paper-4uav-ring`` at dt = 0.05, and a 100-run Monte
 Carlo batch against one run. Not a test: numbers on a 2-core machine are noisy (±30 %).
 
-    python bench/sim.py [--quick]
+The ``simulator`` section (issue 16 target 4, :func:`simulator_section`) times ``simulate()`` of
+the paper ring on every backend against a plain-Python per-UAV RK4 loop of the guidance and
+heading laws alone, in the same run, with the numba compile and cache-load times and Monte
+Carlo vehicle-steps/s; ``--simulator`` runs that section only.
+
+    python bench/sim.py [--quick] [--simulator]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import math
 import os
 import platform
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
+from datetime import UTC, datetime
 from functools import partial
 
 import numpy as np
@@ -35,7 +46,8 @@ from sim_core.closed_loop import (
 )
 from sim_core.integrators import rk4_step
 from sim_core.scalar_loop import scalar_rates
-from skyring.offline import simulate_spec, spec_draw_initial_states, spec_loop_params
+from sim_core.simulate import numba_available, simulate
+from skyring.offline import simulate_spec, spec_draw_initial_states, spec_initial_state, spec_loop_params
 
 Rates = Callable[[float, np.ndarray, LoopMode, LoopParams], tuple[np.ndarray, LoopOutputs]]
 
@@ -86,7 +98,7 @@ def throughput(rates: Rates, n: int, architecture: str, budget_s: float) -> dict
     return {"n": n, "steps": steps, "wall_s": round(wall, 4), "vehicle_steps_per_s": round(n * steps / wall)}
 
 
-def batch_throughput(budget_s: float) -> dict[str, float]:
+def batch_throughput(budget_s: float) -> dict[str, object]:
     spec = load_preset("paper-4uav-ring")
     states = spec_draw_initial_states(spec, 100, seed=0)
     t0 = time.perf_counter()
@@ -101,14 +113,197 @@ def batch_throughput(budget_s: float) -> dict[str, float]:
     }
 
 
+# --- simulator section (issue 16 target 4) -------------------------------------------------
+
+
+def plain_python_rk4(states: list[tuple[float, float, float]], steps: int, p: LoopParams, dt: float = 0.05) -> float:
+    """The issue's baseline: a plain-Python per-UAV RK4 loop of the guidance and heading laws alone.
+
+    Per UAV (x, y, psi) around a fixed target at the origin, speed v0: psi_d = theta - phi + pi
+    (phi = 2 atan(rd/r), CONTROL_SPEC §3-§4), its exact rate, u2 = sat(-k wrap(psi - psi_d) +
+    psi_d_dot) (§6), unicycle (§2). No spacing law, no adaptation, no airspeed limits, no
+    metrics, no recording. Returns wall seconds for ``steps`` steps of every UAV.
+    """
+    rd, v0, k, wmax = p.radius_m, p.nominal_mps, p.heading_gain_per_s, p.turn_rate_max_radps
+    two_pi, h = 2.0 * math.pi, 0.5 * dt
+
+    def rates(x: float, y: float, psi: float) -> tuple[float, float, float]:
+        r2 = x * x + y * y
+        r = math.sqrt(r2)
+        psi_d = math.atan2(y, x) - 2.0 * math.atan(rd / r) + math.pi
+        xd, yd = v0 * math.cos(psi), v0 * math.sin(psi)
+        psi_d_dot = ((x * yd - y * xd) + (x * xd + y * yd) * (2.0 * rd * r / (r2 + rd * rd))) / r2
+        e = psi - psi_d
+        e -= two_pi * math.floor((e + math.pi) / two_pi)
+        return xd, yd, min(max(-k * e + psi_d_dot, -wmax), wmax)
+
+    fleet_state = [list(s) for s in states]
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        for st in fleet_state:
+            x, y, psi = st
+            a1, b1, c1 = rates(x, y, psi)
+            a2, b2, c2 = rates(x + h * a1, y + h * b1, psi + h * c1)
+            a3, b3, c3 = rates(x + h * a2, y + h * b2, psi + h * c2)
+            a4, b4, c4 = rates(x + dt * a3, y + dt * b3, psi + dt * c3)
+            st[0] = x + dt / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
+            st[1] = y + dt / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+            st[2] = psi + dt / 6.0 * (c1 + 2.0 * (c2 + c3) + c4)
+    return time.perf_counter() - t0
+
+
+def calibration() -> dict[str, float]:
+    """Fixed work on this machine now, to compare runs: a pure-Python float loop and a numpy loop."""
+    t0 = time.perf_counter()
+    acc = 0.0
+    for i in range(1_000_000):
+        acc += math.sqrt(i) * 1e-9
+    py_s = time.perf_counter() - t0
+    a = np.linspace(0.0, 1.0, 100_000)
+    t0 = time.perf_counter()
+    for _ in range(200):
+        a = np.sin(a) * 0.5 + 0.25
+    return {
+        "python_1M_sqrt_loop_ms": round(py_s * 1e3, 1),
+        "numpy_200x_sin_100k_ms": round((time.perf_counter() - t0) * 1e3, 1),
+    }
+
+
+def _stats(samples: list[float]) -> dict[str, float]:
+    return {"median": round(statistics.median(samples), 3), "worst": round(max(samples), 3)}
+
+
+_JIT_PROBE = """
+import json, time
+t0 = time.perf_counter()
+from protocol.presets import load_preset
+from skyring.offline import simulate_spec
+spec = load_preset("paper-4uav-ring")
+t1 = time.perf_counter()
+simulate_spec(spec, duration_s=0.05, backend="numba", record=False)
+print(json.dumps({"imports_s": t1 - t0, "first_call_s": time.perf_counter() - t1}))
+"""
+
+
+def jit_times() -> dict[str, object]:
+    """Cold compile (empty numba cache) and warm start (second process, cache present), fresh processes."""
+    out: dict[str, object] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("cold_compile", "cached_start"):
+            t0 = time.perf_counter()
+            proc = subprocess.run([sys.executable, "-c", _JIT_PROBE], capture_output=True, text=True, env=env)
+            wall = time.perf_counter() - t0
+            if proc.returncode != 0:
+                return {"error": proc.stderr.strip().splitlines()[-1:]}
+            probe = json.loads(proc.stdout)
+            out[label] = {
+                "first_call_s": round(probe["first_call_s"], 3),
+                "imports_s": round(probe["imports_s"], 3),
+                "process_wall_s": round(wall, 3),
+            }
+    return out
+
+
+def _paper_ring_us(backend: str, mission_s: float, record: bool = False) -> float:
+    ring = load_preset("paper-4uav-ring")
+    t0 = time.perf_counter()
+    simulate_spec(ring, duration_s=mission_s, dt_s=0.05, record=record, backend=backend)  # type: ignore[arg-type]
+    return (time.perf_counter() - t0) / (ring.n_uavs * round(mission_s / 0.05)) * 1e6
+
+
+def _vehicle_steps_per_s(backend: str, n: int, runs: int, mission_s: float) -> float:
+    if runs == 1:
+        p, y = fleet(n, "ring")
+        s0: np.ndarray = np.stack([y[0], y[1], y[2]], axis=-1)
+    else:
+        spec = load_preset("paper-4uav-ring")
+        p, s0 = spec_loop_params(spec), spec_draw_initial_states(spec, runs, seed=0)
+    t0 = time.perf_counter()
+    simulate(p, s0, duration_s=mission_s, dt_s=0.05, record=False, backend=backend)  # type: ignore[arg-type]
+    return n * runs * round(mission_s / 0.05) / (time.perf_counter() - t0)
+
+
+def simulator_section(*, quick: bool, repeats: int = 3) -> dict[str, object]:
+    """Issue 16 target 4: simulate() of the paper ring vs the plain-Python baseline, same run."""
+    have_numba = numba_available()
+    backends = ["numba", "scalar", "numpy"] if have_numba else ["scalar", "numpy"]
+    section: dict[str, object] = {
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "numba": importlib.metadata.version("numba") if have_numba else None,
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        "calibration": calibration(),
+        "repeats": repeats,
+    }
+    if have_numba:
+        section["jit"] = jit_times()
+        _paper_ring_us("numba", 1.0)  # compiled or loaded from the cache, outside the timings
+    mission = 100.0 if quick else 1000.0
+    ring = load_preset("paper-4uav-ring")
+    states = [tuple(map(float, s)) for s in spec_initial_state(ring)]
+    p = spec_loop_params(ring)
+    steps = round(mission / 0.05)
+    base: list[float] = []
+    sims: dict[str, list[float]] = {b: [] for b in backends}
+    recorded: list[float] = []
+    for _ in range(repeats):  # interleaved, so load changes hit every figure alike
+        base.append(plain_python_rk4(states, steps, p) / (len(states) * steps) * 1e6)  # type: ignore[arg-type]
+        for b in backends:
+            sims[b].append(_paper_ring_us(b, mission if b != "numpy" else mission / 4))
+        if have_numba:
+            recorded.append(_paper_ring_us("numba", mission, record=True))
+    med_base = statistics.median(base)
+    rows: dict[str, object] = {}
+    for b, us in sims.items():
+        rows[b] = {
+            "us_per_uav_step": _stats(us),
+            "speedup_vs_plain_python": round(med_base / statistics.median(us), 2),
+            "speedup_worst_pairing": round(min(base) / max(us), 2),
+            "real_time_factor": round(1e6 / (statistics.median(us) * ring.n_uavs) * 0.05, 1),
+        }
+    if recorded:
+        rows["numba_recording_series"] = {
+            "us_per_uav_step": _stats(recorded),
+            "speedup_vs_plain_python": round(med_base / statistics.median(recorded), 2),
+        }
+    section["paper_4uav_ring"] = {
+        "mission_s": mission,
+        "plain_python_guidance_heading_rk4_us_per_uav_step": _stats(base),
+        "simulate": rows,
+    }
+    mc: dict[str, object] = {}
+    cases = [("n4", 4, 1, 200.0 if quick else 1000.0), ("n100", 100, 1, 10.0 if quick else 100.0)]
+    cases += [("n10000", 10_000, 1, 0.5 if quick else 2.0), ("batch1000_n4", 4, 1000, 2.0 if quick else 20.0)]
+    for label, n, runs, secs in cases:
+        per: dict[str, object] = {}
+        for b in backends:
+            if b == "scalar" and (runs > 1 or n > 100):
+                continue
+            dur = secs / 10 if b == "scalar" or (b == "numpy" and n * runs < 100) else secs
+            vals = [_vehicle_steps_per_s(b, n, runs, dur) for _ in range(repeats)]
+            per[b] = {"median": round(statistics.median(vals)), "worst": round(min(vals)), "mission_s": dur}
+        mc[label] = {"n": n, "runs": runs, "vehicle_steps_per_s": per}
+    section["monte_carlo"] = mc
+    numba_row = rows.get("numba")
+    section["targets"] = {
+        "simulate_ge_5x_plain_python": isinstance(numba_row, dict) and numba_row["speedup_vs_plain_python"] >= 5,
+    }
+    return section
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="short budgets (smoke run)")
+    ap.add_argument("--simulator", action="store_true", help="only the simulator section (issue 16 target 4)")
     args = ap.parse_args()
     budget = 0.3 if args.quick else 2.0
     result: dict[str, object] = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__},
     }
+    result["simulator"] = simulator_section(quick=args.quick)
+    if args.simulator:
+        print(json.dumps(result, indent=2))
+        return
     loops: dict[str, dict[str, object]] = {}
     for arch in ("ring", "chain"):
         rows = []
@@ -148,8 +343,9 @@ def main() -> None:
     mc_wall = time.perf_counter() - t0
     result["monte_carlo_100_runs"] = {"wall_s": round(mc_wall, 3), "ratio_to_one_run": round(mc_wall / one_wall, 2)}
 
-    ring1000 = next(r for r in loops["ring"]["rows"] if r["n"] == 1000)  # type: ignore[index]
-    ring10k = next(r for r in loops["ring"]["rows"] if r["n"] == 10_000)  # type: ignore[index]
+    ring_rows: list[dict[str, float]] = loops["ring"]["rows"]  # type: ignore[assignment]
+    ring1000 = next(r for r in ring_rows if r["n"] == 1000)
+    ring10k = next(r for r in ring_rows if r["n"] == 10_000)
     result["targets"] = {
         "speedup_at_1000_ge_10x": ring1000["speedup_vs_per_uav_loop"] >= 10,
         "vehicle_steps_at_10000_ge_5M": ring10k["numpy_vehicle_steps_per_s"] >= 5e6,

@@ -41,7 +41,7 @@ _SERIES_ROWS = {
 
 def _series(p: LoopParams, t: F64, blocks: list[F64], shape: tuple[int, ...]) -> dict[str, F64]:
     """The recorded series (simulate's TimeSeries fields) from the kept sample blocks."""
-    every = np.concatenate(blocks, axis=1)
+    every = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=1)
     out = {key: every[_ROW[row]].reshape(shape) for key, row in _SERIES_ROWS.items()}
     out["t_s"] = t
     out["spacing_error_rad"] = spacing_errors(out["bearing_rad"], architecture=p.architecture)
@@ -101,9 +101,10 @@ def run_compiled(
             blk[row["clipped"]] != 0.0,
         )
         if record_every is not None:
-            sel = np.flatnonzero(np.arange(k0, k_end) % record_every == 0)
-            kept.append(blk[:, sel].copy())
-            kept_t.append(t[sel])
+            first = -k0 % record_every
+            view = blk[:, first::record_every]
+            kept.append(view if m == n_steps + 1 else view.copy())  # one chunk: its buffer is not reused
+            kept_t.append(t[first::record_every])
         if progress is not None:
             progress((k_end - 1) / n_steps)
     o = final.reshape(len(OUT_ROWS), *batch, n)

@@ -1,7 +1,8 @@
 """The same closed loop as :mod:`sim_core.closed_loop`, written as a plain per-UAV Python loop.
 
-Two uses: (1) the fast path for small unbatched fleets, where numpy's per-call overhead
-dominates (CONTROL_SPEC §12 scenarios have n <= 4); (2) an independent implementation the
+Two uses: (1) the path for small unbatched fleets when numba is not installed (numpy's per-call
+overhead dominates there; CONTROL_SPEC §12 scenarios have n <= 4; with numba the compiled
+kernel of :mod:`sim_core.kernel` takes them); (2) an independent implementation the
 vectorised code is tested against (tests require agreement to 1e-12), and the baseline of
 ``bench/sim.py``. Only unbatched state arrays ``(7, n)`` are accepted.
 """

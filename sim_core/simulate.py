@@ -52,7 +52,7 @@ __all__ = [
 F64 = NDArray[np.float64]
 SCALAR_PATH_MAX_N = 16
 """Without numba, unbatched fleets up to this size use the per-UAV scalar loop (numpy overhead dominates)."""
-COMPILED_PATH_MAX_N = 10_000
+COMPILED_PATH_MAX_N = 1000
 """With numba, ``"auto"`` compiles unbatched fleets up to this size; batches stay on numpy."""
 Backend = Literal["auto", "numpy", "scalar", "numba"]
 BACKENDS: tuple[Backend, ...] = ("auto", "numpy", "scalar", "numba")
