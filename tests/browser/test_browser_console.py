@@ -147,9 +147,6 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     page.get_by_role("tab", name="Events").click()
     history = page.locator(".events li")
     expect(history.filter(has_text="mission.started").first).to_be_visible(timeout=10_000)
-    expect(page.locator(".events li button").first).to_be_visible()
-    page.locator(".events li button", has_text="uav-2").first.click()
-    expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
     watched.shot("07c-events")
 
     # A killed agent host: its UAVs are never shown as fresh — the word, not only the colour.
@@ -159,6 +156,13 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
         expect(page.locator(f'.trow[data-id="{u}"] .c-link')).to_contain_text("lost", timeout=10_000)
     expect(page.locator(".chips")).to_contain_text("2 lost")
     watched.shot("07d-host-killed")
+    # The loss events name their UAV: a click centres the map on it (a clean start raises no alert
+    # naming a UAV, so the first such events are these).
+    page.get_by_role("tab", name="Events").click()
+    expect(page.locator(".events li button", has_text="uav-3").first).to_be_visible(timeout=10_000)
+    page.locator(".events li button", has_text="uav-3").first.click()
+    expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
+    watched.shot("07e-events-loss")
 
     page.get_by_role("tab", name="Missions").click()
     page.get_by_role("button", name="Abort mission").click()
