@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StringConstraints, field_validator, model_validator
 
 from protocol.feasibility import FeasibilityReport, Limits, assess
 from protocol.keys import ID_REGEX
@@ -42,7 +42,8 @@ __all__ = [
 
 TWO_PI = 2.0 * math.pi
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+"""A finite number; strict: a JSON boolean or string is refused, an integer is taken as a float."""
 Vec2 = Annotated[tuple[FiniteFloat, FiniteFloat], Field(description="ENU (x east, y north)")]
 UavId = Annotated[
     str,
@@ -66,11 +67,11 @@ class AdaptiveSpec(_Strict):
     """Adaptive wind/target estimator parameters (CONTROL_SPEC §7, §11.3–11.5)."""
 
     enabled: bool = False
-    bound_mps: float = Field(6.0, gt=0, le=100, description="T*, box bound on each component of T")
-    gamma: float = Field(0.01, gt=0, le=100, description="adaptation gain, 1/(m s)")
-    kappa: float = Field(0.1, gt=0, lt=1, description="k_theta/gamma: fraction of v for phase correction")
-    mu_th_m2: float | None = Field(None, gt=0, description="phase-error weight mu_th (m^2); default rd^2 (§11.3)")
-    capture_tolerance_rad: float = Field(
+    bound_mps: StrictFloat = Field(6.0, gt=0, le=100, description="T*, box bound on each component of T")
+    gamma: StrictFloat = Field(0.01, gt=0, le=100, description="adaptation gain, 1/(m s)")
+    kappa: StrictFloat = Field(0.1, gt=0, lt=1, description="k_theta/gamma: fraction of v for phase correction")
+    mu_th_m2: StrictFloat | None = Field(None, gt=0, description="phase-error weight mu_th (m^2); default rd^2 (§11.3)")
+    capture_tolerance_rad: StrictFloat = Field(
         math.radians(1.0), gt=0, lt=math.pi, description="heading capture gate (§7 step 1)"
     )
 
@@ -80,16 +81,16 @@ class UavSpec(_Strict):
 
     id: UavId
     position_m: Vec2
-    heading_rad: float = 0.0
-    altitude_m: float = Field(120.0, ge=0, le=10000)
+    heading_rad: StrictFloat = 0.0
+    altitude_m: StrictFloat = Field(120.0, ge=0, le=10000)
 
 
 class GeoOrigin(_Strict):
     """WGS84 anchor of the local ENU frame."""
 
-    lat_deg: float = Field(47.397, ge=-90, le=90)
-    lon_deg: float = Field(8.546, ge=-180, le=180)
-    alt_m: float = Field(488.0, ge=-500, le=10000)
+    lat_deg: StrictFloat = Field(47.397, ge=-90, le=90)
+    lon_deg: StrictFloat = Field(8.546, ge=-180, le=180)
+    alt_m: StrictFloat = Field(488.0, ge=-500, le=10000)
 
 
 class MissionSpec(_Strict):
@@ -97,13 +98,13 @@ class MissionSpec(_Strict):
 
     name: Annotated[str, StringConstraints(min_length=1, max_length=200)] = "mission"
     architecture: Literal["chain", "ring"] = "chain"
-    standoff_radius_m: float = Field(300.0, gt=0, le=1e5)
-    nominal_airspeed_mps: float = Field(20.0, gt=0, le=500)
-    airspeed_delta_max_mps: float = Field(5.0, ge=0, le=500)
-    airspeed_min_mps: float = Field(10.0, gt=0, le=500)
-    airspeed_max_mps: float = Field(30.0, gt=0, le=500)
-    turn_rate_max_radps: float = Field(0.3, gt=0, le=10)
-    heading_gain_per_s: float = Field(0.5, gt=0, le=100)
+    standoff_radius_m: StrictFloat = Field(300.0, gt=0, le=1e5)
+    nominal_airspeed_mps: StrictFloat = Field(20.0, gt=0, le=500)
+    airspeed_delta_max_mps: StrictFloat = Field(5.0, ge=0, le=500)
+    airspeed_min_mps: StrictFloat = Field(10.0, gt=0, le=500)
+    airspeed_max_mps: StrictFloat = Field(30.0, gt=0, le=500)
+    turn_rate_max_radps: StrictFloat = Field(0.3, gt=0, le=10)
+    heading_gain_per_s: StrictFloat = Field(0.5, gt=0, le=100)
     heading_capture: Literal["saturated", "loiter"] = Field(
         "saturated",
         description="saturated feedback, or Summers' explicit loiter-circle capture (CONTROL_SPEC §6)",

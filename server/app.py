@@ -19,10 +19,11 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from server.api.audit import AuditMiddleware
+from server.api.audit import AnonymousAuditLimit, AuditMiddleware
 from server.api.auth import route_refusal
 from server.api.console import mount_console
 from server.api.errors import ErrorBody, install_error_handlers
+from server.api.gate import GateMiddleware
 from server.api.routes.audit import router as audit_router
 from server.api.routes.feasibility import router as feasibility_router
 from server.api.routes.health import router as health_router
@@ -95,7 +96,9 @@ def create_app(settings: Settings | None = None, *, web_dir: Path | None = None)
     app.state.station = None
     app.state.settings = cfg
     install_error_handlers(app, refusal=route_refusal)  # 401/403 before a body's 422
-    app.add_middleware(AuditMiddleware)
+    app.add_middleware(GateMiddleware)  # inside the audit: the caller is judged before any body is read
+    app.state.audit_limit = AnonymousAuditLimit()  # counted in /metrics
+    app.add_middleware(AuditMiddleware, limit=app.state.audit_limit)
     for router in (
         missions_router,
         mission_data_router,

@@ -22,6 +22,7 @@ creates, starts, aborts and commands; an admin also manages tokens.
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import logging
 import threading
@@ -309,13 +310,22 @@ def _role_dependency(dependant: Any) -> Callable[..., Principal] | None:
 async def route_refusal(request: Request) -> ApiError | None:
     """The 401/403 the matched route's role check gives this request, or None if it passes.
 
-    For requests that failed validation (see :func:`server.api.errors.install_error_handlers`): the
-    caller is judged before its body, and the audit learns who it was."""
+    Asked before the route reads the body (:class:`server.api.gate.GateMiddleware`) and again for
+    requests that failed validation (:func:`server.api.errors.install_error_handlers`): the caller
+    is judged before its body, and the audit learns who it was."""
     check = _role_dependency(getattr(request.scope.get("route"), "dependant", None))
     if check is None:
         return None
+    credentials = await _BEARER(request)
+    return await asyncio.to_thread(_refusal, check, request, credentials)
+
+
+def _refusal(
+    check: Callable[..., Principal], request: Request, credentials: HTTPAuthorizationCredentials | None
+) -> ApiError | None:
+    """The ApiError ``check`` raises, or None (in a worker thread: a token look-up may hit the store)."""
     try:
-        check(request, await _BEARER(request))
+        check(request, credentials)
     except ApiError as e:
         return e
     return None

@@ -5,7 +5,8 @@ snake_case word (``not_found``, ``invalid_body``, ``conflict``, ``unauthorized``
 raise :class:`ApiError` or let a service's refusal through; :func:`install_error_handlers` turns
 it, the services' errors (:mod:`server.services.errors`, by :data:`SERVICE_ERRORS`: the ONE
 place where a refusal gets its status and code), FastAPI's request validation errors,
-Starlette's HTTP errors (404 for an unknown path, 405) and — as a last resort — any unexpected
+Starlette's HTTP errors (404 for an unknown path, 405; FastAPI's 400 for a body it could not decode
+becomes 422 ``invalid_body``, as any other body that is not JSON) and — as a last resort — any unexpected
 exception (500, ``internal``; logged with its traceback, never shown) into that shape. Extra
 keys (e.g. ``results`` of a failed start) may follow the two.
 """
@@ -21,6 +22,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from server.services import errors as se
 
@@ -29,6 +31,7 @@ __all__ = [
     "SERVICE_ERRORS",
     "ApiError",
     "ErrorBody",
+    "allowed_methods",
     "from_service_error",
     "install_error_handlers",
     "validation_detail",
@@ -36,6 +39,9 @@ __all__ = [
 
 log = logging.getLogger("skyring.server.api")
 
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+_BODY_PARSE_FAILED = "There was an error parsing the body"
+"""FastAPI's 400 detail for a body it could not decode (e.g. not UTF-8); answered 422 ``invalid_body``."""
 _CODES = {
     400: "bad_request",
     401: "unauthorized",
@@ -133,6 +139,13 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 """``responses=`` for routes: the error statuses they may answer, with the shared body model."""
 
 
+def allowed_methods(app: FastAPI, scope: Mapping[str, Any]) -> list[str]:
+    """Every method the app serves at ``scope``'s path: the ``Allow`` of a 405, complete over all the
+    routes of the path (Starlette's names only the first route's). Asks the app's own routes."""
+    base = {k: scope[k] for k in ("type", "path", "root_path", "headers", "app") if k in scope}
+    return [m for m in _METHODS if any(r.matches({**base, "method": m})[0] is Match.FULL for r in app.router.routes)]
+
+
 def install_error_handlers(
     app: FastAPI, *, refusal: Callable[[Request], Awaitable[ApiError | None]] | None = None
 ) -> None:
@@ -168,14 +181,20 @@ def install_error_handlers(
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 400 and exc.__cause__ is not None and detail == _BODY_PARSE_FAILED:
+            why = "not UTF-8" if isinstance(exc.__cause__, UnicodeDecodeError) else type(exc.__cause__).__name__
+            return JSONResponse({"detail": f"body: not valid JSON ({why})", "code": "invalid_body"}, status_code=422)
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"no route {request.url.path}"
-        elif exc.status_code == 405:
-            detail = f"method {request.method} not allowed on {request.url.path}"
+        headers = dict(getattr(exc, "headers", None) or {})
+        if exc.status_code == 405:
+            allow = allowed_methods(request.app, request.scope)
+            headers["Allow"] = ", ".join(allow)
+            detail = f"method {request.method} not allowed on {request.url.path}; allowed: {headers['Allow']}"
         return JSONResponse(
             {"detail": detail, "code": _CODES.get(exc.status_code, "error")},
             status_code=exc.status_code,
-            headers=getattr(exc, "headers", None),
+            headers=headers or None,
         )
 
     @app.exception_handler(Exception)

@@ -14,7 +14,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat
 
 from server.services.events import EmittedEventOut, EventOut
 
@@ -47,8 +47,8 @@ class _Body(BaseModel):
 class StartBody(_Body):
     """Optional body of ``POST /missions/{id}/start``: the mission clock (DESIGN §7)."""
 
-    time_scale: float = Field(1.0, gt=0, le=1000, description="mission seconds per wall second (1 = real time)")
-    lead_s: float = Field(1.0, ge=0, le=60, description="wall seconds from now to the mission epoch t0")
+    time_scale: StrictFloat = Field(1.0, gt=0, le=1000, description="mission seconds per wall second (1 = real time)")
+    lead_s: StrictFloat = Field(1.0, ge=0, le=60, description="wall seconds from now to the mission epoch t0")
 
     model_config = ConfigDict(json_schema_extra={"examples": [{"time_scale": 20.0, "lead_s": 1.0}]})
 

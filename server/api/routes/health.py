@@ -144,6 +144,9 @@ def metrics(request: Request, station: StationDep) -> Response:
     if registry is None or getattr(request.app.state, "metrics_station", None) is not station:
         registry = CollectorRegistry(auto_describe=False)
         registry.register(StationCollector(station))
+        audit_limit: Collector | None = getattr(request.app.state, "audit_limit", None)
+        if audit_limit is not None:  # server.api.audit: rows of unauthenticated writes
+            registry.register(audit_limit)
         request.app.state.metrics_registry = registry
         request.app.state.metrics_station = station
     return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
