@@ -19,7 +19,16 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StringConstraints, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StringConstraints,
+    field_validator,
+    model_validator,
+)
 
 from protocol.feasibility import FeasibilityReport, Limits, assess
 from protocol.keys import ID_REGEX
@@ -66,7 +75,7 @@ class TargetSpec(_Strict):
 class AdaptiveSpec(_Strict):
     """Adaptive wind/target estimator parameters (CONTROL_SPEC §7, §11.3–11.5)."""
 
-    enabled: bool = False
+    enabled: StrictBool = False
     bound_mps: StrictFloat = Field(6.0, gt=0, le=100, description="T*, box bound on each component of T")
     gamma: StrictFloat = Field(0.01, gt=0, le=100, description="adaptation gain, 1/(m s)")
     kappa: StrictFloat = Field(0.1, gt=0, lt=1, description="k_theta/gamma: fraction of v for phase correction")
