@@ -4,8 +4,10 @@ Starts, as separate processes on loopback: the ground station (``skyring serve``
 Zenoh router, SQLite file), a target and two agent hosts for a preset (default
 ``paper-4uav-ring``); creates the mission and starts it through the REST API with an operator
 token it creates in the store; prints the dashboard URL and the token; tails the mission's
-notable events. Ctrl-C (or SIGTERM) completes the mission through the API, then stops the
-agents, the target and the ground station, in that order, and exits 0.
+notable events. A mission deleted meanwhile (through the API or the console) is said once; the
+demo then tails the fleet's link changes. Ctrl-C (or SIGTERM) completes the mission through the
+API (if it is still there), then stops the agents, the target and the ground station, in that
+order, and exits 0. An API error that repeats is printed once, until the next success.
 """
 
 from __future__ import annotations
@@ -39,6 +41,14 @@ def add_parser(sub: Any, name: str) -> None:
     p.add_argument("--time-scale", type=positive_float, default=5.0, help="mission seconds per wall second (5)")
     p.add_argument("--hosts", type=int, default=2, help="agent host processes sharing the UAVs (default 2)")
     p.add_argument("--duration", type=positive_float, help="stop by itself after this many wall seconds")
+
+
+class ApiCallError(RuntimeError):
+    """An API call the ground station answered with an error (``status``, e.g. 404)."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 class Demo:
@@ -94,7 +104,7 @@ class Demo:
                 detail = r.json().get("detail", r.text)
             except ValueError:
                 detail = r.text
-            raise RuntimeError(f"{method} {path}: {r.status_code} {detail}")
+            raise ApiCallError(f"{method} {path}: {r.status_code} {detail}", r.status_code)
         return r.json() if r.content else None
 
     def wait_for(self, what: str, check: Any, timeout_s: float) -> None:
@@ -183,23 +193,51 @@ class Demo:
         return 0
 
     def tail(self, duration_s: float | None) -> None:
-        """Print notable events until asked to stop (or ``duration_s`` wall seconds)."""
+        """Print notable events of the mission, then (once it is deleted) the fleet's link changes,
+        until asked to stop (or ``duration_s`` wall seconds)."""
         end = None if duration_s is None else time.monotonic() + duration_s
         seen = 0
+        links: dict[str, str] = {}
+        last_error: str | None = None
         while not self.stop_requested.is_set() and (end is None or time.monotonic() < end):
             problem = self.dead()
             if problem is not None:
                 raise RuntimeError(problem)
             try:
-                events = self.request("GET", f"/api/v1/missions/{self.mission_id}/events?offset={seen}")["events"]
-            except Exception as e:
-                sys.stderr.write(f"skyring demo: events not readable: {e}\n")
-                events = []
-            for ev in events:
-                if ev["type"].startswith(NOTABLE):
-                    print(f"[t={ev['t_s'] or 0.0:8.1f} s] {ev['type']}: {_summary(ev)}", flush=True)
-            seen += len(events)
+                if self.mission_id is not None:
+                    seen += self._print_events(seen)
+                else:
+                    self._print_links(links)
+                last_error = None
+            except ApiCallError as e:
+                if e.status == 404 and self.mission_id is not None:
+                    print(f"mission {self.mission_id} is gone (deleted); tailing the fleet's links", flush=True)
+                    self.mission_id = None
+                elif str(e) != last_error:
+                    sys.stderr.write(f"skyring demo: {e}\n")
+                    last_error = str(e)
+            except Exception as e:  # the ground station busy or restarting: said once until it answers
+                if str(e) != last_error:
+                    sys.stderr.write(f"skyring demo: API not reachable: {e}\n")
+                    last_error = str(e)
             self.stop_requested.wait(1.0)
+
+    def _print_events(self, seen: int) -> int:
+        """Print the mission's notable events from ``offset`` ``seen`` on; how many events were read."""
+        events = self.request("GET", f"/api/v1/missions/{self.mission_id}/events?offset={seen}")["events"]
+        for ev in events:
+            if ev["type"].startswith(NOTABLE):
+                print(f"[t={ev['t_s'] or 0.0:8.1f} s] {ev['type']}: {_summary(ev)}", flush=True)
+        return len(events)
+
+    def _print_links(self, links: dict[str, str]) -> None:
+        """Print each UAV whose link state changed since ``links`` (updated in place)."""
+        for u in self.request("GET", "/api/v1/uavs")["uavs"]:
+            before = links.get(u["uav_id"])
+            if before != u["link"]:
+                change = u["link"] if before is None else f"{before} -> {u['link']}"
+                print(f"fleet: {u['uav_id']} {change}", flush=True)
+                links[u["uav_id"]] = u["link"]
 
     def finish(self) -> None:
         """Complete the mission (UAVs released) so the store holds no half-run mission, then stop."""
@@ -207,6 +245,11 @@ class Demo:
             try:
                 self.request("POST", f"/api/v1/missions/{self.mission_id}/complete", timeout_s=20)
                 print(f"mission {self.mission_id} completed", flush=True)
+            except ApiCallError as e:
+                if e.status == 404:
+                    print(f"mission {self.mission_id} is gone (deleted)", flush=True)
+                else:
+                    sys.stderr.write(f"skyring demo: could not complete the mission: {e}\n")
             except Exception as e:
                 sys.stderr.write(f"skyring demo: could not complete the mission: {e}\n")
         self.stop_all()
