@@ -8,7 +8,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,48 +19,40 @@ from protocol.zenoh_config import free_loopback_port
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
 
-def _wait_for(lines: list[str], pattern: str, timeout_s: float, proc: subprocess.Popen[bytes]) -> re.Match[str]:
+def _wait_for(log: Path, pattern: str, timeout_s: float, proc: subprocess.Popen[bytes]) -> re.Match[str]:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end and proc.poll() is None:
-        found = re.search(pattern, "".join(lines))
+        found = re.search(pattern, log.read_text(errors="replace"))
         if found:
             return found
         time.sleep(0.2)
-    raise AssertionError(f"no {pattern!r} in:\n{''.join(lines)}")
+    raise AssertionError(f"no {pattern!r} in:\n{log.read_text(errors='replace')}")
 
 
 def test_a_demo_whose_mission_is_deleted_says_so_once_and_keeps_tailing_the_fleet(tmp_path: Path) -> None:
     http_port, zenoh_port = free_loopback_port(), free_loopback_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "skyring.cli", "demo", "--port", str(http_port), "--zenoh-port", str(zenoh_port),
-         "--database-url", f"sqlite:///{tmp_path / 'demo.db'}", "--time-scale", "10"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )  # fmt: skip
-    lines: list[str] = []
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for raw in proc.stdout:
-            lines.append(raw.decode(errors="replace"))
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
+    log = tmp_path / "demo.log"
+    with log.open("wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "skyring.cli", "demo", f"--port={http_port}", f"--zenoh-port={zenoh_port}",
+             f"--database-url=sqlite:///{tmp_path / 'demo.db'}", "--time-scale=10"],
+            stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
     try:
-        token = _wait_for(lines, r"operator token: (\S+)", 120, proc).group(1)
-        mission = _wait_for(lines, r"mission:\s+(m-[0-9a-f]+) \(running\)", 30, proc).group(1)
+        token = _wait_for(log, r"operator token: (\S+)", 120, proc).group(1)
+        mission = _wait_for(log, r"mission:\s+(m-[0-9a-f]+) \(running\)", 30, proc).group(1)
         base, headers = f"http://127.0.0.1:{http_port}", {"Authorization": f"Bearer {token}"}
         r = httpx.post(f"{base}/api/v1/missions/{mission}/abort", headers=headers, timeout=30)
         assert r.status_code == 200, r.text
         r = httpx.delete(f"{base}/api/v1/missions/{mission}", headers=headers, timeout=30)
         assert r.status_code == 204, r.text
-        _wait_for(lines, rf"mission {mission} is gone \(deleted\); tailing the fleet", 30, proc)
-        _wait_for(lines, r"fleet: uav-\d \w+", 30, proc)  # it tails the fleet's links now
+        _wait_for(log, rf"mission {mission} is gone \(deleted\); tailing the fleet", 30, proc)
+        _wait_for(log, r"fleet: uav-\d \w+", 30, proc)  # it tails the fleet's links now
         time.sleep(5.0)  # five more polls: still running, and the deletion is not said again
-        assert proc.poll() is None, "".join(lines)
+        assert proc.poll() is None, log.read_text()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 0, "".join(lines)
-        reader.join(5)
-        text = "".join(lines)
+        assert proc.wait(timeout=60) == 0, log.read_text()
+        text = log.read_text(errors="replace")
         assert text.count("is gone") == 1, text
         assert "events not readable" not in text and "could not complete" not in text, text
         assert "404" not in text, text
