@@ -10,6 +10,9 @@ middleware placed inside the audit (:class:`server.api.audit.AuditMiddleware`), 
   (:func:`server.api.auth.route_refusal`), and its 401 / 403 is the answer. A caller who passes
   gets the body decoded only then (not UTF-8, not JSON: 422 ``invalid_body``, :mod:`server.api.errors`).
   Routes without a body judge the caller in their dependency, as before any parameter is used;
+* it bounds request bodies to :data:`MAX_BODY_BYTES` (413 ``too_large``): a declared
+  ``Content-Length`` over the bound is refused before a byte is read, a streamed body as soon as
+  it passes the bound — in both cases after the caller was judged;
 * for a write carrying a valid token, it names the caller in the request state (``principal``)
   before the app runs, so the audit records who sent a 405, a 404 or a refused write.
 
@@ -27,16 +30,21 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.api.auth import Authenticator, bearer_token, route_refusal
 
-__all__ = ["GateMiddleware"]
+__all__ = ["MAX_BODY_BYTES", "GateMiddleware"]
 
 _WRITES = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+MAX_BODY_BYTES = 16 * 1024 * 1024
+"""Largest request body (bytes): a MissionSpec of 100 000 UAVs, the most it may list, is ~10 MB."""
 
 
 class GateMiddleware:
     """ASGI middleware judging each HTTP request's caller before its body is read (module docstring)."""
 
-    def __init__(self, app: ASGIApp) -> None:
+    def __init__(self, app: ASGIApp, max_body_bytes: int = MAX_BODY_BYTES) -> None:
+        if max_body_bytes < 1:
+            raise ValueError(f"max_body_bytes must be >= 1, not {max_body_bytes}")
         self.app = app
+        self.max_body_bytes = max_body_bytes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         app: Any = scope.get("app")
@@ -48,15 +56,24 @@ class GateMiddleware:
         if scope["method"] in _WRITES and request.headers.get("authorization") is not None:
             await asyncio.to_thread(_identify, auth, request)  # a token look-up may hit the store
         judged = False
+        read = 0
+        limit = self.max_body_bytes
+        too_large = f"request body over {limit} bytes"
 
         async def receive_after_judging() -> Message:
-            nonlocal judged
+            nonlocal judged, read
             if not judged:
                 judged = True
                 refused = await route_refusal(request)  # scope["route"]: the router has picked it
                 if refused is not None:  # FastAPI lets an HTTPException from the body read through
                     raise HTTPException(refused.status, refused.detail, headers=refused.headers)
-            return await receive()
+                if _declared_length(request) > limit:
+                    raise HTTPException(413, too_large)
+            message = await receive()
+            read += len(message.get("body", b""))
+            if read > limit:
+                raise HTTPException(413, too_large)
+            return message
 
         await self.app(scope, receive_after_judging, send)
 
@@ -67,3 +84,11 @@ def _identify(auth: Authenticator, request: Request) -> None:
     principal = auth.authenticate(token) if token is not None else None
     if principal is not None:
         request.state.principal = principal
+
+
+def _declared_length(request: Request) -> int:
+    """The request's ``Content-Length`` (0 when absent or not a number: the bytes read then count)."""
+    try:
+        return int(request.headers.get("content-length", "0"))
+    except ValueError:
+        return 0
