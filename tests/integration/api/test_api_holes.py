@@ -4,7 +4,9 @@
 
 from __future__ import annotations
 
+import re
 import time
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -150,3 +152,16 @@ def test_a_flood_of_unauthenticated_writes_adds_a_bounded_number_of_rows(station
     # a caller with a token is always audited, flood or not
     station.call("POST", "/api/v1/missions", "viewer", json={})
     assert [e["actor"] for e in _audit_since(station, before + len(rows))] == ["test viewer"]
+
+
+def test_every_metric_of_a_scrape_is_named_in_the_api_doc(station: Station) -> None:
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "api.md").read_text()
+    section = doc[doc.index("### Prometheus metrics") : doc.index("## WebSocket")]
+    named = set(re.findall(r"`(skyring_[a-z_]+)", section))
+    prefix = "skyring_telemetry"
+    named |= {prefix + short for short in re.findall(r"`(_[a-z_]+)`", section)}  # `_written_total` after the first
+    scraped = {
+        line.split()[2] for line in station.client.get("/metrics").text.splitlines() if line.startswith("# TYPE")
+    }
+    assert scraped - named == set(), sorted(scraped - named)
+    assert {"skyring_audit_unauthenticated_writes_total", "skyring_audit_unauthenticated_suppressed_total"} <= scraped
