@@ -6,11 +6,18 @@ Command line (:func:`add_zenoh_arguments`)::
     --connect ENDPOINT            endpoint to connect to, repeatable (tcp/127.0.0.1:7447)
     --listen ENDPOINT             endpoint to listen on, repeatable (tcp/127.0.0.1:0)
     --zenoh-config FILE           Zenoh JSON5 config file: TLS, access control, zenohd, ...
+    --credentials FILE            bus credentials (protocol.bus_auth; default $SKYRING_ZENOH_CREDENTIALS_FILE)
+    --insecure-bus                no authentication (also SKYRING_ZENOH_AUTH=false); logs a warning
 
 Precedence: the config file is the base; ``--mode``, ``--connect`` and ``--listen`` replace
 the file's values when given. Without a file, a peer listens on ``tcp/127.0.0.1:0`` and a
 router on ``tcp/127.0.0.1:7447`` (loopback only; Zenoh's own default is every interface).
 Multicast scouting is off unless asked for (argument) or enabled by the config file.
+
+The bus is authenticated by default (docs/operations.md, "Bus security"): ``credentials`` (a
+file of :mod:`protocol.bus_auth`, 0600) adds the user, password, ZID and, for a listener, the
+dictionary and the access-control list. :func:`bus_credentials_from_args` picks that file or
+the explicit opt-out; a session without either is refused with one line.
 
 Zenoh 1.x API used: ``zenoh.Config()`` / ``zenoh.Config.from_file(path)`` then
 ``Config.insert_json5(key, json5_text)`` with keys ``mode``, ``connect/endpoints``,
@@ -21,21 +28,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Final, Literal, TypeAlias, get_args
 
 import zenoh
 
 __all__ = [
+    "AUTH_ENV",
+    "CREDENTIALS_ENV",
     "DEFAULT_ROUTER_ENDPOINT",
     "DEFAULT_ROUTER_PORT",
     "LOOPBACK_PEER_LISTEN",
     "MODES",
     "Mode",
     "add_zenoh_arguments",
+    "auth_opted_out",
     "build_config",
+    "bus_credentials_from_args",
     "config_from_args",
     "endpoint_address",
     "free_loopback_port",
@@ -55,6 +68,11 @@ LOOPBACK_PEER_LISTEN: Final = "tcp/127.0.0.1:0"
 _HOST_PORT_PROTOCOLS: Final = frozenset({"tcp", "udp", "tls", "quic", "ws"})
 _PATH_PROTOCOLS: Final = frozenset({"unixsock-stream"})
 
+
+AUTH_ENV: Final = "SKYRING_ZENOH_AUTH"
+"""Set to ``false`` (or 0, no, off) to run the bus unauthenticated (a warning is logged)."""
+CREDENTIALS_ENV: Final = "SKYRING_ZENOH_CREDENTIALS_FILE"
+"""A credentials file for sessions given no ``--credentials`` (holds a path, never a secret)."""
 
 RECONNECT_RETRY: Final = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 """Reconnect policy of sessions that connect to a router (unless their config file sets one)."""
@@ -147,6 +165,45 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="Zenoh JSON5 config file (TLS, access control, an external zenohd); flags override it",
     )
+    group.add_argument(
+        "--credentials",
+        metavar="FILE",
+        type=Path,
+        default=None,
+        help=f"bus credentials file, mode 0600 (default ${CREDENTIALS_ENV}; docs/operations.md)",
+    )
+    group.add_argument(
+        "--insecure-bus",
+        action="store_true",
+        help=f"no bus authentication (also {AUTH_ENV}=false): anyone reaching the bus may spoof states",
+    )
+
+
+def auth_opted_out(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether ``SKYRING_ZENOH_AUTH`` says false / 0 / no / off (case-insensitive)."""
+    value = (os.environ if environ is None else environ).get(AUTH_ENV, "")
+    return value.strip().lower() in {"false", "0", "no", "off"}
+
+
+def bus_credentials_from_args(args: argparse.Namespace, *, who: str) -> Path | None:
+    """The credentials file for a session: ``--credentials``, else ``$SKYRING_ZENOH_CREDENTIALS_FILE``;
+    None after an explicit opt-out (``--insecure-bus`` or ``SKYRING_ZENOH_AUTH=false``), which
+    writes a one-line warning on stderr naming ``who``. Raises ValueError without either."""
+    if args.credentials is not None:
+        return Path(args.credentials)
+    if getattr(args, "insecure_bus", False) or auth_opted_out():
+        sys.stderr.write(
+            f"skyring {who}: warning: the Zenoh bus is unauthenticated: anyone who reaches it can publish "
+            "UAV states and command the agents (docs/operations.md, bus security)\n"
+        )
+        return None
+    from_env = os.environ.get(CREDENTIALS_ENV)
+    if from_env:
+        return Path(from_env)
+    raise ValueError(
+        f"no bus credentials: give --credentials FILE or set {CREDENTIALS_ENV} (docs/operations.md, "
+        f"bus security), or opt out with --insecure-bus / {AUTH_ENV}=false"
+    )
 
 
 def _argparse_endpoint(*, listen: bool) -> Callable[[str], str]:
@@ -167,6 +224,7 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         connect=args.connect,
         listen=args.listen,
         config_file=args.zenoh_config,
+        credentials=getattr(args, "credentials", None),
     )
 
 
@@ -177,15 +235,22 @@ def build_config(
     listen: Sequence[str] = (),
     config_file: str | Path | None = None,
     multicast_scouting: bool | None = None,
+    credentials: str | Path | None = None,
+    acl_file: str | Path | None = None,
+    own_zid: bool = True,
 ) -> zenoh.Config:
     """A validated ``zenoh.Config``.
 
-    ``mode``: None keeps the file's mode (Zenoh default peer). ``connect`` / ``listen``:
-    replace the file's endpoints when non-empty; with neither a file nor ``listen``, peers
-    and routers listen on loopback (module docstring). ``multicast_scouting``: True or
-    False forces it; None (default) means off unless the config file enables it.
-    Raises ValueError for a bad mode or endpoint, or a config file that is missing or that
-    Zenoh cannot parse (the message names the file).
+        ``mode``: None keeps the file's mode (Zenoh default peer). ``connect`` / ``listen``:
+        replace the file's endpoints when non-empty; with neither a file nor ``listen``, peers
+        and routers listen on loopback (module docstring). ``multicast_scouting``: True or
+        False forces it; None (default) means off unless the config file enables it.
+        ``credentials``: a :mod:`protocol.bus_auth` file (0600) applied last; ``acl_file`` replaces
+        its access-control list; ``own_zid=False`` leaves the file's ZID out (a second session on the
+    same identity, such as the station's storage worker). A client takes only the user and password
+    (it accepts no links). Raises ValueError for a bad mode or endpoint, a config file that
+        is missing or that Zenoh cannot parse, or a credentials file refused by
+        :func:`protocol.bus_auth.load_credentials` (the message names the file).
     """
     if mode is not None and mode not in MODES:
         raise ValueError(f"mode {mode!r} is not one of {', '.join(MODES)}")
@@ -214,6 +279,13 @@ def build_config(
         from_file = json.loads(config.get_json("scouting/multicast/enabled"))
         multicast_scouting = bool(from_file) if from_file is not None else False
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if credentials is not None:
+        from protocol.bus_auth import apply_credentials, load_credentials
+
+        creds = load_credentials(credentials, acl_file=acl_file)
+        apply_credentials(config, creds, listener=effective_mode != "client", own_zid=own_zid)
+    elif acl_file is not None:
+        raise ValueError("an ACL file needs a credentials file (the listener's dictionary)")
     return config
 
 
@@ -235,16 +307,17 @@ def free_loopback_port() -> int:
         return port
 
 
-def open_router(port: int) -> zenoh.Session:
+def open_router(port: int, *, credentials: str | Path | None = None) -> zenoh.Session:
     """Open a router-mode session listening on ``tcp/127.0.0.1:{port}``, scouting off.
 
-    Raises ValueError for a port outside 1..65535 and OSError if Zenoh cannot listen
+    With ``credentials`` it requires authentication and applies the file's ACL. Raises
+    ValueError for a port outside 1..65535 or refused credentials, and OSError if Zenoh cannot listen
     (e.g. the port is taken). Close it with ``session.close()`` or a ``with`` block.
     """
     if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
         raise ValueError(f"port must be an int in 1..65535, got {port!r}")
     endpoint = f"tcp/127.0.0.1:{port}"
-    config = build_config(mode="router", listen=[endpoint], multicast_scouting=False)
+    config = build_config(mode="router", listen=[endpoint], multicast_scouting=False, credentials=credentials)
     try:
         return zenoh.open(config)
     except zenoh.ZError as e:
