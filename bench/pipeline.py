@@ -177,7 +177,7 @@ def _self_cpu() -> float:
 class Server:
     """One ``skyring serve`` process and an HTTP client of it."""
 
-    def __init__(self, procs: Procs, *, batch_size: int | None = None) -> None:
+    def __init__(self, procs: Procs, *, batch_size: int | None = None, bus: dict[str, Path] | None = None) -> None:
         import httpx
 
         from protocol.zenoh_config import free_loopback_port
@@ -192,6 +192,12 @@ class Server:
             "SKYRING_ZENOH_LISTEN": json.dumps([self.router]),
             "SKYRING_ADMIN_TOKEN": TOKEN,
         }
+        if bus is None:
+            env["SKYRING_ZENOH_AUTH"] = "false"
+        else:  # docs/operations.md, bus security: the paths of the station's and worker's files
+            env["SKYRING_ZENOH_AUTH"] = "true"
+            env["SKYRING_ZENOH_CREDENTIALS_FILE"] = str(bus["router"])
+            env["SKYRING_ZENOH_STORAGE_CREDENTIALS_FILE"] = str(bus["storage"])
         if batch_size is not None:
             env["SKYRING_WRITER_BATCH_SIZE"] = str(batch_size)
         self.proc = procs.spawn(
@@ -424,7 +430,7 @@ def run_publisher(args: argparse.Namespace) -> int:
     parts = [payload_parts(u, args.mission_id, i) for i, u in enumerate(ids)]
     a, b, c, d = parts[0]
     decode(a + b"0" + b + b"0.0" + c + b"1" + d, UavState)  # the splice is valid
-    session = zenoh.open(build_config(mode="peer", connect=[args.connect]))
+    session = zenoh.open(build_config(mode="peer", connect=[args.connect], credentials=args.credentials))
     block = zenoh.CongestionControl.BLOCK
     pubs = [session.declare_publisher(keys.uav_state(u), encoding=ENCODING, congestion_control=block) for u in ids]
     deadline = time.monotonic() + 30
@@ -505,6 +511,16 @@ def start_profiler(procs: Procs, server: Server, out: str | None, seconds: float
     procs.spawn("py-spy", [*argv, "-d", str(max(1, int(seconds) - 1)), "-p", str(server.proc.pid)])
 
 
+def bus_files(workdir: Path, per: list[int]) -> dict[str, Path]:
+    """Bus credentials (protocol.bus_auth) for the station (its embedded router), its storage
+    worker and one agent identity per publisher owning its UAVs' keys (``s{k}-{i}``)."""
+    from protocol.bus_auth import Identity, issue
+
+    ids = [Identity("router", "router"), Identity("storage", "storage")]
+    ids += [Identity(f"pub-{k}", "agent", uav_ids=tuple(f"s{k}-{i}" for i in range(n))) for k, n in enumerate(per)]
+    return issue(workdir / "bus", ids)
+
+
 def run_server(
     rate: int,
     seconds: float,
@@ -512,24 +528,27 @@ def run_server(
     batch_size: int | None,
     profile: str | None = None,
     with_ws: bool = True,
+    bus_auth: bool = False,
 ) -> dict[str, Any]:
+    uavs_total = max(publishers, round(rate / 10))
+    per = [uavs_total // publishers + (1 if k < uavs_total % publishers else 0) for k in range(publishers)]
     with tempfile.TemporaryDirectory(prefix="skyring-pipeline-") as tmp:
         procs = Procs(Path(tmp))
         ws: WsClient | None = None
+        bus = bus_files(Path(tmp), per) if bus_auth else None
         try:
-            server = Server(procs, batch_size=batch_size)
+            server = Server(procs, batch_size=batch_size, bus=bus)
             mission = server.api("POST", "/api/v1/missions", small_spec("bench-synthetic"))["id"]
             if with_ws:
                 ws = WsClient(server.ws_url, [mission])
                 ws.subscribed.wait(20)
-            uavs_total = max(publishers, round(rate / 10))
-            per = [uavs_total // publishers + (1 if k < uavs_total % publishers else 0) for k in range(publishers)]
             for k in range(publishers):
                 procs.spawn(
                     f"publisher-{k}",
                     [sys.executable, str(Path(__file__).resolve()), "--role", "publisher", "--connect", server.router,
                      "--uavs", str(per[k]), "--rate", str(rate * per[k] / uavs_total), "--seconds", str(seconds),
-                     "--mission-id", mission, "--id-prefix", f"s{k}"],
+                     "--mission-id", mission, "--id-prefix", f"s{k}",
+                     *(["--credentials", str(bus[f"pub-{k}"])] if bus else [])],
                     stdout=subprocess.PIPE, stdin=subprocess.PIPE,
                 )  # fmt: skip
             for k in range(publishers):  # every publisher has sent seq 0 of its UAVs
@@ -679,7 +698,7 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
                 procs.spawn(
                     host,
                     [sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(path), "--host-id", host,
-                     "--connect", server.router],
+                     "--connect", server.router, "--insecure-bus"],
                 )  # fmt: skip
             t = time.monotonic()
             want = {u["id"] for s in specs for u in s["uavs"]}
@@ -819,6 +838,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=None, help="SKYRING_WRITER_BATCH_SIZE of the server")
     ap.add_argument("--profile", help="server mode: py-spy the server over the window into this file (collapsed)")
     ap.add_argument("--no-ws", action="store_true", help="server mode: no WebSocket client (the ingest path alone)")
+    ap.add_argument("--bus-auth", action="store_true", help="server mode: the authenticated bus (docs/operations.md)")
     ap.add_argument("--sweep", action="store_true", help="bounded steps of increasing load")
     ap.add_argument("--rates", default="20000,40000,60000,80000", help="server sweep rates")
     ap.add_argument("--sizes", default="500,1000,2000", help="full sweep sizes")
@@ -828,6 +848,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--connect", help=argparse.SUPPRESS)
     ap.add_argument("--mission-id", help=argparse.SUPPRESS)
     ap.add_argument("--id-prefix", default="s0", help=argparse.SUPPRESS)
+    ap.add_argument("--credentials", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.role == "publisher":
         return run_publisher(args)
@@ -842,7 +863,9 @@ def main(argv: list[str] | None = None) -> int:
         steps = [int(r) for r in args.rates.split(",")] if args.sweep else [round(args.rate)]
 
         def run(x: int) -> dict[str, Any]:
-            return run_server(x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws)
+            return run_server(
+                x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws, args.bus_auth
+            )
     else:
         steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]
 

@@ -7,7 +7,8 @@ settings in the app factory — never at import time — with :func:`load_settin
 validated at start, so a service never runs half-configured: non-finite or impossible numbers,
 unsupported database URLs, malformed Zenoh endpoints, list settings not written as JSON lists
 and Zenoh config files that are missing or unreadable are refused with the reason, and so are
-unsafe combinations such as binding a non-loopback address with authentication disabled. Every
+unsafe combinations such as binding a non-loopback address with authentication disabled, and
+bus credentials or ACL files that are missing or readable by others (docs/operations.md). Every
 refusal is a :class:`SettingsError` whose one-line message starts with the variable's name.
 """
 
@@ -27,6 +28,7 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 from pydantic_settings import SettingsError as SourceError
 
 from protocol import validate_endpoint, validate_prefix
+from protocol.bus_auth import check_private_file, load_credentials
 from protocol.zenoh_config import build_config, endpoint_address
 from server.store.db import normalize_url
 
@@ -101,6 +103,14 @@ class Settings(BaseSettings):
         examples=[[DEFAULT_ROUTER_LISTEN]],
     )
     zenoh_config_file: Path | None = None
+    zenoh_auth: bool = Field(True, description="authenticate the bus (false: anyone may publish; a warning is logged)")
+    zenoh_credentials_file: Path | None = Field(
+        None, description="this station's bus credentials (protocol.bus_auth, mode 0600); embedded: a router identity"
+    )
+    zenoh_acl_file: Path | None = Field(None, description="the fleet's access-control list (mode 0600)")
+    zenoh_storage_credentials_file: Path | None = Field(
+        None, description="the storage worker's bus credentials (mode 0600; default: the station's)"
+    )
     key_prefix: str = "skyring"
     auth_enabled: bool = True
     admin_token: SecretStr | None = Field(None, description="first admin token; created and printed once if unset")
@@ -166,6 +176,20 @@ class Settings(BaseSettings):
             build_config(config_file=v)  # raises ValueError: missing, or a file Zenoh cannot parse
         return v
 
+    @field_validator("zenoh_credentials_file", "zenoh_storage_credentials_file")
+    @classmethod
+    def _credentials(cls, v: Path | None) -> Path | None:
+        if v is not None:
+            load_credentials(v)  # raises ValueError: missing, readable by others, malformed
+        return v
+
+    @field_validator("zenoh_acl_file")
+    @classmethod
+    def _acl(cls, v: Path | None) -> Path | None:
+        if v is not None:
+            check_private_file(v, what="ACL file")
+        return v
+
     @field_validator("key_prefix")
     @classmethod
     def _prefix(cls, v: str) -> str:
@@ -184,6 +208,8 @@ class Settings(BaseSettings):
                 f"refusing to bind {self.host!r} with auth_enabled=false: anyone on the network could "
                 "command the fleet; bind 127.0.0.1 or enable auth",
             )
+        if (self.zenoh_acl_file or self.zenoh_storage_credentials_file) and self.zenoh_credentials_file is None:
+            raise _refused("zenoh_credentials_file", "an ACL or storage credentials file needs the station's own")
         if self.admin_token is not None and len(self.admin_token.get_secret_value()) < 16:
             raise _refused("admin_token", "admin_token must be at least 16 characters")
         return self
@@ -196,6 +222,18 @@ class Settings(BaseSettings):
         if not self.embedded_router:
             return []
         return [e for e in self.zenoh_listen if (a := endpoint_address(e)) is not None and not is_loopback_host(a[1])]
+
+    @property
+    def bus_credentials_problem(self) -> str | None:
+        """Why the station cannot open an authenticated bus, or None (checked at start, not at
+        parse time: a deployment may give the file by flag). An embedded router without a file
+        issues per-run credentials for the station's own storage worker only."""
+        if self.zenoh_auth and self.zenoh_credentials_file is None and not self.embedded_router:
+            return (
+                "SKYRING_ZENOH_CREDENTIALS_FILE: joining a router with SKYRING_ZENOH_AUTH on needs this "
+                "station's credentials file (docs/operations.md, bus security), or SKYRING_ZENOH_AUTH=false"
+            )
+        return None
 
     @property
     def embedded_router(self) -> bool:

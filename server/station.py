@@ -57,6 +57,7 @@ from sqlalchemy import text
 from protocol import Keys
 from protocol.zenoh_config import build_config
 from server.api.auth import Authenticator
+from server.bus.credentials import BusAuth, resolve_bus_auth
 from server.bus.zenoh_bus import ZenohBus
 from server.fleet.commands import CommandPolicy
 from server.fleet.inbox import BusInbox
@@ -103,6 +104,7 @@ class Station:
         self._fanout_task: asyncio.Task[None] | None = None
         self._closed = False
         self._ticks = 0
+        self.bus_auth = BusAuth()  # resolved by start(): the settings' credentials, or per-run ones
 
     @property
     def fleet(self) -> tuple[dict[str, Any], ...]:
@@ -118,8 +120,11 @@ class Station:
         self.started_ns = time.time_ns()
         upgrade(s.database_url)
         self.engine = make_engine(s.database_url)
+        self.bus_auth = resolve_bus_auth(s)
         self.session = zenoh.open(self._zenoh_config())
-        self.ingest: IngestSource = open_ingest(s, self.engine, self.session, self.keys)  # early: the worker starts
+        self.ingest: IngestSource = open_ingest(
+            s, self.engine, self.session, self.keys, bus_auth=self.bus_auth
+        )  # early: the worker starts
         self.auth = Authenticator(self.engine, enabled=s.auth_enabled)
         secret = s.admin_token.get_secret_value() if s.admin_token is not None else None
         created = self.auth.bootstrap_admin(secret)
@@ -171,18 +176,26 @@ class Station:
     def _zenoh_config(self) -> zenoh.Config:
         s = self.settings
         if s.embedded_router:
-            for e in s.exposed_zenoh_listen:
+            for e in s.exposed_zenoh_listen if self.bus_auth.station is None else ():
                 log.warning(
                     "the Zenoh router listens on %s, beyond this machine: Zenoh authenticates no one, so "
                     "anyone who reaches it can publish UAV states and command the agents (keep it on a "
                     "trusted network, or set TLS and access control in SKYRING_ZENOH_CONFIG_FILE)",
                     e,
                 )
-            return build_config(mode="router", listen=s.zenoh_listen, multicast_scouting=False)
+            return build_config(
+                mode="router",
+                listen=s.zenoh_listen,
+                multicast_scouting=False,
+                credentials=self.bus_auth.station,
+                acl_file=self.bus_auth.acl,
+            )
         return build_config(
             mode="client" if s.zenoh_connect else None,
             connect=s.zenoh_connect,
             config_file=s.zenoh_config_file,
+            credentials=self.bus_auth.station,
+            acl_file=self.bus_auth.acl,
         )
 
     async def start_background(self) -> None:
@@ -210,6 +223,7 @@ class Station:
             ("session", lambda: self.session.close()),  # type: ignore[no-untyped-call]
             ("ingest", lambda: self.ingest.close()),
             ("engine", lambda: self.engine.dispose()),
+            ("bus_auth", lambda: self.bus_auth.close()),
         ]
         for attr, fn in parts:
             if not hasattr(self, attr):

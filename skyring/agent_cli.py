@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from protocol import DEFAULT_ROUTER_ENDPOINT, Keys, add_zenoh_arguments, validate_id
 from protocol.mission import MissionSpec
-from protocol.zenoh_config import build_config
+from protocol.zenoh_config import build_config, bus_credentials_from_args
 from skyring.runtime import fail, on_shutdown, positive_float, vec2
 
 
@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             connect=args.connect or ([] if args.zenoh_config else [DEFAULT_ROUTER_ENDPOINT]),
             listen=args.listen,
             config_file=args.zenoh_config,
+            credentials=bus_credentials_from_args(args, who="agent"),
         )
     except ValidationError as e:
         first = e.errors()[0]

@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "serve": "skyring.serve_cli",
     "demo": "skyring.demo_cli",
     "router": "skyring.router_cli",
+    "bus-credentials": "skyring.bus_cli",
 }
 """Sub-command name -> module implementing it (imported lazily)."""
 

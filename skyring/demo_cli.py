@@ -4,7 +4,9 @@ Starts, as separate processes on loopback: the ground station (``skyring serve``
 Zenoh router, SQLite file), a target and two agent hosts for a preset (default
 ``paper-4uav-ring``); creates the mission and starts it through the REST API with an operator
 token it creates in the store; prints the dashboard URL and the token; tails the mission's
-notable events. Ctrl-C (or SIGTERM) completes the mission through the API, then stops the
+notable events. The bus is authenticated: a random password per process, issued into the run's
+private temp folder, each child given only its own file's path (``--insecure-bus`` opts out;
+docs/operations.md, bus security). Ctrl-C (or SIGTERM) completes the mission through the API, then stops the
 agents, the target and the ground station, in that order, and exits 0.
 """
 
@@ -39,6 +41,7 @@ def add_parser(sub: Any, name: str) -> None:
     p.add_argument("--time-scale", type=positive_float, default=5.0, help="mission seconds per wall second (5)")
     p.add_argument("--hosts", type=int, default=2, help="agent host processes sharing the UAVs (default 2)")
     p.add_argument("--duration", type=positive_float, help="stop by itself after this many wall seconds")
+    p.add_argument("--insecure-bus", action="store_true", help="run the Zenoh bus unauthenticated (logs a warning)")
 
 
 class Demo:
@@ -81,6 +84,40 @@ class Demo:
             if proc.poll() is not None:
                 return f"{name} exited with status {proc.returncode}"
         return None
+
+    # -- bus credentials (docs/operations.md, bus security) -----------------------------------
+    def issue_bus(self, ids: list[str], hosts: int) -> dict[str, Path] | None:
+        """A random password per process of this run (0600 files in the run's private folder), or
+        None with ``--insecure-bus``. Children get the path of their own file, never a secret."""
+        if self.args.insecure_bus:
+            sys.stderr.write("skyring demo: warning: the Zenoh bus is unauthenticated (--insecure-bus)\n")
+            return None
+        from protocol.bus_auth import Identity, issue
+
+        identities = [
+            Identity("router", "router"),
+            Identity("storage", "storage"),
+            Identity("target", "target", target_ids=("target-1",)),
+            *(
+                Identity(f"demo-host-{h + 1}", "agent", uav_ids=tuple(ids[h::hosts]), host_id=f"demo-host-{h + 1}")
+                for h in range(hosts)
+            ),
+        ]
+        return issue(self.workdir / "bus", identities)
+
+    @staticmethod
+    def station_bus_env(bus: dict[str, Path] | None) -> dict[str, str]:
+        if bus is None:
+            return {"SKYRING_ZENOH_AUTH": "false"}
+        return {
+            "SKYRING_ZENOH_AUTH": "true",
+            "SKYRING_ZENOH_CREDENTIALS_FILE": str(bus["router"]),
+            "SKYRING_ZENOH_STORAGE_CREDENTIALS_FILE": str(bus["storage"]),
+        }
+
+    @staticmethod
+    def bus_args(bus: dict[str, Path] | None, user: str) -> list[str]:
+        return ["--credentials", str(bus[user])] if bus is not None else ["--insecure-bus"]
 
     # -- API --------------------------------------------------------------------------------
     def request(self, method: str, path: str, body: Any = None, timeout_s: float = 30.0) -> Any:
@@ -133,10 +170,17 @@ class Demo:
             ).plaintext
         engine.dispose()
 
+        ids = [u.id for u in spec.uavs]
+        hosts = max(1, min(a.hosts, len(ids)))
+        bus = self.issue_bus(ids, hosts)
         self.spawn(
             "ground station",
             ["serve", "--port", str(a.port), "--log-level", "warning"],
-            env={"SKYRING_DATABASE_URL": a.database_url, "SKYRING_ZENOH_LISTEN": json.dumps([self.router])},
+            env={
+                "SKYRING_DATABASE_URL": a.database_url,
+                "SKYRING_ZENOH_LISTEN": json.dumps([self.router]),
+                **self.station_bus_env(bus),
+            },
         )
         self.wait_for("the ground station", lambda: httpx.get(self.base + "/readyz", timeout=2).status_code == 200, 60)
         for m in self.request("GET", "/api/v1/missions?state=running")["missions"]:
@@ -149,13 +193,12 @@ class Demo:
             "target",
             ["target", "--id", "target-1", "--position", f"{t.position_m[0]},{t.position_m[1]}",
              "--velocity", f"{t.velocity_mps[0]},{t.velocity_mps[1]}", "--time-scale", str(a.time_scale),
-             "--connect", self.router],
+             "--connect", self.router, *self.bus_args(bus, "target")],
         )  # fmt: skip
-        ids = [u.id for u in spec.uavs]
-        hosts = max(1, min(a.hosts, len(ids)))
         for h in range(hosts):
             mine = ids[h::hosts]
             argv = ["agent", "--from-spec", str(spec_path), "--host-id", f"demo-host-{h + 1}", "--connect", self.router]
+            argv += self.bus_args(bus, f"demo-host-{h + 1}")
             for uid in mine:
                 argv += ["--id", uid]
             self.spawn(f"agent host {h + 1}", argv)

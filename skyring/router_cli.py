@@ -8,7 +8,10 @@ ground station joins it in client mode (``SKYRING_ZENOH_CONNECT``), agent hosts 
 
 Built with :func:`protocol.zenoh_config.build_config`: the config file (JSON5, for TLS or access
 control) is the base and ``--listen`` replaces its endpoints; without either, it listens on
-``tcp/127.0.0.1:7447``. Multicast scouting is off unless the file enables it. A bad endpoint, a
+``tcp/127.0.0.1:7447``. Multicast scouting is off unless the file enables it. ``--credentials
+FILE`` (a :mod:`protocol.bus_auth` file holding a dictionary and an ACL) makes it refuse anyone
+without a valid user and password and drop what the ACL does not allow; without it (and
+without ``--insecure-bus`` or ``SKYRING_ZENOH_AUTH=false``) it refuses to start. A bad endpoint, a
 missing or unreadable file, or an endpoint Zenoh cannot listen on exits 2 with one line.
 """
 
@@ -22,7 +25,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from protocol.zenoh_config import DEFAULT_ROUTER_ENDPOINT, build_config, endpoint_address
+from protocol.zenoh_config import DEFAULT_ROUTER_ENDPOINT, build_config, bus_credentials_from_args, endpoint_address
 from skyring.runtime import fail, on_shutdown
 
 
@@ -36,11 +39,22 @@ def add_parser(sub: Any, name: str) -> None:
         help=f"endpoint to listen on, repeatable (default {DEFAULT_ROUTER_ENDPOINT}, or the config file's)",
     )
     p.add_argument("--config", type=Path, help="Zenoh JSON5 config file (TLS, access control); --listen overrides it")
+    p.add_argument(
+        "--credentials",
+        type=Path,
+        help="bus credentials file with the dictionary and ACL, mode 0600 (default $SKYRING_ZENOH_CREDENTIALS_FILE)",
+    )
+    p.add_argument(
+        "--insecure-bus", action="store_true", help="accept anyone (also SKYRING_ZENOH_AUTH=false); logs a warning"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        config = build_config(mode="router", listen=args.listen, config_file=args.config)
+        credentials = bus_credentials_from_args(args, who="router")
+        config = build_config(mode="router", listen=args.listen, config_file=args.config, credentials=credentials)
+        if credentials is not None and json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) is None:
+            raise ValueError(f"credentials file {str(credentials)!r} has no dictionary_file: a router checks others")
     except ValueError as e:
         return fail("router", str(e))
     import zenoh
@@ -58,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"skyring router: {session.info.zid()} listening on {', '.join(listen)}\n")
         for endpoint in listen:
             address = endpoint_address(endpoint)
-            if address is not None and not is_loopback_host(address[1]) and args.config is None:
+            if address is not None and not is_loopback_host(address[1]) and args.config is None and credentials is None:
                 sys.stderr.write(
                     f"skyring router: warning: {endpoint} is reachable beyond this machine and Zenoh "
                     "authenticates no one without a config file (TLS, access control: docs/operations.md)\n"

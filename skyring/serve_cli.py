@@ -2,7 +2,8 @@
 
 Settings come from ``SKYRING_*`` environment variables and an env file (``--env-file``, default
 ``./.env`` when there is one; the environment wins over the file); the flags here
-override them. Invalid settings exit with status 2 and one line naming the variable.
+override them. Invalid settings exit with status 2 and one line naming the variable. The Zenoh
+bus is authenticated unless ``SKYRING_ZENOH_AUTH=false`` (docs/operations.md, bus security).
 """
 
 from __future__ import annotations
@@ -23,6 +24,11 @@ def add_parser(sub: Any, name: str) -> None:
     p.add_argument("--database-url", help="sqlite:///PATH or postgresql+psycopg://... (SKYRING_DATABASE_URL)")
     p.add_argument("--zenoh-listen", action="append", help="embedded router endpoint (repeatable)")
     p.add_argument("--zenoh-connect", action="append", help="join this router instead of embedding one")
+    p.add_argument("--zenoh-credentials", type=Path, help="bus credentials file (SKYRING_ZENOH_CREDENTIALS_FILE)")
+    p.add_argument("--zenoh-acl", type=Path, help="the fleet's ACL file (SKYRING_ZENOH_ACL_FILE)")
+    p.add_argument(
+        "--zenoh-storage-credentials", type=Path, help="storage worker's file (SKYRING_ZENOH_STORAGE_CREDENTIALS_FILE)"
+    )
     p.add_argument("--env-file", type=Path, help="read SKYRING_* settings from this file (default ./.env if present)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
@@ -36,6 +42,9 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
         ("database_url", "database_url"),
         ("zenoh_listen", "zenoh_listen"),
         ("zenoh_connect", "zenoh_connect"),
+        ("zenoh_credentials", "zenoh_credentials_file"),
+        ("zenoh_acl", "zenoh_acl_file"),
+        ("zenoh_storage_credentials", "zenoh_storage_credentials_file"),
     ):
         value = getattr(args, flag)
         if value is not None:
@@ -75,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         settings = load_settings(args.env_file, **overrides(args))
     except SettingsError as e:
         return fail("serve", str(e))
-    busy = _ports_in_use(settings)
+    busy = settings.bus_credentials_problem or _ports_in_use(settings)
     if busy:
         return fail("serve", busy)
     logging.basicConfig(

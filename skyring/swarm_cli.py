@@ -4,7 +4,9 @@
 [--connect ENDPOINT]``: opens a router on a free loopback port (unless ``--connect``), starts the
 target and H agent hosts, assigns the spec directly and runs for ``--duration`` mission seconds
 or until Ctrl-C, with a live status line on stderr. ``--json`` prints the ``skyring sim --json``
-metrics computed from the states the agents published.
+metrics computed from the states the agents published. The bus is authenticated (a password
+per process, issued per run; ``--credentials-dir`` for a ``--connect`` router that knows
+them); ``--insecure-bus`` opts out (docs/operations.md, bus security).
 """
 
 from __future__ import annotations
@@ -36,6 +38,12 @@ def add_parser(sub: Any, name: str) -> None:
     p.add_argument("--json", action="store_true", help="print the metrics object on stdout")
     p.add_argument("--connect", help="use this Zenoh router instead of opening one")
     p.add_argument("--prefix", default="skyring")
+    p.add_argument(
+        "--credentials-dir",
+        type=Path,
+        help="issued bus credentials (swarm.json, target.json, host-N.json) known to the --connect router",
+    )
+    p.add_argument("--insecure-bus", action="store_true", help="run the bus without authentication (logs a warning)")
 
 
 def _status(swarm: Any, spec: MissionSpec) -> str:
@@ -65,8 +73,18 @@ def run(args: argparse.Namespace) -> int:
 
     from uav_agent.swarm import Swarm, metrics_from_states
 
+    if args.insecure_bus:
+        sys.stderr.write("skyring swarm: warning: the Zenoh bus is unauthenticated (--insecure-bus)\n")
     try:
-        swarm = Swarm(spec, hosts=args.hosts, time_scale=args.time_scale, connect=args.connect, prefix=args.prefix)
+        swarm = Swarm(
+            spec,
+            hosts=args.hosts,
+            time_scale=args.time_scale,
+            connect=args.connect,
+            prefix=args.prefix,
+            auth=not args.insecure_bus,
+            credentials_dir=args.credentials_dir,
+        )
     except ValueError as e:
         return fail("swarm", str(e))
     stop = threading.Event()

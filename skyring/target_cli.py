@@ -7,7 +7,7 @@ import time
 from typing import Any
 
 from protocol import DEFAULT_ROUTER_ENDPOINT, Keys, add_zenoh_arguments, validate_id
-from protocol.zenoh_config import build_config
+from protocol.zenoh_config import build_config, bus_credentials_from_args
 from skyring.runtime import fail, on_shutdown, positive_float, vec2
 
 
@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
             connect=args.connect or ([] if args.zenoh_config else [DEFAULT_ROUTER_ENDPOINT]),
             listen=args.listen,
             config_file=args.zenoh_config,
+            credentials=bus_credentials_from_args(args, who="target"),
         )
         if args.t0_ns is not None and args.t0_ns < 0:
             raise ValueError(f"--t0-ns must be >= 0, got {args.t0_ns}")

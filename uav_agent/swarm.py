@@ -5,6 +5,12 @@ starts H agent-host processes with the spec's UAVs split among them, waits for e
 liveliness token, starts the target process on the mission clock, assigns the spec to each
 UAV through its command queryable and starts it. :class:`Observer` records every published
 state; :func:`metrics_from_states` turns them into the ``skyring sim --json`` metrics.
+
+The bus is authenticated by default (``auth=True``, docs/operations.md): a random password
+per process (router, this observer ``swarm``, ``target``, ``host-1``..``host-H``) is issued
+into the run's private temp folder (:func:`protocol.bus_auth.issue`, files 0600) and each
+child gets only the path of its own file (``--credentials``). The ACL lets each host send
+only its own UAVs' keys. ``auth=False`` starts the children with ``--insecure-bus``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import numpy as np
 import zenoh
 
 from protocol import Command, CommandReply, DecodeError, Keys, UavState, decode
+from protocol.bus_auth import Identity, issue, load_credentials
 from protocol.command_client import CommandClient, CommandPolicy, UavResult
 from protocol.messages import assign_command
 from protocol.mission import MissionSpec, layout, slot_order
@@ -207,6 +214,8 @@ class Swarm:
         prefix: str = "skyring",
         agent_args: Sequence[str] = (),
         log_dir: Path | None = None,
+        auth: bool = True,
+        credentials_dir: Path | None = None,
     ) -> None:
         if not 1 <= hosts <= spec.n_uavs:
             raise ValueError(f"--hosts must be in 1..{spec.n_uavs} (the spec's UAVs), got {hosts}")
@@ -228,6 +237,37 @@ class Swarm:
         self._tmp = tempfile.TemporaryDirectory(prefix="skyring-swarm-")
         self.log_dir = log_dir or Path(self._tmp.name)
         self.replies: dict[str, CommandReply | str] = {}
+        self.auth = auth
+        self.credentials: dict[str, Path] = {}
+        if auth:
+            self.credentials = self._credentials(credentials_dir)
+        elif credentials_dir is not None:
+            raise ValueError("a credentials folder needs the bus authenticated")
+
+    def _credentials(self, folder: Path | None) -> dict[str, Path]:
+        """User -> credentials file: issued per run into the private temp folder (0700) unless
+        ``folder`` holds them (then a given router must know them: ``--connect``)."""
+        ids = [u.id for u in self.spec.uavs]
+        identities = [
+            Identity("router", "router"),
+            Identity("swarm", "station"),
+            Identity("target", "target", target_ids=(self.target_id,)),
+            *(
+                Identity(f"host-{h + 1}", "agent", uav_ids=tuple(ids[h :: self.hosts]), host_id=f"host-{h + 1}")
+                for h in range(self.hosts)
+            ),
+        ]
+        if folder is None:
+            if self.connect is not None:
+                raise ValueError("--connect with an authenticated bus needs the router's credentials folder")
+            return issue(Path(self._tmp.name) / "bus", identities, keys=self.keys)
+        files = {i.user: folder / f"{i.user}.json" for i in identities if i.role != "router"}
+        for path in files.values():
+            load_credentials(path)  # ValueError: missing, readable by others, malformed
+        return files
+
+    def _cred_args(self, user: str) -> list[str]:
+        return ["--credentials", str(self.credentials[user])] if self.auth else ["--insecure-bus"]
 
     @property
     def endpoint(self) -> str:
@@ -246,9 +286,11 @@ class Swarm:
         """Bring everything up and start the mission at t0 = now + lead_s (wall)."""
         if self.connect is None:
             port = free_loopback_port()
-            self.router = open_router(port)
+            self.router = open_router(port, credentials=self.credentials.get("router"))
             self.connect = f"tcp/127.0.0.1:{port}"
-        self.session = zenoh.open(build_config(mode="peer", connect=[self.endpoint]))
+        self.session = zenoh.open(
+            build_config(mode="peer", connect=[self.endpoint], credentials=self.credentials.get("swarm"))
+        )
         self.observer = Observer(self.session, self.keys)
         spec_path = Path(self._tmp.name) / "spec.json"
         spec_path.write_text(self.spec.model_dump_json())
@@ -265,6 +307,7 @@ class Swarm:
                 self.keys.prefix,
                 "--host-id",
                 f"host-{h + 1}",
+                *self._cred_args(f"host-{h + 1}"),
             ]
             for uid in group:
                 args += ["--id", uid]
@@ -291,6 +334,7 @@ class Swarm:
                 self.endpoint,
                 "--prefix",
                 self.keys.prefix,
+                *self._cred_args("target"),
             ],
             "target",
         )

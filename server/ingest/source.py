@@ -36,6 +36,7 @@ from sqlalchemy import Engine
 
 from protocol import Keys, MalformedCounter, UavState
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
+from server.bus.credentials import BusAuth
 from server.bus.zenoh_bus import ZenohStates
 from server.ingest.states import SeqCounter, ingest_report, store
 from server.ingest.storage_process import StorageProcess, router_endpoint_for, telemetry_counters
@@ -185,7 +186,9 @@ class RelayedIngest:
         self.storage.stop()
 
 
-def open_ingest(settings: Settings, engine: Engine, session: zenoh.Session, keys: Keys) -> IngestSource:
+def open_ingest(
+    settings: Settings, engine: Engine, session: zenoh.Session, keys: Keys, *, bus_auth: BusAuth | None = None
+) -> IngestSource:
     """The ingest ``settings`` ask for, started: the storage worker (connected to the embedded
     router or to ``SKYRING_ZENOH_CONNECT``), or storage in this process when the worker is off
     or cannot find the router (a port chosen by the OS)."""
@@ -197,6 +200,8 @@ def open_ingest(settings: Settings, engine: Engine, session: zenoh.Session, keys
             prefix=keys.prefix,
             connect=[endpoint] if endpoint is not None else s.zenoh_connect,
             zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
+            credentials=bus_auth.storage if bus_auth is not None else None,
+            own_zid=bus_auth.storage_own_zid if bus_auth is not None else True,
             batch_size=s.writer_batch_size,
             max_delay_s=s.writer_max_delay_s,
             queue_size=s.writer_queue_size,

@@ -100,6 +100,8 @@ class StorageProcess:
         prefix: str,
         connect: Sequence[str] = (),
         zenoh_config: Path | None = None,
+        credentials: Path | None = None,
+        own_zid: bool = True,
         batch_size: int = 10_000,
         max_delay_s: float = 0.2,
         queue_size: int = 100_000,
@@ -113,6 +115,10 @@ class StorageProcess:
             self.argv += ["--connect", ep]
         if zenoh_config is not None:
             self.argv += ["--zenoh-config", str(zenoh_config)]
+        # the path of the worker's bus credentials, never the secret (docs/operations.md)
+        self.argv += ["--credentials", str(credentials)] if credentials is not None else ["--insecure-bus"]
+        if credentials is not None and not own_zid:
+            self.argv.append("--no-own-zid")
         self.argv += ["--batch-size", str(batch_size), "--max-delay-s", str(max_delay_s)]
         self.argv += ["--queue-size", str(queue_size), "--report-s", str(report_s)]
         self._lock = threading.Lock()

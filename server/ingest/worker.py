@@ -48,6 +48,11 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m server.ingest.worker", description=__doc__.splitlines()[0])
     p.add_argument("--connect", action="append", default=[], help="router endpoint (repeatable)")
     p.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config file instead of --connect")
+    p.add_argument("--credentials", type=Path, help="bus credentials file (mode 0600; protocol.bus_auth)")
+    p.add_argument(
+        "--no-own-zid", action="store_true", help="leave the file's ZID out (a file shared with the station)"
+    )
+    p.add_argument("--insecure-bus", action="store_true", help="no bus authentication")
     p.add_argument("--prefix", default="skyring")
     p.add_argument("--database-url", required=True)
     p.add_argument("--batch-size", type=int, default=10_000)
@@ -67,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import zenoh
 
     from protocol import Keys, MalformedCounter
-    from protocol.zenoh_config import build_config
+    from protocol.zenoh_config import auth_opted_out, build_config
     from server.bus.zenoh_bus import decode_state_sample
     from server.ingest.relay import RelaySender
     from server.ingest.states import SeqCounter, ingest_report, store
@@ -79,8 +84,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not (1 <= args.channel_size <= 10_000_000):
             raise ValueError(f"--channel-size must be in 1..10000000, got {args.channel_size}")
         keys = Keys(args.prefix)
+        if args.credentials is None and not (args.insecure_bus or auth_opted_out()):
+            raise ValueError("give --credentials FILE, or --insecure-bus (SKYRING_ZENOH_AUTH=false)")
         conf = build_config(
-            mode="client" if args.connect else None, connect=args.connect, config_file=args.zenoh_config
+            mode="client" if args.connect else None,
+            connect=args.connect,
+            config_file=args.zenoh_config,
+            credentials=args.credentials,
+            own_zid=not args.no_own_zid,
         )
         engine = make_engine(args.database_url)
         writer = TelemetryWriter(
