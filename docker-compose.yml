@@ -1,6 +1,8 @@
 # Skyring on one machine with docker-compose (docs/operations.md, "Deploying with docker-compose").
 #
 #   cp .env.example .env      # then replace every change-me value
+#   skyring bus-credentials var/bus --router-zid 5e7a11e6b0500001 --agent 'agent=*' --target target=target-1
+#   sudo chown -R 10001:10001 var/bus   # the image's user reads its 0600 files (docs/operations.md)
 #   docker-compose up -d --build
 #   docker-compose up -d --scale agent=3
 #
@@ -21,9 +23,11 @@ services:
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+      # the bus dictionary (user:password lines, 0600): the router refuses anyone not in it
+      - ./var/bus:/run/skyring/bus:ro
     ports:
-      # agent hosts outside compose join here; loopback only unless ZENOH_PUBLISH says otherwise
-      # (Zenoh authenticates no one without TLS: docs/operations.md)
+      # agent hosts outside compose join here with credentials of var/bus; loopback only unless
+      # ZENOH_PUBLISH says otherwise (passwords cross in clear without TLS: docs/operations.md)
       - "${ZENOH_PUBLISH:-127.0.0.1:7447}:7447"
     init: true
     restart: unless-stopped
@@ -45,7 +49,11 @@ services:
 
   server:
     <<: *skyring-image
-    command: ["serve"]
+    # the paths of its bus credentials and of its storage worker's (never the secrets)
+    command: ["serve", "--zenoh-credentials", "/run/skyring/bus/station.json",
+              "--zenoh-storage-credentials", "/run/skyring/bus/storage.json"]
+    volumes:
+      - ./var/bus:/run/skyring/bus:ro
     environment:
       SKYRING_HOST: 0.0.0.0
       SKYRING_PORT: "8000"
@@ -81,7 +89,9 @@ services:
     command:
       - >-
         exec skyring agent --count "$${AGENT_UAVS}" --id-prefix "uav-$$(hostname)"
-        --connect tcp/zenoh:7447 --listen tcp/0.0.0.0:7447
+        --connect tcp/zenoh:7447 --listen tcp/0.0.0.0:7447 --credentials /run/skyring/bus/agent.json
+    volumes:
+      - ./var/bus:/run/skyring/bus:ro
     environment:
       AGENT_UAVS: ${AGENT_UAVS:-2}
     depends_on:
@@ -93,7 +103,10 @@ services:
   target:
     <<: *skyring-image
     command: ["target", "--id", "target-1", "--position", "0,0", "--velocity", "0,0",
-              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:7447"]
+              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:7447",
+              "--credentials", "/run/skyring/bus/target.json"]
+    volumes:
+      - ./var/bus:/run/skyring/bus:ro
     depends_on:
       zenoh:
         condition: service_started
