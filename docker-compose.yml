@@ -22,7 +22,7 @@ services:
     image: eclipse/zenoh:1.10.2
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
-      - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+      - ./deploy/zenoh/router-auth.json5:/etc/zenoh/router.json5:ro
       # the bus dictionary (user:password lines, 0600): the router refuses anyone not in it
       - ./var/bus:/run/skyring/bus:ro
     ports:

@@ -53,6 +53,7 @@ __all__ = [
     "endpoint_address",
     "free_loopback_port",
     "has_match",
+    "insecure_warning",
     "open_router",
     "validate_endpoint",
 ]
@@ -179,23 +180,34 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def insecure_warning(who: str) -> str:
+    """The one-line warning of a process running the bus unauthenticated."""
+    return (
+        f"skyring {who}: warning: the Zenoh bus is unauthenticated: anyone who reaches it can publish "
+        "UAV states and command the agents (docs/operations.md, bus security)"
+    )
+
+
 def auth_opted_out(environ: Mapping[str, str] | None = None) -> bool:
     """Whether ``SKYRING_ZENOH_AUTH`` says false / 0 / no / off (case-insensitive)."""
     value = (os.environ if environ is None else environ).get(AUTH_ENV, "")
     return value.strip().lower() in {"false", "0", "no", "off"}
 
 
-def bus_credentials_from_args(args: argparse.Namespace, *, who: str) -> Path | None:
-    """The credentials file for a session: ``--credentials``, else ``$SKYRING_ZENOH_CREDENTIALS_FILE``;
-    None after an explicit opt-out (``--insecure-bus`` or ``SKYRING_ZENOH_AUTH=false``), which
-    writes a one-line warning on stderr naming ``who``. Raises ValueError without either."""
+def bus_credentials_from_args(args: argparse.Namespace, *, who: str, warn: bool = True) -> Path | None:
+    """The credentials file for a session: ``--credentials``, else ``$SKYRING_ZENOH_CREDENTIALS_FILE``.
+
+    None when a Zenoh config file is given instead (``--zenoh-config`` / ``--config``: it sets
+    its own security, mutual TLS for instance) or after an explicit opt-out (``--insecure-bus``
+    or ``SKYRING_ZENOH_AUTH=false``), which writes :func:`insecure_warning` on stderr unless
+    ``warn`` is False. Raises ValueError without any of these."""
     if args.credentials is not None:
         return Path(args.credentials)
+    if getattr(args, "zenoh_config", None) is not None or getattr(args, "config", None) is not None:
+        return None
     if getattr(args, "insecure_bus", False) or auth_opted_out():
-        sys.stderr.write(
-            f"skyring {who}: warning: the Zenoh bus is unauthenticated: anyone who reaches it can publish "
-            "UAV states and command the agents (docs/operations.md, bus security)\n"
-        )
+        if warn:
+            sys.stderr.write(insecure_warning(who) + "\n")
         return None
     from_env = os.environ.get(CREDENTIALS_ENV)
     if from_env:

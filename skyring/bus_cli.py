@@ -30,7 +30,7 @@ def add_parser(sub: Any, name: str) -> None:
     p.add_argument("--agent", action="append", default=[], metavar="USER=UAV,…", help="an agent host and its UAVs")
     p.add_argument("--target", action="append", default=[], metavar="USER=TARGET,…", help="a target process")
     p.add_argument("--prefix", default="skyring", help="key prefix (default skyring)")
-    p.add_argument("--router-zid", help="the router's Zenoh ID when its config pins one (deploy/zenoh/router.json5)")
+    p.add_argument("--router-zid", help="the router ID its config pins (deploy/zenoh/router-auth.json5)")
 
 
 def _owned(text: str, flag: str) -> tuple[str, tuple[str, ...]]:

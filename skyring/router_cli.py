@@ -11,7 +11,8 @@ control) is the base and ``--listen`` replaces its endpoints; without either, it
 ``tcp/127.0.0.1:7447``. Multicast scouting is off unless the file enables it. ``--credentials
 FILE`` (a :mod:`protocol.bus_auth` file holding a dictionary and an ACL) makes it refuse anyone
 without a valid user and password and drop what the ACL does not allow; without it (and
-without ``--insecure-bus`` or ``SKYRING_ZENOH_AUTH=false``) it refuses to start. A bad endpoint, a
+without ``--insecure-bus``, ``SKYRING_ZENOH_AUTH=false`` or a ``--config`` that sets its own
+security, such as mutual TLS) it refuses to start. A bad endpoint, a
 missing or unreadable file, or an endpoint Zenoh cannot listen on exits 2 with one line.
 """
 
@@ -25,7 +26,13 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from protocol.zenoh_config import DEFAULT_ROUTER_ENDPOINT, build_config, bus_credentials_from_args, endpoint_address
+from protocol.zenoh_config import (
+    DEFAULT_ROUTER_ENDPOINT,
+    build_config,
+    bus_credentials_from_args,
+    endpoint_address,
+    insecure_warning,
+)
 from skyring.runtime import fail, on_shutdown
 
 
@@ -51,7 +58,7 @@ def add_parser(sub: Any, name: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        credentials = bus_credentials_from_args(args, who="router")
+        credentials = bus_credentials_from_args(args, who="router", warn=False)  # warned once listening
         config = build_config(mode="router", listen=args.listen, config_file=args.config, credentials=credentials)
         if credentials is not None and json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) is None:
             raise ValueError(f"credentials file {str(credentials)!r} has no dictionary_file: a router checks others")
@@ -70,13 +77,15 @@ def run(args: argparse.Namespace) -> int:
         return fail("router", f"cannot open the router on {', '.join(listen)}: {_reason(e)}")
     try:
         sys.stderr.write(f"skyring router: {session.info.zid()} listening on {', '.join(listen)}\n")
-        for endpoint in listen:
-            address = endpoint_address(endpoint)
-            if address is not None and not is_loopback_host(address[1]) and args.config is None and credentials is None:
+        if credentials is None and args.config is None:  # opted out: one warning per exposure
+            exposed = [e for e in listen if (a := endpoint_address(e)) is not None and not is_loopback_host(a[1])]
+            for endpoint in exposed:
                 sys.stderr.write(
                     f"skyring router: warning: {endpoint} is reachable beyond this machine and Zenoh "
-                    "authenticates no one without a config file (TLS, access control: docs/operations.md)\n"
+                    "authenticates no one without credentials or a config file (docs/operations.md)\n"
                 )
+            if not exposed:
+                sys.stderr.write(insecure_warning("router") + "\n")
         sys.stderr.flush()
         while not stop.wait(0.5):  # a timed wait: the signal handler runs between two of them
             pass

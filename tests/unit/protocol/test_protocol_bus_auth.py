@@ -121,7 +121,7 @@ def test_replicas_sharing_an_identity_get_no_zid_and_no_acl(tmp_path: Path) -> N
 
 
 def test_the_compose_router_acl_is_the_one_for_the_compose_identities() -> None:
-    config = zenoh.Config.from_file(ROOT / "deploy" / "zenoh" / "router.json5")
+    config = zenoh.Config.from_file(ROOT / "deploy" / "zenoh" / "router-auth.json5")
     committed = json.loads(config.get_json("access_control"))
     expected = acl_for(
         [
