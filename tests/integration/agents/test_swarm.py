@@ -141,7 +141,10 @@ def test_garbage_on_every_key_is_counted_and_ignored(offline_reference: dict[str
     spec = load_preset("paper-4uav-ring")
     sent = {"put": 0, "get": 0}
     stop = threading.Event()
-    with Swarm(spec, hosts=2, time_scale=20.0) as swarm:
+    # The sprayer is the observer's session: on the authenticated bus its puts on UAV and target
+    # keys are dropped before any agent (tests/integration/security). This test is about garbage
+    # that does reach an agent (a faulty sender with credentials), so the bus is left open here.
+    with Swarm(spec, hosts=2, time_scale=20.0, auth=False) as swarm:
         swarm.start()
         t = threading.Thread(target=_spray, args=(swarm, stop, sent), daemon=True)
         t.start()
