@@ -34,7 +34,15 @@ def imported_roots(package: str) -> dict[str, set[str]]:
 
 
 def test_sim_core_imports_numpy_and_itself_only() -> None:
-    bad = {m: sorted(r - STDLIB - {"__future__", "numpy", "sim_core"}) for m, r in imported_roots("sim_core").items()}
+    # DESIGN §2: numpy, and a compiled kernel where it pays — numba, in sim_core/kernel.py only
+    roots = imported_roots("sim_core")
+    assert "numba" in roots["sim_core/kernel.py"]
+    bad = {
+        m: sorted(
+            r - STDLIB - {"__future__", "numpy", "sim_core"} - ({"numba"} if m == "sim_core/kernel.py" else set())
+        )
+        for m, r in roots.items()
+    }
     assert {m: r for m, r in bad.items() if r} == {}
 
 

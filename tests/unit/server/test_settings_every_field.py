@@ -36,6 +36,10 @@ MALFORMED: dict[str, str] = {
     "ws_max_message_bytes": "100",
     "ws_compression": "2",
     "web_dir": "/nonexistent/skyring-web",
+    "zenoh_auth": "maybe",
+    "zenoh_credentials_file": "/nonexistent/skyring-bus.json",
+    "zenoh_acl_file": "/nonexistent/skyring-acl.json",
+    "zenoh_storage_credentials_file": "/nonexistent/skyring-storage.json",
 }
 """One malformed value per field (a new setting without one here fails the first test)."""
 
