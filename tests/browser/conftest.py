@@ -111,9 +111,9 @@ class Watched:
     requests: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     sockets: list[str] = field(default_factory=list)
-    expected: list[tuple[str, int]] = field(default_factory=lambda: [("/api/v1/tokens", 403)])
+    expected: list[tuple[str, int]] = field(default_factory=list)
     """(path, status) of refusals the page causes on purpose; Chromium logs each failed load as a
-    console error. The role probe (GET /api/v1/tokens → 403 for a non-admin, console/session.ts) is one."""
+    console error."""
     tolerated: list[re.Pattern[str]] = field(default_factory=list)
     """Console errors a test causes on purpose (e.g. a refused connection while the server is down)."""
 
@@ -165,6 +165,7 @@ def watched(browser: Browser, station: Station, request: pytest.FixtureRequest) 
         yield w
         assert w.outside == [], f"requests left 127.0.0.1: {w.outside}"
         assert all(_LOOPBACK.match(u) for u in w.sockets), w.sockets
+        assert not any("token=" in u for u in w.sockets), f"a token in a WebSocket URL: {w.sockets}"
         assert w.errors == [], w.errors
         assert w.requests, "no request was seen: the interception is not working"
     finally:

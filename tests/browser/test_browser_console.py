@@ -25,6 +25,7 @@ def test_a_bad_token_shows_the_reason(watched: Watched) -> None:
     page = watched.page
     watched.expected.append(("/api/v1/missions", 401))
     expect(page.get_by_role("button", name="Sign in")).to_be_visible()
+    watched.expected.append(("/api/v1/whoami", 401))
     watched.sign_in("skr_nope_not-a-real-token")
     expect(page.locator("#signin-msg")).to_contain_text("Sign-in refused: invalid token", timeout=10_000)
     expect(page.locator("#role")).to_have_text("not signed in")
@@ -92,6 +93,28 @@ def test_an_infeasible_field_shows_its_reason(watched: Watched, station: Station
     assert api(station, "GET", f"/api/v1/missions/{made}", "viewer").status_code == 404
 
 
+def test_a_preset_fills_the_form_and_the_fleet_view_lists_free_uavs(watched: Watched, station: Station) -> None:
+    page = watched.page
+    watched.sign_in(station.tokens["viewer"])
+    expect(page.locator("#role")).to_have_text("signed in as viewer", timeout=10_000)
+    page.get_by_role("tab", name="Missions").click()
+    preset = page.get_by_label("Preset")
+    expect(preset.locator("option", has_text="paper-2uav-moving")).to_have_count(1, timeout=10_000)
+    preset.select_option("paper-2uav-moving")
+    expect(page.get_by_label("Architecture")).to_have_value("chain")
+    expect(page.get_by_label("Ordering")).to_have_value("as_listed")
+    expect(page.get_by_label("Target velocity vx vy (m/s (ENU))")).to_have_value("5 0")
+    expect(page.get_by_label("Adaptive estimator")).to_be_checked()
+    assert page.locator("#f-uavs").input_value().splitlines()[0] == "uav-1 -600 400 0 100"
+    expect(page.locator(".feas")).to_contain_text("feasible: spacing", timeout=10_000)
+    # The draft's UAVs fly no mission: the station's fleet view lists them, each with its link.
+    for u in UAVS:
+        expect(page.locator(f'.free-uavs li[data-id="{u}"]')).to_contain_text("active", timeout=10_000)
+    watched.shot("03b-preset-and-free-uavs")
+    # The console logged in without a token in any URL: subprotocol (conftest checks the socket URLs).
+    assert watched.sockets and all(u.endswith("/api/v1/ws") for u in watched.sockets), watched.sockets
+
+
 def _map_digest(watched: Watched) -> str:
     return hashlib.sha256(watched.page.locator("#map").screenshot()).hexdigest()
 
@@ -144,14 +167,6 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")
     expect(page.locator(".graph-panel table.matrix").first).to_contain_text("uav-1")
     watched.shot("07b-graph")
-    page.get_by_role("tab", name="Events").click()
-    history = page.locator(".events li")
-    expect(history.filter(has_text="mission.started").first).to_be_visible(timeout=10_000)
-    expect(page.locator(".events li button").first).to_be_visible()
-    page.locator(".events li button", has_text="uav-2").first.click()
-    expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
-    watched.shot("07c-events")
-
     # A killed agent host: its UAVs are never shown as fresh — the word, not only the colour.
     station.system.kill("host-b")
     page.get_by_role("tab", name="Fleet").click()
@@ -159,6 +174,16 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
         expect(page.locator(f'.trow[data-id="{u}"] .c-link')).to_contain_text("lost", timeout=10_000)
     expect(page.locator(".chips")).to_contain_text("2 lost")
     watched.shot("07d-host-killed")
+
+    # The events name UAVs (since no constraint alert is raised before t0 any more, the first
+    # events that name one are the killed host's uav.lost): a click centres the map on it.
+    page.get_by_role("tab", name="Events").click()
+    history = page.locator(".events li")
+    expect(history.filter(has_text="mission.started").first).to_be_visible(timeout=10_000)
+    expect(page.locator(".events li button").first).to_be_visible(timeout=15_000)
+    page.locator(".events li button", has_text="uav-3").first.click()
+    expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
+    watched.shot("07c-events")
 
     page.get_by_role("tab", name="Missions").click()
     page.get_by_role("button", name="Abort mission").click()
@@ -181,6 +206,9 @@ def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watch
     ]
     watched.sign_in(station.tokens["viewer"])
     expect(page.locator("#feed")).to_have_text("feed: live", timeout=15_000)
+    session = page.locator("#session")
+    expect(session).to_contain_text("server session ", timeout=10_000)
+    expect(session).not_to_contain_text("restarted")
     station.system.stop("server")
     expect(page.locator("#feed")).to_contain_text("reconnecting (attempt", timeout=15_000)
     expect(page.locator("#ready")).to_contain_text("server not ready", timeout=15_000)
@@ -188,4 +216,6 @@ def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watch
     station.system.serve()
     expect(page.locator("#feed")).to_have_text("feed: live", timeout=40_000)
     expect(page.locator("#ready")).to_have_text("server ready", timeout=15_000)
+    # A new session id: the console tells a restarted server from a reconnect.
+    expect(session).to_contain_text("(restarted 1×)", timeout=10_000)
     watched.shot("11-server-back")

@@ -46,6 +46,8 @@ export interface Graph {
 }
 
 export interface MissionEvent {
+  /** Store id (grows as events are stored); absent on an event an operation only emitted. */
+  id?: number;
   type: string;
   mission_id: string | null;
   detail: Record<string, unknown>;
@@ -68,6 +70,32 @@ export interface Feasibility {
   figures?: Record<string, number>;
   slot_order?: string[];
   spacing_deg?: number;
+}
+
+export interface Uav {
+  uav_id: string;
+  link: Link | null;
+  mode: string | null;
+  mission_id: string | null;
+  missions: string[];
+}
+
+export interface Whoami {
+  name: string;
+  role: Role;
+  token_id: string | null;
+}
+
+export interface Preset {
+  name: string;
+  duration_s: number;
+  spec: Record<string, unknown>;
+}
+
+export interface WsTicket {
+  ticket: string;
+  expires_in_s: number;
+  expires_at_ns: number;
 }
 
 export interface Readiness {
@@ -155,8 +183,23 @@ export class Api {
   graph(id: string): Promise<Graph> {
     return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/graph`);
   }
-  events(id: string, limit = 1000): Promise<{ events: MissionEvent[] }> {
-    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/events?limit=${limit}`);
+  /** A mission's events in time order; `afterId`: only those stored after that event (gap fill). */
+  events(id: string, limit = 1000, afterId: number | null = null): Promise<{ events: MissionEvent[] }> {
+    const after = afterId === null ? "" : `&after_id=${afterId}`;
+    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/events?limit=${limit}${after}`);
+  }
+  uavs(): Promise<{ uavs: Uav[] }> {
+    return this.request("GET", "/api/v1/uavs");
+  }
+  whoami(): Promise<Whoami> {
+    return this.request("GET", "/api/v1/whoami");
+  }
+  presets(): Promise<{ presets: Preset[] }> {
+    return this.request("GET", "/api/v1/presets");
+  }
+  /** A one-use WebSocket ticket (valid 30 s), for a token that is not a valid subprotocol word. */
+  wsTicket(): Promise<WsTicket> {
+    return this.request("POST", "/api/v1/ws-tickets");
   }
   command(uavId: string, op: UavOp): Promise<CommandResult> {
     return this.request("POST", `/api/v1/uavs/${encodeURIComponent(uavId)}/commands`, { op });

@@ -1,11 +1,17 @@
 /**
  * The console's shell: sign-in, the header's honest states (feed, readiness, role), the hash
  * route (`#/mission/<id>/<tab>`), the render loop and the wiring between the modules. The
- * network (feed worker, REST polls) writes the store; the render loop reads it: the map every
+ * network (feed worker, REST answers) writes the store; the render loop reads it: the map every
  * animation frame, the table, events and status four times a second, the charts twice.
+ *
+ * Nothing about missions or the fleet is polled: the station channel (`subscribe_station`)
+ * says when a mission's lifecycle or a free UAV's link changed, the mission channel when the
+ * open mission's formation did, and each such event fetches what it changed. After a
+ * reconnect or a `dropped` notice the events gap is filled with `after_id`; a new
+ * `session_id` (a restarted server) reloads everything (resync.ts). Only `/readyz` is polled.
  */
 import "./style.css";
-import { Api, ApiError, type Mission, type MissionEvent, type Role } from "./api";
+import { Api, ApiError, type Link, type Mission, type MissionEvent, type Role } from "./api";
 import { Charts, type WindowS } from "./charts";
 import { el, guard, setText } from "./dom";
 import type { WorkerIn, WorkerOut } from "./feed/frames";
@@ -14,7 +20,8 @@ import { MapView } from "./map";
 import { EventsPanel } from "./panels/events";
 import { GraphPanel } from "./panels/graph";
 import { MissionsPanel } from "./panels/missions";
-import { clearToken, loadToken, NEEDS, probeRole, refusal, saveToken } from "./session";
+import { afterDropped, SessionWatch } from "./resync";
+import { clearToken, loadToken, NEEDS, refusal, saveToken, whoami } from "./session";
 import { SpecForm } from "./specform";
 import { Store } from "./store";
 import { FleetTable } from "./table";
@@ -25,6 +32,9 @@ type Tab = (typeof TABS)[number];
 
 let token: string | null = loadToken(sessionStorage);
 let role: Role | null = null;
+let who = "";
+const sessionWatch = new SessionWatch();
+const freeUavs = new Map<string, Link | null>();
 const api = new Api(() => token);
 const store = new Store();
 let mission: Mission | null = null;
@@ -80,9 +90,13 @@ function applyRole(): void {
   missions.setWriteReason(write);
   form.setWriteReason(write);
   setText($("role"), role ? `signed in as ${role}` : "not signed in");
+  $("role").title = role ? `token ${who}` : "";
   $("signin").hidden = role !== null;
   $("signout").hidden = role === null;
-  if (role) form.schedule();
+  if (role) {
+    form.schedule();
+    void form.loadPresets();
+  }
 }
 
 async function signIn(candidate: string): Promise<void> {
@@ -91,7 +105,9 @@ async function signIn(candidate: string): Promise<void> {
   const previous = token;
   token = candidate;
   try {
-    role = await probeRole(api);
+    const w = await whoami(api);
+    role = w.role;
+    who = w.name;
   } catch (e) {
     token = previous;
     role = null;
@@ -106,7 +122,7 @@ async function signIn(candidate: string): Promise<void> {
   applyRole();
   connectFeed();
   route(); // a mission named in the hash wins over the automatic pick
-  await refreshMissions();
+  await Promise.all([refreshMissions(), refreshFree()]);
 }
 
 function signOut(): void {
@@ -140,15 +156,99 @@ function connectFeed(): void {
     worker.onmessage = (ev: MessageEvent<WorkerOut>) => onFeed(ev.data);
   }
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  // Browsers cannot set headers on a WebSocket: the API takes ?token= (docs/api.md); it is
-  // never put in the page's own URL.
-  post({ cmd: "connect", url: `${proto}//${location.host}/api/v1/ws?token=${encodeURIComponent(token ?? "")}` });
+  // The token goes as a subprotocol (or buys a one-use ticket): never in a URL (worker.ts).
+  post({ cmd: "station", on: true });
+  post({ cmd: "connect", url: `${proto}//${location.host}/api/v1/ws`, token: token ?? "" });
   if (missionId) post({ cmd: "subscribe", mission_id: missionId, max_rate_hz: 10 });
 }
 
+/** The feed is live again: what to fetch depends on whether the server is the same one (resync.ts). */
+function onLive(sessionId: string, serverTimeNs: number): void {
+  const how = sessionWatch.live(sessionId, serverTimeNs, Date.now());
+  if (how === "first") return; // signIn and openMission fetch everything
+  void refreshMissions();
+  void refreshFree();
+  if (!missionId) return;
+  if (how === "restart") {
+    void refreshMission(true);
+    void loadEvents(missionId);
+  } else void fillEvents(missionId);
+}
+
+/** Every stored event of the open mission (the feed delivers the later ones). */
+async function loadEvents(id: string): Promise<void> {
+  try {
+    const got = (await api.events(id, 1000)).events;
+    if (id === missionId) for (const e of got) store.applyEvent(e);
+  } catch {
+    /* the feed still delivers new events */
+  }
+}
+
+/** The events stored after the newest one held: what a reconnect or a `dropped` notice lost. */
+let filling = false;
+async function fillEvents(id: string): Promise<void> {
+  if (filling) return;
+  filling = true;
+  try {
+    for (let page = 0; page < 20; page++) {
+      const after = store.lastEventId >= 0 ? store.lastEventId : null;
+      const got = (await api.events(id, 1000, after)).events;
+      if (id !== missionId) return;
+      for (const e of got) store.applyEvent(e);
+      store.gapsFilled += got.length;
+      if (got.length < 1000) break;
+    }
+  } catch {
+    /* the next notice or reconnect tries again */
+  } finally {
+    filling = false;
+  }
+}
+
+/** The UAVs in no mission, read once per (re)connection; station events keep it current. */
+async function refreshFree(): Promise<void> {
+  if (!role) return;
+  try {
+    const got = (await api.uavs()).uavs;
+    freeUavs.clear();
+    for (const u of got) if (u.missions.length === 0) freeUavs.set(u.uav_id, u.link);
+  } catch {
+    return;
+  }
+  missions.showFree(freeUavs);
+}
+
+const FREE_LINK: Record<string, Link | null> = { "uav.discovered": "active", "uav.active": "active", "uav.stale": "stale", "uav.lost": "lost" };
+
+function onStationEvent(e: MissionEvent): void {
+  if (e.type.startsWith("mission.")) {
+    void refreshMissions();
+    if (e.mission_id === missionId) void refreshMission(true);
+    if (/^mission\.(started|completed|aborted|recovered|replanned)/.test(e.type)) void refreshFree();
+    return;
+  }
+  const uav = typeof e.detail?.uav_id === "string" ? e.detail.uav_id : null;
+  if (!uav) return;
+  if (e.type === "uav.removed") freeUavs.delete(uav);
+  else if (e.type in FREE_LINK) freeUavs.set(uav, FREE_LINK[e.type]);
+  else return;
+  missions.showFree(freeUavs);
+}
+
 function onFeed(m: WorkerOut): void {
-  if (m.kind === "status") store.feed = m.status;
-  else if (m.kind === "dropped") store.framesDropped += m.count;
+  if (m.kind === "status") {
+    store.feed = m.status;
+    if (m.status.state === "live") onLive(m.status.session_id, m.status.server_time_ns);
+  } else if (m.kind === "dropped") {
+    store.framesDropped += m.count;
+    const act = afterDropped(m, missionId);
+    if (act.fillEvents && missionId) void fillEvents(missionId);
+    if (act.reloadStation) {
+      void refreshMissions();
+      void refreshFree();
+    }
+  } else if (m.kind === "station_event") onStationEvent(m.event as unknown as MissionEvent);
   else if (m.kind === "info") {
     if (m.op === "error") feedError = JSON.parse(m.detail).detail ?? m.detail;
   } else if (m.mission_id !== missionId) return;
@@ -228,11 +328,7 @@ async function openMission(id: string): Promise<void> {
   store.reset();
   post({ cmd: "subscribe", mission_id: id, max_rate_hz: 10 });
   await refreshMission(true);
-  try {
-    for (const e of (await api.events(id, 1000)).events) store.applyEvent(e);
-  } catch {
-    /* the feed still delivers new events */
-  }
+  await loadEvents(id);
 }
 
 function renderMission(): void {
@@ -294,10 +390,6 @@ async function pollReady(): Promise<void> {
   }
 }
 setInterval(() => void pollReady(), 3000);
-setInterval(() => {
-  void refreshMission();
-  void refreshMissions();
-}, 4000);
 void pollReady();
 
 let lastSlow = 0;
@@ -322,6 +414,10 @@ function frame(now: number): void {
     dr.hidden = store.framesDropped === 0;
     setText(dr, `frames dropped: ${store.framesDropped}`);
     setText($("feed-error"), feedError ? `server said: ${feedError}` : "");
+    const ses = $("session");
+    setText(ses, sessionWatch.words());
+    ses.className = `pill ${sessionWatch.restarts ? "warn" : "muted"}`;
+    ses.title = sessionWatch.sessionId ? `server session id ${sessionWatch.sessionId}${store.gapsFilled ? `; ${store.gapsFilled} events gap-filled` : ""}` : "";
     setText($("tline"), Number.isFinite(store.lastT) ? `t = ${store.lastT.toFixed(1)} s` : "t = –");
   }
   if (now - lastCharts > 500) {

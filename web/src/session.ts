@@ -2,14 +2,15 @@
  * Sign-in and role (docs/api.md "Authentication and roles"). The token is kept in
  * sessionStorage (this tab only), never in the page URL.
  *
- * The API has no "who am I" route yet, so the role is derived from what the API allows:
- * `GET /api/v1/missions` (viewer) checks the token (401 names why it is refused), then
- * `GET /api/v1/tokens` (admin, a read: nothing is written or audited) answers 200 for an admin
- * and otherwise 403 whose detail names the caller's role ("role viewer may not GET
- * /api/v1/tokens; needs admin"). When a whoami route exists, `probeRole` is the one place to
- * change.
+ * The role is the API's word: `GET /api/v1/whoami` (any valid token; a 401 names why a token
+ * is refused) answers the token's name, role and id. A 403 of any later call names the role
+ * too ("role viewer may not ..."), which `roleFromForbidden` reads.
+ *
+ * On the WebSocket the token travels as a subprotocol (`skyring.v1`, `bearer.<token>`), never
+ * in a URL; a token that is not a valid subprotocol word (RFC 6455 §4.1: an RFC 7230 token)
+ * uses a one-use ticket from `POST /api/v1/ws-tickets` instead (`wsLogin`).
  */
-import { Api, ApiError, type Role } from "./api";
+import type { Api, Role, Whoami } from "./api";
 
 const KEY = "skyring.console.token";
 const RANK: Record<Role, number> = { viewer: 0, operator: 1, admin: 2 };
@@ -36,19 +37,23 @@ export function roleFromForbidden(detail: string): Role | null {
   return m ? (m[1] as Role) : null;
 }
 
-/** The caller's role; throws the ApiError of a refused token (401) or of an unreachable server. */
-export async function probeRole(api: Api): Promise<Role> {
-  await api.request("GET", "/api/v1/missions?limit=1");
-  try {
-    await api.tokens();
-    return "admin";
-  } catch (e) {
-    if (e instanceof ApiError && e.status === 403) {
-      const role = roleFromForbidden(e.detail);
-      if (role) return role;
-    }
-    throw e;
-  }
+/** The caller (`GET /api/v1/whoami`); throws the ApiError of a refused token (401) or of an unreachable server. */
+export async function whoami(api: Api): Promise<Whoami> {
+  const w = await api.whoami();
+  if (!(w.role in RANK)) throw new Error(`the server named an unknown role ${JSON.stringify(w.role)}`);
+  return w;
+}
+
+const SUBPROTOCOL_WORD = /^[!#$%&'*+\-.^_`|~0-9A-Za-z]+$/;
+
+/** Whether `bearer.<token>` is a valid WebSocket subprotocol (else the console uses a ticket). */
+export function subprotocolSafe(token: string): boolean {
+  return SUBPROTOCOL_WORD.test(token);
+}
+
+/** The subprotocols that log in with `token` (docs/api.md "WebSocket", login 2). */
+export function bearerProtocols(token: string): string[] {
+  return ["skyring.v1", `bearer.${token}`];
 }
 
 /** What each guarded control needs (docs/api.md table of roles). */

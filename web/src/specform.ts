@@ -3,8 +3,10 @@
  * unit, the target id, and live feasibility from `POST /api/v1/feasibility` (debounced 300 ms)
  * with each violated condition shown next to the field it names (feasibility.ts). UAVs are
  * one per line: `id x_m y_m [heading_rad [altitude_m]]` (ENU metres, radians from +x CCW).
+ * A shipped preset (`GET /api/v1/presets`) fills every field (`fill`); the operator may then
+ * change any of them before creating the mission.
  */
-import { Api, ApiError, type Feasibility } from "./api";
+import { Api, ApiError, type Feasibility, type Preset } from "./api";
 import { el, guard } from "./dom";
 import { errorsByField, type FieldKey } from "./feasibility";
 
@@ -52,6 +54,8 @@ export class SpecForm {
   private summary: HTMLElement;
   private submit: HTMLButtonElement;
   private targetId: HTMLInputElement;
+  private preset: HTMLSelectElement;
+  private presets = new Map<string, Preset>();
   private timer: ReturnType<typeof setTimeout> | null = null;
   private seq = 0;
   private feasible = false;
@@ -63,6 +67,12 @@ export class SpecForm {
     this.summary = el("div", { class: "feas", role: "status", "aria-live": "polite" });
     const top = el("div", { class: "note bad", role: "alert" });
     this.notes.set("", top);
+    this.preset = el("select", { id: "f-preset" }, el("option", { value: "", text: "— none: the fields below —" }));
+    this.preset.addEventListener("change", () => {
+      const p = this.presets.get(this.preset.value);
+      if (p) this.fill(p.spec);
+    });
+    form.append(el("label", { for: "f-preset" }, "Preset"), this.preset, el("span", { class: "muted", id: "n-preset" }));
     form.append(this.summary, top);
     for (const d of DEFS) form.append(this.field(d));
     const uavs = el("textarea", { id: "f-uavs", rows: "5", spellcheck: "false" });
@@ -104,6 +114,43 @@ export class SpecForm {
     const f = document.createDocumentFragment();
     f.append(el("label", { for: id }, d.unit ? `${d.label} (${d.unit})` : d.label), input, note);
     return f;
+  }
+
+  /** Offer the shipped presets (once signed in). */
+  async loadPresets(): Promise<void> {
+    if (this.presets.size) return;
+    let got: Preset[];
+    try {
+      got = (await this.api.presets()).presets;
+    } catch (e) {
+      this.root.querySelector("#n-preset")!.textContent = `no presets: ${e instanceof ApiError ? e.detail : String(e)}`;
+      return;
+    }
+    for (const p of got) {
+      this.presets.set(p.name, p);
+      this.preset.append(el("option", { value: p.name, text: `${p.name} (${(p.spec.uavs as unknown[] | undefined)?.length ?? 0} UAVs, run ${p.duration_s} s)` }));
+    }
+  }
+
+  /** Set every field from a MissionSpec (a preset's); fields it omits get their defaults. */
+  fill(spec: Record<string, unknown>): void {
+    const at = (path: string): unknown => {
+      const [a, b] = path.split(".");
+      const top = spec[a];
+      return b === undefined ? top : top && typeof top === "object" ? (top as Record<string, unknown>)[b] : undefined;
+    };
+    for (const d of DEFS) {
+      const input = this.inputs.get(d.key)!;
+      const v = at(d.key);
+      if (d.kind === "bool") (input as HTMLInputElement).checked = v === undefined ? d.value === "true" : v === true;
+      else if (v === undefined || v === null) input.value = d.value;
+      else input.value = Array.isArray(v) ? v.join(" ") : String(v);
+    }
+    const uavs = Array.isArray(spec.uavs) ? (spec.uavs as Record<string, unknown>[]) : [];
+    this.inputs.get("uavs")!.value = uavs
+      .map((u) => [u.id, ...((u.position_m as number[]) ?? []), u.heading_rad ?? (u.altitude_m !== undefined ? 0 : undefined), u.altitude_m].filter((x) => x !== undefined).join(" "))
+      .join("\n");
+    this.schedule();
   }
 
   setWriteReason(reason: string): void {

@@ -77,6 +77,8 @@ export class Store {
   metrics: Record<string, unknown> | null = null;
 
   events: MissionEvent[] = [];
+  /** The newest store id among the events held (-1: none): where a gap fill starts (`after_id`). */
+  lastEventId = -1;
   private eventKeys = new Set<string>();
   eventsVersion = 0;
   alerts = new Map<string, Alert>();
@@ -84,6 +86,8 @@ export class Store {
   feed: FeedStatus = { state: "closed", reason: "not signed in" };
   dropped = 0;
   framesDropped = 0;
+  /** Events fetched by `after_id` after a reconnect or a `dropped` notice. */
+  gapsFilled = 0;
 
   constructor(private readonly now: () => number = () => performance.now()) {}
 
@@ -211,11 +215,17 @@ export class Store {
 
   /** One mission event (WebSocket or `GET .../events`): history, alerts, the server's link word. */
   applyEvent(e: MissionEvent): void {
-    // The history (GET) and the feed overlap for a moment after a subscribe: each event once.
-    const key = `${e.type}|${e.stamp_ns}|${e.t_s}|${JSON.stringify(e.detail ?? {})}`;
+    // The history (GET), a gap fill and the feed overlap: each event once (by its store id when it has one).
+    const key = typeof e.id === "number" ? `#${e.id}` : `${e.type}|${e.stamp_ns}|${e.t_s}|${JSON.stringify(e.detail ?? {})}`;
     if (this.eventKeys.has(key)) return;
     this.eventKeys.add(key);
-    this.events.push(e);
+    if (typeof e.id === "number" && e.id < this.lastEventId) {
+      // a filled gap: keep the history in store order
+      let j = this.events.length;
+      while (j > 0 && !((this.events[j - 1].id ?? -1) < e.id)) j--;
+      this.events.splice(j, 0, e);
+    } else this.events.push(e);
+    if (typeof e.id === "number" && e.id > this.lastEventId) this.lastEventId = e.id;
     if (this.events.length > MAX_EVENTS) {
       this.events.splice(0, this.events.length - MAX_EVENTS);
       if (this.eventKeys.size > 2 * MAX_EVENTS) this.eventKeys = new Set([...this.eventKeys].slice(-MAX_EVENTS));

@@ -1,29 +1,6 @@
 import { describe, expect, it } from "vitest";
-import { backoffMs, closeReason, FeedClient, type FeedStatus, type SocketLike } from "../src/feed/ws";
-
-class FakeSocket implements SocketLike {
-  readyState = 0;
-  onopen: SocketLike["onopen"] = null;
-  onmessage: SocketLike["onmessage"] = null;
-  onclose: SocketLike["onclose"] = null;
-  onerror: SocketLike["onerror"] = null;
-  sent: Record<string, unknown>[] = [];
-  constructor(readonly url: string) {}
-  send(d: string) {
-    this.sent.push(JSON.parse(d));
-  }
-  close() {
-    this.readyState = 3;
-  }
-  open(version = "1.0") {
-    this.readyState = 1;
-    this.onmessage?.({ data: JSON.stringify({ op: "server_info", version, capabilities: {} }) });
-  }
-  drop(code: number, reason = "") {
-    this.readyState = 3;
-    this.onclose?.({ code, reason });
-  }
-}
+import { backoffMs, closeReason, FeedClient, type FeedStatus } from "../src/feed/ws";
+import { FakeSocket } from "./fakesocket";
 
 function harness() {
   const sockets: FakeSocket[] = [];

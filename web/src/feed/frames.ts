@@ -27,11 +27,13 @@ export type WorkerOut =
   | { kind: "state"; mission_id: string; cols: StateColumns; bytes: number }
   | { kind: "event"; mission_id: string; event: Record<string, unknown> }
   | { kind: "metrics"; mission_id: string; metrics: Record<string, unknown> }
-  | { kind: "dropped"; count: number }
+  | { kind: "dropped"; count: number; kinds: Record<string, number>; missions: Record<string, Record<string, number>> }
+  | { kind: "station_event"; mission_id: string | null; event: Record<string, unknown> }
   | { kind: "info"; op: string; detail: string };
 
 export type WorkerIn =
-  | { cmd: "connect"; url: string }
+  | { cmd: "connect"; url: string; token: string }
+  | { cmd: "station"; on: boolean }
   | { cmd: "subscribe"; mission_id: string; max_rate_hz: number }
   | { cmd: "unsubscribe"; mission_id: string }
   | { cmd: "close" };

@@ -4,7 +4,10 @@
  *
  * States: `connecting` (first attempt), `live` (server_info received), `reconnecting`
  * (attempt n, with why the last connection ended), `closed` (the server refused the token:
- * close code 4401, no retry; or the client closed). The socket is made by an injected factory,
+ * close code 4401, no retry; or the client closed). Mission subscriptions and the station
+ * channel (`subscribe_station`) are sent again after every reconnect. `server_info`'s
+ * `session_id` is in the live status: a new one means the server restarted (not merely a
+ * reconnect). The socket is made by an injected factory,
  * so the logic runs against a fake socket in unit tests and inside the feed Web Worker in the
  * browser. Timers are injected too.
  */
@@ -19,7 +22,8 @@ export interface SocketLike {
   close(code?: number, reason?: string): void;
 }
 
-export type SocketFactory = (url: string) => SocketLike;
+/** Makes the socket; may be asynchronous (a one-use ticket is fetched first). */
+export type SocketFactory = (url: string) => SocketLike | Promise<SocketLike>;
 
 export interface Timers {
   setTimeout(fn: () => void, ms: number): unknown;
@@ -28,7 +32,7 @@ export interface Timers {
 
 export type FeedStatus =
   | { state: "connecting"; attempt: number }
-  | { state: "live"; since_ms: number; version: string }
+  | { state: "live"; since_ms: number; version: string; session_id: string; server_time_ns: number }
   | { state: "reconnecting"; attempt: number; reason: string; retry_in_ms: number }
   | { state: "closed"; reason: string };
 
@@ -39,6 +43,16 @@ export interface Subscription {
 }
 
 export const CLOSE_UNAUTHORIZED = 4401;
+
+/** A factory's failure with the close code it stands for (4401: the token was refused: no retry). */
+export class FactoryError extends Error {
+  constructor(
+    readonly code: number,
+    message: string,
+  ) {
+    super(message);
+  }
+}
 
 /** Words for a WebSocket close code (RFC 6455 §7.4 and the API's own 4401). */
 export function closeReason(code: number, reason = ""): string {
@@ -73,6 +87,7 @@ export class FeedClient {
   private timer: unknown = null;
   private stopped = false;
   private readonly subs = new Map<string, Subscription>();
+  private station = false;
   private lastError = "";
 
   constructor(
@@ -96,6 +111,13 @@ export class FeedClient {
 
   unsubscribe(missionId: string): void {
     if (this.subs.delete(missionId) && this.isLive()) this.send({ op: "unsubscribe", mission_id: missionId });
+  }
+
+  /** The station channel (every mission's lifecycle, the fleet's uav.* news), kept across reconnects. */
+  subscribeStation(on = true): void {
+    if (this.station === on) return;
+    this.station = on;
+    if (this.isLive()) this.send({ op: on ? "subscribe_station" : "unsubscribe_station" });
   }
 
   subscriptions(): Subscription[] {
@@ -134,13 +156,22 @@ export class FeedClient {
     this.timer = null;
     this.live = false;
     if (this.attempt === 0) this.handlers.status({ state: "connecting", attempt: 1 });
-    let s: SocketLike;
+    let made: SocketLike | Promise<SocketLike>;
     try {
-      s = this.factory(this.url);
+      made = this.factory(this.url);
     } catch (e) {
       this.lost(1006, String(e));
       return;
     }
+    if (made instanceof Promise) {
+      made.then(
+        (s) => (this.stopped ? s.close(1000, "client closed") : this.attach(s)),
+        (e: unknown) => this.lost(e instanceof FactoryError ? e.code : 1006, e instanceof Error ? e.message : String(e)),
+      );
+    } else this.attach(made);
+  }
+
+  private attach(s: SocketLike): void {
     this.sock = s;
     s.onmessage = (ev) => this.onMessage(ev.data);
     s.onerror = () => undefined; // the close event follows with the code
@@ -161,7 +192,14 @@ export class FeedClient {
       this.live = true;
       this.attempt = 0;
       this.lastError = "";
-      this.handlers.status({ state: "live", since_ms: this.now(), version: String(msg.version ?? "") });
+      this.handlers.status({
+        state: "live",
+        since_ms: this.now(),
+        version: String(msg.version ?? ""),
+        session_id: String(msg.session_id ?? ""),
+        server_time_ns: Number(msg.server_time_ns ?? NaN),
+      });
+      if (this.station) this.send({ op: "subscribe_station" });
       for (const sub of this.subs.values()) this.send({ op: "subscribe", ...sub });
     } else if (msg.op === "error" && !this.live) {
       this.lastError = String(msg.detail ?? "");

@@ -3,9 +3,10 @@
  * and the lifecycle controls of the open mission — start (with its time scale), abort,
  * complete, delete — each disabled with the reason when the role or the mission's state does
  * not allow it (docs/api.md: start needs draft or assigned; delete needs draft, completed or
- * aborted). The creation form is specform.ts.
+ * aborted). The creation form is specform.ts. Below the list: the UAVs in no mission, with
+ * their link, kept by the station channel's `uav.*` events (main.ts), not by polling.
  */
-import { Api, ApiError, type Mission } from "../api";
+import { Api, ApiError, type Link, type Mission } from "../api";
 import { el, guard } from "../dom";
 
 export class MissionsPanel {
@@ -19,6 +20,7 @@ export class MissionsPanel {
   private remove: HTMLButtonElement;
   private timeScale: HTMLInputElement;
   private title: HTMLElement;
+  private free: HTMLElement;
   private writeReason = "sign in";
   missions: Mission[] = [];
   current: Mission | null = null;
@@ -51,7 +53,18 @@ export class MissionsPanel {
       this.complete,
       this.remove,
     );
-    this.root = el("section", { class: "missions-panel", "aria-label": "Missions panel" }, this.title, this.actions, this.result, el("h3", { text: "All missions" }), this.list);
+    this.free = el("ul", { class: "free-uavs", "aria-label": "UAVs in no mission" });
+    this.root = el(
+      "section",
+      { class: "missions-panel", "aria-label": "Missions panel" },
+      this.title,
+      this.actions,
+      this.result,
+      el("h3", { text: "All missions" }),
+      this.list,
+      el("h3", { text: "UAVs in no mission" }),
+      this.free,
+    );
   }
 
   setWriteReason(reason: string): void {
@@ -84,6 +97,16 @@ export class MissionsPanel {
         : [el("li", { class: "muted", text: "no missions yet: create one below" })]),
     );
     this.updateButtons();
+  }
+
+  /** The UAVs in no mission and their link (null: heard in the past, not since the server started). */
+  showFree(free: Map<string, Link | null>): void {
+    const ids = [...free.keys()].sort();
+    this.free.replaceChildren(
+      ...(ids.length
+        ? ids.map((id) => el("li", { class: `link-${free.get(id) ?? "lost"}`, "data-id": id, text: `${id}: ${free.get(id) ?? "not heard since start"}` }))
+        : [el("li", { class: "muted", text: "none" })]),
+    );
   }
 
   private async run(op: "start" | "abort" | "complete" | "delete"): Promise<void> {
