@@ -151,16 +151,25 @@ def app(web_dist: Path, n: int) -> Starlette:
             return JSONResponse(graph)
         if path.endswith("/events"):
             return JSONResponse({"mission_id": MISSION_ID, "events": [], "count": 0})
-        if path == "/api/v1/tokens":
-            return JSONResponse([])  # an admin
+        if path == "/api/v1/whoami":
+            return JSONResponse({"name": "fake admin", "role": "admin", "token_id": "fake"})
+        if path == "/api/v1/uavs":
+            return JSONResponse({"uavs": [], "count": 0})
+        if path == "/api/v1/presets":
+            return JSONResponse({"presets": []})
         if path == "/api/v1/feasibility":
             return JSONResponse({"feasible": True, "errors": [], "warnings": [], "spacing_deg": 90, "slot_order": []})
         return JSONResponse({"detail": "not in the fake", "code": "not_found"}, status_code=404)
 
     async def ws(socket: WebSocket) -> None:
-        await socket.accept()
-        await socket.send_text(json.dumps({"op": "server_info", "version": "fake", "capabilities": {}}))
+        offered = [p.strip() for p in socket.headers.get("sec-websocket-protocol", "").split(",")]
+        await socket.accept(subprotocol="skyring.v1" if "skyring.v1" in offered else None)
+        info = {"op": "server_info", "version": "fake", "capabilities": {}, "session_id": "fake-session",
+                "server_time_ns": time.time_ns()}  # fmt: skip
+        await socket.send_text(json.dumps(info))
         msg = json.loads(await socket.receive_text())
+        while msg.get("op") != "subscribe":  # subscribe_station comes first
+            msg = json.loads(await socket.receive_text())
         await socket.send_text(
             json.dumps({"op": "subscribed", "mission_id": msg["mission_id"], "channels": ["state"], "max_rate_hz": 10})
         )
