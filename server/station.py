@@ -68,6 +68,7 @@ from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
 from server.ingest.source import IngestSource, open_ingest
 from server.ingest.states import LiveBuffer
+from server.live.targets import TargetTracks
 from server.services import Services, build_services
 from server.services.events import EventLog
 from server.services.missions import mission_exists
@@ -141,6 +142,8 @@ class Station:
         self.bus = ZenohBus(self.session, self.keys, states=self.ingest)
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)
+        self.targets = TargetTracks()
+        self._target_reg = self.bus.on_target_state(self.targets.note)
         self.registry = FleetRegistry(stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s)
         self.inbox = BusInbox(self.bus)
         self.registry.set_hearing(self.ingest.health().hearing)  # a worker's feed: once it relays states
@@ -166,6 +169,7 @@ class Station:
             separation_horizontal_m=s.separation_horizontal_m,
             separation_vertical_m=s.separation_vertical_m,
             publish_metrics=self.hub.publish_metrics,
+            targets=self.targets,
         )
         self.worker.start()
         self.worker.submit(self._recover)

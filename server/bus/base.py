@@ -16,6 +16,9 @@ goes through a :class:`Bus`:
   through a queue (:class:`server.fleet.inbox.BusInbox`). Each registration returns a
   :class:`Registration`; ``cancel()`` it (or use it as a context manager) so nothing leaks.
   A new liveliness callback is first told about every UAV the bus knows to be alive.
+* ``on_target_state(callback)``: every decoded :class:`~protocol.TargetState` published on
+  ``{prefix}/target/{target_id}/state`` (the target's *measured* track; the mission spec's track is
+  the nominal one). Same threading rules as the state callbacks.
 
 The two state registrations alone are a :class:`StateSource`: the bus is one, and so is each
 ground-station ingest (:mod:`server.ingest.source`: its own subscriber, or the states relayed by
@@ -33,7 +36,7 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
-from protocol import Command, CommandReply, GcsEvent, UavState
+from protocol import Command, CommandReply, GcsEvent, TargetState, UavState
 from protocol.command_client import AttemptFailed as BusError
 
 __all__ = [
@@ -46,6 +49,7 @@ __all__ = [
     "StateCallbacks",
     "StateSource",
     "StatesCallback",
+    "TargetStateCallback",
 ]
 
 log = logging.getLogger("skyring.server.bus")
@@ -54,6 +58,8 @@ StateCallback = Callable[[UavState], None]
 """Called with every decoded UAV state (possibly on a bus-owned thread)."""
 StatesCallback = Callable[[Sequence[UavState]], None]
 """Called with decoded UAV states received together, in arrival order (possibly on a bus-owned thread)."""
+TargetStateCallback = Callable[[TargetState], None]
+"""Called with every decoded target state (possibly on a bus-owned thread)."""
 LivelinessCallback = Callable[[str, bool], None]
 """Called with ``(uav_id, alive)`` when a liveliness token appears (True) or goes (False)."""
 
@@ -83,6 +89,10 @@ class Bus(StateSource, Protocol):
 
     def on_liveliness(self, callback: LivelinessCallback) -> Registration:
         """Call ``callback(uav_id, alive)`` for every UAV alive now and for every later change."""
+        ...
+
+    def on_target_state(self, callback: TargetStateCallback) -> Registration:
+        """Call ``callback`` with every target state (measured track) from now on."""
         ...
 
 

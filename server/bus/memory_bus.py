@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, TypeAlias
 
-from protocol import Command, CommandReply, GcsEvent, UavMode, UavState
+from protocol import Command, CommandReply, GcsEvent, TargetState, UavMode, UavState
 from server.bus.base import (
     BusError,
     CallbackList,
@@ -37,6 +37,7 @@ from server.bus.base import (
     StateCallback,
     StateCallbacks,
     StatesCallback,
+    TargetStateCallback,
 )
 
 __all__ = ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"]
@@ -104,6 +105,7 @@ class InMemoryBus:
         self._disconnected: set[str] = set()
         self._states = StateCallbacks()
         self._liveliness = CallbackList("liveliness")
+        self._targets = CallbackList("target state")
         self._alive: set[str] = set()
         self.sent: list[SentCommand] = []
         """Every attempt, in arrival order."""
@@ -179,7 +181,14 @@ class InMemoryBus:
             callback(uav_id, True)
         return self._liveliness.add(callback)
 
+    def on_target_state(self, callback: TargetStateCallback) -> Registration:
+        return self._targets.add(callback)
+
     # -- injection --------------------------------------------------------------------------
+    def inject_target_state(self, state: TargetState) -> None:
+        """Deliver a target's measured state to every target-state callback (synchronously)."""
+        self._targets.call(state)
+
     def inject_state(self, state: UavState) -> None:
         """Deliver ``state`` to every state callback (synchronously)."""
         self._states.deliver((state,))

@@ -19,8 +19,10 @@
 * Liveliness: ``session.liveliness().declare_subscriber(keys.all_alive_uavs, cb,
   history=True)``: tokens that exist already are reported at once, later ones as they
   appear (PUT) and go (DELETE).
+* Target states: one wildcard subscriber on ``keys.all_target_states`` (the targets' measured
+  tracks); decoded and checked against the key like the UAV states, malformed ones counted.
 
-Both subscriber callbacks run on Zenoh's threads. They decode and call the registered
+The subscriber callbacks run on Zenoh's threads. They decode and call the registered
 callbacks, which must hand the data over through a queue (:class:`server.fleet.inbox.BusInbox`).
 """
 
@@ -41,6 +43,7 @@ from protocol import (
     GcsEvent,
     Keys,
     MalformedCounter,
+    TargetState,
     UavState,
     decode,
     encode,
@@ -56,6 +59,7 @@ from server.bus.base import (
     StateCallbacks,
     StatesCallback,
     StateSource,
+    TargetStateCallback,
 )
 
 __all__ = ["ZenohBus", "ZenohStates", "decode_state_sample"]
@@ -135,6 +139,8 @@ class ZenohBus:
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive_uavs, self._on_alive_sample, history=True
         )
+        self._targets = CallbackList("target state")
+        self._target_sub = session.declare_subscriber(keys.all_target_states, self._on_target_sample)
 
     # -- commands ---------------------------------------------------------------------------
     def send_command(self, uav_id: str, command: Command, timeout_s: float) -> CommandReply | BusError:
@@ -179,6 +185,20 @@ class ZenohBus:
         with self._alive_lock:
             return set(self._alive)
 
+    def on_target_state(self, callback: TargetStateCallback) -> Registration:
+        return self._targets.add(callback)
+
+    def _on_target_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            state = decode(sample.payload.to_bytes(), TargetState)
+            if self.keys.parse_target_state(key) != state.target_id:
+                raise DecodeError(f"target_id {state.target_id!r} does not match its key")
+        except DecodeError as e:
+            self.malformed.record(key, e.reason)
+            return
+        self._targets.call(state)
+
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         uav_id = self.keys.parse_alive_uav(sample.key_expr)
         if uav_id is None:
@@ -201,6 +221,8 @@ class ZenohBus:
         self._closed = True
         with contextlib.suppress(zenoh.ZError):
             self._alive_sub.undeclare()  # type: ignore[no-untyped-call]
+        with contextlib.suppress(zenoh.ZError):
+            self._target_sub.undeclare()  # type: ignore[no-untyped-call]
         if self._own_states is not None:
             self._own_states.close()
         with contextlib.suppress(zenoh.ZError):

@@ -32,6 +32,7 @@ from sqlalchemy import Engine
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
 from server.formation.persist import MissionPersister
+from server.live.targets import TargetTracks
 from server.services.events import EventLog
 from server.services.fleet import FleetService
 from server.services.jobs import ManagerJobs, Submit
@@ -68,6 +69,7 @@ def build_services(
     separation_horizontal_m: float,
     separation_vertical_m: float,
     publish_metrics: Callable[[str, Mapping[str, Any]], None] | None = None,
+    targets: TargetTracks | None = None,
 ) -> Services:
     """The services over these parts. ``events`` is the manager's ``on_event`` sink already;
     ``submit`` runs a function on the manager thread; ``revoker`` revokes API tokens (the Authenticator)."""
@@ -80,6 +82,7 @@ def build_services(
         separation_horizontal_m=separation_horizontal_m,
         separation_vertical_m=separation_vertical_m,
         publish=publish_metrics,
+        targets=targets,
     )
     data = MissionData(engine, missions, events, live=live.of)
     return Services(events, jobs, fleet, missions, data, live, TokenService(engine, revoker))

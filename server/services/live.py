@@ -4,7 +4,10 @@
 each running mission it feeds the monitor the newest state and link of each UAV of the
 formation, emits the monitor's alerts as manager events (stored and fanned out like the
 others), publishes the metrics to the mission's WebSocket subscribers and keeps them in
-:attr:`~LiveMetrics.latest` for ``GET /missions/{id}/metrics``. A re-planned mission (new
+:attr:`~LiveMetrics.latest` for ``GET /missions/{id}/metrics``. With ``targets``
+(:class:`~server.live.targets.TargetTracks`) each mission's metrics also hold ``target``: the
+newest *measured* state of the mission's target beside the spec's nominal track (None until the
+target is heard). A re-planned mission (new
 version or formation size) keeps its monitor, told the new plan and the links as they were.
 """
 
@@ -16,6 +19,7 @@ from typing import Any
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
 from server.live.monitor import MissionMonitor
+from server.live.targets import TargetTracks
 
 __all__ = ["LiveMetrics"]
 
@@ -32,12 +36,14 @@ class LiveMetrics:
         separation_horizontal_m: float,
         separation_vertical_m: float,
         publish: Callable[[str, Mapping[str, Any]], None] | None = None,
+        targets: TargetTracks | None = None,
     ) -> None:
         self.manager = manager
         self.registry = registry
         self.separation_horizontal_m = separation_horizontal_m
         self.separation_vertical_m = separation_vertical_m
         self._publish = publish
+        self._targets = targets
         self._monitors: dict[str, tuple[int, int, MissionMonitor]] = {}
         self.latest: dict[str, dict[str, Any]] = {}
         """The latest metrics per running mission, as of the last :meth:`update`."""
@@ -85,6 +91,8 @@ class LiveMetrics:
             for type_, detail in update.events:
                 self.manager.emit(type_, m, detail)
             payload = {"mission_id": m.id, "state": m.state, "version": m.version, **update.metrics}
+            if self._targets is not None:
+                payload["target"] = self._targets.measured(m.target_id, m.spec)
             metrics[m.id] = payload
             if self._publish is not None:
                 self._publish(m.id, payload)

@@ -151,6 +151,12 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
         shown = page.locator(f'.trow[data-id="{u}"] .c-radius_error_m').inner_text()
         assert shown != "–", f"no radius error for {u}"
         assert abs(float(shown) - metrics["radius_error_m"][u]) < 60, (u, shown, metrics["radius_error_m"][u])
+    # The target's measured state (the target process publishes it): in the live metrics, and on the map.
+    measured = metrics.get("target")
+    assert measured is not None and measured["target_id"] == "target-1", metrics.get("target")
+    assert wait_until(lambda: page.locator("#map").get_attribute("data-measured-target") is not None, 10)
+    mx, my = (float(v) for v in (page.locator("#map").get_attribute("data-measured-target") or "").split())
+    assert abs(mx - measured["x_m"]) < 60 and abs(my - measured["y_m"]) < 60, (mx, my, measured)
     watched.shot("05-running-map-charts")
 
     page.get_by_role("checkbox", name="select uav-2").check()

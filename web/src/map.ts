@@ -1,5 +1,7 @@
 /**
- * The tactical map (canvas, local ENU metres, no tiles): target, the r_d circle, the
+ * The tactical map (canvas, local ENU metres, no tiles): target (the circle's centre from the
+ * UAVs' ranges and bearings; and, once the target publishes, its *measured* track and state:
+ * an orange diamond with its velocity and its offset from the spec's nominal track), the r_d circle, the
  * information-architecture edges (arrow j → i when UAV i listens to UAV j, from the mission's
  * graph), each UAV as a heading glyph with its id and a fading trail, coloured by link with the
  * word beside any UAV that is not active and a dashed ring when degraded; scale bar; cursor
@@ -215,6 +217,7 @@ export class MapView {
     this.drawGrid();
     const target = s.target ?? this.plannedTarget;
     if (target) this.drawTarget(target.x, target.y);
+    this.drawMeasured();
     this.drawEdges();
     this.drawUavs(nowMs);
     this.drawScaleBar();
@@ -272,6 +275,37 @@ export class MapView {
     ctx.stroke();
     ctx.fillStyle = "#f2f2f2";
     ctx.fillText("target", px + 8, py + 16);
+  }
+
+  private drawMeasured(): void {
+    const m = this.store.measured;
+    if (!m) return;
+    const ctx = this.ctx;
+    const cam = this.camera;
+    const track = this.store.measuredTrack;
+    ctx.strokeStyle = "rgba(255, 159, 67, 0.7)";
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    track.forEach(([x, y], k) => (k ? ctx.lineTo(cam.sx(x), cam.sy(y)) : ctx.moveTo(cam.sx(x), cam.sy(y))));
+    ctx.stroke();
+    const px = cam.sx(m.x);
+    const py = cam.sy(m.y);
+    ctx.fillStyle = "#ff9f43";
+    ctx.beginPath();
+    ctx.moveTo(px, py - 7); ctx.lineTo(px + 7, py); ctx.lineTo(px, py + 7); ctx.lineTo(px - 7, py);
+    ctx.closePath();
+    ctx.fill();
+    if (Number.isFinite(m.vx) && Number.isFinite(m.vy)) {
+      ctx.strokeStyle = "#ff9f43";
+      ctx.beginPath();
+      ctx.moveTo(px, py);
+      ctx.lineTo(px + m.vx * 10 * cam.scale, py - m.vy * 10 * cam.scale); // 10 s ahead
+      ctx.stroke();
+    }
+    ctx.font = "12px system-ui, sans-serif";
+    const off = Number.isFinite(m.offset_m) ? `, ${formatMetres(m.offset_m)} off nominal` : "";
+    ctx.fillText(`${m.target_id} measured${off}`, px + 9, py - 8);
+    this.canvas.dataset.measuredTarget = `${m.x.toFixed(1)} ${m.y.toFixed(1)}`; // what is drawn, for tests and tools
   }
 
   private drawEdges(): void {

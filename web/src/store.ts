@@ -28,6 +28,19 @@ export interface Alert {
   raised_at_s: number;
 }
 
+export const TARGET_TRACK = 600;
+
+export interface MeasuredTarget {
+  target_id: string;
+  t_s: number;
+  x: number;
+  y: number;
+  vx: number;
+  vy: number;
+  offset_m: number;
+  age_s: number;
+}
+
 export function alertKey(kind: string, uavIds: string[]): string {
   return `${kind}:${uavIds.join(",")}`;
 }
@@ -62,6 +75,10 @@ export class Store {
   count = new Float64Array(0);
 
   target: { x: number; y: number } | null = null;
+  /** The target's measured state (live metrics `target`; docs/api.md), null until the target is heard. */
+  measured: MeasuredTarget | null = null;
+  /** The measured track: its last TARGET_TRACK positions (ENU m), oldest first. */
+  measuredTrack: [number, number][] = [];
   lastT = NaN;
   lastFrameMs = NaN;
   stateVersion = 0;
@@ -199,10 +216,26 @@ export class Store {
       const sep = typeof m.min_separation_m === "number" ? m.min_separation_m : NaN;
       this.minSep.push(t, [sep]);
     }
+    this.applyMeasuredTarget(m.target);
     if (Array.isArray(m.alerts)) {
       this.alerts.clear();
       for (const a of m.alerts as Record<string, unknown>[]) this.noteAlert(a);
       this.eventsVersion += 1;
+    }
+  }
+
+  private applyMeasuredTarget(v: unknown): void {
+    if (!v || typeof v !== "object") return;
+    const d = v as Record<string, unknown>;
+    const n = (k: string) => (typeof d[k] === "number" ? (d[k] as number) : NaN);
+    const t = n("t_s");
+    if (!Number.isFinite(n("x_m")) || !Number.isFinite(n("y_m"))) return;
+    const fresh = this.measured === null || t !== this.measured.t_s;
+    this.measured = { target_id: String(d.target_id ?? "?"), t_s: t, x: n("x_m"), y: n("y_m"), vx: n("vx_mps"), vy: n("vy_mps"), offset_m: n("offset_m"), age_s: n("age_s") };
+    if (fresh) {
+      this.measuredTrack.push([this.measured.x, this.measured.y]);
+      if (this.measuredTrack.length > TARGET_TRACK) this.measuredTrack.splice(0, this.measuredTrack.length - TARGET_TRACK);
+      this.stateVersion += 1;
     }
   }
 

@@ -86,3 +86,20 @@ describe("Store", () => {
     expect(perFrame).toBeLessThan(20); // generous: ~1 ms here
   });
 });
+
+describe("measured target", () => {
+  it("keeps the live metrics' measured target and its track, one point per new t_s", () => {
+    const st = new Store(() => 0);
+    st.applyMetrics({ t_s: 1, target: null });
+    expect(st.measured).toBeNull();
+    const tgt = (t: number, x: number) => ({ target_id: "target-1", t_s: t, x_m: x, y_m: 2, vx_mps: 5, vy_mps: 0, offset_m: 1.5, age_s: 0.1 });
+    st.applyMetrics({ t_s: 1, target: tgt(1, 10) });
+    st.applyMetrics({ t_s: 1.1, target: tgt(1, 10) }); // the same measurement again
+    st.applyMetrics({ t_s: 1.2, target: tgt(1.2, 11) });
+    expect(st.measured).toMatchObject({ target_id: "target-1", x: 11, y: 2, vx: 5, offset_m: 1.5 });
+    expect(st.measuredTrack).toEqual([
+      [10, 2],
+      [11, 2],
+    ]);
+  });
+});
