@@ -1,10 +1,18 @@
-"""A mission's data: graph, stored telemetry (decimated, or streamed as CSV), metrics, events (DESIGN §5, §6).
+"""A mission's data: graph, stored telemetry (decimated, streamed as CSV, or as aligned replay
+frames with its stored span), metrics, events (DESIGN §5, §6).
 
 :class:`MissionData` answers the read-only routes under ``/missions/{id}/``. Every read first
 checks that the mission is stored (:class:`~server.services.errors.MissionNotFound`), then that
 a time window is ordered (:class:`~server.services.errors.InvalidParameter`). Times are mission
 seconds; telemetry columns are :data:`server.store.repo.TELEMETRY_COLUMNS` (ENU metres,
 radians, m/s).
+
+Replay frames (:meth:`MissionData.frames`): frame k is mission time ``since_s + k * step_s`` and
+holds, per UAV, its newest sample within half a step (:func:`server.store.repo.telemetry_frame_rows`),
+columnar: ``columns[name][u][k]`` for the UAVs of the stored span in ``uav_ids`` order, ``None``
+where a UAV has no sample. The answer is byte-bounded: at most :data:`MAX_FRAME_CELLS` UAV-frames
+(about 80 bytes of JSON each, so a few MB); a longer window is cut and ``next_since_s`` says where
+the next page starts.
 """
 
 from __future__ import annotations
@@ -25,10 +33,14 @@ from server.services.missions import MissionService, MissionView
 from server.store import repo
 from sim_core.formation import graph_of
 
-__all__ = ["CSV_CHUNK_ROWS", "MissionData", "MissionGraph", "csv_text"]
+__all__ = ["CSV_CHUNK_ROWS", "MAX_FRAME_CELLS", "MissionData", "MissionGraph", "csv_text"]
 
 CSV_CHUNK_ROWS = 2000
 """Rows per chunk of a streamed CSV export."""
+MAX_FRAME_CELLS = 50_000
+"""At most this many (UAV, frame) cells in one answer of :meth:`MissionData.frames`."""
+MAX_FRAMES_EXACT = 10**7
+"""A window/step asking for more frames than this is refused (its count would lose precision)."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +125,52 @@ class MissionData:
             yield csv_text(batch)
 
         return chunks()
+
+    def span(self, mission_id: str) -> dict[str, Any]:
+        """The stored time span of the mission's telemetry: first and last ``t_s``, sample count, UAVs."""
+        self.missions.get(mission_id)
+        with self.engine.connect() as conn:
+            sp = repo.telemetry_span(conn, mission_id)
+        return {"mission_id": mission_id, "first_t_s": sp.first_t_s, "last_t_s": sp.last_t_s,
+                "samples": sp.samples, "uav_ids": sp.uav_ids}  # fmt: skip
+
+    def frames(self, mission_id: str, since_s: float | None, until_s: float | None, step_s: float) -> dict[str, Any]:
+        """Aligned frames over [since_s, until_s] every ``step_s`` (module docstring); the window
+        defaults to the stored span. Nothing stored: no frames."""
+        self.missions.get(mission_id)
+        _window(since_s, until_s)
+        if not (math.isfinite(step_s) and step_s > 0):
+            raise InvalidParameter(f"step_s must be a finite number > 0, not {step_s}")
+        with self.engine.connect() as conn:
+            sp = repo.telemetry_span(conn, mission_id)
+            since = since_s if since_s is not None else sp.first_t_s
+            until = until_s if until_s is not None else sp.last_t_s
+            out: dict[str, Any] = {"mission_id": mission_id, "step_s": step_s, "uav_ids": sp.uav_ids,
+                                   "first_t_s": sp.first_t_s, "last_t_s": sp.last_t_s}  # fmt: skip
+            if since is None or until is None or not sp.uav_ids or until < since:
+                return {**out, "since_s": since, "until_s": until, "t_s": [], "columns": {}, "next_since_s": None}
+            wanted = math.floor((until - since) / step_s + 1e-9) + 1
+            if wanted > MAX_FRAMES_EXACT:
+                raise InvalidParameter(f"{wanted} frames asked for (window / step_s); at most {MAX_FRAMES_EXACT}")
+            fits = max(1, MAX_FRAME_CELLS // len(sp.uav_ids))
+            n = min(wanted, fits)
+            rows = repo.telemetry_frame_rows(conn, mission_id, since, step_s, n)
+        col = {u: i for i, u in enumerate(sp.uav_ids)}
+        columns: dict[str, list[list[Any]]] = {c: [[None] * n for _ in sp.uav_ids] for c in repo.FRAME_COLUMNS}
+        for k, uav, *values in rows:
+            u = col.get(uav)
+            if u is None:
+                continue
+            for name, v in zip(repo.FRAME_COLUMNS, values, strict=True):
+                columns[name][u][k] = bool(v) if name == "degraded" and v is not None else v
+        return {
+            **out,
+            "since_s": since,
+            "until_s": since + (n - 1) * step_s,
+            "t_s": [since + k * step_s for k in range(n)],
+            "columns": columns,
+            "next_since_s": since + n * step_s if n < wanted else None,
+        }
 
     def metrics(self, mission_id: str) -> dict[str, Any]:
         """Stored sample counts per UAV, the formation's size and spacing, and the live metrics when running."""

@@ -46,25 +46,31 @@ from server.store.missions import (
 )
 from server.store.sql import MAX_PAGE, Executor
 from server.store.telemetry import (
+    FRAME_COLUMNS,
     SQLITE_ROWS_PER_INSERT,
     TELEMETRY_COLUMNS,
+    TelemetrySpan,
     insert_telemetry,
     insert_telemetry_values,
     iter_telemetry,
     seq_coverage,
     telemetry_count_by_uav,
+    telemetry_frame_rows,
     telemetry_row,
     telemetry_rows,
+    telemetry_span,
     telemetry_values,
 )
 from server.store.uavs import get_uav, list_uavs, upsert_uavs
 
 __all__ = [
     "DEFAULT_TARGET_ID",
+    "FRAME_COLUMNS",
     "MAX_PAGE",
     "SQLITE_ROWS_PER_INSERT",
     "TELEMETRY_COLUMNS",
     "Executor",
+    "TelemetrySpan",
     "append_event",
     "append_events",
     "count_active_admins",
@@ -91,8 +97,10 @@ __all__ = [
     "revoke_token",
     "seq_coverage",
     "telemetry_count_by_uav",
+    "telemetry_frame_rows",
     "telemetry_row",
     "telemetry_rows",
+    "telemetry_span",
     "telemetry_values",
     "touch_token",
     "update_mission_state",

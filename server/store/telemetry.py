@@ -8,9 +8,23 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from itertools import chain
-from typing import TYPE_CHECKING, Any, Final, cast
+from typing import TYPE_CHECKING, Any, Final, NamedTuple, cast
 
-from sqlalchemy import ColumnElement, Connection, Select, Table, case, distinct, func, insert, or_, select
+from sqlalchemy import (
+    ColumnElement,
+    Connection,
+    Float,
+    Integer,
+    Select,
+    Table,
+    case,
+    distinct,
+    func,
+    insert,
+    or_,
+    select,
+)
+from sqlalchemy import cast as sql_cast
 
 from protocol.messages import UavState
 from server.store.decimate import decimation_stride
@@ -22,15 +36,19 @@ if TYPE_CHECKING:
     import psycopg
 
 __all__ = [
+    "FRAME_COLUMNS",
     "SQLITE_ROWS_PER_INSERT",
     "TELEMETRY_COLUMNS",
+    "TelemetrySpan",
     "insert_telemetry",
     "insert_telemetry_values",
     "iter_telemetry",
     "seq_coverage",
     "telemetry_count_by_uav",
+    "telemetry_frame_rows",
     "telemetry_row",
     "telemetry_rows",
+    "telemetry_span",
     "telemetry_values",
 ]
 
@@ -252,3 +270,57 @@ def seq_coverage(conn: Executor, mission_id: str | None, uav_id: str) -> SeqCove
     )
     lo, hi, n, d = conn.execute(stmt).one()
     return SeqCoverage(lo, hi, int(n), int(d))
+
+
+FRAME_COLUMNS: Final[tuple[str, ...]] = ("x_m", "y_m", "z_m", "heading_rad", "airspeed_mps", "turn_rate_radps",
+                                         "range_m", "bearing_rad", "slot", "degraded", "mode")  # fmt: skip
+"""The columns of an aligned replay frame (:func:`telemetry_frame_rows`)."""
+
+
+class TelemetrySpan(NamedTuple):
+    """The stored time span of a mission's telemetry: first and last ``t_s`` (s; None when
+    nothing is stored), the rows, and the UAVs heard (sorted)."""
+
+    first_t_s: float | None
+    last_t_s: float | None
+    samples: int
+    uav_ids: list[str]
+
+
+def telemetry_span(conn: Executor, mission_id: str | None) -> TelemetrySpan:
+    """The stored span of a mission's telemetry (one aggregate and one DISTINCT over its rows)."""
+    t = _telemetry
+    where = eq_or_null(t.c.mission_id, mission_id)
+    lo, hi, n = conn.execute(select(func.min(t.c.t_s), func.max(t.c.t_s), func.count()).where(where)).one()
+    uavs = [u for (u,) in conn.execute(select(t.c.uav_id).where(where).distinct().order_by(t.c.uav_id))]
+    return TelemetrySpan(lo, hi, int(n), uavs)
+
+
+def telemetry_frame_rows(
+    conn: Connection, mission_id: str | None, since_s: float, step_s: float, n_frames: int
+) -> list[tuple[Any, ...]]:
+    """The samples of aligned frames: frame k (0 <= k < ``n_frames``) is mission time
+    ``since_s + k * step_s`` and holds, per UAV, its newest sample (by ``t_s``, ``seq``, arrival)
+    within half a step of it, ``t_s`` in [T_k - step/2, T_k + step/2). Rows are
+    ``(k, uav_id, *FRAME_COLUMNS)`` in (k, uav_id) order, at most one per UAV and frame; a UAV
+    with no sample near T_k has no row for k. The rounding to the nearest frame is done in the
+    database (floor on PostgreSQL; a cast of a value >= 0 on SQLite, which truncates)."""
+    if not (step_s > 0 and n_frames >= 1):
+        raise ValueError(f"step_s must be > 0 and n_frames >= 1, not {step_s}, {n_frames}")
+    t = _telemetry
+    lo = since_s - step_s / 2
+    hi = since_s + (n_frames - 0.5) * step_s
+    pos = (t.c.t_s - lo) / step_s  # >= 0 in the window
+    k = func.floor(pos) if conn.dialect.name == "postgresql" else sql_cast(pos, Integer)
+    frame = sql_cast(k, Integer).label("k")
+    newest = func.row_number().over(
+        partition_by=(t.c.uav_id, frame), order_by=(t.c.t_s.desc(), t.c.seq.desc(), t.c.id.desc())
+    )
+    where = [eq_or_null(t.c.mission_id, mission_id), t.c.t_s >= sql_cast(lo, Float), t.c.t_s < sql_cast(hi, Float)]
+    ranked = select(frame, t.c.uav_id, *(t.c[n] for n in FRAME_COLUMNS), newest.label("r")).where(*where).subquery()
+    stmt = (
+        select(ranked.c.k, ranked.c.uav_id, *(ranked.c[n] for n in FRAME_COLUMNS))
+        .where(ranked.c.r == 1, ranked.c.k < n_frames)
+        .order_by(ranked.c.k, ranked.c.uav_id)
+    )
+    return [tuple(r) for r in conn.execute(stmt)]

@@ -1,4 +1,5 @@
-"""A mission's data: ``graph``, ``telemetry`` (decimated), ``telemetry.csv``, ``metrics``, ``events`` (DESIGN §5).
+"""A mission's data: ``graph``, ``telemetry`` (decimated), ``telemetry.csv``, ``telemetry/frames``
+(aligned replay frames), ``telemetry/span``, ``metrics``, ``events`` (DESIGN §5).
 
 Every route calls :class:`~server.services.mission_data.MissionData`.
 """
@@ -16,6 +17,7 @@ from server.api.deps import DataDep
 from server.api.errors import ERROR_RESPONSES
 from server.api.routes.missions import MAX_OFFSET
 from server.api.schemas import EventsOut, GraphOut, MissionMetricsOut, TelemetryOut
+from server.api.schemas_frames import TelemetryFramesOut, TelemetrySpanOut
 from server.services.events import EventFilter
 from server.services.mission_data import csv_text
 from server.store import repo
@@ -95,6 +97,33 @@ def get_telemetry_csv(
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="{mission_id}-telemetry.csv"'},
     )
+
+
+@router.get(
+    "/{mission_id}/telemetry/span",
+    response_model=TelemetrySpanOut,
+    summary="The stored time span of a mission's telemetry (first and last t_s, samples, UAVs)",
+)
+def get_telemetry_span(data: DataDep, principal: Viewer, mission_id: str) -> dict[str, Any]:
+    return data.span(mission_id)
+
+
+@router.get(
+    "/{mission_id}/telemetry/frames",
+    response_model=TelemetryFramesOut,
+    summary="Aligned replay frames every step_s, columnar and byte-bounded (next_since_s pages on)",
+)
+def get_telemetry_frames(
+    data: DataDep,
+    principal: Viewer,
+    mission_id: str,
+    since_s: FiniteS = None,
+    until_s: FiniteS = None,
+    step_s: Annotated[
+        float, Query(allow_inf_nan=False, ge=0.01, le=3600.0, description="seconds between frames")
+    ] = 0.1,
+) -> dict[str, Any]:
+    return data.frames(mission_id, since_s, until_s, step_s)
 
 
 @router.get(

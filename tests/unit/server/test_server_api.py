@@ -165,7 +165,7 @@ PUBLIC = {
     "server.services.fleet": ["LEAVES_FORMATION", "FleetService", "checked_uav_id"],
     "server.services.jobs": ["ManagerJobs", "Submit"],
     "server.services.live": ["LiveMetrics"],
-    "server.services.mission_data": ["CSV_CHUNK_ROWS", "MissionData", "MissionGraph", "csv_text"],
+    "server.services.mission_data": ["CSV_CHUNK_ROWS", "MAX_FRAME_CELLS", "MissionData", "MissionGraph", "csv_text"],
     "server.services.missions": ["MissionService", "MissionView", "Operation", "checked_mission_id", "mission_exists"],
     "server.services.tokens": ["Revoker", "TokenService"],
 }
