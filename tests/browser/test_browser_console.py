@@ -9,6 +9,7 @@ move (the map's pixels change), the charts get points, one UAV is held and the m
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import time
 
@@ -199,6 +200,60 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     r = api(station, "GET", f"/api/v1/missions/{station.mission_id}", "viewer")
     assert r.json()["state"] == "aborted"
     watched.shot("08-aborted")
+
+
+def test_replay_seeks_to_an_event_and_the_uavs_jump_to_their_stored_positions(
+    watched: Watched, station: Station
+) -> None:
+    """The mission flown (and aborted) above, replayed from its stored telemetry."""
+    page = watched.page
+    mid = station.mission_id
+    page.goto(f"{station.base}/#/mission/{mid}/fleet")
+    watched.sign_in(station.tokens["viewer"])
+    expect(page.locator("#mission-title")).to_contain_text("aborted", timeout=10_000)
+    page.get_by_role("button", name="Replay").click()
+    bar = page.get_by_role("toolbar", name="Replay")
+    expect(bar.locator(".replay-badge")).to_have_text("REPLAY")
+    expect(bar).to_contain_text("frames every", timeout=20_000)
+    step = float(re.search(r"frames every ([0-9.]+) s", bar.inner_text())[1])  # type: ignore[index]
+    assert 0.1 <= step <= 1.0, step  # about the UAVs' own sample interval (time scale 5)
+    jump = page.get_by_label("Jump to event")
+    lost = jump.locator("option", has_text="uav.lost").first
+    t_event = float(lost.get_attribute("value") or "nan")
+    jump.select_option(value=lost.get_attribute("value"))
+    expect(bar.locator(".replay-clock")).to_contain_text("t = ", timeout=5_000)
+    shown_t = float(bar.locator(".replay-clock").inner_text().split()[2])
+    assert abs(shown_t - t_event) <= step + 1e-9, (shown_t, t_event)
+    # The table shows each UAV's newest stored sample at that instant: r - r_d from the frames API's range_m.
+    span = api(station, "GET", f"/api/v1/missions/{mid}/telemetry/span", "viewer").json()
+    frames = api(station, "GET", f"/api/v1/missions/{mid}/telemetry/frames?since_s={span['first_t_s']}"
+                 f"&until_s={t_event}&step_s={step}", "viewer").json()  # fmt: skip
+    assert frames["t_s"][-1] <= t_event < frames["t_s"][-1] + step + 1e-9, (frames["t_s"][-1], t_event)
+    cols = frames["columns"]
+    for u in UAVS[:2]:  # on host-a: flying throughout (uav-2 held: its samples have no range)
+        j = frames["uav_ids"].index(u)
+        k = max(i for i, x in enumerate(cols["x_m"][j]) if x is not None)  # its newest sample
+        r = cols["range_m"][j][k]
+        r = math.hypot(cols["x_m"][j][k], cols["y_m"][j][k]) if r is None else r  # target at (0, 0)
+        cell = page.locator(f'.trow[data-id="{u}"] .c-radius_error_m')
+        expect(cell).to_have_text(f"{r - 300.0:.2f}", timeout=5_000)
+    expect(page.locator(".events li").filter(has_text="uav.lost").first).to_be_attached()
+    watched.shot("12-replay-at-event")
+    before = _map_digest(watched)
+
+    # Seek to the first frame: the UAVs jump back to their start; then play at 50x.
+    page.get_by_label("Replay time").fill("0")
+    expect(bar.locator(".replay-clock")).to_contain_text(f"t = {span['first_t_s']:.1f} s", timeout=5_000)
+    assert _map_digest(watched) != before, "the map did not change after a seek"
+    watched.shot("13-replay-start")
+    page.get_by_label("Replay speed").select_option("50")
+    bar.get_by_role("button", name="Play", exact=True).click()
+    assert wait_until(lambda: float(bar.locator(".replay-clock").inner_text().split()[2]) > span["first_t_s"] + 10, 15)
+    bar.get_by_role("button", name="Pause").click()
+    page.get_by_role("tab", name="Graph").click()
+    expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")  # the plan is kept
+    bar.get_by_role("button", name="Exit replay").click()
+    expect(bar).to_be_hidden()
 
 
 def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watched: Watched, station: Station) -> None:

@@ -5,6 +5,8 @@
  * radians from +x CCW, mission seconds `t_s`).
  */
 
+import type { FramesPage } from "./replay";
+
 export type Role = "viewer" | "operator" | "admin";
 export type MissionState = "draft" | "assigned" | "running" | "completed" | "aborted";
 export type Link = "active" | "stale" | "lost";
@@ -190,6 +192,14 @@ export class Api {
   }
   uavs(): Promise<{ uavs: Uav[] }> {
     return this.request("GET", "/api/v1/uavs");
+  }
+  /** The stored time span of a mission's telemetry. */
+  span(id: string): Promise<{ first_t_s: number | null; last_t_s: number | null; samples: number; uav_ids: string[] }> {
+    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/telemetry/span`);
+  }
+  /** Aligned replay frames (one page: follow `next_since_s`). */
+  frames(id: string, sinceS: number, untilS: number, stepS: number): Promise<FramesPage> {
+    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/telemetry/frames?since_s=${sinceS}&until_s=${untilS}&step_s=${stepS}`);
   }
   whoami(): Promise<Whoami> {
     return this.request("GET", "/api/v1/whoami");

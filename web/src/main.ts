@@ -11,7 +11,8 @@
  * `session_id` (a restarted server) reloads everything (resync.ts). Only `/readyz` is polled.
  */
 import "./style.css";
-import { Api, ApiError, type Link, type Mission, type MissionEvent, type Role } from "./api";
+import { Api, ApiError, type Mission, type MissionEvent, type Role } from "./api";
+import { CatchUp } from "./catchup";
 import { Charts, type WindowS } from "./charts";
 import { el, guard, setText } from "./dom";
 import type { WorkerIn, WorkerOut } from "./feed/frames";
@@ -20,6 +21,8 @@ import { MapView } from "./map";
 import { EventsPanel } from "./panels/events";
 import { GraphPanel } from "./panels/graph";
 import { MissionsPanel } from "./panels/missions";
+import type { Plan } from "./replay";
+import { ReplayBar } from "./replaybar";
 import { afterDropped, SessionWatch } from "./resync";
 import { clearToken, loadToken, NEEDS, refusal, saveToken, whoami } from "./session";
 import { SpecForm } from "./specform";
@@ -34,7 +37,6 @@ let token: string | null = loadToken(sessionStorage);
 let role: Role | null = null;
 let who = "";
 const sessionWatch = new SessionWatch();
-const freeUavs = new Map<string, Link | null>();
 const api = new Api(() => token);
 const store = new Store();
 let mission: Mission | null = null;
@@ -61,6 +63,29 @@ const table = new FleetTable(store, api, confirmDialog);
 const events = new EventsPanel(store);
 const graph = new GraphPanel();
 const missions = new MissionsPanel(api, confirmDialog);
+const replay = new ReplayBar(store, api, replayPlan);
+document.querySelector(".mapwrap")!.before(replay.root);
+replay.onSeek = () => charts.update(store, mission?.spec ?? null, [...table.selected], true);
+replay.onExit = () => {
+  const id = missionId;
+  missionId = null;
+  if (id) void openMission(id); // live again, from the store's present
+};
+$("replay").addEventListener("click", () => {
+  if (missionId && !replay.active) void replay.enter(missionId);
+});
+
+/** What a replay needs of the open mission's plan: architecture, circle, θ_d, slots, target track. */
+function replayPlan(): Plan | null {
+  if (!mission) return null;
+  const sp = mission.spec as { standoff_radius_m?: number; target?: { position_m?: number[]; velocity_mps?: number[] }; uavs?: unknown[] };
+  const p = sp.target?.position_m ?? [0, 0];
+  const v = sp.target?.velocity_mps ?? [0, 0];
+  const n = mission.uavs.filter((u) => u.active).length || (sp.uavs?.length ?? 0);
+  const theta = mission.uavs[0]?.spacing_deg;
+  return { architecture: mission.architecture, radius_m: Number(sp.standoff_radius_m) || 0, spacing_rad: ((theta ?? 360 / Math.max(1, n)) * Math.PI) / 180, target: { x: p[0], y: p[1], vx: v[0], vy: v[1] } };
+}
+const catchUp = new CatchUp(api, store, () => missionId, (free) => missions.showFree(free));
 const form = new SpecForm(api);
 const charts = new Charts([...document.querySelectorAll<HTMLElement>(".chart")], $("chart-key"));
 $("panel-fleet").append(table.root);
@@ -122,7 +147,7 @@ async function signIn(candidate: string): Promise<void> {
   applyRole();
   connectFeed();
   route(); // a mission named in the hash wins over the automatic pick
-  await Promise.all([refreshMissions(), refreshFree()]);
+  await Promise.all([refreshMissions(), catchUp.refreshFree()]);
 }
 
 function signOut(): void {
@@ -167,73 +192,22 @@ function onLive(sessionId: string, serverTimeNs: number): void {
   const how = sessionWatch.live(sessionId, serverTimeNs, Date.now());
   if (how === "first") return; // signIn and openMission fetch everything
   void refreshMissions();
-  void refreshFree();
+  void catchUp.refreshFree();
   if (!missionId) return;
   if (how === "restart") {
     void refreshMission(true);
-    void loadEvents(missionId);
-  } else void fillEvents(missionId);
+    void catchUp.loadEvents(missionId);
+  } else void catchUp.fillEvents(missionId);
 }
-
-/** Every stored event of the open mission (the feed delivers the later ones). */
-async function loadEvents(id: string): Promise<void> {
-  try {
-    const got = (await api.events(id, 1000)).events;
-    if (id === missionId) for (const e of got) store.applyEvent(e);
-  } catch {
-    /* the feed still delivers new events */
-  }
-}
-
-/** The events stored after the newest one held: what a reconnect or a `dropped` notice lost. */
-let filling = false;
-async function fillEvents(id: string): Promise<void> {
-  if (filling) return;
-  filling = true;
-  try {
-    for (let page = 0; page < 20; page++) {
-      const after = store.lastEventId >= 0 ? store.lastEventId : null;
-      const got = (await api.events(id, 1000, after)).events;
-      if (id !== missionId) return;
-      for (const e of got) store.applyEvent(e);
-      store.gapsFilled += got.length;
-      if (got.length < 1000) break;
-    }
-  } catch {
-    /* the next notice or reconnect tries again */
-  } finally {
-    filling = false;
-  }
-}
-
-/** The UAVs in no mission, read once per (re)connection; station events keep it current. */
-async function refreshFree(): Promise<void> {
-  if (!role) return;
-  try {
-    const got = (await api.uavs()).uavs;
-    freeUavs.clear();
-    for (const u of got) if (u.missions.length === 0) freeUavs.set(u.uav_id, u.link);
-  } catch {
-    return;
-  }
-  missions.showFree(freeUavs);
-}
-
-const FREE_LINK: Record<string, Link | null> = { "uav.discovered": "active", "uav.active": "active", "uav.stale": "stale", "uav.lost": "lost" };
 
 function onStationEvent(e: MissionEvent): void {
   if (e.type.startsWith("mission.")) {
     void refreshMissions();
     if (e.mission_id === missionId) void refreshMission(true);
-    if (/^mission\.(started|completed|aborted|recovered|replanned)/.test(e.type)) void refreshFree();
+    if (/^mission\.(started|completed|aborted|recovered|replanned)/.test(e.type)) void catchUp.refreshFree();
     return;
   }
-  const uav = typeof e.detail?.uav_id === "string" ? e.detail.uav_id : null;
-  if (!uav) return;
-  if (e.type === "uav.removed") freeUavs.delete(uav);
-  else if (e.type in FREE_LINK) freeUavs.set(uav, FREE_LINK[e.type]);
-  else return;
-  missions.showFree(freeUavs);
+  catchUp.onFreeUavEvent(e);
 }
 
 function onFeed(m: WorkerOut): void {
@@ -243,15 +217,15 @@ function onFeed(m: WorkerOut): void {
   } else if (m.kind === "dropped") {
     store.framesDropped += m.count;
     const act = afterDropped(m, missionId);
-    if (act.fillEvents && missionId) void fillEvents(missionId);
+    if (act.fillEvents && missionId) void catchUp.fillEvents(missionId);
     if (act.reloadStation) {
       void refreshMissions();
-      void refreshFree();
+      void catchUp.refreshFree();
     }
   } else if (m.kind === "station_event") onStationEvent(m.event as unknown as MissionEvent);
   else if (m.kind === "info") {
     if (m.op === "error") feedError = JSON.parse(m.detail).detail ?? m.detail;
-  } else if (m.mission_id !== missionId) return;
+  } else if (m.mission_id !== missionId || replay.active) return; // a replay shows stored data only
   else if (m.kind === "state") store.applyState(m.cols);
   else if (m.kind === "metrics") store.applyMetrics(m.metrics);
   else if (m.kind === "event") {
@@ -321,6 +295,7 @@ async function refreshMission(withGraph = false): Promise<void> {
 }
 
 async function openMission(id: string): Promise<void> {
+  if (replay.active && id !== missionId) replay.exit();
   if (missionId && missionId !== id) post({ cmd: "unsubscribe", mission_id: missionId });
   missionId = id;
   mission = null;
@@ -328,7 +303,7 @@ async function openMission(id: string): Promise<void> {
   store.reset();
   post({ cmd: "subscribe", mission_id: id, max_rate_hz: 10 });
   await refreshMission(true);
-  await loadEvents(id);
+  await catchUp.loadEvents(id);
 }
 
 function renderMission(): void {
@@ -395,6 +370,7 @@ void pollReady();
 let lastSlow = 0;
 let lastCharts = 0;
 function frame(now: number): void {
+  replay.tick(now);
   map.draw(now);
   follow.checked = map.follow;
   if (now - lastSlow > 250) {

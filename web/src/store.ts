@@ -7,7 +7,8 @@
  * Link (STYLE "Liveness"): a UAV is *active*, *stale* after 1 s without a sample, *lost*
  * after 3 s, counted on this page's clock from the sample's arrival; the server's word
  * (uav.stale / uav.lost events, the mission's link) can only make it worse, never fresher, so
- * a stale UAV is never drawn as fresh.
+ * a stale UAV is never drawn as fresh. In a replay (`replayAt` set) the age is the replayed
+ * mission time minus the sample's `t_s`.
  */
 import type { Link, MissionEvent } from "./api";
 import type { StateColumns } from "./feed/frames";
@@ -101,6 +102,8 @@ export class Store {
   alerts = new Map<string, Alert>();
 
   feed: FeedStatus = { state: "closed", reason: "not signed in" };
+  /** Replay (replaybar.ts): the mission time shown; links and ages are then judged on it, not on this page's clock. */
+  replayAt: number | null = null;
   dropped = 0;
   framesDropped = 0;
   /** Events fetched by `after_id` after a reconnect or a `dropped` notice. */
@@ -277,7 +280,7 @@ export class Store {
 
   /** The link of UAV `i` now: the worse of its sample age and the server's word. */
   link(i: number, nowMs = this.now()): Link {
-    const age = nowMs - this.arrivedMs[i];
+    const age = this.replayAt !== null ? (this.replayAt - this.t[i]) * 1000 : nowMs - this.arrivedMs[i];
     let l: Link = !Number.isFinite(age) || age > LOST_MS ? "lost" : age > STALE_MS ? "stale" : "active";
     const s = this.serverLink[i];
     if (s !== null && LINK_RANK[s] > LINK_RANK[l]) l = s;
@@ -286,6 +289,7 @@ export class Store {
 
   /** Seconds since UAV `i`'s last sample arrived (Infinity when never). */
   ageS(i: number, nowMs = this.now()): number {
+    if (this.replayAt !== null) return Number.isFinite(this.t[i]) ? Math.max(0, this.replayAt - this.t[i]) : Infinity;
     const a = this.arrivedMs[i];
     return Number.isFinite(a) ? (nowMs - a) / 1000 : Infinity;
   }
