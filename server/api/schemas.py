@@ -353,6 +353,9 @@ class FeasibilityOut(BaseModel):
     figures: dict[str, float] = Field(default_factory=dict, description="the numbers the conditions compare")
     slot_order: list[str] = Field(default_factory=list)
     spacing_deg: float | None = None
+    predicted_convergence: dict[str, Any] | None = Field(
+        None, description="docs/control_laws.md §Predicted convergence"
+    )
 
     model_config = ConfigDict(
         json_schema_extra={

@@ -72,6 +72,26 @@ export interface Feasibility {
   figures?: Record<string, number>;
   slot_order?: string[];
   spacing_deg?: number;
+  predicted_convergence?: Prediction | null;
+}
+
+/** `predicted_convergence` of POST /feasibility (docs/control_laws.md "Predicted convergence"). */
+export interface Prediction {
+  lambda_min: number;
+  rate_per_s: number;
+  multiplicity: number;
+  capture_s: number;
+  spacing_s: number;
+  total_s: number;
+  initial_error_max_deg: number;
+  stationary_target: boolean;
+}
+
+/** Words for a prediction: the total, the slowest mode, and whether the derivation covers the spec. */
+export function predictionWords(p: Prediction | null | undefined): string {
+  if (!p) return "";
+  const guide = p.stationary_target ? "" : " (moving target or wind: a rough guide)";
+  return `predicted spacing convergence ≈ ${p.total_s.toFixed(0)} s (slowest mode λ = ${p.lambda_min.toFixed(3)}, ${p.rate_per_s.toFixed(4)} 1/s${p.multiplicity > 1 ? `, ×${p.multiplicity}` : ""})${guide}`;
 }
 
 export interface Uav {

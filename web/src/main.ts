@@ -11,7 +11,7 @@
  * `session_id` (a restarted server) reloads everything (resync.ts). Only `/readyz` is polled.
  */
 import "./style.css";
-import { Api, ApiError, type Mission, type MissionEvent, type Role } from "./api";
+import { Api, ApiError, type Mission, type MissionEvent, type Prediction, predictionWords, type Role } from "./api";
 import { CatchUp } from "./catchup";
 import { Charts, type WindowS } from "./charts";
 import { el, guard, setText } from "./dom";
@@ -280,6 +280,7 @@ async function refreshMission(withGraph = false): Promise<void> {
     const tp = (m.spec.target as { position_m?: [number, number] } | undefined)?.position_m;
     map.plannedTarget = tp ? { x: tp[0], y: tp[1] } : null;
     map.emptyText = m.state === "draft" ? `mission ${m.id} is a draft: no UAV flies it yet (start it in Missions)` : `waiting for the first state of mission ${m.id}`;
+    if (predicted.key !== `${m.id}:${m.uavs.length}`) void predict(m);
     if (withGraph || map.edges.length === 0) {
       const g = await api.graph(id);
       map.edges = g.edges;
@@ -292,6 +293,23 @@ async function refreshMission(withGraph = false): Promise<void> {
     }
   }
   renderMission();
+}
+
+/** The open mission's predicted convergence (POST /feasibility of the spec it flies), once per formation. */
+let predicted: { key: string; p: Prediction | null } = { key: "", p: null };
+async function predict(m: Mission): Promise<void> {
+  predicted = { key: `${m.id}:${m.uavs.length}`, p: null };
+  try {
+    predicted.p = (await api.feasibility(m.spec)).predicted_convergence ?? null;
+  } catch {
+    /* shown as unknown */
+  }
+}
+
+function convergenceWords(): string {
+  const m = store.metrics;
+  const at = typeof m?.converged_at_s === "number" ? `measured: converged at t = ${m.converged_at_s.toFixed(0)} s` : "measured: not converged yet";
+  return predicted.p ? `${predictionWords(predicted.p)}; ${at}` : "";
 }
 
 async function openMission(id: string): Promise<void> {
@@ -395,6 +413,7 @@ function frame(now: number): void {
     ses.className = `pill ${sessionWatch.restarts ? "warn" : "muted"}`;
     ses.title = sessionWatch.sessionId ? `server session id ${sessionWatch.sessionId}${store.gapsFilled ? `; ${store.gapsFilled} events gap-filled` : ""}` : "";
     setText($("tline"), Number.isFinite(store.lastT) ? `t = ${store.lastT.toFixed(1)} s` : "t = –");
+    setText($("convergence"), convergenceWords());
   }
   if (now - lastCharts > 500) {
     lastCharts = now;

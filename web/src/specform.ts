@@ -6,7 +6,7 @@
  * A shipped preset (`GET /api/v1/presets`) fills every field (`fill`); the operator may then
  * change any of them before creating the mission.
  */
-import { Api, ApiError, type Feasibility, type Preset } from "./api";
+import { Api, ApiError, type Feasibility, type Preset, predictionWords } from "./api";
 import { el, guard } from "./dom";
 import { errorsByField, type FieldKey } from "./feasibility";
 
@@ -222,7 +222,7 @@ export class SpecForm {
     }
     this.summary.className = `feas ${r.feasible ? "good" : "bad"}`;
     this.summary.textContent = r.feasible
-      ? `feasible: spacing ${r.spacing_deg?.toFixed(1)}°, slot order ${r.slot_order?.join(" → ")}${r.warnings.length ? ` — warnings: ${r.warnings.join("; ")}` : ""}`
+      ? `feasible: spacing ${r.spacing_deg?.toFixed(1)}°, slot order ${r.slot_order?.join(" → ")}; ${predictionWords(r.predicted_convergence)}${r.warnings.length ? ` — warnings: ${r.warnings.join("; ")}` : ""}`
       : `not feasible: ${r.errors.length} problem${r.errors.length === 1 ? "" : "s"}`;
     this.updateSubmit();
   }

@@ -13,6 +13,7 @@ from server.api.auth import Viewer
 from server.api.errors import ERROR_RESPONSES
 from server.api.routes.missions import SPEC_EXAMPLE
 from server.api.schemas import FeasibilityOut
+from server.services.convergence import predicted_convergence
 
 __all__ = ["router"]
 
@@ -48,4 +49,5 @@ def feasibility(
         figures=figures,
         slot_order=slot_ids(parsed),
         spacing_deg=math.degrees(parsed.spacing_rad),
+        predicted_convergence=predicted_convergence(parsed),
     )
