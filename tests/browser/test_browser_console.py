@@ -173,6 +173,7 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     page.get_by_role("tab", name="Graph").click()
     expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")
     expect(page.locator(".graph-panel table.matrix").first).to_contain_text("uav-1")
+    expect(page.locator("canvas.polar")).to_have_attribute("data-gaps", "4", timeout=5_000)  # the ring's 4 gaps
     watched.shot("07b-graph")
     # A killed agent host: its UAVs are never shown as fresh — the word, not only the colour.
     station.system.kill("host-b")

@@ -21,6 +21,7 @@ import { MapView } from "./map";
 import { EventsPanel } from "./panels/events";
 import { GraphPanel } from "./panels/graph";
 import { MissionsPanel } from "./panels/missions";
+import { PolarPlot } from "./panels/polar";
 import type { Plan } from "./replay";
 import { ReplayBar } from "./replaybar";
 import { afterDropped, SessionWatch } from "./resync";
@@ -90,7 +91,8 @@ const form = new SpecForm(api);
 const charts = new Charts([...document.querySelectorAll<HTMLElement>(".chart")], $("chart-key"));
 $("panel-fleet").append(table.root);
 $("panel-events").append(events.root);
-$("panel-graph").append(graph.root);
+const polar = new PolarPlot();
+$("panel-graph").append(polar.root, graph.root);
 $("panel-missions").append(missions.root, el("h3", { text: "New mission" }), form.root);
 const focusUav = (id: string) => {
   if (!map.centreOn(id)) setText($("readout"), `${id} has no position yet`);
@@ -395,6 +397,7 @@ function frame(now: number): void {
     lastSlow = now;
     table.refresh(mission);
     events.render();
+    if (tab === "graph" && mission) polar.draw(store, mission.architecture, ((mission.uavs[0]?.spacing_deg ?? 90) * Math.PI) / 180);
     const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
     const feed = $("feed");
     setText(feed, `feed: ${words}`);
@@ -422,6 +425,13 @@ function frame(now: number): void {
   requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
+
+// Read-only counters for tools (bench/dashboard.py): state frames handled, frames the server dropped.
+(window as unknown as { skyringStats: () => Record<string, number> }).skyringStats = () => ({
+  stateFrames: store.stateFrames,
+  framesDropped: store.framesDropped,
+  uavs: store.ids.length,
+});
 
 applyRole();
 route();

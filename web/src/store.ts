@@ -108,14 +108,17 @@ export class Store {
   framesDropped = 0;
   /** Events fetched by `after_id` after a reconnect or a `dropped` notice. */
   gapsFilled = 0;
+  /** State frames applied since the store was made (bench/dashboard.py reads it; reset keeps counting). */
+  stateFrames = 0;
 
   constructor(private readonly now: () => number = () => performance.now()) {}
 
   /** Forget every UAV, series and event (another mission is shown). */
   reset(): void {
-    const keep = { feed: this.feed, v: Math.max(this.fleetVersion, this.stateVersion, this.eventsVersion) + 1, epoch: this.epoch + 1 };
+    const keep = { feed: this.feed, v: Math.max(this.fleetVersion, this.stateVersion, this.eventsVersion) + 1, epoch: this.epoch + 1, frames: this.stateFrames };
     Object.assign(this, new Store(this.now));
     this.feed = keep.feed;
+    this.stateFrames = keep.frames;
     this.epoch = keep.epoch;
     this.fleetVersion = this.stateVersion = this.eventsVersion = keep.v;
   }
@@ -192,6 +195,7 @@ export class Store {
     }
     this.lastFrameMs = now;
     this.stateVersion += 1;
+    this.stateFrames += 1;
   }
 
   /** The `k`-th newest trail point of UAV `i` (k = 0: the newest), or null. */

@@ -1,0 +1,187 @@
+"""Benchmark of the operator console under load (issue 14): prints one JSON object.
+
+A real ``skyring serve`` (temporary SQLite file, embedded Zenoh router), 1000 UAVs on 2 agent hosts
+(``skyring agent --from-spec``, 500 each, 10 Hz), one ring mission started, and Debian's headless
+Chromium (/usr/bin/chromium, driven by Playwright) showing it for ``--minutes`` minutes. Measured:
+
+- frame time (ms between ``requestAnimationFrame`` callbacks) p50 / p95 / p99 over the window;
+- state frames handled per second (the page's store: ``window.skyringStats()``) and the
+  ``dropped`` notices the server sent (frames dropped for this slow client);
+- the JS heap (CDP ``Runtime.getHeapUsage``) at 1, 3 and 5 minutes (those within the window), and
+  its growth after the first minute (the warm-up);
+- CPU per process (user + system seconds per wall second, /proc): server (with its storage worker),
+  each agent host, Chromium (all its processes).
+
+Targets (issue 14): p95 frame time <= 50 ms, >= 9.5 state frames/s per subscription, heap growth
+< 10 % after warm-up. Not a test: on this 2-core machine shared with other work the numbers move
+with the load average, which the output records.
+
+    python bench/dashboard.py [--minutes 5] [--uavs 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+from playwright.sync_api import sync_playwright
+
+from protocol.mission import MissionSpec
+from tests.integration.system.conftest import ADMIN_TOKEN, System, wait_until
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"]
+TICK = os.sysconf("SC_CLK_TCK")
+RAF = """() => { window.__ft = []; let last = performance.now();
+  function f(now) { window.__ft.push(now - last); last = now; requestAnimationFrame(f); } requestAnimationFrame(f); }"""
+
+
+def ring_spec(n: int) -> MissionSpec:
+    """n UAVs evenly on a circle big enough for ~80 m between neighbours (no separation alerts)."""
+    rd = max(300.0, n * 80.0 / (2 * math.pi))
+    uavs = [{"id": f"d-{i + 1}", "position_m": [rd * math.cos(2 * math.pi * i / n), rd * math.sin(2 * math.pi * i / n)],
+             "heading_rad": 2 * math.pi * i / n + math.pi / 2, "altitude_m": 100.0 + (i % 10) * 10}
+            for i in range(n)]  # fmt: skip
+    return MissionSpec.model_validate({"name": f"dashboard-{n}", "architecture": "ring", "standoff_radius_m": rd,
+                                       "turn_rate_max_radps": 0.3, "uavs": uavs})  # fmt: skip
+
+
+def cpu_s(pids: list[int]) -> float:
+    """User + system CPU seconds of these processes (those still alive)."""
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / TICK
+    return total
+
+
+def children(pid: int) -> list[int]:
+    """``pid`` and every descendant of it."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        with contextlib.suppress(OSError):
+            todo += [int(c) for c in Path(f"/proc/{p}/task/{p}/children").read_text().split()]
+    return out
+
+
+def chromium_pids(exclude: set[int]) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and int(entry.name) not in exclude:
+            try:
+                name = (entry / "stat").read_text().split("(", 1)[1].rsplit(")", 1)[0]
+            except OSError:
+                continue
+            if name.startswith("chrom"):
+                pids.append(int(entry.name))
+    return pids
+
+
+def percentile(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))] if s else math.nan
+
+
+def run(minutes: float, n: int) -> dict[str, Any]:
+    work = Path(tempfile.mkdtemp(prefix="skyring-dashboard-"))
+    spec = ring_spec(n)
+    spec_path = work / "spec.json"
+    spec_path.write_text(spec.model_dump_json())
+    ids = [u.id for u in spec.uavs]
+    sysm = System(work)
+    others = set(chromium_pids(set()))
+    try:
+        sysm.serve()
+        sysm.agents(spec_path, {"host-a": ids[: n // 2], "host-b": ids[n // 2 :]})
+        headers = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+
+        def active() -> int:
+            uavs = httpx.get(sysm.base + "/api/v1/uavs", headers=headers, timeout=30).json()["uavs"]
+            return sum(1 for u in uavs if u["link"] == "active")
+
+        if not wait_until(lambda: active() == n, 180):
+            raise RuntimeError(f"only {active()} of {n} UAVs active: {sysm.all_logs()[-2000:]}")
+        mid = sysm.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()))["id"]
+        sysm.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1.0}, timeout_s=120)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+            page = browser.new_context(viewport={"width": 1600, "height": 900}).new_page()
+            page.goto(f"{sysm.base}/#/mission/{mid}/fleet")
+            page.get_by_label("Access token").fill(ADMIN_TOKEN)
+            page.get_by_role("button", name="Sign in").click()
+            page.wait_for_function(f"() => window.skyringStats && window.skyringStats().uavs >= {n}", timeout=120_000)
+            cdp = page.context.new_cdp_session(page)
+            page.evaluate(RAF)
+            procs = {"server": children(sysm.procs["server"].pid), "host-a": [sysm.procs["host-a"].pid],
+                     "host-b": [sysm.procs["host-b"].pid], "chromium": chromium_pids(others)}  # fmt: skip
+            cpu0 = {k: cpu_s(v) for k, v in procs.items()}
+            s0 = page.evaluate("window.skyringStats()")
+            t0 = time.monotonic()
+            heap: dict[str, float] = {}
+            marks = [m for m in (1, 3, 5) if m <= minutes + 1e-9]
+            while (elapsed := time.monotonic() - t0) < minutes * 60:
+                for m in marks:
+                    if f"{m}min" not in heap and elapsed >= m * 60 - 1:
+                        heap[f"{m}min"] = cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6
+                time.sleep(1.0)
+            for m in marks:
+                heap.setdefault(f"{m}min", cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6)
+            wall = time.monotonic() - t0
+            s1 = page.evaluate("window.skyringStats()")
+            cpu1 = {k: cpu_s(v) for k, v in procs.items()}
+            frames: list[float] = page.evaluate("window.__ft")
+            browser.close()
+        rate = (s1["stateFrames"] - s0["stateFrames"]) / wall
+        growth = (heap[f"{marks[-1]}min"] / heap["1min"] - 1) * 100 if len(marks) > 1 else None
+        ft = {"p50": percentile(frames, 0.5), "p95": percentile(frames, 0.95), "p99": percentile(frames, 0.99)}
+        return {
+            "benchmark": "operator console, live mission",
+            "uavs": n,
+            "agent_hosts": 2,
+            "minutes": minutes,
+            "frames_sampled": len(frames),
+            "frame_time_ms": {k: round(v, 1) for k, v in ft.items()},
+            "frame_time_mean_ms": round(statistics.fmean(frames), 1) if frames else None,
+            "state_frames_per_s": round(rate, 2),
+            "dropped": s1["framesDropped"] - s0["framesDropped"],
+            "js_heap_mb": {k: round(v, 1) for k, v in heap.items()},
+            "heap_growth_after_warmup_pct": None if growth is None else round(growth, 1),
+            "cpu_cores": {k: round((cpu1[k] - cpu0[k]) / wall, 2) for k in procs},
+            "load_average_1min": round(os.getloadavg()[0], 1),
+            "targets": {
+                "p95_frame_ms<=50": ft["p95"] <= 50,
+                "state_frames_per_s>=9.5": rate >= 9.5,
+                "heap_growth<10%": None if growth is None else growth < 10,
+            },
+        }
+    finally:
+        for name in reversed(list(sysm.procs)):
+            sysm.stop(name)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--minutes", type=float, default=5.0, help="measurement window (after the page shows every UAV)")
+    ap.add_argument("--uavs", type=int, default=1000)
+    a = ap.parse_args()
+    if not (a.minutes > 0 and a.uavs >= 2):
+        ap.error("--minutes must be > 0 and --uavs >= 2")
+    print(json.dumps(run(a.minutes, a.uavs), indent=2))
+
+
+if __name__ == "__main__":
+    main()
