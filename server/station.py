@@ -74,6 +74,7 @@ from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
 from server.ingest.source import IngestSource, open_ingest
 from server.ingest.states import GatedStates, LiveBuffer, StateGate
+from server.live.targets import TargetTracks
 from server.services import Services, build_services
 from server.services.events import EventLog
 from server.services.missions import mission_exists
@@ -158,6 +159,8 @@ class Station:
         )
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)
+        self.targets = TargetTracks()
+        self._target_reg = self.bus.on_target_state(self.targets.note)
         self.registry = FleetRegistry(
             stale_after_s=s.stale_after_s, lost_after_s=s.lost_after_s, admit_tokenless=s.fleet_admit_tokenless
         )
@@ -185,6 +188,7 @@ class Station:
             separation_horizontal_m=s.separation_horizontal_m,
             separation_vertical_m=s.separation_vertical_m,
             publish_metrics=self.hub.publish_metrics,
+            targets=self.targets,
         )
         self.worker.start()
         self.worker.submit(self._recover)

@@ -30,8 +30,10 @@
   thread of its own re-reads the tokens (:meth:`ZenohBus.resync`): each one present is reported
   alive again. A UAV whose token went during the outage is judged by its silence (the fleet
   registry). Without ``router_required`` every DELETE is reported at once.
+* Target states: one wildcard subscriber on ``keys.all_target_states`` (the targets' measured
+  tracks); decoded and checked against the key like the UAV states, malformed ones counted.
 
-Both subscriber callbacks run on Zenoh's threads. They decode and call the registered
+The subscriber callbacks run on Zenoh's threads. They decode and call the registered
 callbacks, which must hand the data over through a queue (:class:`server.fleet.inbox.BusInbox`).
 """
 
@@ -53,6 +55,7 @@ from protocol import (
     GcsEvent,
     Keys,
     MalformedCounter,
+    TargetState,
     UavState,
     decode,
     encode,
@@ -68,6 +71,7 @@ from server.bus.base import (
     StateCallbacks,
     StatesCallback,
     StateSource,
+    TargetStateCallback,
 )
 from server.bus.router_link import RouterLinkState, RouterWatch
 
@@ -153,6 +157,8 @@ class ZenohBus:
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive_uavs, self._on_alive_sample, history=True
         )
+        self._targets = CallbackList("target state")
+        self._target_sub = session.declare_subscriber(keys.all_target_states, self._on_target_sample)
 
     # -- commands ---------------------------------------------------------------------------
     def send_command(self, uav_id: str, command: Command, timeout_s: float) -> CommandReply | BusError:
@@ -196,6 +202,20 @@ class ZenohBus:
         """UAV ids whose liveliness token exists now (as last reported)."""
         with self._alive_lock:
             return set(self._alive)
+
+    def on_target_state(self, callback: TargetStateCallback) -> Registration:
+        return self._targets.add(callback)
+
+    def _on_target_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            state = decode(sample.payload.to_bytes(), TargetState)
+            if self.keys.parse_target_state(key) != state.target_id:
+                raise DecodeError(f"target_id {state.target_id!r} does not match its key")
+        except DecodeError as e:
+            self.malformed.record(key, e.reason)
+            return
+        self._targets.call(state)
 
     def _on_alive_sample(self, sample: zenoh.Sample) -> None:
         uav_id = self.keys.parse_alive_uav(sample.key_expr)
@@ -286,6 +306,8 @@ class ZenohBus:
         self._closed = True
         with contextlib.suppress(zenoh.ZError):
             self._alive_sub.undeclare()  # type: ignore[no-untyped-call]
+        with contextlib.suppress(zenoh.ZError):
+            self._target_sub.undeclare()  # type: ignore[no-untyped-call]
         if self._own_states is not None:
             self._own_states.close()
         with contextlib.suppress(zenoh.ZError):

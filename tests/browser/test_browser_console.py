@@ -9,6 +9,7 @@ move (the map's pixels change), the charts get points, one UAV is held and the m
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import time
 
@@ -25,6 +26,7 @@ def test_a_bad_token_shows_the_reason(watched: Watched) -> None:
     page = watched.page
     watched.expected.append(("/api/v1/missions", 401))
     expect(page.get_by_role("button", name="Sign in")).to_be_visible()
+    watched.expected.append(("/api/v1/whoami", 401))
     watched.sign_in("skr_nope_not-a-real-token")
     expect(page.locator("#signin-msg")).to_contain_text("Sign-in refused: invalid token", timeout=10_000)
     expect(page.locator("#role")).to_have_text("not signed in")
@@ -92,6 +94,28 @@ def test_an_infeasible_field_shows_its_reason(watched: Watched, station: Station
     assert api(station, "GET", f"/api/v1/missions/{made}", "viewer").status_code == 404
 
 
+def test_a_preset_fills_the_form_and_the_fleet_view_lists_free_uavs(watched: Watched, station: Station) -> None:
+    page = watched.page
+    watched.sign_in(station.tokens["viewer"])
+    expect(page.locator("#role")).to_have_text("signed in as viewer", timeout=10_000)
+    page.get_by_role("tab", name="Missions").click()
+    preset = page.get_by_label("Preset")
+    expect(preset.locator("option", has_text="paper-2uav-moving")).to_have_count(1, timeout=10_000)
+    preset.select_option("paper-2uav-moving")
+    expect(page.get_by_label("Architecture")).to_have_value("chain")
+    expect(page.get_by_label("Ordering")).to_have_value("as_listed")
+    expect(page.get_by_label("Target velocity vx vy (m/s (ENU))")).to_have_value("5 0")
+    expect(page.get_by_label("Adaptive estimator")).to_be_checked()
+    assert page.locator("#f-uavs").input_value().splitlines()[0] == "uav-1 -600 400 0 100"
+    expect(page.locator(".feas")).to_contain_text("feasible: spacing", timeout=10_000)
+    # The draft's UAVs fly no mission: the station's fleet view lists them, each with its link.
+    for u in UAVS:
+        expect(page.locator(f'.free-uavs li[data-id="{u}"]')).to_contain_text("active", timeout=10_000)
+    watched.shot("03b-preset-and-free-uavs")
+    # The console logged in without a token in any URL: subprotocol (conftest checks the socket URLs).
+    assert watched.sockets and all(u.endswith("/api/v1/ws") for u in watched.sockets), watched.sockets
+
+
 def _map_digest(watched: Watched) -> str:
     return hashlib.sha256(watched.page.locator("#map").screenshot()).hexdigest()
 
@@ -128,6 +152,12 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
         shown = page.locator(f'.trow[data-id="{u}"] .c-radius_error_m').inner_text()
         assert shown != "–", f"no radius error for {u}"
         assert abs(float(shown) - metrics["radius_error_m"][u]) < 60, (u, shown, metrics["radius_error_m"][u])
+    # The target's measured state (the target process publishes it): in the live metrics, and on the map.
+    measured = metrics.get("target")
+    assert measured is not None and measured["target_id"] == "target-1", metrics.get("target")
+    assert wait_until(lambda: page.locator("#map").get_attribute("data-measured-target") is not None, 10)
+    mx, my = (float(v) for v in (page.locator("#map").get_attribute("data-measured-target") or "").split())
+    assert abs(mx - measured["x_m"]) < 60 and abs(my - measured["y_m"]) < 60, (mx, my, measured)
     watched.shot("05-running-map-charts")
 
     page.get_by_role("checkbox", name="select uav-2").check()
@@ -143,12 +173,8 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     page.get_by_role("tab", name="Graph").click()
     expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")
     expect(page.locator(".graph-panel table.matrix").first).to_contain_text("uav-1")
+    expect(page.locator("canvas.polar")).to_have_attribute("data-gaps", "4", timeout=5_000)  # the ring's 4 gaps
     watched.shot("07b-graph")
-    page.get_by_role("tab", name="Events").click()
-    history = page.locator(".events li")
-    expect(history.filter(has_text="mission.started").first).to_be_visible(timeout=10_000)
-    watched.shot("07c-events")
-
     # A killed agent host: its UAVs are never shown as fresh — the word, not only the colour.
     station.system.kill("host-b")
     page.get_by_role("tab", name="Fleet").click()
@@ -156,13 +182,16 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
         expect(page.locator(f'.trow[data-id="{u}"] .c-link')).to_contain_text("lost", timeout=10_000)
     expect(page.locator(".chips")).to_contain_text("2 lost")
     watched.shot("07d-host-killed")
-    # The loss events name their UAV: a click centres the map on it (a clean start raises no alert
-    # naming a UAV, so the first such events are these).
+
+    # The events name UAVs (since no constraint alert is raised before t0 any more, the first
+    # events that name one are the killed host's uav.lost): a click centres the map on it.
     page.get_by_role("tab", name="Events").click()
-    expect(page.locator(".events li button", has_text="uav-3").first).to_be_visible(timeout=10_000)
+    history = page.locator(".events li")
+    expect(history.filter(has_text="mission.started").first).to_be_visible(timeout=10_000)
+    expect(page.locator(".events li button").first).to_be_visible(timeout=15_000)
     page.locator(".events li button", has_text="uav-3").first.click()
     expect(page.locator("#follow")).not_to_be_checked()  # centred on the UAV, no longer following
-    watched.shot("07e-events-loss")
+    watched.shot("07c-events")
 
     page.get_by_role("tab", name="Missions").click()
     page.get_by_role("button", name="Abort mission").click()
@@ -172,6 +201,60 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     r = api(station, "GET", f"/api/v1/missions/{station.mission_id}", "viewer")
     assert r.json()["state"] == "aborted"
     watched.shot("08-aborted")
+
+
+def test_replay_seeks_to_an_event_and_the_uavs_jump_to_their_stored_positions(
+    watched: Watched, station: Station
+) -> None:
+    """The mission flown (and aborted) above, replayed from its stored telemetry."""
+    page = watched.page
+    mid = station.mission_id
+    page.goto(f"{station.base}/#/mission/{mid}/fleet")
+    watched.sign_in(station.tokens["viewer"])
+    expect(page.locator("#mission-title")).to_contain_text("aborted", timeout=10_000)
+    page.get_by_role("button", name="Replay").click()
+    bar = page.get_by_role("toolbar", name="Replay")
+    expect(bar.locator(".replay-badge")).to_have_text("REPLAY")
+    expect(bar).to_contain_text("frames every", timeout=20_000)
+    step = float(re.search(r"frames every ([0-9.]+) s", bar.inner_text())[1])  # type: ignore[index]
+    assert 0.1 <= step <= 1.0, step  # about the UAVs' own sample interval (time scale 5)
+    jump = page.get_by_label("Jump to event")
+    lost = jump.locator("option", has_text="uav.lost").first
+    t_event = float(lost.get_attribute("value") or "nan")
+    jump.select_option(value=lost.get_attribute("value"))
+    expect(bar.locator(".replay-clock")).to_contain_text("t = ", timeout=5_000)
+    shown_t = float(bar.locator(".replay-clock").inner_text().split()[2])
+    assert abs(shown_t - t_event) <= step + 1e-9, (shown_t, t_event)
+    # The table shows each UAV's newest stored sample at that instant: r - r_d from the frames API's range_m.
+    span = api(station, "GET", f"/api/v1/missions/{mid}/telemetry/span", "viewer").json()
+    frames = api(station, "GET", f"/api/v1/missions/{mid}/telemetry/frames?since_s={span['first_t_s']}"
+                 f"&until_s={t_event}&step_s={step}", "viewer").json()  # fmt: skip
+    assert frames["t_s"][-1] <= t_event < frames["t_s"][-1] + step + 1e-9, (frames["t_s"][-1], t_event)
+    cols = frames["columns"]
+    for u in UAVS[:2]:  # on host-a: flying throughout (uav-2 held: its samples have no range)
+        j = frames["uav_ids"].index(u)
+        k = max(i for i, x in enumerate(cols["x_m"][j]) if x is not None)  # its newest sample
+        r = cols["range_m"][j][k]
+        r = math.hypot(cols["x_m"][j][k], cols["y_m"][j][k]) if r is None else r  # target at (0, 0)
+        cell = page.locator(f'.trow[data-id="{u}"] .c-radius_error_m')
+        expect(cell).to_have_text(f"{r - 300.0:.2f}", timeout=5_000)
+    expect(page.locator(".events li").filter(has_text="uav.lost").first).to_be_attached()
+    watched.shot("12-replay-at-event")
+    before = _map_digest(watched)
+
+    # Seek to the first frame: the UAVs jump back to their start; then play at 50x.
+    page.get_by_label("Replay time").fill("0")
+    expect(bar.locator(".replay-clock")).to_contain_text(f"t = {span['first_t_s']:.1f} s", timeout=5_000)
+    assert _map_digest(watched) != before, "the map did not change after a seek"
+    watched.shot("13-replay-start")
+    page.get_by_label("Replay speed").select_option("50")
+    bar.get_by_role("button", name="Play", exact=True).click()
+    assert wait_until(lambda: float(bar.locator(".replay-clock").inner_text().split()[2]) > span["first_t_s"] + 10, 15)
+    bar.get_by_role("button", name="Pause").click()
+    page.get_by_role("tab", name="Graph").click()
+    expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")  # the plan is kept
+    bar.get_by_role("button", name="Exit replay").click()
+    expect(bar).to_be_hidden()
 
 
 def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watched: Watched, station: Station) -> None:
@@ -185,6 +268,9 @@ def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watch
     ]
     watched.sign_in(station.tokens["viewer"])
     expect(page.locator("#feed")).to_have_text("feed: live", timeout=15_000)
+    session = page.locator("#session")
+    expect(session).to_contain_text("server session ", timeout=10_000)
+    expect(session).not_to_contain_text("restarted")
     station.system.stop("server")
     expect(page.locator("#feed")).to_contain_text("reconnecting (attempt", timeout=15_000)
     expect(page.locator("#ready")).to_contain_text("server not ready", timeout=15_000)
@@ -192,4 +278,6 @@ def test_the_feed_says_it_reconnects_and_comes_back_after_a_server_restart(watch
     station.system.serve()
     expect(page.locator("#feed")).to_have_text("feed: live", timeout=40_000)
     expect(page.locator("#ready")).to_have_text("server ready", timeout=15_000)
+    # A new session id: the console tells a restarted server from a reconnect.
+    expect(session).to_contain_text("(restarted 1×)", timeout=10_000)
     watched.shot("11-server-back")

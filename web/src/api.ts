@@ -5,6 +5,8 @@
  * radians from +x CCW, mission seconds `t_s`).
  */
 
+import type { FramesPage } from "./replay";
+
 export type Role = "viewer" | "operator" | "admin";
 export type MissionState = "draft" | "assigned" | "running" | "completed" | "aborted";
 export type Link = "active" | "stale" | "lost";
@@ -46,6 +48,8 @@ export interface Graph {
 }
 
 export interface MissionEvent {
+  /** Store id (grows as events are stored); absent on an event an operation only emitted. */
+  id?: number;
   type: string;
   mission_id: string | null;
   detail: Record<string, unknown>;
@@ -68,6 +72,52 @@ export interface Feasibility {
   figures?: Record<string, number>;
   slot_order?: string[];
   spacing_deg?: number;
+  predicted_convergence?: Prediction | null;
+}
+
+/** `predicted_convergence` of POST /feasibility (docs/control_laws.md "Predicted convergence"). */
+export interface Prediction {
+  lambda_min: number;
+  rate_per_s: number;
+  multiplicity: number;
+  capture_s: number;
+  spacing_s: number;
+  total_s: number;
+  initial_error_max_deg: number;
+  stationary_target: boolean;
+}
+
+/** Words for a prediction: the total, the slowest mode, and whether the derivation covers the spec. */
+export function predictionWords(p: Prediction | null | undefined): string {
+  if (!p) return "";
+  const guide = p.stationary_target ? "" : " (moving target or wind: a rough guide)";
+  return `predicted spacing convergence ≈ ${p.total_s.toFixed(0)} s (slowest mode λ = ${p.lambda_min.toFixed(3)}, ${p.rate_per_s.toFixed(4)} 1/s${p.multiplicity > 1 ? `, ×${p.multiplicity}` : ""})${guide}`;
+}
+
+export interface Uav {
+  uav_id: string;
+  link: Link | null;
+  mode: string | null;
+  mission_id: string | null;
+  missions: string[];
+}
+
+export interface Whoami {
+  name: string;
+  role: Role;
+  token_id: string | null;
+}
+
+export interface Preset {
+  name: string;
+  duration_s: number;
+  spec: Record<string, unknown>;
+}
+
+export interface WsTicket {
+  ticket: string;
+  expires_in_s: number;
+  expires_at_ns: number;
 }
 
 export interface Readiness {
@@ -155,8 +205,31 @@ export class Api {
   graph(id: string): Promise<Graph> {
     return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/graph`);
   }
-  events(id: string, limit = 1000): Promise<{ events: MissionEvent[] }> {
-    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/events?limit=${limit}`);
+  /** A mission's events in time order; `afterId`: only those stored after that event (gap fill). */
+  events(id: string, limit = 1000, afterId: number | null = null): Promise<{ events: MissionEvent[] }> {
+    const after = afterId === null ? "" : `&after_id=${afterId}`;
+    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/events?limit=${limit}${after}`);
+  }
+  uavs(): Promise<{ uavs: Uav[] }> {
+    return this.request("GET", "/api/v1/uavs");
+  }
+  /** The stored time span of a mission's telemetry. */
+  span(id: string): Promise<{ first_t_s: number | null; last_t_s: number | null; samples: number; uav_ids: string[] }> {
+    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/telemetry/span`);
+  }
+  /** Aligned replay frames (one page: follow `next_since_s`). */
+  frames(id: string, sinceS: number, untilS: number, stepS: number): Promise<FramesPage> {
+    return this.request("GET", `/api/v1/missions/${encodeURIComponent(id)}/telemetry/frames?since_s=${sinceS}&until_s=${untilS}&step_s=${stepS}`);
+  }
+  whoami(): Promise<Whoami> {
+    return this.request("GET", "/api/v1/whoami");
+  }
+  presets(): Promise<{ presets: Preset[] }> {
+    return this.request("GET", "/api/v1/presets");
+  }
+  /** A one-use WebSocket ticket (valid 30 s), for a token that is not a valid subprotocol word. */
+  wsTicket(): Promise<WsTicket> {
+    return this.request("POST", "/api/v1/ws-tickets");
   }
   command(uavId: string, op: UavOp): Promise<CommandResult> {
     return this.request("POST", `/api/v1/uavs/${encodeURIComponent(uavId)}/commands`, { op });

@@ -1,11 +1,18 @@
 /**
  * The console's shell: sign-in, the header's honest states (feed, readiness, role), the hash
  * route (`#/mission/<id>/<tab>`), the render loop and the wiring between the modules. The
- * network (feed worker, REST polls) writes the store; the render loop reads it: the map every
+ * network (feed worker, REST answers) writes the store; the render loop reads it: the map every
  * animation frame, the table, events and status four times a second, the charts twice.
+ *
+ * Nothing about missions or the fleet is polled: the station channel (`subscribe_station`)
+ * says when a mission's lifecycle or a free UAV's link changed, the mission channel when the
+ * open mission's formation did, and each such event fetches what it changed. After a
+ * reconnect or a `dropped` notice the events gap is filled with `after_id`; a new
+ * `session_id` (a restarted server) reloads everything (resync.ts). Only `/readyz` is polled.
  */
 import "./style.css";
-import { Api, ApiError, type Mission, type MissionEvent, type Role } from "./api";
+import { Api, ApiError, type Mission, type MissionEvent, type Prediction, predictionWords, type Role } from "./api";
+import { CatchUp } from "./catchup";
 import { Charts, type WindowS } from "./charts";
 import { el, guard, setText } from "./dom";
 import type { WorkerIn, WorkerOut } from "./feed/frames";
@@ -14,7 +21,11 @@ import { MapView } from "./map";
 import { EventsPanel } from "./panels/events";
 import { GraphPanel } from "./panels/graph";
 import { MissionsPanel } from "./panels/missions";
-import { clearToken, loadToken, NEEDS, probeRole, refusal, saveToken } from "./session";
+import { PolarPlot } from "./panels/polar";
+import type { Plan } from "./replay";
+import { ReplayBar } from "./replaybar";
+import { afterDropped, SessionWatch } from "./resync";
+import { clearToken, loadToken, NEEDS, refusal, saveToken, whoami } from "./session";
 import { SpecForm } from "./specform";
 import { Store } from "./store";
 import { FleetTable } from "./table";
@@ -25,6 +36,8 @@ type Tab = (typeof TABS)[number];
 
 let token: string | null = loadToken(sessionStorage);
 let role: Role | null = null;
+let who = "";
+const sessionWatch = new SessionWatch();
 const api = new Api(() => token);
 const store = new Store();
 let mission: Mission | null = null;
@@ -51,11 +64,35 @@ const table = new FleetTable(store, api, confirmDialog);
 const events = new EventsPanel(store);
 const graph = new GraphPanel();
 const missions = new MissionsPanel(api, confirmDialog);
+const replay = new ReplayBar(store, api, replayPlan);
+document.querySelector(".mapwrap")!.before(replay.root);
+replay.onSeek = () => charts.update(store, mission?.spec ?? null, [...table.selected], true);
+replay.onExit = () => {
+  const id = missionId;
+  missionId = null;
+  if (id) void openMission(id); // live again, from the store's present
+};
+$("replay").addEventListener("click", () => {
+  if (missionId && !replay.active) void replay.enter(missionId);
+});
+
+/** What a replay needs of the open mission's plan: architecture, circle, θ_d, slots, target track. */
+function replayPlan(): Plan | null {
+  if (!mission) return null;
+  const sp = mission.spec as { standoff_radius_m?: number; target?: { position_m?: number[]; velocity_mps?: number[] }; uavs?: unknown[] };
+  const p = sp.target?.position_m ?? [0, 0];
+  const v = sp.target?.velocity_mps ?? [0, 0];
+  const n = mission.uavs.filter((u) => u.active).length || (sp.uavs?.length ?? 0);
+  const theta = mission.uavs[0]?.spacing_deg;
+  return { architecture: mission.architecture, radius_m: Number(sp.standoff_radius_m) || 0, spacing_rad: ((theta ?? 360 / Math.max(1, n)) * Math.PI) / 180, target: { x: p[0], y: p[1], vx: v[0], vy: v[1] } };
+}
+const catchUp = new CatchUp(api, store, () => missionId, (free) => missions.showFree(free));
 const form = new SpecForm(api);
 const charts = new Charts([...document.querySelectorAll<HTMLElement>(".chart")], $("chart-key"));
 $("panel-fleet").append(table.root);
 $("panel-events").append(events.root);
-$("panel-graph").append(graph.root);
+const polar = new PolarPlot();
+$("panel-graph").append(polar.root, graph.root);
 $("panel-missions").append(missions.root, el("h3", { text: "New mission" }), form.root);
 const focusUav = (id: string) => {
   if (!map.centreOn(id)) setText($("readout"), `${id} has no position yet`);
@@ -80,9 +117,13 @@ function applyRole(): void {
   missions.setWriteReason(write);
   form.setWriteReason(write);
   setText($("role"), role ? `signed in as ${role}` : "not signed in");
+  $("role").title = role ? `token ${who}` : "";
   $("signin").hidden = role !== null;
   $("signout").hidden = role === null;
-  if (role) form.schedule();
+  if (role) {
+    form.schedule();
+    void form.loadPresets();
+  }
 }
 
 async function signIn(candidate: string): Promise<void> {
@@ -91,7 +132,9 @@ async function signIn(candidate: string): Promise<void> {
   const previous = token;
   token = candidate;
   try {
-    role = await probeRole(api);
+    const w = await whoami(api);
+    role = w.role;
+    who = w.name;
   } catch (e) {
     token = previous;
     role = null;
@@ -106,7 +149,7 @@ async function signIn(candidate: string): Promise<void> {
   applyRole();
   connectFeed();
   route(); // a mission named in the hash wins over the automatic pick
-  await refreshMissions();
+  await Promise.all([refreshMissions(), catchUp.refreshFree()]);
 }
 
 function signOut(): void {
@@ -140,18 +183,51 @@ function connectFeed(): void {
     worker.onmessage = (ev: MessageEvent<WorkerOut>) => onFeed(ev.data);
   }
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  // Browsers cannot set headers on a WebSocket: the API takes ?token= (docs/api.md); it is
-  // never put in the page's own URL.
-  post({ cmd: "connect", url: `${proto}//${location.host}/api/v1/ws?token=${encodeURIComponent(token ?? "")}` });
+  // The token goes as a subprotocol (or buys a one-use ticket): never in a URL (worker.ts).
+  post({ cmd: "station", on: true });
+  post({ cmd: "connect", url: `${proto}//${location.host}/api/v1/ws`, token: token ?? "" });
   if (missionId) post({ cmd: "subscribe", mission_id: missionId, max_rate_hz: 10 });
 }
 
+/** The feed is live again: what to fetch depends on whether the server is the same one (resync.ts). */
+function onLive(sessionId: string, serverTimeNs: number): void {
+  const how = sessionWatch.live(sessionId, serverTimeNs, Date.now());
+  if (how === "first") return; // signIn and openMission fetch everything
+  void refreshMissions();
+  void catchUp.refreshFree();
+  if (!missionId) return;
+  if (how === "restart") {
+    void refreshMission(true);
+    void catchUp.loadEvents(missionId);
+  } else void catchUp.fillEvents(missionId);
+}
+
+function onStationEvent(e: MissionEvent): void {
+  if (e.type.startsWith("mission.")) {
+    void refreshMissions();
+    if (e.mission_id === missionId) void refreshMission(true);
+    if (/^mission\.(started|completed|aborted|recovered|replanned)/.test(e.type)) void catchUp.refreshFree();
+    return;
+  }
+  catchUp.onFreeUavEvent(e);
+}
+
 function onFeed(m: WorkerOut): void {
-  if (m.kind === "status") store.feed = m.status;
-  else if (m.kind === "dropped") store.framesDropped += m.count;
+  if (m.kind === "status") {
+    store.feed = m.status;
+    if (m.status.state === "live") onLive(m.status.session_id, m.status.server_time_ns);
+  } else if (m.kind === "dropped") {
+    store.framesDropped += m.count;
+    const act = afterDropped(m, missionId);
+    if (act.fillEvents && missionId) void catchUp.fillEvents(missionId);
+    if (act.reloadStation) {
+      void refreshMissions();
+      void catchUp.refreshFree();
+    }
+  } else if (m.kind === "station_event") onStationEvent(m.event as unknown as MissionEvent);
   else if (m.kind === "info") {
     if (m.op === "error") feedError = JSON.parse(m.detail).detail ?? m.detail;
-  } else if (m.mission_id !== missionId) return;
+  } else if (m.mission_id !== missionId || replay.active) return; // a replay shows stored data only
   else if (m.kind === "state") store.applyState(m.cols);
   else if (m.kind === "metrics") store.applyMetrics(m.metrics);
   else if (m.kind === "event") {
@@ -206,6 +282,7 @@ async function refreshMission(withGraph = false): Promise<void> {
     const tp = (m.spec.target as { position_m?: [number, number] } | undefined)?.position_m;
     map.plannedTarget = tp ? { x: tp[0], y: tp[1] } : null;
     map.emptyText = m.state === "draft" ? `mission ${m.id} is a draft: no UAV flies it yet (start it in Missions)` : `waiting for the first state of mission ${m.id}`;
+    if (predicted.key !== `${m.id}:${m.uavs.length}`) void predict(m);
     if (withGraph || map.edges.length === 0) {
       const g = await api.graph(id);
       map.edges = g.edges;
@@ -220,7 +297,25 @@ async function refreshMission(withGraph = false): Promise<void> {
   renderMission();
 }
 
+/** The open mission's predicted convergence (POST /feasibility of the spec it flies), once per formation. */
+let predicted: { key: string; p: Prediction | null } = { key: "", p: null };
+async function predict(m: Mission): Promise<void> {
+  predicted = { key: `${m.id}:${m.uavs.length}`, p: null };
+  try {
+    predicted.p = (await api.feasibility(m.spec)).predicted_convergence ?? null;
+  } catch {
+    /* shown as unknown */
+  }
+}
+
+function convergenceWords(): string {
+  const m = store.metrics;
+  const at = typeof m?.converged_at_s === "number" ? `measured: converged at t = ${m.converged_at_s.toFixed(0)} s` : "measured: not converged yet";
+  return predicted.p ? `${predictionWords(predicted.p)}; ${at}` : "";
+}
+
 async function openMission(id: string): Promise<void> {
+  if (replay.active && id !== missionId) replay.exit();
   if (missionId && missionId !== id) post({ cmd: "unsubscribe", mission_id: missionId });
   missionId = id;
   mission = null;
@@ -228,11 +323,7 @@ async function openMission(id: string): Promise<void> {
   store.reset();
   post({ cmd: "subscribe", mission_id: id, max_rate_hz: 10 });
   await refreshMission(true);
-  try {
-    for (const e of (await api.events(id, 1000)).events) store.applyEvent(e);
-  } catch {
-    /* the feed still delivers new events */
-  }
+  await catchUp.loadEvents(id);
 }
 
 function renderMission(): void {
@@ -294,21 +385,19 @@ async function pollReady(): Promise<void> {
   }
 }
 setInterval(() => void pollReady(), 3000);
-setInterval(() => {
-  void refreshMission();
-  void refreshMissions();
-}, 4000);
 void pollReady();
 
 let lastSlow = 0;
 let lastCharts = 0;
 function frame(now: number): void {
+  replay.tick(now);
   map.draw(now);
   follow.checked = map.follow;
   if (now - lastSlow > 250) {
     lastSlow = now;
     table.refresh(mission);
     events.render();
+    if (tab === "graph" && mission) polar.draw(store, mission.architecture, ((mission.uavs[0]?.spacing_deg ?? 90) * Math.PI) / 180);
     const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
     const feed = $("feed");
     setText(feed, `feed: ${words}`);
@@ -322,7 +411,12 @@ function frame(now: number): void {
     dr.hidden = store.framesDropped === 0;
     setText(dr, `frames dropped: ${store.framesDropped}`);
     setText($("feed-error"), feedError ? `server said: ${feedError}` : "");
+    const ses = $("session");
+    setText(ses, sessionWatch.words());
+    ses.className = `pill ${sessionWatch.restarts ? "warn" : "muted"}`;
+    ses.title = sessionWatch.sessionId ? `server session id ${sessionWatch.sessionId}${store.gapsFilled ? `; ${store.gapsFilled} events gap-filled` : ""}` : "";
     setText($("tline"), Number.isFinite(store.lastT) ? `t = ${store.lastT.toFixed(1)} s` : "t = –");
+    setText($("convergence"), convergenceWords());
   }
   if (now - lastCharts > 500) {
     lastCharts = now;
@@ -331,6 +425,13 @@ function frame(now: number): void {
   requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
+
+// Read-only counters for tools (bench/dashboard.py): state frames handled, frames the server dropped.
+(window as unknown as { skyringStats: () => Record<string, number> }).skyringStats = () => ({
+  stateFrames: store.stateFrames,
+  framesDropped: store.framesDropped,
+  uavs: store.ids.length,
+});
 
 applyRole();
 route();

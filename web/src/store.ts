@@ -7,7 +7,8 @@
  * Link (STYLE "Liveness"): a UAV is *active*, *stale* after 1 s without a sample, *lost*
  * after 3 s, counted on this page's clock from the sample's arrival; the server's word
  * (uav.stale / uav.lost events, the mission's link) can only make it worse, never fresher, so
- * a stale UAV is never drawn as fresh.
+ * a stale UAV is never drawn as fresh. In a replay (`replayAt` set) the age is the replayed
+ * mission time minus the sample's `t_s`.
  */
 import type { Link, MissionEvent } from "./api";
 import type { StateColumns } from "./feed/frames";
@@ -26,6 +27,19 @@ export interface Alert {
   uav_ids: string[];
   detail: string;
   raised_at_s: number;
+}
+
+export const TARGET_TRACK = 600;
+
+export interface MeasuredTarget {
+  target_id: string;
+  t_s: number;
+  x: number;
+  y: number;
+  vx: number;
+  vy: number;
+  offset_m: number;
+  age_s: number;
 }
 
 export function alertKey(kind: string, uavIds: string[]): string {
@@ -62,6 +76,10 @@ export class Store {
   count = new Float64Array(0);
 
   target: { x: number; y: number } | null = null;
+  /** The target's measured state (live metrics `target`; docs/api.md), null until the target is heard. */
+  measured: MeasuredTarget | null = null;
+  /** The measured track: its last TARGET_TRACK positions (ENU m), oldest first. */
+  measuredTrack: [number, number][] = [];
   lastT = NaN;
   lastFrameMs = NaN;
   stateVersion = 0;
@@ -77,21 +95,30 @@ export class Store {
   metrics: Record<string, unknown> | null = null;
 
   events: MissionEvent[] = [];
+  /** The newest store id among the events held (-1: none): where a gap fill starts (`after_id`). */
+  lastEventId = -1;
   private eventKeys = new Set<string>();
   eventsVersion = 0;
   alerts = new Map<string, Alert>();
 
   feed: FeedStatus = { state: "closed", reason: "not signed in" };
+  /** Replay (replaybar.ts): the mission time shown; links and ages are then judged on it, not on this page's clock. */
+  replayAt: number | null = null;
   dropped = 0;
   framesDropped = 0;
+  /** Events fetched by `after_id` after a reconnect or a `dropped` notice. */
+  gapsFilled = 0;
+  /** State frames applied since the store was made (bench/dashboard.py reads it; reset keeps counting). */
+  stateFrames = 0;
 
   constructor(private readonly now: () => number = () => performance.now()) {}
 
   /** Forget every UAV, series and event (another mission is shown). */
   reset(): void {
-    const keep = { feed: this.feed, v: Math.max(this.fleetVersion, this.stateVersion, this.eventsVersion) + 1, epoch: this.epoch + 1 };
+    const keep = { feed: this.feed, v: Math.max(this.fleetVersion, this.stateVersion, this.eventsVersion) + 1, epoch: this.epoch + 1, frames: this.stateFrames };
     Object.assign(this, new Store(this.now));
     this.feed = keep.feed;
+    this.stateFrames = keep.frames;
     this.epoch = keep.epoch;
     this.fleetVersion = this.stateVersion = this.eventsVersion = keep.v;
   }
@@ -168,6 +195,7 @@ export class Store {
     }
     this.lastFrameMs = now;
     this.stateVersion += 1;
+    this.stateFrames += 1;
   }
 
   /** The `k`-th newest trail point of UAV `i` (k = 0: the newest), or null. */
@@ -195,10 +223,26 @@ export class Store {
       const sep = typeof m.min_separation_m === "number" ? m.min_separation_m : NaN;
       this.minSep.push(t, [sep]);
     }
+    this.applyMeasuredTarget(m.target);
     if (Array.isArray(m.alerts)) {
       this.alerts.clear();
       for (const a of m.alerts as Record<string, unknown>[]) this.noteAlert(a);
       this.eventsVersion += 1;
+    }
+  }
+
+  private applyMeasuredTarget(v: unknown): void {
+    if (!v || typeof v !== "object") return;
+    const d = v as Record<string, unknown>;
+    const n = (k: string) => (typeof d[k] === "number" ? (d[k] as number) : NaN);
+    const t = n("t_s");
+    if (!Number.isFinite(n("x_m")) || !Number.isFinite(n("y_m"))) return;
+    const fresh = this.measured === null || t !== this.measured.t_s;
+    this.measured = { target_id: String(d.target_id ?? "?"), t_s: t, x: n("x_m"), y: n("y_m"), vx: n("vx_mps"), vy: n("vy_mps"), offset_m: n("offset_m"), age_s: n("age_s") };
+    if (fresh) {
+      this.measuredTrack.push([this.measured.x, this.measured.y]);
+      if (this.measuredTrack.length > TARGET_TRACK) this.measuredTrack.splice(0, this.measuredTrack.length - TARGET_TRACK);
+      this.stateVersion += 1;
     }
   }
 
@@ -211,11 +255,17 @@ export class Store {
 
   /** One mission event (WebSocket or `GET .../events`): history, alerts, the server's link word. */
   applyEvent(e: MissionEvent): void {
-    // The history (GET) and the feed overlap for a moment after a subscribe: each event once.
-    const key = `${e.type}|${e.stamp_ns}|${e.t_s}|${JSON.stringify(e.detail ?? {})}`;
+    // The history (GET), a gap fill and the feed overlap: each event once (by its store id when it has one).
+    const key = typeof e.id === "number" ? `#${e.id}` : `${e.type}|${e.stamp_ns}|${e.t_s}|${JSON.stringify(e.detail ?? {})}`;
     if (this.eventKeys.has(key)) return;
     this.eventKeys.add(key);
-    this.events.push(e);
+    if (typeof e.id === "number" && e.id < this.lastEventId) {
+      // a filled gap: keep the history in store order
+      let j = this.events.length;
+      while (j > 0 && !((this.events[j - 1].id ?? -1) < e.id)) j--;
+      this.events.splice(j, 0, e);
+    } else this.events.push(e);
+    if (typeof e.id === "number" && e.id > this.lastEventId) this.lastEventId = e.id;
     if (this.events.length > MAX_EVENTS) {
       this.events.splice(0, this.events.length - MAX_EVENTS);
       if (this.eventKeys.size > 2 * MAX_EVENTS) this.eventKeys = new Set([...this.eventKeys].slice(-MAX_EVENTS));
@@ -234,7 +284,7 @@ export class Store {
 
   /** The link of UAV `i` now: the worse of its sample age and the server's word. */
   link(i: number, nowMs = this.now()): Link {
-    const age = nowMs - this.arrivedMs[i];
+    const age = this.replayAt !== null ? (this.replayAt - this.t[i]) * 1000 : nowMs - this.arrivedMs[i];
     let l: Link = !Number.isFinite(age) || age > LOST_MS ? "lost" : age > STALE_MS ? "stale" : "active";
     const s = this.serverLink[i];
     if (s !== null && LINK_RANK[s] > LINK_RANK[l]) l = s;
@@ -243,6 +293,7 @@ export class Store {
 
   /** Seconds since UAV `i`'s last sample arrived (Infinity when never). */
   ageS(i: number, nowMs = this.now()): number {
+    if (this.replayAt !== null) return Number.isFinite(this.t[i]) ? Math.max(0, this.replayAt - this.t[i]) : Infinity;
     const a = this.arrivedMs[i];
     return Number.isFinite(a) ? (nowMs - a) / 1000 : Infinity;
   }
