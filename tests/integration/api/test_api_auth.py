@@ -41,6 +41,8 @@ ROUTES: list[tuple[str, str, Any, str]] = [
     ("GET", "/api/v1/missions/{m}/graph", None, "viewer"),
     ("GET", "/api/v1/missions/{m}/telemetry", None, "viewer"),
     ("GET", "/api/v1/missions/{m}/telemetry.csv", None, "viewer"),
+    ("GET", "/api/v1/missions/{m}/telemetry/span", None, "viewer"),
+    ("GET", "/api/v1/missions/{m}/telemetry/frames", None, "viewer"),
     ("GET", "/api/v1/missions/{m}/metrics", None, "viewer"),
     ("GET", "/api/v1/missions/{m}/events", None, "viewer"),
     ("GET", "/api/v1/uavs", None, "viewer"),
