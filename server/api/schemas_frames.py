@@ -22,6 +22,20 @@ class TelemetrySpanOut(BaseModel):
     samples: int
     uav_ids: list[str] = Field(description="every UAV with a stored sample, sorted")
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "mission_id": "m-3f2a",
+                    "first_t_s": -1.0,
+                    "last_t_s": 600.0,
+                    "samples": 24040,
+                    "uav_ids": ["uav-1", "uav-2", "uav-3", "uav-4"],
+                }
+            ]
+        }
+    )
+
 
 class TelemetryFramesOut(BaseModel):
     """Aligned frames: frame k is mission time ``t_s[k] = since_s + k * step_s``; ``columns[name][u][k]``
