@@ -18,18 +18,15 @@ from __future__ import annotations
 
 import json
 import sqlite3
-import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
-import zenoh
 
-from protocol import ENCODING, UavState, decode, encode
-from protocol.zenoh_config import build_config
+from protocol import ENCODING, UavState, encode
 from tests.integration.system.conftest import ADMIN_TOKEN, System, wait_until
+from tests.resilience.fleet import Watcher
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 
@@ -41,19 +38,9 @@ BAND_SLACK_MPS = 0.5
 (a neighbour that took the lie saturates its spacing term: +-5 m/s, CONTROL_SPEC §9)."""
 
 
-class Peer:
-    """The test's Zenoh peer: records every UAV state, reads hosts' stats, and lies on uav-1's key."""
-
-    def __init__(self, router: str) -> None:
-        self.lock = threading.Lock()
-        self.states: list[tuple[float, UavState]] = []
-        self.session = zenoh.open(build_config(mode="peer", connect=[router]))
-        self.sub = self.session.declare_subscriber("skyring/uav/*/state", self._on_sample)
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        st = decode(sample.payload.to_bytes(), UavState)
-        with self.lock:
-            self.states.append((time.monotonic(), st))
+class Peer(Watcher):
+    """The test's Zenoh peer (:class:`tests.resilience.fleet.Watcher`: every UAV state, hosts' stats)
+    that also lies on uav-1's key."""
 
     def latest(self, uav_id: str) -> UavState:
         with self.lock:
@@ -63,21 +50,8 @@ class Peer:
         with self.lock:
             return [st.airspeed_mps for t, st in self.states if t0 <= t <= t1 and st.uav_id == uav_id]
 
-    def stats(self, host: str) -> dict[str, Any]:
-        for _ in range(5):
-            for r in self.session.get(f"skyring/agent/{host}/stats", timeout=5.0):
-                if r.ok is not None:
-                    out: dict[str, Any] = json.loads(r.ok.payload.to_bytes())
-                    return out
-            time.sleep(0.2)
-        raise AssertionError(f"no stats from {host}")
-
     def put(self, st: UavState) -> None:
         self.session.put(f"skyring/uav/{st.uav_id}/state", encode(st), encoding=ENCODING)
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()  # type: ignore[no-untyped-call]
 
 
 def _quarantined(system: System) -> dict[str, float]:
@@ -118,11 +92,11 @@ def test_a_lying_source_on_uav_1_is_quarantined_alerted_once_and_changes_nothing
         readers = {  # uav-1's ring neighbours: the vehicles that read its state key
             u: host
             for host in hosts
-            for u, v in peer.stats(host)["vehicles"].items()
+            for u, v in peer.host_stats(host)["vehicles"].items()
             if "skyring/uav/uav-1/state" in v["subscriptions"]
         }
         assert len(readers) == 2, readers
-        assert all(peer.stats(host)["implausible"] == {} for host in hosts)  # the genuine flight trips nothing
+        assert all(peer.host_stats(host)["implausible"] == {} for host in hosts)  # the genuine flight trips nothing
 
         pre0 = time.monotonic()
         pre_err = []
@@ -169,7 +143,7 @@ def test_a_lying_source_on_uav_1_is_quarantined_alerted_once_and_changes_nothing
             print(f"{u}: airspeed pre [{min(pre):.3f}, {max(pre):.3f}], during [{min(during):.3f}, {max(during):.3f}]")
             assert len(pre) > 100 and len(during) > 100
             assert lo <= min(during) and max(during) <= hi, (u, min(pre), max(pre), min(during), max(during))
-        ignored = {host: peer.stats(host)["implausible"] for host in set(readers.values())}
+        ignored = {host: peer.host_stats(host)["implausible"] for host in set(readers.values())}
         # each host judges a key once for all its readers (a subscriber's ring channel may drop some
         # samples when the host's loop is starved on a loaded machine, never adds any)
         assert all(SPOOFS // 2 <= n.get("speed", 0) <= SPOOFS for n in ignored.values()), ignored
