@@ -35,11 +35,15 @@ from tests.integration.system.conftest import System, wait_until
 from tests.integration.system.conftest import system as system  # the fixture: every process stopped at the end
 from tests.resilience.fleet import HOSTS, UAVS, Watcher, deployed_fleet, event_types, spacing_error_deg
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 TIME_SCALE = 20.0
 CONVERGED_DEG = 2.0
 """Spacing error (deg) below which the formation counts as re-converged for ``reconverge_s``."""
+RECONVERGE_WAIT_S = 100.0
+"""Wall seconds allowed to re-converge: 2000 mission s at TIME_SCALE, three times the slowest
+4-UAV ring settle time (649.8 s, README). A re-admitted pair can rejoin far from its slot, and
+11-15 s measured when it rejoins near it is no bound on a loaded machine (35 s failed)."""
 FROZEN = HOSTS["host-b"]
 FROZEN_S = 5.0
 """SIGSTOP to SIGCONT (wall s): longer than lost_after_s (3 s), shorter than Zenoh's lease (10 s)."""
@@ -80,7 +84,7 @@ def test_a_killed_agent_host_is_detected_replanned_around_and_the_survivors_reco
         system.kill("host-b")
         killed = time.monotonic()
         assert wait_until(lambda: _replanned_to(system, mid, kill_ns, SURVIVORS) is not None, 15), system.all_logs()
-        reconverge_s = _reconverge_s(watcher, SURVIVORS, killed, 40.0)
+        reconverge_s = _reconverge_s(watcher, SURVIVORS, killed, RECONVERGE_WAIT_S)
         events = event_types(system, mid, kill_ns)
         lost = {e["detail"]["uav_id"]: e for e in events.get("uav.lost", [])}
         replan = _replanned_to(system, mid, kill_ns, SURVIVORS)
@@ -138,7 +142,7 @@ def test_a_frozen_agent_host_goes_stale_then_lost_and_its_uavs_are_readmitted_wh
 
         assert wait_until(flying_all, 15), _fleet(system)
         readmit_s = time.monotonic() - continued
-        reconverge_s = _reconverge_s(watcher, UAVS, continued, 35.0)
+        reconverge_s = _reconverge_s(watcher, UAVS, continued, RECONVERGE_WAIT_S)
         events = event_types(system, mid, stop_ns)
         stale = {e["detail"]["uav_id"]: e for e in events.get("uav.stale", []) if e["stamp_ns"] < cont_ns}
         losses = lost()

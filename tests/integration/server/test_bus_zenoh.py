@@ -326,12 +326,22 @@ def test_a_frozen_host_goes_stale_then_lost_by_age_and_the_chain_is_relinked(sta
         def lost_by_age() -> bool:
             for ev in sup.step().events:
                 if ev.detail.get("uav_id") == "uav-4" and ev.type in ("uav.stale", "uav.lost"):
-                    seen.setdefault(ev.type, time.monotonic() - t_stop)
+                    seen.setdefault(ev.type, time.monotonic())
             return "uav.lost" in seen
 
         assert wait_until(lost_by_age, 5.0, 0.02), (seen, reg.get("uav-4"))
-        print(f"\nfrozen host: uav-4 stale after {seen['uav.stale']:.2f} s, lost after {seen['uav.lost']:.2f} s")
-        assert 1.0 < seen["uav.stale"] < 1.5 and 3.0 < seen["uav.lost"] < 3.5
+        frozen = reg.get("uav-4")
+        assert frozen is not None
+        # the registry judges by the age of the last state it heard, which arrived up to one
+        # publish period before the SIGSTOP: measure from that sample, not from the signal
+        last_heard = frozen.last_seen_mono_s
+        assert last_heard <= t_stop + 0.2, (last_heard, t_stop)  # nothing heard from a stopped process
+        stale_age, lost_age = seen["uav.stale"] - last_heard, seen["uav.lost"] - last_heard
+        print(
+            f"\nfrozen host: uav-4 stale {stale_age:.2f} s, lost {lost_age:.2f} s after its last state "
+            f"({t_stop - last_heard:.2f} s before SIGSTOP)"
+        )
+        assert 1.0 <= stale_age < 1.5 and 3.0 <= lost_age < 3.5
         rec = reg.get("uav-4")
         assert rec is not None and rec.token is True and rec.reason.startswith("no state for 3.")
         assert mission.slot_ids == ["uav-1", "uav-2", "uav-3"]
