@@ -53,6 +53,7 @@ test: $(STAMP) $(WEB_BUILT)
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim.py
+	$(BIN)/python bench/startup.py
 	$(BIN)/python bench/codec.py
 	$(BIN)/python bench/agents.py
 	$(BIN)/python bench/live.py

@@ -44,8 +44,11 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+from calibrate import calibration  # bench/calibrate.py (this script's directory is on sys.path)
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -208,14 +211,18 @@ class Server:
         self.client = httpx.Client(
             base_url=f"http://127.0.0.1:{self.http_port}", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=120.0
         )
-        deadline = time.monotonic() + 60
+        self.ready_after_s = math.nan
+        """Wall seconds from spawning ``skyring serve`` to its first ``/readyz`` 200 (issue 16 target 6)."""
+        spawned = time.monotonic()
+        deadline = spawned + 60
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited: {procs.log_tail('server')}")
             with contextlib.suppress(httpx.HTTPError):
                 if self.client.get("/readyz", timeout=2).status_code == 200:
+                    self.ready_after_s = time.monotonic() - spawned
                     return
-            time.sleep(0.2)
+            time.sleep(0.05)
         raise RuntimeError(f"server not ready in 60 s: {procs.log_tail('server')}")
 
     @property
@@ -599,6 +606,7 @@ def run_server(
                 "uavs": uavs_total,
                 "publishers": publishers,
                 "seconds": seconds,
+                "server_ready_s": round(server.ready_after_s, 2),
                 "sent": sent,
                 "sent_per_s": round(sent / max(o["elapsed_s"] for o in outs)),
                 "publisher_max_behind_s": max(o["max_behind_s"] for o in outs),
@@ -749,18 +757,20 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
             m_b = server.metrics()
             b = {h: agent_stats(session, h) for h in a}
             ws.recording = False
-            # Stop the hosts: their final JSON line on stderr has the total "published".
-            published = {}
+            # Stop the hosts: their final JSON line on stderr has the total "published". A count
+            # that is missing fails the run (issue 16 target 5): it must never count as 0.
+            published: dict[str, int | None] = {}
             for h in a:
                 procs.stop(h)
                 published[h] = _final_published(procs.log_tail(h, 20000))
-            sent = sum(v for v in published.values() if v is not None)
+            sent = sum(require_counts("published (the host's final stats line)", published).values())
             m = server.wait_written(sent)
             stored_rows = server.stored_rows()
             stored = sum(stored_rows.get(mid, 0) for mid in missions) + stored_rows.get("None", 0)
-            ticks = {h: _window_delta(a[h], b[h], "ticks") for h in a}
-            missed = {h: _window_delta(a[h], b[h], "missed_ticks") for h in a}
-            pub_rate = sum(_window_delta(a[h], b[h], "published") or 0 for h in a) / window
+            ticks = require_counts("ticks", {h: _window_delta(a[h], b[h], "ticks") for h in a})
+            missed = require_counts("missed_ticks", {h: _window_delta(a[h], b[h], "missed_ticks") for h in a})
+            pub_rate = sum(require_counts("published", {h: _window_delta(a[h], b[h], "published") for h in a}).values())
+            pub_rate /= window
             out = {
                 "mode": "full",
                 "uavs": n,
@@ -768,13 +778,14 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
                 "missions": len(missions),
                 "seconds": seconds,
                 "mission_start_s": round(start_s, 1),
+                "server_ready_s": round(server.ready_after_s, 2),
                 "sent": sent,
                 "sent_per_s_in_window": round(pub_rate),
                 **_server_side(m, sent, stored),
                 "received_per_s_in_window": round(
                     (m_b.get("telemetry_received_total", 0) - m_a.get("telemetry_received_total", 0)) / window
                 ),
-                "ticks_per_s": {h: round(v / window) if v is not None else None for h, v in ticks.items()},
+                "ticks_per_s": {h: round(v / window) for h, v in ticks.items()},
                 "missed_ticks": missed,
                 "cpu_share_of_one_core": cpu,
                 "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
@@ -794,6 +805,19 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
             if session is not None:
                 session.close()
             procs.stop_all()
+
+
+class MissingCount(RuntimeError):
+    """A process's count the bench needs is missing: the run cannot say what was lost."""
+
+
+def require_counts(what: str, counts: dict[str, int | None]) -> dict[str, int]:
+    """``counts`` by process, or :class:`MissingCount` naming every process whose count is None
+    (a host killed after the SIGTERM timeout prints no final count: issue 16 target 5)."""
+    missing = sorted(name for name, v in counts.items() if v is None)
+    if missing:
+        raise MissingCount(f"no {what} count from {', '.join(missing)}: the run cannot account for its samples")
+    return {name: v for name, v in counts.items() if v is not None}
 
 
 def _final_published(text: str) -> int | None:
@@ -821,6 +845,7 @@ def meets(row: dict[str, Any]) -> bool:
     if row["mode"] == "full":
         p99 = row["websocket"].get("latency_ms_p99")
         ok = ok and p99 is not None and p99 <= 100.0
+        ok = ok and all(v == 0 for v in row["missed_ticks"].values())  # the hosts kept their 10 Hz
     else:
         ok = ok and row["sent_per_s"] >= 0.97 * row["rate_target_per_s"]
     return bool(ok)
@@ -875,10 +900,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     failures = 0
     for x in steps[:10]:
+        before = calibration()
         try:
             row = run(x)
         except Exception as e:
             row = {"mode": args.mode, "step": x, "error": f"{type(e).__name__}: {e}"[-8000:]}
+        row["date"] = datetime.now(UTC).isoformat(timespec="seconds")
+        row["calibration"] = {"before": before, "after": calibration()}  # the machine's speed around the run
         row["meets_target"] = "error" not in row and meets(row)
         log(json.dumps(row))
         rows.append(row)

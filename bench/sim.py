@@ -31,6 +31,7 @@ from datetime import UTC, datetime
 from functools import partial
 
 import numpy as np
+from calibrate import calibration  # bench/calibrate.py (this script's directory is on sys.path)
 
 from protocol.mission import MissionSpec
 from protocol.presets import load_preset
@@ -150,23 +151,6 @@ def plain_python_rk4(states: list[tuple[float, float, float]], steps: int, p: Lo
             st[1] = y + dt / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
             st[2] = psi + dt / 6.0 * (c1 + 2.0 * (c2 + c3) + c4)
     return time.perf_counter() - t0
-
-
-def calibration() -> dict[str, float]:
-    """Fixed work on this machine now, to compare runs: a pure-Python float loop and a numpy loop."""
-    t0 = time.perf_counter()
-    acc = 0.0
-    for i in range(1_000_000):
-        acc += math.sqrt(i) * 1e-9
-    py_s = time.perf_counter() - t0
-    a = np.linspace(0.0, 1.0, 100_000)
-    t0 = time.perf_counter()
-    for _ in range(200):
-        a = np.sin(a) * 0.5 + 0.25
-    return {
-        "python_1M_sqrt_loop_ms": round(py_s * 1e3, 1),
-        "numpy_200x_sin_100k_ms": round((time.perf_counter() - t0) * 1e3, 1),
-    }
 
 
 def _stats(samples: list[float]) -> dict[str, float]:

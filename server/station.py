@@ -154,9 +154,7 @@ class Station:
         )
         self.gate = StateGate()  # implausible states reach none of the station's consumers (issue 15)
         client = json.loads(config.get_json("mode")) == "client"  # of a separate router: watch the link
-        self.bus = ZenohBus(
-            self.session, self.keys, states=GatedStates(self.ingest, self.gate), router_required=client
-        )
+        self.bus = ZenohBus(self.session, self.keys, states=GatedStates(self.ingest, self.gate), router_required=client)
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)
         self.targets = TargetTracks()

@@ -38,7 +38,7 @@ from protocol.mission import MissionSpec
 from protocol.plausible import FLEET_LIMITS, KINDS, ImplausibleKind, PlausibilityLimits, PlausibilityTracker, fix_of
 from protocol.plausible import limits_for as _limits_for
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
-from server.store import TelemetryWriter
+from server.store.writer import TelemetryWriter
 
 __all__ = [
     "GatedStates",

@@ -23,30 +23,85 @@ Typical use::
         writer.offer(state, mission_id=mission.id)
 """
 
-from server.store import repo
-from server.store.db import make_engine, normalize_url, session_factory, writes
-from server.store.errors import (
-    AlreadyExists,
-    MissionExists,
-    MissionNotFound,
-    NotFound,
-    StoreError,
-    VersionConflict,
-)
-from server.store.migrate import alembic_config, current_revision, head_revision, upgrade
-from server.store.models import API_ROLES, MISSION_STATES, ApiRole, Base, MissionState
-from server.store.records import (
-    EventRecord,
-    MissionRecord,
-    MissionUavRecord,
-    NewToken,
-    SeqCoverage,
-    TelemetrySample,
-    TokenRecord,
-    UavRecord,
-    UavSeen,
-)
-from server.store.writer import TelemetryWriter
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the names, for type checkers; at run time each is imported when first used
+    from server.store import repo
+    from server.store.db import make_engine, normalize_url, session_factory, writes
+    from server.store.errors import (
+        AlreadyExists,
+        MissionExists,
+        MissionNotFound,
+        NotFound,
+        StoreError,
+        VersionConflict,
+    )
+    from server.store.migrate import alembic_config, current_revision, head_revision, upgrade
+    from server.store.models import API_ROLES, MISSION_STATES, ApiRole, Base, MissionState
+    from server.store.records import (
+        EventRecord,
+        MissionRecord,
+        MissionUavRecord,
+        NewToken,
+        SeqCoverage,
+        TelemetrySample,
+        TokenRecord,
+        UavRecord,
+        UavSeen,
+    )
+    from server.store.writer import TelemetryWriter
+
+_HOMES: dict[str, str] = {
+    "repo": "server.store.repo",
+    "make_engine": "server.store.db",
+    "normalize_url": "server.store.db",
+    "session_factory": "server.store.db",
+    "writes": "server.store.db",
+    "AlreadyExists": "server.store.errors",
+    "MissionExists": "server.store.errors",
+    "MissionNotFound": "server.store.errors",
+    "NotFound": "server.store.errors",
+    "StoreError": "server.store.errors",
+    "VersionConflict": "server.store.errors",
+    "alembic_config": "server.store.migrate",
+    "current_revision": "server.store.migrate",
+    "head_revision": "server.store.migrate",
+    "upgrade": "server.store.migrate",
+    "API_ROLES": "server.store.models",
+    "MISSION_STATES": "server.store.models",
+    "ApiRole": "server.store.models",
+    "Base": "server.store.models",
+    "MissionState": "server.store.models",
+    "EventRecord": "server.store.records",
+    "MissionRecord": "server.store.records",
+    "MissionUavRecord": "server.store.records",
+    "NewToken": "server.store.records",
+    "SeqCoverage": "server.store.records",
+    "TelemetrySample": "server.store.records",
+    "TokenRecord": "server.store.records",
+    "UavRecord": "server.store.records",
+    "UavSeen": "server.store.records",
+    "TelemetryWriter": "server.store.writer",
+}
+"""Where each exported name lives. The package imports nothing itself (PEP 562): the storage
+worker imports the writer and the engine without the repository and alembic (start-up, issue 16
+target 6), and ``from server.store import X`` imports X's module on first use."""
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module = importlib.import_module(home)
+    value = module if home == f"{__name__}.{name}" else getattr(module, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
 
 __all__ = [
     "API_ROLES",

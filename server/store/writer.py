@@ -64,7 +64,7 @@ from sqlalchemy import Connection, Engine
 from protocol.messages import UavState
 from server.store.db import is_unavailable, writes
 from server.store.outage import DEFAULT_RETRY_BACKOFF_MAX_S, DEFAULT_RETRY_BACKOFF_S, Backoff, count_like, probe_of
-from server.store.repo import insert_telemetry_values, telemetry_values
+from server.store.telemetry import insert_telemetry_values, telemetry_values
 
 __all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_DELAY_S", "DEFAULT_QUEUE_SIZE", "TelemetryWriter"]
 
