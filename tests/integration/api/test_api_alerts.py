@@ -4,6 +4,7 @@ link stale then lost (issue "Ground station", live mission metrics)."""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -56,28 +57,45 @@ def test_alerts_of_a_running_mission_are_events(station: Station, fleet: Scripte
         if with_s3:  # too fast for the spec (airspeed_max 30 m/s), and missing neighbour data
             fleet.publish("uav-s3", -300.0, 0.0, z_m=200.0, slot=2, airspeed_mps=35.0, degraded=True, **common)
 
-    k = 0
+    # The fleet reports at 10 Hz from its own thread, whatever the polling below costs: a loaded
+    # machine must not make uav-s1/uav-s2 go stale (they did when the poll loop published).
+    s3_reports = threading.Event()
+    s3_reports.set()
+    stop = threading.Event()
 
+    def reporter() -> None:
+        k = 0
+        while not stop.wait(0.1):
+            k += 1
+            report(k, with_s3=s3_reports.is_set())
+
+    thread = threading.Thread(target=reporter, name="alerts-fleet", daemon=True)
+    thread.start()
+    try:
+        _check_alerts(station, m["id"], s3_reports)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+def _check_alerts(station: Station, mission_id: str, s3_reports: threading.Event) -> None:
     def raised() -> set[tuple[str, ...]]:
-        nonlocal k
-        k += 1
-        report(k)
-        return {(a["kind"], *a["uav_ids"]) for a in _alerts(station, m["id"]) if a["type"] == "alert.raised"}
+        return {(a["kind"], *a["uav_ids"]) for a in _alerts(station, mission_id) if a["type"] == "alert.raised"}
 
     want = {("separation", "uav-s1", "uav-s2"), ("constraint", "uav-s3"), ("degraded", "uav-s3")}
-    assert wait_until(lambda: raised() >= want, 15, 0.1), _alerts(station, m["id"])
-    sep = next(a for a in _alerts(station, m["id"]) if a["kind"] == "separation")
+    assert wait_until(lambda: raised() >= want, 15, 0.1), _alerts(station, mission_id)
+    sep = next(a for a in _alerts(station, mission_id) if a["kind"] == "separation")
     assert sep["horizontal_m"] == pytest.approx(100.0) and sep["vertical_m"] == pytest.approx(20.0)
-    constraint = next(a for a in _alerts(station, m["id"]) if a["kind"] == "constraint")
+    constraint = next(a for a in _alerts(station, mission_id) if a["kind"] == "constraint")
     assert "airspeed 35.00 m/s above max 30 m/s" in constraint["detail"]
 
     # uav-s3 goes silent: its link alert is raised when stale (> 1 s), then the loss (> 3 s) re-plans
     # the ring without it and the alert says lost before it clears
+    s3_reports.clear()
+
     def link_alerts() -> list[tuple[str, str]]:
-        nonlocal k
-        k += 1
-        report(k, with_s3=False)
-        return [(a["type"], a["detail"]) for a in _alerts(station, m["id"]) if a["kind"] == "link"]
+        alerts = _alerts(station, mission_id)
+        return [(a["type"], a["detail"]) for a in alerts if a["kind"] == "link" and a["uav_ids"] == ["uav-s3"]]
 
     assert wait_until(lambda: len(link_alerts()) >= 3, 10, 0.1), link_alerts()
     assert link_alerts() == [("alert.raised", "link stale"), ("alert.updated", "link lost"),
