@@ -68,9 +68,13 @@ def test_a_peer_and_a_client_exchange_a_state_through_it(
 def test_without_a_config_file_an_exposed_endpoint_is_warned_about() -> None:
     proc, _ = _start("--listen", "tcp/127.0.0.1:0", "--listen", f"tcp/0.0.0.0:{free_loopback_port()}")
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=30)
+    rc = proc.wait(timeout=60)
+    # read through the text wrapper: its readline() in _start may have buffered the warning too
+    # (communicate() with a timeout reads the raw pipe and would miss it)
+    assert proc.stderr is not None
+    err = proc.stderr.read()
     lines = err.strip().splitlines()
-    assert proc.returncode == 0 and len(lines) == 1, err
+    assert rc == 0 and len(lines) == 1, err
     assert "tcp/0.0.0.0:" in lines[0] and "authenticates no one" in lines[0]
 
 

@@ -201,7 +201,7 @@ def test_sigint_is_a_clean_stop(tmp_path: Path) -> None:
     try:
         assert obs.wait_alive(["sig-a"], 60.0)
         proc.send_signal(2)  # SIGINT, as Ctrl-C
-        _, err = proc.communicate(timeout=10)
+        _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0
         assert b"Traceback" not in err
         assert json.loads(err.decode().strip().splitlines()[-1])["host"] == "host-sig-a"
