@@ -1,0 +1,435 @@
+"""Soak benchmark of the deployed topology with a fault every minute (issue 13). Prints one JSON object.
+
+The deployed topology as local processes (docs/operations.md): a private PostgreSQL cluster
+(``initdb``/``pg_ctl`` on a free loopback port, as in tests/resilience/conftest.py), ``skyring
+router``, ``skyring serve`` in client mode to it, and ``--hosts`` ``skyring agent`` hosts flying
+``--uavs`` vehicles at 10 Hz in ring missions of at most ``--per-mission`` UAVs, each mission's UAVs
+spread over every host (so a lost host shrinks a mission, it does not end it). The bus is
+unauthenticated (``--insecure-bus``): the faults, not the credentials, are under test here.
+
+Every ``--fault-every-s`` (default 60 s) for ``--minutes`` (default 10) it injects the next fault
+of ``--faults``, in turn:
+
+- ``agent_kill``: kill -9 the last agent host; respawned once the station saw its UAVs lost;
+- ``agent_stop``: SIGSTOP the last agent host for 5 s, then SIGCONT;
+- ``server_kill``: kill -9 ``skyring serve`` (and its storage worker), respawned at once;
+- ``router_restart``: kill -9 ``skyring router``, restarted after 5 s;
+- ``pg_restart``: ``pg_ctl -m immediate stop``, started again after 5 s.
+
+For each fault it reports ``detect_s`` (fault to the first poll at which the station shows it:
+an affected UAV not ``active``, or ``/readyz`` not 200 / not answering), ``heal_s`` (when the
+fault was undone) and ``resume_s`` (heal to the first poll at which ``/readyz`` is 200, every
+vehicle is ``active`` and as many missions run as before the fault), and ``lost_by_seq``: samples
+missing from the store by seq over the fault's minute (the sum of every UAV's seq gaps between
+consecutive stored samples; a restarted host starts its seqs again and opens no gap). It also
+reports RSS (MiB) and open fds of every process (the storage worker and PostgreSQL's postmaster
+included) at start, max and end, the samples the hosts published (their final count; a missing
+count fails the run) against the rows stored, and the machine's calibration before and after.
+
+    python bench/soak.py                       # 10 min, 1000 UAVs, 2 hosts, every fault
+    python bench/soak.py --minutes 3 --uavs 200 --faults agent_stop,router_restart
+
+Needs root (PostgreSQL runs as ``postgres``) or a user that may run ``initdb``. Not a test: the
+figures move with the machine's load; docs/operations.md has dated runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))  # tests.resilience.conftest: the private PostgreSQL cluster
+
+from calibrate import calibration  # noqa: E402  (bench/: this script's directory)
+from pipeline import TOKEN, Procs, _children, _final_published, fleet_specs, require_counts, rss_mb  # noqa: E402
+
+FAULTS = ("agent_kill", "agent_stop", "server_kill", "router_restart", "pg_restart")
+DOWN_S = 5.0
+"""How long a stopped host, router or database stays down (s)."""
+POLL_S = 0.25
+RESUME_TIMEOUT_S = 50.0
+
+
+def log(msg: str) -> None:
+    sys.stderr.write(f"[soak {time.strftime('%H:%M:%S')}] {msg}\n")
+    sys.stderr.flush()
+
+
+def open_fds(pid: int) -> int:
+    try:
+        return len(os.listdir(f"/proc/{pid}/fd"))
+    except OSError:
+        return 0
+
+
+class Deployment:
+    """The processes of the module docstring, and the station seen through its API."""
+
+    def __init__(self, workdir: Path, pg: Any, hosts: int) -> None:
+        import httpx
+
+        from protocol.zenoh_config import free_loopback_port
+
+        self.workdir = workdir
+        self.pg = pg
+        self.procs = Procs(workdir)
+        self.http_port = free_loopback_port()
+        self.zenoh_port = free_loopback_port()
+        self.host_ids = [f"soak-host-{h + 1}" for h in range(hosts)]
+        self.client = httpx.Client(
+            base_url=f"http://127.0.0.1:{self.http_port}", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
+        )
+        self.peak: dict[str, dict[str, float]] = {}
+        self.first: dict[str, dict[str, float]] = {}
+        self.last: dict[str, dict[str, float]] = {}
+
+    @property
+    def router(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+    # -- processes ------------------------------------------------------------------------
+    def start_router(self) -> None:
+        self.procs.spawn(
+            "router",
+            [sys.executable, "-m", "skyring.cli", "router", "--listen", self.router, "--insecure-bus"],
+        )
+
+    def start_server(self) -> None:
+        env = {
+            "SKYRING_DATABASE_URL": self.pg.url,
+            "SKYRING_ZENOH_CONNECT": json.dumps([self.router]),
+            "SKYRING_ZENOH_AUTH": "false",
+            "SKYRING_ADMIN_TOKEN": TOKEN,
+        }
+        argv = [sys.executable, "-m", "skyring.cli", "serve", "--port", str(self.http_port), "--log-level", "warning"]
+        self.procs.spawn("server", argv, env=env)
+
+    def start_host(self, host: str) -> None:
+        argv = [sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(self.workdir / f"{host}.json"),
+                "--host-id", host, "--connect", self.router, "--insecure-bus"]  # fmt: skip
+        self.procs.spawn(host, argv)
+
+    def kill(self, name: str) -> None:
+        proc = self.procs.procs[name]
+        kids = _children(proc.pid)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGKILL)
+        for pid in kids:  # the storage worker dies with its station, as a container would take it
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+
+    def pids(self) -> dict[str, int]:
+        out = dict(self.procs._pids())
+        pm = self.pg.data / "postmaster.pid"
+        with contextlib.suppress(OSError, ValueError):
+            out["postgres"] = int(pm.read_text().split()[0])
+        return out
+
+    def sample_resources(self) -> None:
+        for name, pid in self.pids().items():
+            now = {"rss_mb": round(rss_mb(pid), 1), "fds": float(open_fds(pid))}
+            if now["rss_mb"] == 0:
+                continue  # gone between the listing and the read
+            self.first.setdefault(name, now)
+            self.last[name] = now
+            peak = self.peak.setdefault(name, dict(now))
+            for k, v in now.items():
+                peak[k] = max(peak[k], v)
+
+    # -- the station's view ---------------------------------------------------------------
+    def api(self, method: str, path: str, body: Any = None, attempts: int = 20) -> Any:
+        for attempt in range(attempts):
+            try:
+                r = self.client.request(method, path, json=body)
+            except Exception:
+                if attempt == attempts - 1:
+                    raise
+                time.sleep(1.0)
+                continue
+            if r.status_code < 500:
+                break
+            time.sleep(1.0)
+        if r.status_code >= 400:
+            raise RuntimeError(f"{method} {path}: {r.status_code} {r.text[:300]}")
+        return r.json() if r.content else None
+
+    def view(self) -> tuple[bool, dict[str, str], int]:
+        """(``/readyz`` is 200, link by UAV, running missions); a station that does not answer is
+        (False, {}, -1)."""
+        try:
+            ready = self.client.get("/readyz", timeout=3.0).status_code == 200
+            uavs = self.client.get("/api/v1/uavs", timeout=5.0)
+            missions = self.client.get("/api/v1/missions", timeout=5.0)
+        except Exception:
+            return False, {}, -1
+        if uavs.status_code != 200 or missions.status_code != 200:
+            return False, {}, -1
+        links = {u["uav_id"]: u.get("link", "") for u in uavs.json()["uavs"]}
+        running = sum(1 for m in missions.json()["missions"] if m.get("state") == "running")
+        return ready, links, running
+
+    def wait_ready(self, timeout_s: float = 120.0) -> float:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            if self.procs.procs["server"].poll() is not None:
+                raise RuntimeError(f"server exited: {self.procs.log_tail('server')}")
+            with contextlib.suppress(Exception):
+                if self.client.get("/readyz", timeout=2.0).status_code == 200:
+                    return time.monotonic() - t0
+            time.sleep(0.1)
+        raise RuntimeError(f"server not ready in {timeout_s} s: {self.procs.log_tail('server')}")
+
+
+def seq_gaps(engine: Any, since_ns: int, until_ns: int) -> int:
+    """Samples missing by seq before the rows the station received in ``[since_ns, until_ns)``
+    (module docstring): each row's gap to the UAV's previous row, received up to a minute earlier."""
+    from sqlalchemy import text
+
+    sql = text(
+        "SELECT coalesce(sum(gap), 0) FROM (SELECT received_ns, seq - lag(seq) OVER (PARTITION BY uav_id"
+        " ORDER BY received_ns, seq) - 1 AS gap FROM telemetry WHERE received_ns >= :lead AND received_ns < :b) g"
+        " WHERE gap > 0 AND received_ns >= :a"
+    )
+    params = {"lead": since_ns - 60_000_000_000, "a": since_ns, "b": until_ns}
+    with engine.connect() as conn:
+        return int(conn.execute(sql, params).scalar_one())
+
+
+def stored_rows(engine: Any) -> int:
+    from sqlalchemy import text
+
+    with engine.connect() as conn:
+        return int(conn.execute(text("SELECT count(*) FROM telemetry")).scalar_one())
+
+
+def place_specs(dep: Deployment, specs: list[dict[str, Any]]) -> None:
+    """One placement spec per host: the i-th UAV of every mission on host ``i % hosts``."""
+    hosts = dep.host_ids
+    for h, host in enumerate(hosts):
+        mine = [u for s in specs for i, u in enumerate(s["uavs"]) if i % len(hosts) == h]
+        (dep.workdir / f"{host}.json").write_text(json.dumps(dict(specs[0], name=f"place-{host}", uavs=mine)))
+
+
+class Fault:
+    """One fault: inject it, undo it, and say which UAVs it silences."""
+
+    def __init__(self, kind: str, dep: Deployment) -> None:
+        self.kind = kind
+        self.dep = dep
+        self.victim = dep.host_ids[-1]
+
+    def inject(self) -> None:
+        d = self.dep
+        if self.kind == "agent_kill":
+            d.kill(self.victim)
+        elif self.kind == "agent_stop":
+            os.kill(d.procs.procs[self.victim].pid, signal.SIGSTOP)
+        elif self.kind == "server_kill":
+            d.kill("server")
+        elif self.kind == "router_restart":
+            d.kill("router")
+        elif self.kind == "pg_restart":
+            d.pg.stop("immediate")
+        else:
+            raise ValueError(f"unknown fault {self.kind!r}")
+
+    def heal(self) -> None:
+        d = self.dep
+        if self.kind == "agent_kill":
+            d.start_host(self.victim)
+        elif self.kind == "agent_stop":
+            os.kill(d.procs.procs[self.victim].pid, signal.SIGCONT)
+        elif self.kind == "server_kill":
+            d.start_server()
+        elif self.kind == "router_restart":
+            d.start_router()
+        elif self.kind == "pg_restart":
+            d.pg.start()
+
+    def heal_after_s(self) -> float:
+        """When to undo it: at once for a killed server, after DOWN_S for the others (a killed
+        host is respawned after the station saw its UAVs lost, at most 15 s)."""
+        return {"server_kill": 0.0, "agent_kill": 15.0}.get(self.kind, DOWN_S)
+
+    def visible(self, ready: bool, links: dict[str, str], victim_uavs: set[str]) -> bool:
+        if self.kind in ("agent_kill", "agent_stop"):
+            return any(links.get(u, "active") != "active" for u in victim_uavs)
+        return not ready
+
+
+def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_before: int) -> dict[str, Any]:
+    """Inject, watch, heal, watch; the figures of the module docstring (s since the fault)."""
+    t0 = time.monotonic()
+    t0_ns = time.time_ns()
+    fault.inject()
+    detect_s: float | None = None
+    healed_at: float | None = None
+    resume_s: float | None = None
+    while time.monotonic() - t0 < fault.heal_after_s() + RESUME_TIMEOUT_S:
+        now = time.monotonic() - t0
+        ready, links, running = dep.view()
+        if detect_s is None and fault.visible(ready, links, victim_uavs):
+            detect_s = now
+        if healed_at is None:
+            lost_seen = fault.kind == "agent_kill" and all(links.get(u) == "lost" for u in victim_uavs)
+            if now >= fault.heal_after_s() or (lost_seen and now >= DOWN_S):
+                fault.heal()
+                healed_at = now
+        elif ready and links and all(v == "active" for v in links.values()) and running >= missions_before:
+            resume_s = now - healed_at
+            break
+        dep.sample_resources()
+        time.sleep(POLL_S)
+    ready, links, running = dep.view()
+    return {
+        "fault": fault.kind,
+        "at_utc": datetime.fromtimestamp(t0_ns / 1e9, UTC).isoformat(timespec="seconds"),
+        "t0_ns": t0_ns,
+        "detect_s": None if detect_s is None else round(detect_s, 2),
+        "heal_s": None if healed_at is None else round(healed_at, 2),
+        "resume_s": None if resume_s is None else round(resume_s, 2),
+        "missions_running_before": missions_before,
+        "missions_running_after": running,
+        "links_after": {k: sum(1 for v in links.values() if v == k) for k in ("active", "stale", "lost")},
+    }
+
+
+def soak(args: argparse.Namespace) -> dict[str, Any]:
+    import zenoh  # noqa: F401  (fail early without the project installed)
+    from sqlalchemy import create_engine
+
+    from protocol.mission import MissionSpec
+    from protocol.zenoh_config import free_loopback_port
+    from tests.resilience.conftest import PgCluster, pg_bindir
+
+    bindir = pg_bindir()
+    if bindir is None:
+        raise RuntimeError("initdb/pg_ctl not found (SKYRING_PG_BINDIR, /usr/lib/postgresql/*/bin, PATH)")
+    specs = fleet_specs(args.uavs, args.per_mission)
+    for s in specs:
+        MissionSpec.model_validate(s)
+    faults = [f for f in args.faults.split(",") if f]
+    pg_root = Path(tempfile.mkdtemp(prefix="skyring-soak-pg-"))
+    run_as = "postgres" if os.geteuid() == 0 else None
+    pg = PgCluster(bindir, pg_root, free_loopback_port(), run_as=run_as)
+    with tempfile.TemporaryDirectory(prefix="skyring-soak-") as tmp:
+        dep = Deployment(Path(tmp), pg, args.hosts)
+        try:
+            if run_as is not None:
+                shutil.chown(pg_root, run_as)
+            pg.init()
+            pg.start()
+            dep.start_router()
+            time.sleep(1.0)
+            dep.start_server()
+            ready_s = dep.wait_ready()
+            place_specs(dep, specs)
+            for host in dep.host_ids:
+                dep.start_host(host)
+            want = {u["id"] for s in specs for u in s["uavs"]}
+            t = time.monotonic()
+            while time.monotonic() - t < 300:
+                _, links, _ = dep.view()
+                if want <= {u for u, v in links.items() if v == "active"}:
+                    break
+                time.sleep(1.0)
+            else:
+                raise RuntimeError("agents not all active within 300 s")
+            t = time.monotonic()
+            for s in specs:
+                mid = dep.api("POST", "/api/v1/missions", s)["id"]
+                dep.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1})
+            start_s = time.monotonic() - t
+            log(f"{args.uavs} UAVs in {len(specs)} missions started in {start_s:.1f} s")
+            victim_uavs = {u["id"] for s in specs for i, u in enumerate(s["uavs"]) if i % args.hosts == args.hosts - 1}
+            engine = create_engine(pg.url, pool_pre_ping=True)
+            dep.sample_resources()
+            results = []
+            t_soak = time.monotonic()
+            k = 0
+            while time.monotonic() - t_soak < args.minutes * 60.0 and faults:
+                slot_end = t_soak + (k + 1) * args.fault_every_s
+                _, _, running = dep.view()
+                fault = Fault(faults[k % len(faults)], dep)
+                log(f"fault {k + 1}: {fault.kind}")
+                row = run_fault(dep, fault, victim_uavs, running)
+                while time.monotonic() < min(slot_end, t_soak + args.minutes * 60.0):
+                    dep.sample_resources()
+                    time.sleep(1.0)
+                until_ns = time.time_ns()
+                with contextlib.suppress(Exception):  # the store may still be catching up: counted below
+                    row["lost_by_seq"] = seq_gaps(engine, row["t0_ns"], until_ns)
+                log(json.dumps(row))
+                results.append(row)
+                k += 1
+            published: dict[str, int | None] = {}
+            for host in dep.host_ids:
+                dep.procs.stop(host)
+                published[host] = _final_published(dep.procs.log_tail(host, 20000))
+            time.sleep(3.0)  # the writer's last batches
+            return {
+                "uavs": args.uavs,
+                "hosts": args.hosts,
+                "missions": len(specs),
+                "minutes": args.minutes,
+                "server_ready_s": round(ready_s, 2),
+                "mission_start_s": round(start_s, 1),
+                "faults": results,
+                "published_last_processes": sum(require_counts("published", published).values()),
+                "stored_rows": stored_rows(engine),
+                "lost_by_seq_total": seq_gaps(engine, 60_000_000_000, 2**63 - 1),
+                "processes": {
+                    n: {"start": dep.first[n], "max": dep.peak[n], "end": dep.last.get(n)} for n in sorted(dep.first)
+                },
+            }
+        except Exception as e:
+            raise RuntimeError(f"{e}\n--- server log ---\n{dep.procs.log_tail('server', 4000)}") from e
+        finally:
+            dep.procs.stop_all()
+            with contextlib.suppress(Exception):
+                if pg.data.is_dir() and pg.running():
+                    pg.stop("immediate")
+            shutil.rmtree(pg_root, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="soak length (0.5-60 min)")
+    ap.add_argument("--fault-every-s", type=float, default=60.0, help="seconds between faults (>= 30)")
+    ap.add_argument("--uavs", type=int, default=1000, help="vehicles (>= hosts)")
+    ap.add_argument("--hosts", type=int, default=2, help="agent host processes (2-8)")
+    ap.add_argument("--per-mission", type=int, default=200, help="UAVs per mission at most")
+    ap.add_argument("--faults", default=",".join(FAULTS), help=f"comma-separated, in turn: {', '.join(FAULTS)}")
+    args = ap.parse_args(argv)
+    if not 0.5 <= args.minutes <= 60:
+        ap.error("--minutes must be in [0.5, 60]")
+    if args.fault_every_s < 30:
+        ap.error("--fault-every-s must be >= 30 (a fault needs time to be detected and undone)")
+    if not 2 <= args.hosts <= 8 or args.uavs < args.hosts:
+        ap.error("--hosts must be in [2, 8] and --uavs >= --hosts (a killed host leaves survivors)")
+    bad = [f for f in args.faults.split(",") if f and f not in FAULTS]
+    if bad:
+        ap.error(f"unknown fault(s) {', '.join(bad)}; choose from {', '.join(FAULTS)}")
+    before = calibration()
+    out: dict[str, Any] = {"date": datetime.now(UTC).isoformat(timespec="seconds"), "cpus": os.cpu_count()}
+    out.update(soak(args))
+    out["calibration"] = {"before": before, "after": calibration()}
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
