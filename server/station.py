@@ -235,6 +235,7 @@ class Station:
         self._closed = True
         parts: list[tuple[str, Callable[[], object]]] = [
             ("worker", lambda: self.worker.stop()),
+            ("manager", lambda: self.manager.close()),
             ("inbox", lambda: self.inbox.close()),
             ("_live_reg", lambda: self._live_reg.cancel()),
             ("bus", lambda: self.bus.close()),

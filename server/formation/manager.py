@@ -372,8 +372,14 @@ class FormationManager:
 
     # -- ring gap refresh (server.formation.regap) ------------------------------------------
     def poll(self, now_mono_s: float | None = None) -> list[OperationResult]:
-        """Send the gap refreshes that are due (:mod:`server.formation.regap`); call it after each registry update."""
+        """Send the gap refreshes that are due (:mod:`server.formation.regap`) without waiting for their
+        replies, and return the results of those sent earlier that are in (:meth:`Replanner.poll
+        <server.formation.replan.Replanner.poll>`); call it after each registry update."""
         return self.replanner.poll(self._missions, now_mono_s)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop sending: the gap refreshes queued are sent first (at most ``timeout_s``)."""
+        self.replanner.close(timeout_s)
 
     # -- re-planning ------------------------------------------------------------------------
     def current_bearing_rad(self, uav_id: str, m: Mission, *, target_t_s: float) -> float | None:

@@ -15,9 +15,12 @@ representative, of a UAV's position seen from the mission's target track; spacin
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
+from concurrent.futures import Future, wait
+from dataclasses import dataclass, replace
+from functools import partial
 from typing import Any, Final
 
 from protocol import Command, CommandOp, GcsEvent
@@ -25,6 +28,7 @@ from protocol.mission import MissionSpec, UavSpec, slot_order
 from server.clock import Clock
 from server.fleet.commands import CommandSender, UavResult
 from server.fleet.registry import FleetRegistry
+from server.formation.dispatch import Dispatcher
 from server.formation.mission import Mission, plan_detail
 from server.formation.outcomes import OperationResult, reason_of, results_detail
 from server.formation.regap import GapRefreshWatch
@@ -40,6 +44,8 @@ __all__ = [
     "replan_detail",
     "spec_for",
 ]
+
+log = logging.getLogger("skyring.server.replan")
 
 _FLYING_MODES: Final = ("tracking", "hold")
 """Modes in which a UAV still flies (or holds) its mission: recovery does not re-assign it."""
@@ -127,6 +133,16 @@ def replan_detail(
     }
 
 
+@dataclass
+class _Refresh:
+    """One gap-refresh batch in flight: its results, the mission and plan version it was made for."""
+
+    future: Future[dict[str, UavResult]]
+    mission: Mission
+    version: int
+    plans: list[SlotPlan]
+
+
 class Replanner:
     """Re-plans a mission's formation and sends the assignments it changes (module docstring).
 
@@ -146,6 +162,7 @@ class Replanner:
         op: Callable[[Mission, CommandOp, int], Command],
         emit: Callable[[str, Mission | None, dict[str, Any]], GcsEvent],
         watch: GapRefreshWatch | None,
+        dispatcher: Dispatcher | None = None,
     ) -> None:
         self.registry = registry
         self.clock = clock
@@ -154,6 +171,9 @@ class Replanner:
         self._op = op
         self._emit = emit
         self.watch = watch
+        self.dispatcher = dispatcher if dispatcher is not None else Dispatcher("skyring-regap")
+        """Sends the gap refreshes (:meth:`poll`) so that the manager's loop never waits on the fleet."""
+        self._inflight: list[_Refresh] = []
 
     def replan(self, m: Mission, new_ids: list[str], *, removed: dict[str, str], reason: str) -> OperationResult:
         """New plans for ``new_ids`` (slot order); assign the UAVs whose plan changed. No UAV left aborts
@@ -223,27 +243,75 @@ class Replanner:
         return out
 
     def poll(self, missions: Mapping[str, Mission], now_mono_s: float | None = None) -> list[OperationResult]:
-        """Send the gap refreshes that are due among ``missions`` (by id; :mod:`server.formation.regap`)."""
+        """Send the gap refreshes that are due among ``missions`` (by id; :mod:`server.formation.regap`)
+        without waiting for the fleet: the assignments go out on :attr:`dispatcher`, and a later call
+        returns their results (a ``mission.gaps_refreshed`` event each), once every UAV of the batch
+        answered or ran out of attempts. A batch whose mission was re-planned (or stopped running) in
+        the meantime is dropped: its plans are not the mission's any more, and its commands not sent
+        yet are not sent at all (:data:`server.fleet.commands.SUPERSEDED`)."""
+        out = self._collect()
         watch = self.watch
         if watch is None or not len(watch):
-            return []
+            return out
         now = self.clock.monotonic_s() if now_mono_s is None else now_mono_s
         versions = {m.id: m.version for m in missions.values() if m.state == "running"}
-        out = []
         for mission_id, uav_ids in watch.due(self.registry, versions, now).items():
             m = missions[mission_id]
             fresh = {p.uav_id: p for p in fresh_gaps(self.registry, m, self.clock.wall_ns())}
             uav_ids = [u for u in uav_ids if u in fresh]
+            if not uav_ids:
+                continue
             wall = self.clock.wall_ns()
-            results = self.sender.send_all({u: self._assign(m, fresh[u], wall) for u in uav_ids})
+            commands = {u: self._assign(m, fresh[u], wall) for u in uav_ids}
+            version = m.version
+
+            def still_valid(m: Mission = m, version: int = version) -> bool:
+                return m.version == version and m.state == "running"
+
+            future = self.dispatcher.submit(partial(self.sender.send_all, commands, still_valid=still_valid))
+            self._inflight.append(_Refresh(future, m, version, [fresh[u] for u in uav_ids]))
+        return out
+
+    def _collect(self) -> list[OperationResult]:
+        """The gap-refresh batches that are done (see :meth:`poll`)."""
+        out: list[OperationResult] = []
+        pending: list[_Refresh] = []
+        for job in self._inflight:
+            if not job.future.done():
+                pending.append(job)
+                continue
+            m = job.mission
+            try:
+                results = job.future.result()
+            except Exception as e:  # logged by the dispatcher; the watch is over for these UAVs
+                log.warning("gap refresh of %s failed: %s", m.id, e)
+                continue
+            if m.version != job.version or m.state != "running":
+                continue
+            fresh = {p.uav_id: p for p in job.plans}
             m.plans = [fresh[p.uav_id] if p.uav_id in results else p for p in m.plans]
             detail = {
                 "reason": "new neighbours heard: ring gaps re-initialised from the current bearings",
-                "plans": plan_detail([fresh[u] for u in uav_ids]),
+                "plans": plan_detail(job.plans),
                 **results_detail(results),
             }
             out.append(OperationResult(m, results, [self._emit("mission.gaps_refreshed", m, detail)]))
+        self._inflight = pending
         return out
+
+    def in_flight(self) -> int:
+        """Gap-refresh batches sent whose results :meth:`poll` has not returned yet."""
+        return len(self._inflight)
+
+    def settle(self, timeout_s: float) -> bool:
+        """Wait (at most ``timeout_s``) until every batch in flight is done; whether they all are.
+        The next :meth:`poll` returns their results."""
+        pending = [j.future for j in self._inflight]
+        return not pending or not wait(pending, timeout=timeout_s).not_done
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop the dispatcher (the batches queued finish first, at most ``timeout_s``)."""
+        self.dispatcher.close(timeout_s)
 
     def watch_new_neighbours(self, m: Mission, results: dict[str, UavResult], old: dict[str, SlotPlan] | None) -> None:
         """Watch ring UAVs that acked an assignment with a neighbour they did not have (``old``: plans before)."""

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 
 import pytest
 
-from protocol import UavState
+from protocol import Command, CommandReply, UavState
 from protocol.presets import load_preset
+from server.bus.base import BusError
 from server.bus.memory_bus import InMemoryBus
 from server.clock import ManualClock
 from server.fleet.inbox import BusInbox
@@ -92,8 +94,10 @@ def test_refresh_is_sent_after_two_undegraded_states_newer_than_the_ack(
     assert manager.poll() == []
     clock.advance(0.1)
     _report(registry, make_state, clock, m)
+    assert manager.poll() == []  # due: sent on the dispatcher, its results come with a later poll
+    assert manager.replanner.settle(10.0) and len(bus.sent) - before == 2
     (r,) = manager.poll()
-    assert len(bus.sent) - before == 2 and set(r.results) == {"uav-1", "uav-2"}
+    assert set(r.results) == {"uav-1", "uav-2"} and manager.replanner.in_flight() == 0
     for u, (slot, nbs, gp, gn) in {
         "uav-1": (0, ("uav-2", "uav-3"), 180.0, 90.0),
         "uav-2": (2, ("uav-3", "uav-1"), 90.0, 180.0),
@@ -174,6 +178,9 @@ def test_the_supervisor_step_sends_due_refreshes(
                 )
             )  # fmt: skip
         step = sup.step()
+    assert step.refreshes == [] and manager.replanner.in_flight() == 1  # sent, not waited for
+    assert manager.replanner.settle(10.0)
+    step = sup.step()
     assert [r.mission.id for r in step.refreshes if r.mission] == ["m1"]
     assert "mission.gaps_refreshed" in [e.type for e in step.events]
 
@@ -181,3 +188,81 @@ def test_the_supervisor_step_sends_due_refreshes(
 def test_watch_validates_its_timeout() -> None:
     with pytest.raises(ValueError, match="timeout_s"):
         GapRefreshWatch(timeout_s=0.0)
+
+
+class SlowHostBus(InMemoryBus):
+    """An agent host that, once :attr:`armed`, sits on the next assign to ``slow`` until released."""
+
+    def __init__(self, slow: str) -> None:
+        super().__init__()
+        self.slow = slow
+        self.armed = False
+        self.entered = threading.Event()
+        self.release = threading.Event()
+
+    def send_command(self, uav_id: str, command: Command, timeout_s: float) -> CommandReply | BusError:
+        if self.armed and uav_id == self.slow and command.op == "assign":
+            self.armed = False
+            self.entered.set()
+            assert self.release.wait(30.0), "the test never released the slow host"
+        return super().send_command(uav_id, command, timeout_s)
+
+
+def test_a_slow_host_does_not_hold_up_the_manager_and_its_answer_comes_later(
+    registry: FleetRegistry, clock: ManualClock, make_state: StateFactory
+) -> None:
+    bus = SlowHostBus("uav-1")
+    manager = FormationManager(bus, registry, clock=clock, sleep=lambda _: None)
+    try:
+        m = _lose_uav4(manager, clock)
+        clock.advance(0.1)
+        _report(registry, make_state, clock, m)
+        assert manager.poll() == []  # the first state hearing both neighbours
+        clock.advance(0.1)
+        _report(registry, make_state, clock, m)
+        bus.armed = True
+        assert manager.poll() == []  # returns while uav-1's host sits on the refresh
+        assert bus.entered.wait(10.0) and manager.replanner.in_flight() == 1
+        for _ in range(3):  # the manager ticks on: nothing is waited for
+            assert manager.poll() == [] and not manager.replanner.settle(0.0)
+        bus.release.set()
+        assert manager.replanner.settle(10.0)
+        (r,) = manager.poll()
+        assert set(r.results) == {"uav-1", "uav-2"} and all(x.ok for x in r.results.values())
+        assert [e.type for e in r.events] == ["mission.gaps_refreshed"]
+    finally:
+        bus.release.set()
+        manager.close()
+
+
+def test_a_refresh_overtaken_by_a_replan_is_sent_first_or_not_at_all_and_is_dropped(
+    registry: FleetRegistry, clock: ManualClock, make_state: StateFactory
+) -> None:
+    bus = SlowHostBus("uav-1")
+    manager = FormationManager(bus, registry, clock=clock, sleep=lambda _: None)
+    try:
+        m = _lose_uav4(manager, clock)
+        clock.advance(0.1)
+        _report(registry, make_state, clock, m)
+        assert manager.poll() == []  # the first state hearing both neighbours
+        clock.advance(0.1)
+        _report(registry, make_state, clock, m)
+        bus.armed = True
+        assert manager.poll() == [] and bus.entered.wait(10.0)
+        # uav-2 is lost while uav-1's refresh (plan version 2) is on its way: the re-plan (version 3)
+        # must reach uav-1 after it, never before (agents do not compare plan versions)
+        replanned = threading.Thread(target=manager.on_lost, args=("uav-2",))
+        replanned.start()
+        replanned.join(0.5)
+        assert replanned.is_alive()  # it waits for uav-1's command in flight, not in front of it
+        bus.release.set()
+        replanned.join(10.0)
+        assert not replanned.is_alive() and m.version == 3
+        assigns = bus.sent_to("uav-1", "assign")
+        assert ".v2." in assigns[-2].command_id and ".v3." in assigns[-1].command_id
+        assert manager.replanner.settle(10.0)
+        assert manager.poll() == []  # the version-2 refresh is not the mission's plan any more
+        assert [p.uav_id for p in m.plans] == m.slot_ids == ["uav-1", "uav-3"]
+    finally:
+        bus.release.set()
+        manager.close()
