@@ -208,19 +208,27 @@ class SlowHostBus(InMemoryBus):
         return super().send_command(uav_id, command, timeout_s)
 
 
+def _refresh_due_to_a_slow_uav1(
+    manager: FormationManager, bus: SlowHostBus, registry: FleetRegistry, make_state: StateFactory, clock: ManualClock
+) -> Mission:
+    """uav-4 lost, the survivors heard twice: the next poll sends the refresh that uav-1's host sits on."""
+    m = _lose_uav4(manager, clock)
+    clock.advance(0.1)
+    _report(registry, make_state, clock, m)
+    assert manager.poll() == []  # the first state hearing both neighbours
+    clock.advance(0.1)
+    _report(registry, make_state, clock, m)
+    bus.armed = True
+    return m
+
+
 def test_a_slow_host_does_not_hold_up_the_manager_and_its_answer_comes_later(
     registry: FleetRegistry, clock: ManualClock, make_state: StateFactory
 ) -> None:
     bus = SlowHostBus("uav-1")
     manager = FormationManager(bus, registry, clock=clock, sleep=lambda _: None)
     try:
-        m = _lose_uav4(manager, clock)
-        clock.advance(0.1)
-        _report(registry, make_state, clock, m)
-        assert manager.poll() == []  # the first state hearing both neighbours
-        clock.advance(0.1)
-        _report(registry, make_state, clock, m)
-        bus.armed = True
+        _refresh_due_to_a_slow_uav1(manager, bus, registry, make_state, clock)
         assert manager.poll() == []  # returns while uav-1's host sits on the refresh
         assert bus.entered.wait(10.0) and manager.replanner.in_flight() == 1
         for _ in range(3):  # the manager ticks on: nothing is waited for
@@ -241,13 +249,7 @@ def test_a_refresh_overtaken_by_a_replan_is_sent_first_or_not_at_all_and_is_drop
     bus = SlowHostBus("uav-1")
     manager = FormationManager(bus, registry, clock=clock, sleep=lambda _: None)
     try:
-        m = _lose_uav4(manager, clock)
-        clock.advance(0.1)
-        _report(registry, make_state, clock, m)
-        assert manager.poll() == []  # the first state hearing both neighbours
-        clock.advance(0.1)
-        _report(registry, make_state, clock, m)
-        bus.armed = True
+        m = _refresh_due_to_a_slow_uav1(manager, bus, registry, make_state, clock)
         assert manager.poll() == [] and bus.entered.wait(10.0)
         # uav-2 is lost while uav-1's refresh (plan version 2) is on its way: the re-plan (version 3)
         # must reach uav-1 after it, never before (agents do not compare plan versions)
