@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, Final
 
 from protocol import Command, CommandOp, GcsEvent
@@ -32,11 +32,13 @@ from sim_core.formation import SlotPlan, plan_formation, without
 from sim_core.kinematics import track_position
 
 __all__ = [
+    "NewFormation",
     "Replanner",
     "current_bearing_rad",
     "current_bearings",
     "differs",
     "fresh_gaps",
+    "new_formation",
     "replan_detail",
     "spec_for",
 ]
@@ -96,6 +98,31 @@ def spec_for(spec: MissionSpec, uavs: Sequence[UavSpec], slot_ids: Sequence[str]
     if slot_ids is not None and [new.uavs[i].id for i in slot_order(new)] != list(slot_ids):
         new = MissionSpec.model_validate({**new.model_dump(), "ordering": "as_listed"})
     return new
+
+
+@dataclass(frozen=True)
+class NewFormation:
+    """A re-plan's formation before anyone is told of it (:func:`new_formation`)."""
+
+    spec: MissionSpec
+    """The spec the remaining UAVs fly: exactly them, in slot order when the ordering would not reproduce it."""
+    slot_ids: list[str]
+    plans: list[SlotPlan]
+    """One plan per slot, in slot order; ring gaps from the current bearings (None when some are unknown)."""
+
+
+def new_formation(registry: FleetRegistry, m: Mission, new_ids: Sequence[str], now_ns: int) -> NewFormation:
+    """The formation of ``new_ids`` (slot order, non-empty, UAVs of ``m``'s spec) at wall ``now_ns`` (§9).
+
+    The one computation behind both a re-plan (:meth:`Replanner.replan`) and its preview
+    (:func:`server.formation.preview.preview_removal`), so they cannot disagree. ``m`` is not
+    changed. ValueError naming the violated condition when the remaining UAVs cannot fly the
+    spec (the re-plan's ``mission.replan_failed``).
+    """
+    by_id = {u.id: u for u in m.spec.uavs}
+    spec = spec_for(m.spec, [by_id[u] for u in new_ids], new_ids)
+    bearings = current_bearings(registry, m, new_ids, now_ns)
+    return NewFormation(spec, list(new_ids), plan_formation(m.spec.architecture, new_ids, bearings))
 
 
 def differs(old: SlotPlan | None, new: SlotPlan) -> bool:
@@ -166,17 +193,15 @@ class Replanner:
             m.state, m.slot_ids, m.plans, m.active = "aborted", [], [], set()
             ev = self._emit("mission.aborted", m, {"reason": f"no UAV left ({reason})", "removed": removed})
             return OperationResult(m, {}, [ev])
-        by_id = {u.id: u for u in m.spec.uavs}
         try:
-            new_spec = spec_for(m.spec, [by_id[u] for u in new_ids], new_ids)
+            formation = new_formation(self.registry, m, new_ids, self.clock.wall_ns())
         except ValueError as e:
             detail = {"reason": reason, "error": reason_of(e), "removed": removed}
             return OperationResult(m, {}, [self._emit("mission.replan_failed", m, detail)])
-        bearings = current_bearings(self.registry, m, new_ids, self.clock.wall_ns())
-        plans = plan_formation(m.spec.architecture, new_ids, bearings)
+        plans = formation.plans
         old = {p.uav_id: p for p in m.plans}
         changed = [p for p in plans if differs(old.get(p.uav_id), p)]
-        m.spec, m.slot_ids, m.plans = new_spec, list(new_ids), plans
+        m.spec, m.slot_ids, m.plans = formation.spec, formation.slot_ids, plans
         m.version += 1
         results = self.sender.send_all({p.uav_id: self._assign(m, p, now) for p in changed})
         self.watch_new_neighbours(m, results, old)

@@ -1,4 +1,4 @@
-"""The missions service: create, read, start, abort, complete, join, delete (DESIGN §1, §5, §6, §7).
+"""The missions service: create, read, start, abort, complete, join, delete, release preview (DESIGN §1, §5, §6, §7).
 
 :class:`MissionService` is what the API's mission routes call. Reads come from the store (the
 missions are persisted before an operation answers); operations run as jobs on the manager
@@ -20,8 +20,9 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from sqlalchemy import Engine
 
@@ -32,6 +33,7 @@ from server.fleet.registry import LinkState
 from server.formation.manager import OperationResult
 from server.services.errors import JoinFailed, MissionNotFound, StartFailed
 from server.services.jobs import ManagerJobs
+from server.services.release_preview import release_preview
 from server.store import MissionRecord, MissionState, MissionUavRecord, repo
 
 __all__ = ["MissionService", "MissionView", "Operation", "checked_mission_id", "mission_exists"]
@@ -160,6 +162,12 @@ class MissionService:
         if result.refusal is not None:
             raise JoinFailed(mission_id, uav_id, result.refusal.reason, result.refusal.results)
         return self._operation(result)
+
+    async def release_preview(self, mission_id: str, uav_ids: Sequence[str]) -> dict[str, Any]:
+        """What-if: the formation of running ``mission_id`` without ``uav_ids``, JSON-ready
+        (:mod:`server.services.release_preview`); nothing is changed or sent."""
+        self.get(mission_id)  # MissionNotFound before queueing anything
+        return await release_preview(self.jobs, mission_id, uav_ids)
 
     async def delete(self, mission_id: str) -> None:
         """Delete a mission that is not running or assigned (``InvalidState`` otherwise); its

@@ -1,4 +1,4 @@
-"""``/api/v1/missions``: create, list, start, abort, complete, delete, join (DESIGN §5).
+"""``/api/v1/missions``: create, list, start, abort, complete, delete, join, release preview (DESIGN §5).
 
 Every route calls the :class:`~server.services.missions.MissionService` and turns its typed
 outcome into the response; its refusals become API errors in one place (:mod:`server.api.errors`).
@@ -16,6 +16,7 @@ from server.api.auth import Operator, Viewer
 from server.api.deps import MissionsDep
 from server.api.errors import ERROR_RESPONSES
 from server.api.schemas import JoinBody, MissionList, MissionOut, MissionUavOut, OperationOut, StartBody
+from server.api.schemas_preview import ReleasePreviewBody, ReleasePreviewOut
 from server.services.events import EmittedEventOut
 from server.services.missions import MissionView, Operation
 from server.store import repo
@@ -168,6 +169,18 @@ async def complete_mission(missions: MissionsDep, principal: Operator, mission_i
 )
 async def join_mission(missions: MissionsDep, principal: Operator, mission_id: str, body: JoinBody) -> OperationOut:
     return operation_out(await missions.join(mission_id, body.uav_id))
+
+
+@router.post(
+    "/{mission_id}/release-preview",
+    response_model=ReleasePreviewOut,
+    summary="What-if: the formation a running mission would fly without these UAVs (nothing is changed or sent)",
+    responses={404: ERROR_RESPONSES[404], 409: ERROR_RESPONSES[409], 422: ERROR_RESPONSES[422]},
+)
+async def preview_release(
+    missions: MissionsDep, principal: Viewer, mission_id: str, body: ReleasePreviewBody
+) -> ReleasePreviewOut:
+    return ReleasePreviewOut(**await missions.release_preview(mission_id, body.uav_ids))
 
 
 @router.delete(

@@ -37,6 +37,7 @@ ROUTES: list[tuple[str, str, Any, str]] = [
     ("POST", "/api/v1/missions/{m}/abort", None, "operator"),
     ("POST", "/api/v1/missions/{m}/complete", None, "operator"),
     ("POST", "/api/v1/missions/{m}/uavs", {"uav_id": "uav-zz"}, "operator"),
+    ("POST", "/api/v1/missions/{m}/release-preview", {"uav_ids": ["uav-a1"]}, "viewer"),
     ("DELETE", "/api/v1/missions/{m}", None, "operator"),
     ("GET", "/api/v1/missions/{m}/graph", None, "viewer"),
     ("GET", "/api/v1/missions/{m}/telemetry", None, "viewer"),

@@ -85,6 +85,8 @@ PUBLIC = {
         "current_bearings",
         "differs",
         "fresh_gaps",
+        "NewFormation",
+        "new_formation",
         "replan_detail",
         "spec_for",
     ],
@@ -175,6 +177,8 @@ PUBLIC = {
     "server.services.jobs": ["ManagerJobs", "Submit"],
     "server.services.live": ["LiveMetrics"],
     "server.services.mission_data": ["CSV_CHUNK_ROWS", "MAX_FRAME_CELLS", "MissionData", "MissionGraph", "csv_text"],
+    "server.formation.preview": ["RemovalPreview", "preview_removal"],
+    "server.services.release_preview": ["preview_detail", "release_preview"],
     "server.services.missions": ["MissionService", "MissionView", "Operation", "checked_mission_id", "mission_exists"],
     "server.services.tokens": ["Revoker", "TokenService"],
 }
