@@ -3,7 +3,9 @@
 In file order: a bad token is refused with its reason; a viewer sees the draft mission but the
 start control is disabled with the reason, and the API refuses it when forced; an infeasible
 field shows its condition; an operator starts the ring, the 4 UAVs appear on the circle and
-move (the map's pixels change), the charts get points, one UAV is held and the mission aborted.
+move (the map's pixels change), the charts get points, one UAV is held, a release's what-if is
+previewed in its confirmation and cancelled, a killed host's UAVs lose their slots in the table
+once re-planned away, and the mission is aborted (at 1920x1080, with 1280x720 shots).
 """
 
 from __future__ import annotations
@@ -120,7 +122,21 @@ def _map_digest(watched: Watched) -> str:
     return hashlib.sha256(watched.page.locator("#map").screenshot()).hexdigest()
 
 
+_CHARTS_FIT = """[...document.querySelectorAll('.chart .uplot')].every(
+    (u) => u.getBoundingClientRect().width <= u.parentElement.clientWidth + 1)"""
+
+
+def _resize(watched: Watched, width: int, height: int) -> None:
+    """A new viewport, once the charts have been re-laid out for it (they rebuild twice a second);
+    the page must fit its width (no horizontal scrollbar on the document)."""
+    watched.page.set_viewport_size({"width": width, "height": height})
+    assert wait_until(lambda: bool(watched.page.evaluate(_CHARTS_FIT)), 10), f"charts not re-laid out at {width} px"
+    assert watched.page.evaluate("document.documentElement.scrollWidth <= window.innerWidth"), width
+
+
+@pytest.mark.parametrize("watched", [(1920, 1080)], indirect=True)
 def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, station: Station) -> None:
+    """The operator's flow at 1920x1080, with 1280x720 shots of the running fleet and of a re-plan."""
     page = watched.page
     page.goto(f"{station.base}/#/mission/{station.mission_id}/missions")
     watched.sign_in(station.tokens["operator"])
@@ -138,6 +154,10 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
         expect(row.locator(".c-link")).to_contain_text("active", timeout=10_000)
     expect(page.locator(".chips")).to_contain_text("4 active")
     watched.shot("04-running-fleet")
+    _resize(watched, 1280, 720)
+    expect(page.locator('.trow[data-id="uav-4"]')).to_be_visible()
+    watched.shot("04b-running-fleet-1280x720")
+    _resize(watched, 1920, 1080)
     before = _map_digest(watched)
     time.sleep(1.5)
     after = _map_digest(watched)
@@ -170,6 +190,24 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     expect(page.locator('.trow[data-id="uav-2"] .c-mode')).to_have_text("hold", timeout=10_000)
     watched.shot("07-held")
 
+    # What-if before a release: the survivors' formation as the server's re-plan would make it; cancelled.
+    version = api(station, "GET", f"/api/v1/missions/{station.mission_id}", "viewer").json()["version"]
+    want = api(station, "POST", f"/api/v1/missions/{station.mission_id}/release-preview", "viewer",
+               {"uav_ids": ["uav-2"]}).json()  # fmt: skip
+    assert want["outcome"] == "replanned" and len(want["slot_ids"]) == 3, want
+    page.get_by_role("button", name="Release selected").click()
+    preview = dialog.locator("section.preview")
+    expect(preview).to_contain_text(f"slot order {' → '.join(want['slot_ids'])}", timeout=10_000)
+    expect(preview).to_contain_text("θ_d 90.0° → 120.0°")
+    expect(preview).to_contain_text("spanning tree: yes")
+    expect(preview).to_contain_text("predicted spacing convergence ≈")
+    expect(preview.locator("tbody tr")).to_have_count(3)
+    watched.shot("07a-release-preview")
+    dialog.get_by_role("button", name="Cancel").click()
+    expect(dialog).not_to_be_visible()
+    after = api(station, "GET", f"/api/v1/missions/{station.mission_id}", "viewer").json()
+    assert after["version"] == version and "uav-2" in [u["uav_id"] for u in after["uavs"]]
+
     page.get_by_role("tab", name="Graph").click()
     expect(page.locator(".graph-panel")).to_contain_text("has a spanning tree: yes")
     expect(page.locator(".graph-panel table.matrix").first).to_contain_text("uav-1")
@@ -181,7 +219,16 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     for u in UAVS[2:]:
         expect(page.locator(f'.trow[data-id="{u}"] .c-link')).to_contain_text("lost", timeout=10_000)
     expect(page.locator(".chips")).to_contain_text("2 lost")
+    # once re-planned without them, the lost UAVs have no slot and their rows say so
+    for u in UAVS[2:]:
+        expect(page.locator(f'.trow[data-id="{u}"] .c-slot')).to_have_text("—", timeout=15_000)
+        expect(page.locator(f'.trow[data-id="{u}"]')).to_have_class(re.compile(r"\bremoved\b"))
+    slots = sorted(page.locator(f'.trow[data-id="{u}"] .c-slot').inner_text() for u in UAVS[:2])
+    assert slots == ["0", "1"], slots
     watched.shot("07d-host-killed")
+    _resize(watched, 1280, 720)
+    watched.shot("07e-host-killed-1280x720")
+    _resize(watched, 1920, 1080)
 
     # The events name UAVs (since no constraint alert is raised before t0 any more, the first
     # events that name one are the killed host's uav.lost): a click centres the map on it.

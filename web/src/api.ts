@@ -5,6 +5,7 @@
  * radians from +x CCW, mission seconds `t_s`).
  */
 
+import type { ReleasePreview } from "./releasepreview";
 import type { FramesPage } from "./replay";
 
 export type Role = "viewer" | "operator" | "admin";
@@ -233,6 +234,10 @@ export class Api {
   }
   command(uavId: string, op: UavOp): Promise<CommandResult> {
     return this.request("POST", `/api/v1/uavs/${encodeURIComponent(uavId)}/commands`, { op });
+  }
+  /** What-if: the running mission's formation without `uavIds` (nothing is changed or sent). */
+  releasePreview(id: string, uavIds: string[]): Promise<ReleasePreview> {
+    return this.request("POST", `/api/v1/missions/${encodeURIComponent(id)}/release-preview`, { uav_ids: uavIds });
   }
   feasibility(spec: unknown): Promise<Feasibility> {
     return this.request("POST", "/api/v1/feasibility", spec);

@@ -125,7 +125,7 @@ class Chart {
       legend: { show: false },
       cursor: { drag: { x: false, y: false } },
       axes: [
-        { stroke: "#b8c7d6", grid: { stroke: "#1e2b38" }, label: "mission time (s)", labelSize: 18, size: 30 },
+        { stroke: "#b8c7d6", grid: { stroke: "#1e2b38" }, label: width < 170 ? "t (s)" : "mission time (s)", labelSize: 18, size: 30 }, // narrow: the chart bar says what t is
         { stroke: "#b8c7d6", grid: { stroke: "#1e2b38" }, size: 50 },
       ],
       series: [

@@ -48,9 +48,9 @@ let worker: Worker | null = null;
 
 // ---- confirmation dialog -------------------------------------------------------------------
 const dialog = $<HTMLDialogElement>("confirm");
-function confirmDialog(title: string, lines: string[]): Promise<boolean> {
+function confirmDialog(title: string, lines: (string | Node)[]): Promise<boolean> {
   setText($("confirm-title"), title);
-  $("confirm-body").replaceChildren(...lines.filter(Boolean).map((l) => el("p", { text: l })));
+  $("confirm-body").replaceChildren(...lines.filter(Boolean).map((l) => (typeof l === "string" ? el("p", { text: l }) : l)));
   dialog.returnValue = ""; // Escape keeps the previous value: never let it confirm
   dialog.showModal();
   return new Promise((resolve) => {

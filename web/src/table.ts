@@ -9,6 +9,7 @@ import { ApiError } from "./api";
 import { el, fmt, guard, setText } from "./dom";
 import { filterRows, fleetRows, sortRows, type FleetRow, type SortKey, type SortSpec } from "./fleetrows";
 import type { Store } from "./store";
+import { previewElement, previewView } from "./releasepreview";
 import { rowWindow } from "./virtual";
 
 const ROW_PX = 26;
@@ -20,7 +21,7 @@ const COLUMNS: [SortKey, string][] = [
   ["link", "link (age)"],
   ["radius_error_m", "r − r_d (m)"],
   ["spacing_error_deg", "spacing error (°)"],
-  ["airspeed_mps", "air-speed (m/s)"],
+  ["airspeed_mps", "airspeed (m/s)"],
   ["alerts", "alerts"],
 ];
 const OPS: UavOp[] = ["hold", "resume", "return", "release"];
@@ -46,7 +47,7 @@ export class FleetTable {
   constructor(
     private readonly store: Store,
     private readonly api: Api,
-    private readonly confirmDialog: (title: string, lines: string[]) => Promise<boolean>,
+    private readonly confirmDialog: (title: string, lines: (string | Node)[]) => Promise<boolean>,
   ) {
     this.filter = el("input", { type: "search", placeholder: "filter: id, mode, link, alert", "aria-label": "Filter UAVs" });
     this.filter.addEventListener("input", () => this.refresh(null, true));
@@ -176,16 +177,17 @@ export class FleetTable {
       r.hidden = false;
       const row = this.rows[w.start + k];
       r.dataset.id = row.id;
-      r.className = `trow link-${row.link}`;
+      r.className = `trow link-${row.link}${row.removed ? " removed" : ""}`;
       r.setAttribute("aria-rowindex", String(w.start + k + 2));
       const cells = r.children;
       const cb = cells[0].firstElementChild as HTMLInputElement;
       cb.checked = this.selected.has(row.id);
       cb.setAttribute("aria-label", `select ${row.id}`);
       setText(cells[1].firstElementChild!, row.id);
-      setText(cells[2], Number.isFinite(row.slot) ? String(row.slot) : "–");
-      setText(cells[3], row.neighbours || "–");
-      if ((cells[3] as HTMLElement).title !== row.neighbours) (cells[3] as HTMLElement).title = row.neighbours;
+      setText(cells[2], Number.isFinite(row.slot) ? String(row.slot) : "—");
+      setText(cells[3], row.removed ? "removed" : row.neighbours || "–");
+      const tip = row.removed ? "removed from the formation by a re-plan: no slot" : row.neighbours;
+      if ((cells[3] as HTMLElement).title !== tip) (cells[3] as HTMLElement).title = tip;
       setText(cells[4], row.mode);
       setText(cells[5], `${row.link} (${Number.isFinite(row.age_s) ? `${row.age_s.toFixed(1)} s` : "never"})`);
       setText(cells[6], fmt(row.radius_error_m, 2));
@@ -195,12 +197,27 @@ export class FleetTable {
     }
   }
 
+  /** The what-if of the open running mission without those of `ids` that fly it ("" when none does). */
+  private async preview(ids: string[]): Promise<string | Node> {
+    const m = this.mission;
+    const flying = new Set(m?.uavs.map((u) => u.uav_id));
+    const inIt = ids.filter((id) => flying.has(id));
+    if (!m || m.state !== "running" || inIt.length === 0) return "";
+    try {
+      return previewElement(previewView(await this.api.releasePreview(m.id, inIt), m));
+    } catch (e) {
+      return `No preview of the re-plan: ${e instanceof ApiError ? e.detail : String(e)}`;
+    }
+  }
+
   private async command(op: UavOp): Promise<void> {
     const ids = [...this.selected].sort();
     if (ids.length === 0) return;
+    const leaves = op === "return" || op === "release";
     const ok = await this.confirmDialog(`${op[0].toUpperCase()}${op.slice(1)} ${ids.length} UAV${ids.length === 1 ? "" : "s"}?`, [
       `Send “${op}” to: ${ids.join(", ")}`,
-      op === "return" || op === "release" ? "They leave the formation; the mission is re-planned without them." : "",
+      leaves ? "They leave the formation; the mission is re-planned without them." : "",
+      leaves ? await this.preview(ids) : "",
     ]);
     if (!ok) return;
     setText(this.results, `sending ${op} to ${ids.length} UAV(s)…`);

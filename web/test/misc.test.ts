@@ -56,7 +56,7 @@ describe("roles", () => {
 });
 
 describe("fleet rows", () => {
-  const row = (id: string, over: Partial<FleetRow>): FleetRow => ({ id, slot: 0, neighbours: "", mode: "tracking", link: "active",
+  const row = (id: string, over: Partial<FleetRow>): FleetRow => ({ id, slot: 0, neighbours: "", removed: false, mode: "tracking", link: "active",
     age_s: 0.1, radius_error_m: NaN, spacing_error_deg: NaN, airspeed_mps: 20, alerts: "", ...over });
   const rows = [row("uav-10", { slot: 2, link: "lost", radius_error_m: 3 }), row("uav-2", { slot: 0, radius_error_m: -1 }),
     row("uav-1", { slot: 1, link: "stale", alerts: "separation" })];
