@@ -48,11 +48,12 @@ export function eigenWords(ev: [number, number][]): string {
   return ev.map(([re, im]) => (Math.abs(im) < 5e-4 ? n(re) : `${n(re)} ± ${n(Math.abs(im))}j`)).join(", ");
 }
 
-/** What the dialog shows for `p`; `mission`: the open mission, for θ_d before (its first UAV's). */
-export function previewView(p: ReleasePreview, mission: Mission | null): PreviewView {
+/** What the dialog shows for `p`; `mission`: the open mission, for θ_d before (its first active UAV's);
+ * `verb`: how the UAVs leave ("releasing", "returning"). */
+export function previewView(p: ReleasePreview, mission: Mission | null, verb = "releasing"): PreviewView {
   const gone = p.removed.join(", ");
   if (p.outcome === "aborted") {
-    return { lines: [`Releasing ${gone} leaves no UAV: mission ${p.mission_id} would be aborted.`], rows: [], warning: true };
+    return { lines: [`${verb[0].toUpperCase()}${verb.slice(1)} ${gone} leaves no UAV: mission ${p.mission_id} would be aborted.`], rows: [], warning: true };
   }
   if (p.outcome === "replan_failed") {
     return { lines: [`The re-plan without ${gone} would fail: ${p.error ?? "refused"}. The others would keep their current assignments.`], rows: [], warning: true };
@@ -60,7 +61,7 @@ export function previewView(p: ReleasePreview, mission: Mission | null): Preview
   const before = mission?.uavs.find((u) => u.active)?.spacing_deg;
   const theta = p.theta_d_deg ?? NaN;
   const lines = [
-    `After releasing ${gone}: ${p.slot_ids.length} UAV${p.slot_ids.length === 1 ? "" : "s"} in slot order ${p.slot_ids.join(" → ")}.`,
+    `After ${verb} ${gone}: ${p.slot_ids.length} UAV${p.slot_ids.length === 1 ? "" : "s"} in slot order ${p.slot_ids.join(" → ")}.`,
     `θ_d ${before !== undefined ? `${before.toFixed(1)}° → ` : ""}${theta.toFixed(1)}°.`,
   ];
   if (p.graph) {
@@ -83,7 +84,7 @@ export function previewView(p: ReleasePreview, mission: Mission | null): Preview
 /** The preview as a dialog section: its lines and a table of the survivors. */
 export function previewElement(view: PreviewView): HTMLElement {
   const box = el("section", { class: `preview${view.warning ? " warn" : ""}`, "aria-label": "Release preview" });
-  box.append(el("h3", { text: "What-if: the formation after the release" }), ...view.lines.map((l) => el("p", { text: l })));
+  box.append(el("h3", { text: "What-if: the formation without them (as the re-plan will make it)" }), ...view.lines.map((l) => el("p", { text: l })));
   if (view.rows.length) {
     const head = el("tr", {}, ...["UAV", "slot", "listens to", "re-plan"].map((h) => el("th", { text: h, scope: "col" })));
     const body = view.rows.map((r) => el("tr", {}, ...[r.uav, r.slot, r.listensTo, r.change].map((t) => el("td", { text: t }))));

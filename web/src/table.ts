@@ -198,13 +198,13 @@ export class FleetTable {
   }
 
   /** The what-if of the open running mission without those of `ids` that fly it ("" when none does). */
-  private async preview(ids: string[]): Promise<string | Node> {
+  private async preview(ids: string[], verb: string): Promise<string | Node> {
     const m = this.mission;
     const flying = new Set(m?.uavs.map((u) => u.uav_id));
     const inIt = ids.filter((id) => flying.has(id));
     if (!m || m.state !== "running" || inIt.length === 0) return "";
     try {
-      return previewElement(previewView(await this.api.releasePreview(m.id, inIt), m));
+      return previewElement(previewView(await this.api.releasePreview(m.id, inIt), m, verb));
     } catch (e) {
       return `No preview of the re-plan: ${e instanceof ApiError ? e.detail : String(e)}`;
     }
@@ -217,7 +217,7 @@ export class FleetTable {
     const ok = await this.confirmDialog(`${op[0].toUpperCase()}${op.slice(1)} ${ids.length} UAV${ids.length === 1 ? "" : "s"}?`, [
       `Send “${op}” to: ${ids.join(", ")}`,
       leaves ? "They leave the formation; the mission is re-planned without them." : "",
-      leaves ? await this.preview(ids) : "",
+      leaves ? await this.preview(ids, op === "return" ? "returning" : "releasing") : "",
     ]);
     if (!ok) return;
     setText(this.results, `sending ${op} to ${ids.length} UAV(s)…`);

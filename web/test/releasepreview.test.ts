@@ -48,8 +48,8 @@ describe("release preview", () => {
     expect(v.lines).toContain("One UAV left: no spacing to converge.");
     expect(v.rows[0].listensTo).toBe("— (leads)");
     expect(v.warning).toBe(true);
-    const gone = previewView({ ...RING3, outcome: "aborted", slot_ids: [], plans: [], graph: null, removed: ["uav-1", "uav-2"] }, null);
-    expect(gone).toEqual({ lines: ["Releasing uav-1, uav-2 leaves no UAV: mission m-1 would be aborted."], rows: [], warning: true });
+    const gone = previewView({ ...RING3, outcome: "aborted", slot_ids: [], plans: [], graph: null, removed: ["uav-1", "uav-2"] }, null, "returning");
+    expect(gone).toEqual({ lines: ["Returning uav-1, uav-2 leaves no UAV: mission m-1 would be aborted."], rows: [], warning: true });
     const failed = previewView({ ...RING3, outcome: "replan_failed", error: "infeasible: x", graph: null, plans: [] }, null);
     expect(failed.lines[0]).toContain("would fail: infeasible: x");
     expect(failed.warning).toBe(true);
