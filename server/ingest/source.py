@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from typing import Protocol
@@ -38,7 +38,7 @@ from protocol import Keys, MalformedCounter, UavState
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
 from server.bus.credentials import BusAuth
 from server.bus.zenoh_bus import ZenohStates
-from server.ingest.states import SeqCounter, StateGate, ingest_report, store
+from server.ingest.states import SeqCounter, StateGate, ingest_report, store, stored_seqs
 from server.ingest.storage_process import StorageProcess, router_endpoint_for, telemetry_counters
 from server.settings import Settings
 from server.store import TelemetryWriter
@@ -95,9 +95,12 @@ class LocalIngest:
 
     Owns ``writer`` (closed by :meth:`close`); bad payloads are counted in :attr:`malformed`."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, writer: TelemetryWriter) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, writer: TelemetryWriter, *, last_seq: Mapping[str, int] | None = None
+    ) -> None:
         self.writer = writer
-        self.counter = SeqCounter(StateGate())  # implausible states are not stored
+        # implausible states are not stored; ``last_seq``: the store's newest seq per UAV (stored_seqs)
+        self.counter = SeqCounter(StateGate(), last_seq=last_seq)
         self.malformed = MalformedCounter()
         self._states = ZenohStates(session, keys, self.malformed)
         self._states.on_states(self._store)  # first: stored before anyone else sees it
@@ -214,4 +217,4 @@ def open_ingest(
     writer = TelemetryWriter(
         engine, maxsize=s.writer_queue_size, batch_size=s.writer_batch_size, max_delay_s=s.writer_max_delay_s
     )
-    return LocalIngest(session, keys, writer)
+    return LocalIngest(session, keys, writer, last_seq=stored_seqs(engine))

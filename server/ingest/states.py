@@ -5,7 +5,10 @@
   counts every sample (``received``) and checks its ``seq`` against the UAV's previous one: a
   jump forward by k > 1 adds k - 1 to ``gaps`` (samples the network lost before they reached the
   ground station); a ``seq`` at or below the previous one is counted as ``out_of_order`` (a
-  duplicate or a restarted agent, which starts again at 0). :func:`store` counts a batch and
+  duplicate or a restarted agent, which starts again at 0). A new ingest (a restarted ground
+  station or storage worker) starts from the store's newest ``seq`` per UAV (:func:`stored_seqs`),
+  so the samples sent while nobody stored them are gaps too, not silently forgotten (issue 13).
+  :func:`store` counts a batch and
   offers it to the :class:`~server.store.TelemetryWriter` under the missions its samples name;
   :func:`ingest_report` is the counters of that path (the worker's report line, in-process ``/metrics``).
 * :class:`LiveBuffer` (the ground station) keeps the newest state per UAV of each mission for the
@@ -26,19 +29,22 @@ the subscriber counts them (:class:`protocol.MalformedCounter`).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import msgspec
+from sqlalchemy import Engine
+from sqlalchemy.exc import SQLAlchemyError
 
 from protocol import MalformedCounter, UavState
 from protocol.mission import MissionSpec
 from protocol.plausible import FLEET_LIMITS, KINDS, ImplausibleKind, PlausibilityLimits, PlausibilityTracker, fix_of
 from protocol.plausible import limits_for as _limits_for
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
-from server.store import TelemetryWriter
+from server.store import TelemetryWriter, repo
 
 __all__ = [
     "GatedStates",
@@ -49,7 +55,10 @@ __all__ = [
     "mission_limits",
     "state_sample",
     "store",
+    "stored_seqs",
 ]
+
+log = logging.getLogger(__name__)
 
 _RESTART_BACK = 1000
 """A ``seq`` this far below the previous one is an agent that restarted: its new numbering is followed."""
@@ -164,12 +173,15 @@ class GatedStates:
 class SeqCounter:
     """Samples received, seq gaps and out-of-order samples, per UAV (module docstring); thread-safe.
 
-    ``gate``: count only what it admits (:meth:`on_states` returns that); without one, every state."""
+    ``gate``: count only what it admits (:meth:`on_states` returns that); without one, every state.
+    ``last_seq``: the previous ``seq`` per UAV to count from (:func:`stored_seqs` at a restart); the
+    UAVs it names are not counted in ``uavs`` until heard."""
 
-    def __init__(self, gate: StateGate | None = None) -> None:
+    def __init__(self, gate: StateGate | None = None, *, last_seq: Mapping[str, int] | None = None) -> None:
         self.gate = gate
         self._lock = threading.Lock()
-        self._last_seq: dict[str, int] = {}
+        self._last_seq: dict[str, int] = dict(last_seq) if last_seq is not None else {}
+        self._heard: set[str] = set()
         self.received = 0
         self.gaps = 0
         self.out_of_order = 0
@@ -186,8 +198,10 @@ class SeqCounter:
         with self._lock:
             last_seq = self._last_seq
             self.received += received
+            heard = self._heard
             for state in states:
                 uav, seq = state.uav_id, state.seq
+                heard.add(uav)
                 last = last_seq.get(uav)
                 if last is None or seq > last:
                     if last is not None and seq > last + 1:
@@ -206,7 +220,7 @@ class SeqCounter:
                 "received": self.received,
                 "gaps": self.gaps,
                 "out_of_order": self.out_of_order,
-                "uavs": len(self._last_seq),
+                "uavs": len(self._heard),
             }
 
 
@@ -240,6 +254,18 @@ class LiveBuffer:
         with self._lock:
             live, self._live = self._live, {}
         return {m: list(states.values()) for m, states in live.items()}
+
+
+def stored_seqs(engine: Engine) -> dict[str, int]:
+    """The newest stored ``seq`` per UAV (:func:`server.store.repo.newest_seqs`), to seed a new
+    :class:`SeqCounter` with; ``{}`` (logged) when the store cannot answer: the ingest then starts
+    without a baseline, as before, rather than not at all."""
+    try:
+        with engine.connect() as conn:
+            return repo.newest_seqs(conn)
+    except SQLAlchemyError as e:
+        log.warning("no seq baseline from the store (%s): samples lost before this start are not counted", e)
+        return {}
 
 
 def store(states: Sequence[UavState], counter: SeqCounter, writer: TelemetryWriter, *, block_s: float = 0.0) -> None:

@@ -7,7 +7,8 @@ decoding and inserting every sample of a fleet has an interpreter of its own ins
 the GIL with the API and the fleet watch (docs/capacity.md). It opens a Zenoh *client* session to the
 router, declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel, and one
 thread drains it in batches: decode (:func:`protocol.decode`), count malformed payloads and ``seq``
-gaps (:class:`server.ingest.states.SeqCounter`), offer the batch to a :class:`~server.store.TelemetryWriter`,
+gaps (:class:`server.ingest.states.SeqCounter`, from the newest ``seq`` stored per UAV: what was sent
+while no worker ran counts too), offer the batch to a :class:`~server.store.TelemetryWriter`,
 *waiting* for room when its queue is full: nothing is dropped for speed; when storage falls behind,
 Zenoh stops reading and BLOCK publishers slow down. With ``--relay-fd N`` the decoded states also go
 to the station on that pipe, the newest per UAV every 10 ms (:mod:`server.ingest.relay`).
@@ -75,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from protocol.zenoh_config import auth_opted_out, build_config
     from server.bus.zenoh_bus import decode_state_sample
     from server.ingest.relay import RelaySender
-    from server.ingest.states import SeqCounter, StateGate, ingest_report, store
+    from server.ingest.states import SeqCounter, StateGate, ingest_report, store, stored_seqs
     from server.store import TelemetryWriter, make_engine
 
     try:
@@ -101,7 +102,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"ingest worker: error: {e}\n")
         return 2
     malformed = MalformedCounter()
-    counter = SeqCounter(StateGate())  # implausible states are not stored and move no seq baseline
+    # implausible states are not stored and move no seq baseline; the baseline starts from the store's
+    # newest seq per UAV, so what was sent while no ingest ran (a killed server) is counted in gaps
+    counter = SeqCounter(StateGate(), last_seq=stored_seqs(engine))
     stop = threading.Event()
     relay: RelaySender | None = None
     if args.relay_fd is not None:

@@ -39,12 +39,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FRAME_COLUMNS",
+    "SEQ_SEED_ROWS",
     "SQLITE_ROWS_PER_INSERT",
     "TELEMETRY_COLUMNS",
     "TelemetrySpan",
     "insert_telemetry",
     "insert_telemetry_values",
     "iter_telemetry",
+    "newest_seqs",
     "seq_coverage",
     "telemetry_count_by_uav",
     "telemetry_frame_rows",
@@ -251,6 +253,30 @@ def iter_telemetry(
     result = conn.execution_options(yield_per=chunk_rows).execute(stmt)
     for row in result:
         yield tuple(row)
+
+
+SEQ_SEED_ROWS: Final = 100_000
+"""How far back :func:`newest_seqs` looks (rows): 10 s of 1000 UAVs at 10 Hz, 2 s of 5000; every
+UAV heard in the last moments before a stop is in it, and reading it costs ~0.1 s at a start."""
+
+
+def newest_seqs(conn: Executor, rows: int = SEQ_SEED_ROWS) -> dict[str, int]:
+    """Per UAV, the ``seq`` of its newest stored sample among the last ``rows`` rows stored.
+
+    "Newest" is insertion order (the ``id`` primary key: the writer inserts a batch in arrival
+    order), so a UAV's entry is the ``seq`` its previous ingest had last taken in, even when its
+    agent restarted its numbering within those rows. A restarted ingest seeds its seq counter with
+    it (:class:`server.ingest.states.SeqCounter`), so the samples it never received are counted as
+    gaps (docs/operations.md). A range of the primary key and one group: the cost is bounded by
+    ``rows``, whatever the size of the table."""
+    if rows < 1:
+        raise ValueError(f"rows must be >= 1, got {rows}")
+    t = _telemetry
+    top = conn.execute(select(func.max(t.c.id))).scalar_one_or_none()
+    if top is None:
+        return {}
+    newest = select(func.max(t.c.id)).where(t.c.id > top - rows).group_by(t.c.uav_id).scalar_subquery()
+    return {uav: int(seq) for uav, seq in conn.execute(select(t.c.uav_id, t.c.seq).where(t.c.id.in_(newest)))}
 
 
 def telemetry_count_by_uav(conn: Executor, mission_id: str | None) -> dict[str, int]:

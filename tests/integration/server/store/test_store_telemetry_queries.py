@@ -120,3 +120,18 @@ def test_counts_and_coverage_see_duplicates_and_gaps(engine: Engine, make_state:
     lo, hi, n = gappy[:3]
     assert (lo, hi, n, gappy.distinct) == (0, 6, 6, 5) and not gappy.complete
     assert none == (None, None, 0, 0) and not none.complete
+
+
+def test_newest_seqs_are_those_last_inserted_per_uav_within_the_bound(engine: Engine, make_state: StateFactory) -> None:
+    with engine.connect() as conn:
+        assert repo.newest_seqs(conn) == {}  # nothing stored: no baseline
+    inserted = [("uav-1", 5000), ("uav-2", 7), ("uav-1", 5001), ("uav-3", 40), ("uav-1", 0), ("uav-2", 8)]
+    with engine.begin() as conn:  # uav-1's agent restarted its numbering (5001 -> 0): the newest row wins
+        repo.insert_telemetry(conn, [repo.telemetry_row(make_state(u, s), received_ns=1, mission_id="m-1")
+                                     for u, s in inserted])  # fmt: skip
+    with engine.connect() as conn:
+        assert repo.newest_seqs(conn) == {"uav-1": 0, "uav-2": 8, "uav-3": 40}
+        assert repo.newest_seqs(conn, rows=3) == {"uav-1": 0, "uav-2": 8, "uav-3": 40}
+        assert repo.newest_seqs(conn, rows=2) == {"uav-1": 0, "uav-2": 8}  # uav-3 is 3 rows back
+        with pytest.raises(ValueError, match="rows"):
+            repo.newest_seqs(conn, rows=0)

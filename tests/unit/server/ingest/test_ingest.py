@@ -1,13 +1,15 @@
-"""Telemetry ingest: seq gap counting (SeqCounter), live buffer (LiveBuffer), hand-over to a real writer
-on a real SQLite file (store), and the counters of that path (ingest_report)."""
+"""Telemetry ingest: seq gap counting (SeqCounter, seeded from the store: stored_seqs), live buffer
+(LiveBuffer), hand-over to a real writer on a real SQLite file (store), and the counters of that
+path (ingest_report)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 from protocol import MalformedCounter, UavState
-from server.ingest.states import LiveBuffer, SeqCounter, ingest_report, state_sample, store
-from server.store import TelemetryWriter, repo
+from server.ingest.states import LiveBuffer, SeqCounter, ingest_report, state_sample, store, stored_seqs
+from server.store import TelemetryWriter, make_engine, repo
 
 StateFactory = Callable[..., UavState]
 
@@ -102,3 +104,30 @@ def test_the_ingest_report_counts_malformed_payloads_as_received_not_decoded(
     assert (
         report["written"] == 2 and report["dropped"] == 0 and report["queue_maxsize"] == writer.stats()["queue_maxsize"]
     )
+
+
+def test_a_counter_seeded_from_the_store_counts_the_samples_a_restart_missed(
+    writer: TelemetryWriter, make_state: StateFactory
+) -> None:
+    first = SeqCounter()  # the ingest before a kill: uav-1 stored up to seq 9, uav-2 up to 4
+    store([make_state("uav-1", seq=s) for s in range(10)] + [make_state("uav-2", seq=s) for s in range(5)],
+          first, writer)  # fmt: skip
+    assert writer.flush(timeout=10)
+    seeds = stored_seqs(writer._engine)
+    assert seeds == {"uav-1": 9, "uav-2": 4}
+    after = SeqCounter(last_seq=seeds)  # the restarted ingest
+    assert after.counters() == {"received": 0, "gaps": 0, "out_of_order": 0, "uavs": 0}
+    # uav-1 sent 10..14 while nobody stored; uav-2 goes on at once; uav-3 is new (no baseline: no gap)
+    after.on_states([make_state("uav-1", seq=15), make_state("uav-2", seq=5), make_state("uav-3", seq=30)])
+    assert after.counters() == {"received": 3, "gaps": 5, "out_of_order": 0, "uavs": 3}
+    unseeded = SeqCounter()  # what a restart counted before: the 5 samples went unnoticed
+    unseeded.on_states([make_state("uav-1", seq=15)])
+    assert unseeded.counters()["gaps"] == 0
+
+
+def test_a_store_that_cannot_answer_seeds_nothing_and_the_ingest_still_starts(tmp_path: Path) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path / 'no-tables.db'}")  # never migrated: no telemetry table
+    try:
+        assert stored_seqs(engine) == {}
+    finally:
+        engine.dispose()
