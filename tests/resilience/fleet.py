@@ -17,7 +17,7 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,13 +99,21 @@ class Deployed:
     watcher: Watcher
 
 
+def client_env(system: System, extra: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment of ``skyring serve`` as a client of ``system``'s router, plus ``extra``."""
+    return {"SKYRING_ZENOH_CONNECT": json.dumps([system.router]), **(extra or {})}
+
+
 @contextmanager
-def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Iterator[Deployed]:
-    """Router, client-mode server, target, two agent hosts, the paper's 4-UAV ring started at
-    ``time_scale``; enters once the station reports every UAV ``tracking`` the mission and 2 s
-    later (every agent hears its neighbours); the watcher is closed on leaving."""
+def deployed_fleet(
+    system: System, tmp_path: Path, *, time_scale: float, serve_env: Mapping[str, str] | None = None
+) -> Iterator[Deployed]:
+    """Router, client-mode server (:func:`client_env` with ``serve_env``), target, two agent hosts,
+    the paper's 4-UAV ring started at ``time_scale``; enters once the station reports every UAV
+    ``tracking`` the mission and 2 s later (every agent hears its neighbours); the watcher is
+    closed on leaving."""
     start_router(system)
-    system.serve({"SKYRING_ZENOH_CONNECT": json.dumps([system.router])})
+    system.serve(client_env(system, serve_env))
     spec_path = tmp_path / "paper-4uav-ring.json"
     spec_path.write_text(load_preset("paper-4uav-ring").model_dump_json())
     system.target()

@@ -10,22 +10,21 @@ Timings are printed (``RESILIENCE {json}``) and checked only against generous sa
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import IO, TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import zenoh
 from sqlalchemy import text
 
-from protocol import ENCODING, Keys, UavState, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
 from server.store import make_engine, upgrade
+from tests.resilience.load import JsonLines, declare_publishers, state_payload
 from tests.waiting import wait_until
 
 if TYPE_CHECKING:
@@ -42,56 +41,34 @@ QUEUE_SIZE = 100_000  # the worker's default bound, far above what 5 s of this f
 
 
 class Worker:
-    """The storage worker as a child process; every report line it prints is kept in :attr:`reports`."""
+    """The storage worker as a child process; every report line it prints is kept (:attr:`reports`)."""
 
     def __init__(self, endpoint: str, database_url: str) -> None:
         cmd = [sys.executable, "-m", "server.ingest.worker", "--connect", endpoint, "--database-url", database_url,
                "--report-s", "0.1", "--queue-size", str(QUEUE_SIZE)]  # fmt: skip
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.reports: list[dict[str, Any]] = []
-        self.ready = threading.Event()
         assert self.proc.stdout is not None
-        self._reader = threading.Thread(target=self._read, args=(self.proc.stdout,), daemon=True)
-        self._reader.start()
-
-    def _read(self, stream: IO[str]) -> None:
-        for line in stream:
-            msg = json.loads(line)
-            if msg.get("ready"):
-                self.ready.set()
-            else:
-                self.reports.append(msg)
+        self.reports = JsonLines(self.proc.stdout)
+        self.ready = self.reports.ready
 
     def latest(self) -> dict[str, Any]:
-        return self.reports[-1] if self.reports else {}
+        return self.reports.latest()
 
     def stop(self) -> dict[str, Any]:
         """SIGTERM, wait for the exit and the final report (which it returns)."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
         self.proc.wait(timeout=30)
-        self._reader.join(5)
+        self.reports.join(5)
         if self.proc.stdin is not None:
             self.proc.stdin.close()
         return self.latest()
 
 
-def _state(uav: str, seq: int) -> bytes:
-    return encode(UavState(
-        uav_id=uav, seq=seq, t_s=seq / RATE_HZ, stamp_ns=time.time_ns(), x_m=300.0, y_m=0.0, z_m=120.0,
-        heading_rad=1.57, airspeed_mps=20.0, turn_rate_radps=0.07, vx_mps=0.0, vy_mps=20.0, mode="tracking",
-    ))  # fmt: skip
-
-
 def _publish(session: zenoh.Session, ticks: int, sent: list[int]) -> Callable[[], None]:
     """A loop putting one state per UAV every 1/RATE_HZ s for ``ticks`` ticks (BLOCK: never
     dropped on the way); ``sent[0]`` counts the puts."""
-    keys = Keys()
-    pubs = [
-        session.declare_publisher(keys.uav_state(f"uav-{i}"), encoding=ENCODING,
-                                  congestion_control=zenoh.CongestionControl.BLOCK)
-        for i in range(N_UAVS)
-    ]  # fmt: skip
+    pubs = declare_publishers(session, [f"uav-{i}" for i in range(N_UAVS)])
     assert wait_until(lambda: all(has_match(p) for p in pubs), 15.0), "the worker's subscriber never matched"
 
     def run() -> None:
@@ -99,7 +76,7 @@ def _publish(session: zenoh.Session, ticks: int, sent: list[int]) -> Callable[[]
         for tick in range(ticks):
             time.sleep(max(0.0, t0 + tick / RATE_HZ - time.monotonic()))
             for i, pub in enumerate(pubs):
-                pub.put(_state(f"uav-{i}", tick))
+                pub.put(state_payload(f"uav-{i}", tick, RATE_HZ))
                 sent[0] += 1
 
     return run

@@ -133,6 +133,21 @@ class System:
         return out
 
 
+def storage_worker_pid(server_pid: int) -> int | None:
+    """The server's storage worker process (python -m server.ingest.worker), from /proc."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if ppid == server_pid and b"server.ingest.worker" in cmdline:
+            return int(entry.name)
+    return None
+
+
 @pytest.fixture
 def system(tmp_path: Path) -> Iterator[System]:
     s = System(tmp_path)

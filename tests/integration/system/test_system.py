@@ -20,7 +20,7 @@ import pytest
 from websockets.sync.client import connect
 
 from protocol.presets import load_preset
-from tests.integration.system.conftest import ADMIN_TOKEN, System, wait_until
+from tests.integration.system.conftest import ADMIN_TOKEN, System, storage_worker_pid, wait_until
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 
@@ -291,21 +291,6 @@ def test_a_killed_server_comes_back_and_the_formation_never_stopped(system: Syst
         observer.close()
 
 
-def _storage_worker_pid(server_pid: int) -> int | None:
-    """The server's storage worker process (python -m server.ingest.worker), from /proc."""
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        if ppid == server_pid and b"server.ingest.worker" in cmdline:
-            return int(entry.name)
-    return None
-
-
 def test_a_killed_storage_worker_is_replaced_and_no_uav_is_lost_for_it(system: System, ring_spec: Path) -> None:
     """SIGKILL the storage worker mid-mission: it relays the states the fleet watch uses, so while it
     restarts the station hears nothing — and must not call the fleet stale or lost for that. The new
@@ -315,7 +300,7 @@ def test_a_killed_storage_worker_is_replaced_and_no_uav_is_lost_for_it(system: S
     assert wait_until(lambda: all(
         system.api("GET", f"/api/v1/uavs/{u}")["mode"] == "tracking" for u in UAVS), 10)  # fmt: skip
     server_pid = system.procs["server"].pid
-    worker = _storage_worker_pid(server_pid)
+    worker = storage_worker_pid(server_pid)
     assert worker is not None
 
     def metric(name: str) -> float:
@@ -325,7 +310,7 @@ def test_a_killed_storage_worker_is_replaced_and_no_uav_is_lost_for_it(system: S
     written_before = metric("skyring_telemetry_written_total")
     os.kill(worker, signal.SIGKILL)
     killed_ns = time.time_ns()
-    assert wait_until(lambda: (p := _storage_worker_pid(server_pid)) is not None and p != worker, 20), system.all_logs()
+    assert wait_until(lambda: (p := storage_worker_pid(server_pid)) is not None and p != worker, 20), system.all_logs()
     assert wait_until(lambda: metric("skyring_storage_feeding") == 1.0, 20), system.all_logs()
     fed_again_s = (time.time_ns() - killed_ns) * 1e-9
     print(f"storage worker replaced and relaying again {fed_again_s:.2f} s after the kill")
