@@ -60,7 +60,7 @@ from tests.integration.system.conftest import System, storage_worker_pid, wait_u
 from tests.integration.system.conftest import system as system  # the fixture: every process stopped at the end
 from tests.resilience.fleet import HOSTS, UAVS, client_env, deployed_fleet, event_types
 from tests.resilience.load import LoadProcess, load_ids
-from tests.resilience.wal import uncommitted_frames
+from tests.resilience.wal import WalTail
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -79,6 +79,8 @@ MAX_TICKS = 1200
 """The publisher's bound (2 min at 10 Hz), far above what the test needs."""
 CATCH_S = 20.0
 """How long the kill may wait to catch the writer mid-commit while it keeps up (wall s)."""
+RETRY_GAP_S = 0.1
+"""After a stop that did not catch it, the writer runs this long before the next one (wall s)."""
 KEEP_UP_TICKS = 3
 """The writer keeps up when the newest load tick committed is at most this many ticks (0.3 s) behind
 the publisher's: one batch filling (``WRITER_MAX_DELAY_S`` 0.2 s) and one being committed."""
@@ -106,24 +108,24 @@ def _gone(pid: int) -> bool:
 class Kill:
     """How the kill went: ``stop_ns`` (the last SIGSTOP) and ``kill_ns`` (SIGKILL), UNIX ns; ``frames``
     uncommitted in the WAL then; ``stops`` tried; ``lag_ticks``: the publisher's newest tick minus the
-    newest load tick committed, seen at the freeze; ``seen``: (rows, highest id) a reader saw committed."""
+    newest load tick committed, seen at the freeze; ``top_seen``: the highest row id a reader saw committed then."""
 
     stop_ns: int
     kill_ns: int
     frames: int
     stops: int
     lag_ticks: int
-    seen: tuple[int, int]
+    top_seen: int
 
 
-def _committed_now(db_path: Path) -> tuple[int, int, int]:
-    """What a reader sees committed now (rows, highest id, newest load tick), read-only beside the writer."""
+def _committed_now(db_path: Path) -> tuple[int, int]:
+    """What a reader sees committed now, read-only beside the writer: (highest row id, the seq — the
+    tick — of the newest load row), both from the end of the primary key (cheap at any size)."""
     with sqlite3.connect(f"file:{db_path}?mode=ro", uri=True, timeout=0.5) as db:
-        rows, top = db.execute("SELECT count(*), coalesce(max(id), 0) FROM telemetry").fetchone()
-        newest = db.execute("SELECT max(t_s) FROM telemetry WHERE mission_id IS NULL AND uav_id LIKE 'load-%'")
-        t_s = newest.fetchone()[0]
+        top = db.execute("SELECT coalesce(max(id), 0) FROM telemetry").fetchone()[0]
+        newest = db.execute("SELECT seq FROM telemetry WHERE uav_id LIKE 'load-%' ORDER BY id DESC LIMIT 1").fetchone()
     db.close()
-    return int(rows), int(top), -1 if t_s is None else round(t_s * RATE_HZ)
+    return int(top), -1 if newest is None else int(newest[0])
 
 
 def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: LoadProcess) -> Kill:
@@ -131,6 +133,7 @@ def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: Load
     writer keeps up (lag at most :data:`KEEP_UP_TICKS`), at most :data:`CATCH_S`; then SIGKILL it and
     the station (module docstring)."""
     wal = db_path.with_name(db_path.name + "-wal")
+    tail = WalTail(wal)
     end = time.monotonic() + CATCH_S
     stops = 0
     seen = wal.stat().st_mtime_ns
@@ -143,19 +146,21 @@ def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: Load
         stop_ns = time.time_ns()
         os.kill(worker_pid, signal.SIGSTOP)
         stops += 1
-        frames = uncommitted_frames(wal)
+        frames = tail.uncommitted()
         try:
-            rows, top, committed_tick = _committed_now(db_path)
+            top, committed_tick = _committed_now(db_path)
         except sqlite3.OperationalError:  # frozen while holding a lock a reader needs (a WAL restart)
-            rows = top = committed_tick = -1
+            top = committed_tick = -1
         lag = load.done()[-1]["tick"] - committed_tick
-        if (frames > 0 and lag <= KEEP_UP_TICKS and rows >= 0) or time.monotonic() >= end:
+        if (frames > 0 and lag <= KEEP_UP_TICKS and top >= 0) or time.monotonic() >= end:
             break
         os.kill(worker_pid, signal.SIGCONT)
+        time.sleep(RETRY_GAP_S)  # the writer runs free most of the time: the stops must not make it lag
+        seen = wal.stat().st_mtime_ns
     kill_ns = time.time_ns()
     os.kill(worker_pid, signal.SIGKILL)
     os.kill(server_pid, signal.SIGKILL)
-    return Kill(stop_ns, kill_ns, frames, stops, lag, (rows, top))
+    return Kill(stop_ns, kill_ns, frames, stops, lag, top)
 
 
 def _read_store(path: Path) -> tuple[str, list[tuple[int, str, int, int]]]:
@@ -276,7 +281,6 @@ def test_a_server_killed_mid_commit_under_heavy_ingest_loses_at_most_a_batch_and
         "uncommitted_wal_frames": kill.frames,
         "sigstops_to_catch_it": kill.stops,
         "writer_lag_at_kill_ticks": kill.lag_ticks,
-        "rows_seen_committed_at_freeze": kill.seen[0],
         "rows_before_kill": len(committed),
         "rows_after_restart": len(final),
         "lost_by_kill": len(lost_by_kill),
@@ -301,8 +305,7 @@ def test_a_server_killed_mid_commit_under_heavy_ingest_loses_at_most_a_batch_and
     assert len(s_keys) == len(final), "a (uav_id, seq) is stored twice"
     # 2. every committed row is still there, unchanged
     assert set(committed) <= set(final)
-    rows_seen, top_seen = kill.seen  # and so is every row a reader saw committed at the freeze
-    assert sum(row[0] <= top_seen for row in committed) == rows_seen, (rows_seen, top_seen)
+    assert kill.top_seen in {row[0] for row in committed}, kill  # what a reader saw committed at the freeze
     # 3. the kill lost what was not committed, nothing else: no more than one batch, each UAV's newest
     assert kill.frames > 0 and kill.lag_ticks <= KEEP_UP_TICKS, (
         f"in {CATCH_S:g} s ({kill.stops} stops) the writer was never caught mid-commit while keeping up: "
