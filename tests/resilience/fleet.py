@@ -49,14 +49,20 @@ def start_router(system: System, timeout_s: float = 30.0) -> float:
     return time.monotonic() - t0
 
 
-class Watcher:
-    """A Zenoh peer of the test: every UAV state with its receipt time (monotonic s), and host stats."""
+EVERY_STATE = "skyring/uav/*/state"
+FLEET_STATES = "skyring/uav/uav-$*/state"
+"""The states of :data:`UAVS` only (``$*``: any part of a chunk), not those of a test's load."""
 
-    def __init__(self, router: str) -> None:
+
+class Watcher:
+    """A Zenoh peer of the test: every UAV state on ``states_key`` with its receipt time (monotonic s),
+    and host stats."""
+
+    def __init__(self, router: str, states_key: str = EVERY_STATE) -> None:
         self.lock = threading.Lock()
         self.states: list[tuple[float, UavState]] = []
         self.session = zenoh.open(build_config(mode="peer", connect=[router]))
-        self.sub = self.session.declare_subscriber("skyring/uav/*/state", self._on_sample)
+        self.sub = self.session.declare_subscriber(states_key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         st = decode(sample.payload.to_bytes(), UavState)
@@ -106,19 +112,24 @@ def client_env(system: System, extra: Mapping[str, str] | None = None) -> dict[s
 
 @contextmanager
 def deployed_fleet(
-    system: System, tmp_path: Path, *, time_scale: float, serve_env: Mapping[str, str] | None = None
+    system: System,
+    tmp_path: Path,
+    *,
+    time_scale: float,
+    serve_env: Mapping[str, str] | None = None,
+    watch: str = EVERY_STATE,
 ) -> Iterator[Deployed]:
     """Router, client-mode server (:func:`client_env` with ``serve_env``), target, two agent hosts,
     the paper's 4-UAV ring started at ``time_scale``; enters once the station reports every UAV
-    ``tracking`` the mission and 2 s later (every agent hears its neighbours); the watcher is
-    closed on leaving."""
+    ``tracking`` the mission and 2 s later (every agent hears its neighbours); the watcher (of the
+    states on ``watch``) is closed on leaving."""
     start_router(system)
     system.serve(client_env(system, serve_env))
     spec_path = tmp_path / "paper-4uav-ring.json"
     spec_path.write_text(load_preset("paper-4uav-ring").model_dump_json())
     system.target()
     system.agents(spec_path, HOSTS)
-    watcher = Watcher(system.router)
+    watcher = Watcher(system.router, watch)
     try:
         yield _started(system, spec_path, watcher, time_scale)
     finally:

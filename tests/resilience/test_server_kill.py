@@ -29,6 +29,8 @@ writer batch size (``SKYRING_WRITER_BATCH_SIZE``, the default 10 000, set explic
    a prefix of each UAV, nothing between). The bound assumes what the issue's "one batch" does: a
    writer that keeps up, whose batches end by ``WRITER_MAX_DELAY_S`` (0.2 s, 1300-2000 rows here) long
    before ``B`` rows; a writer behind by more holds more (up to ``WRITER_QUEUE_SIZE``), and loses it.
+   A machine so loaded that the writer never keeps up with 10 000 states/s for :data:`CATCH_S` fails
+   the test, saying so (measured: at load averages of 12-15 on 2 cores it ran 3 s behind).
    Samples put after the SIGKILL, while no server runs, are not stored by design (docs/operations.md,
    "the server dies"): they are not loss by the kill, and not bounded.
 4. From each UAV's first sample the restarted server stored on, every published sample is stored.
@@ -58,7 +60,7 @@ import pytest
 
 from tests.integration.system.conftest import System, storage_worker_pid, wait_until
 from tests.integration.system.conftest import system as system  # the fixture: every process stopped at the end
-from tests.resilience.fleet import HOSTS, UAVS, client_env, deployed_fleet, event_types
+from tests.resilience.fleet import FLEET_STATES, HOSTS, UAVS, client_env, deployed_fleet, event_types
 from tests.resilience.load import LoadProcess, load_ids
 from tests.resilience.wal import WalTail
 
@@ -77,13 +79,14 @@ AFTER_S = 3.0
 """Load published after the restarted server is ready and has recovered the mission (wall s)."""
 MAX_TICKS = 1200
 """The publisher's bound (2 min at 10 Hz), far above what the test needs."""
-CATCH_S = 20.0
+CATCH_S = 30.0
 """How long the kill may wait to catch the writer mid-commit while it keeps up (wall s)."""
 RETRY_GAP_S = 0.1
 """After a stop that did not catch it, the writer runs this long before the next one (wall s)."""
-KEEP_UP_TICKS = 3
-"""The writer keeps up when the newest load tick committed is at most this many ticks (0.3 s) behind
-the publisher's: one batch filling (``WRITER_MAX_DELAY_S`` 0.2 s) and one being committed."""
+KEEP_UP_TICKS = 6
+"""The writer keeps up when the newest load tick committed is at most this many ticks (0.6 s) behind
+the publisher's: one batch filling (``WRITER_MAX_DELAY_S``, 0.2 s), one being committed, and a loaded
+machine's slack; then it holds at most (6 + 1) x 1000 samples uncommitted, under one batch ``B``."""
 
 
 def _metrics(system: System) -> dict[str, float]:
@@ -140,7 +143,7 @@ def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: Load
     while True:
         now_ns = wal.stat().st_mtime_ns
         if now_ns == seen and time.monotonic() < end:
-            time.sleep(0.0003)
+            time.sleep(0.001)
             continue
         seen = now_ns
         stop_ns = time.time_ns()
@@ -198,7 +201,8 @@ def test_a_server_killed_mid_commit_under_heavy_ingest_loses_at_most_a_batch_and
 ) -> None:
     db_path = system.workdir / "skyring.db"
     load: LoadProcess | None = None
-    with deployed_fleet(system, tmp_path, time_scale=TIME_SCALE, serve_env=SERVE_ENV) as fleet:
+    # the test's own peer takes only the mission's states: decoding the load's would starve the server
+    with deployed_fleet(system, tmp_path, time_scale=TIME_SCALE, serve_env=SERVE_ENV, watch=FLEET_STATES) as fleet:
         mid, watcher = fleet.mission_id, fleet.watcher
         try:
             state_before, slots_before = _mission_view(system, mid)
