@@ -261,7 +261,8 @@ UAV heard in the last moments before a stop is in it, and reading it costs ~0.1 
 
 
 def newest_seqs(conn: Executor, rows: int = SEQ_SEED_ROWS) -> dict[str, int]:
-    """Per UAV, the ``seq`` of its newest stored sample among the last ``rows`` rows stored.
+    """Per UAV, the ``seq`` of its newest stored sample among the last ``rows`` rows stored (those
+    whose id is within ``rows`` of the highest: fewer where ids skip, as PostgreSQL's may).
 
     "Newest" is insertion order (the ``id`` primary key: the writer inserts a batch in arrival
     order), so a UAV's entry is the ``seq`` its previous ingest had last taken in, even when its

@@ -134,32 +134,35 @@ def _committed_now(db_path: Path) -> tuple[int, int]:
 def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: LoadProcess) -> Kill:
     """SIGSTOP the worker as the WAL changes until one stop finds a transaction being written while the
     writer keeps up (lag at most :data:`KEEP_UP_TICKS`), at most :data:`CATCH_S`; then SIGKILL it and
-    the station (module docstring)."""
+    the station (module docstring). A failure on the way leaves the worker running (SIGCONT)."""
     wal = db_path.with_name(db_path.name + "-wal")
     tail = WalTail(wal)
     end = time.monotonic() + CATCH_S
     stops = 0
     seen = wal.stat().st_mtime_ns
-    while True:
-        now_ns = wal.stat().st_mtime_ns
-        if now_ns == seen and time.monotonic() < end:
-            time.sleep(0.001)
-            continue
-        seen = now_ns
-        stop_ns = time.time_ns()
-        os.kill(worker_pid, signal.SIGSTOP)
-        stops += 1
-        frames = tail.uncommitted()
-        try:
-            top, committed_tick = _committed_now(db_path)
-        except sqlite3.OperationalError:  # frozen while holding a lock a reader needs (a WAL restart)
-            top = committed_tick = -1
-        lag = load.done()[-1]["tick"] - committed_tick
-        if (frames > 0 and lag <= KEEP_UP_TICKS and top >= 0) or time.monotonic() >= end:
-            break
-        os.kill(worker_pid, signal.SIGCONT)
-        time.sleep(RETRY_GAP_S)  # the writer runs free most of the time: the stops must not make it lag
-        seen = wal.stat().st_mtime_ns
+    try:
+        while True:
+            now_ns = wal.stat().st_mtime_ns
+            if now_ns == seen and time.monotonic() < end:
+                time.sleep(0.001)
+                continue
+            stop_ns = time.time_ns()
+            os.kill(worker_pid, signal.SIGSTOP)
+            stops += 1
+            frames = tail.uncommitted()
+            try:
+                top, committed_tick = _committed_now(db_path)
+            except sqlite3.OperationalError:  # frozen while holding a lock a reader needs (a WAL restart)
+                top = committed_tick = -1
+            lag = load.done()[-1]["tick"] - committed_tick
+            if (frames > 0 and lag <= KEEP_UP_TICKS and top >= 0) or time.monotonic() >= end:
+                break
+            os.kill(worker_pid, signal.SIGCONT)
+            time.sleep(RETRY_GAP_S)  # the writer runs free most of the time: the stops must not make it lag
+            seen = wal.stat().st_mtime_ns
+    except BaseException:
+        os.kill(worker_pid, signal.SIGCONT)  # never leave it frozen for the teardown
+        raise
     kill_ns = time.time_ns()
     os.kill(worker_pid, signal.SIGKILL)
     os.kill(server_pid, signal.SIGKILL)
@@ -207,6 +210,7 @@ def test_a_server_killed_mid_commit_under_heavy_ingest_loses_at_most_a_batch_and
         try:
             state_before, slots_before = _mission_view(system, mid)
             commands_before = {h: watcher.host_stats(h)["commands"] for h in HOSTS}
+            before_load = _metrics(system)
             load = LoadProcess(system.router, uavs=N_LOAD, rate_hz=RATE_HZ, max_ticks=MAX_TICKS)
             assert load.ready.wait(60), load.stderr()
             ingest = N_LOAD * RATE_HZ * BEFORE_S * 0.5
@@ -277,8 +281,9 @@ def test_a_server_killed_mid_commit_under_heavy_ingest_loses_at_most_a_batch_and
         "fault": "server SIGKILL (station + storage worker) mid-commit",
         "load": {"uavs": N_LOAD, "rate_hz": RATE_HZ, "published": published, "ticks": last_tick + 1},
         "batch_size": BATCH,
-        "mean_batch_rows_before_kill": round(
-            before_kill["skyring_telemetry_written_total"] / max(1.0, before_kill["skyring_telemetry_batches_total"])
+        "mean_batch_rows_under_load": round(
+            (before_kill["skyring_telemetry_written_total"] - before_load["skyring_telemetry_written_total"])
+            / max(1.0, before_kill["skyring_telemetry_batches_total"] - before_load["skyring_telemetry_batches_total"])
         ),
         "queue_depth_before_kill": before_kill["skyring_telemetry_queue_depth"],
         "killed_mid_transaction": kill.frames > 0,
