@@ -7,6 +7,7 @@ All keys live under one configurable prefix (default ``skyring``)::
     {prefix}/target/{target_id}/state
     {prefix}/alive/uav/{uav_id}      liveliness token held by the agent
     {prefix}/gcs/events              ground station -> all, GcsEvent
+    {prefix}/agent/{host_id}/stats   queryable on an agent host; JSON diagnostics out (not an envelope)
 
 Keys are ``/``-separated, lowercase, with no leading or trailing ``/`` (STYLE). An id is one
 chunk matching :data:`ID_PATTERN`, so it can never contain a wildcard (``*``, ``**``) or a
@@ -136,6 +137,10 @@ class Keys:
     def alive_uav(self, uav_id: str) -> str:
         """``{prefix}/alive/uav/{uav_id}``: the agent's liveliness token."""
         return f"{self.prefix}/alive/uav/{validate_id(uav_id, what='uav id')}"
+
+    def agent_stats(self, host_id: str) -> str:
+        """``{prefix}/agent/{host_id}/stats``: an agent host's diagnostics queryable (docs/wire.md §1)."""
+        return f"{self.prefix}/agent/{validate_id(host_id, what='host id')}/stats"
 
     @property
     def gcs_events(self) -> str:

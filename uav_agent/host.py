@@ -149,7 +149,7 @@ class AgentHost:
             )
             links.token = self.session.liveliness().declare_token(self.keys.alive_uav(uid))
         self._stats_q = self.session.declare_queryable(  # a thread of its own: the snapshot takes a while
-            f"{self.keys.prefix}/agent/{self.host_id}/stats", self._on_stats_query
+            self.keys.agent_stats(self.host_id), self._on_stats_query
         )
 
     def close(self) -> None:

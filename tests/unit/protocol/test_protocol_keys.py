@@ -20,6 +20,7 @@ def test_default_prefix_and_concrete_keys() -> None:
     assert K.target_state("t-0") == "skyring/target/t-0/state"
     assert K.alive_uav("uav-1") == "skyring/alive/uav/uav-1"
     assert K.gcs_events == "skyring/gcs/events"
+    assert K.agent_stats("host-a") == "skyring/agent/host-a/stats"
 
 
 def test_wildcards() -> None:
@@ -118,6 +119,8 @@ def test_builders_validate_ids() -> None:
         K.target_state("*")
     with pytest.raises(ValueError, match="must not contain '/'"):
         K.alive_uav("a/b")
+    with pytest.raises(ValueError, match=r"host id 'Host_1' must be lowercase"):
+        K.agent_stats("Host_1")
 
 
 @pytest.mark.parametrize(
