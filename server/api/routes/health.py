@@ -97,6 +97,12 @@ class StationCollector(Collector):
             "WebSocket replies (pongs, acks, errors) dropped for clients that ask faster than they read",
             value=float(hub.get("replies_dropped", 0)),
         )
+        yield CounterMetricFamily(
+            "skyring_bus_malformed",
+            "target states and liveliness tokens the station's bus refused: not decoded, or an id that is "
+            "not its key's (UAV states: skyring_telemetry_malformed_total)",
+            value=float(st.bus.malformed.total),
+        )
         ingest = st.ingest.health()
         if ingest.worker_restarts is not None:  # storage in its own process
             yield CounterMetricFamily(
