@@ -25,7 +25,7 @@ from typing import Any
 
 import zenoh
 
-from protocol import UavState, decode
+from protocol import DecodeError, UavState, decode
 from protocol.presets import load_preset
 from protocol.zenoh_config import build_config
 from tests.integration.system.conftest import System, wait_until
@@ -50,16 +50,27 @@ def start_router(system: System, timeout_s: float = 30.0) -> float:
 
 
 class Watcher:
-    """A Zenoh peer of the test: every UAV state with its receipt time (monotonic s), and host stats."""
+    """A Zenoh peer of the test: every UAV state with its receipt time (monotonic s), and host stats;
+    payloads on a state key that do not decode, or whose ``uav_id`` is not the key's, are counted in
+    :attr:`refused`."""
 
     def __init__(self, router: str) -> None:
         self.lock = threading.Lock()
         self.states: list[tuple[float, UavState]] = []
+        self.refused = 0
+        """Payloads on a state key that are no valid UavState."""
         self.session = zenoh.open(build_config(mode="peer", connect=[router]))
         self.sub = self.session.declare_subscriber("skyring/uav/*/state", self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        st = decode(sample.payload.to_bytes(), UavState)
+        try:
+            st = decode(sample.payload.to_bytes(), UavState)
+            if str(sample.key_expr) != f"skyring/uav/{st.uav_id}/state":
+                raise DecodeError(f"uav_id {st.uav_id!r} does not match its key")
+        except DecodeError:  # a fuzz test's payload on a UAV's key (test_payload_fuzz.py)
+            with self.lock:
+                self.refused += 1
+            return
         with self.lock:
             self.states.append((time.monotonic(), st))
 
