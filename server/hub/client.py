@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -26,7 +27,10 @@ __all__ = [
     "CLOSE_TOO_BIG",
     "Client",
     "WebSocketLike",
+    "closed_under_us",
 ]
+
+log = logging.getLogger("skyring.server.hub")
 
 CLOSE_GOING_AWAY = 1001
 CLOSE_POLICY_VIOLATION = 1008
@@ -34,6 +38,21 @@ CLOSE_TOO_BIG = 1009
 CLOSE_INTERNAL_ERROR = 1011
 
 _GONE = (OSError, WebSocketDisconnect, WebSocketDisconnected)  # raised by send/receive once the peer is gone
+_CLOSED_UNDER_US = (
+    "after sending 'websocket.close'",  # uvicorn, once it closed the connection itself
+    "once a close message has been sent",  # starlette, the same from its side
+)
+
+
+def closed_under_us(error: RuntimeError) -> bool:
+    """Whether ``error`` (from a send or a close) says the ASGI server closed the connection itself.
+
+    uvicorn fails a connection whose peer does not answer its keepalive ping (``ws_ping_interval``,
+    ``ws_ping_timeout``: 20 s each by default) with close code 1011 and then refuses every send with
+    ``RuntimeError("Unexpected ASGI message 'websocket.send', after sending 'websocket.close'.")``
+    (uvicorn 0.3x, both WebSocket implementations). That client is gone, not the hub broken."""
+    text = str(error)
+    return any(marker in text for marker in _CLOSED_UNDER_US)
 
 
 class WebSocketLike(Protocol):
@@ -74,6 +93,20 @@ class Client:
         if self.close_code is None:
             self.close_code, self.close_reason = code, reason
         self.stop.set()
+
+    async def send(self, websocket: WebSocketLike, text: str) -> bool:
+        """Send ``text``; False when the ASGI server closed the connection under the hub
+        (:func:`closed_under_us`): the client is then gone, with nothing more to send, not even a close."""
+        try:
+            await websocket.send_text(text)
+        except RuntimeError as e:
+            if not closed_under_us(e):
+                raise
+            log.info("ws client %d: closed by the server under the hub (%s)", self.id, e)
+            self.peer_closed = True
+            self.request_close(CLOSE_INTERNAL_ERROR, "closed by the ASGI server (keepalive timeout)")
+            return False
+        return True
 
     def flooding(self, now_s: float, limit: int) -> bool:
         """Count a client message at monotonic ``now_s``; True when more than ``limit`` came within 1 s."""

@@ -55,6 +55,7 @@ from server.hub.client import (
     CLOSE_TOO_BIG,
     Client,
     WebSocketLike,
+    closed_under_us,
 )
 
 __all__ = [
@@ -311,6 +312,10 @@ class Hub:
             await asyncio.wait_for(websocket.close(code, reason), _CLOSE_TIMEOUT_S)
         except (TimeoutError, *_GONE) as e:  # the peer is gone or not reading: nothing more to do
             log.debug("ws close %d not delivered: %r", code, e)
+        except RuntimeError as e:
+            if not closed_under_us(e):
+                raise
+            log.debug("ws close %d not sent: the server closed the connection already (%s)", code, e)
 
     def _reply(self, client: Client, message: dict[str, Any]) -> None:
         dropped = client.queue.put_control(str(message["op"]), wm.encode(message))
@@ -454,7 +459,8 @@ class Hub:
                 await client.wake_sender.wait()
                 continue
             op, text = item
-            await websocket.send_text(text)
+            if not await client.send(websocket, text):
+                return
             with self._lock:
                 self._counts["messages_sent"] += 1
                 if op == "error":

@@ -19,6 +19,7 @@ import socket
 import struct
 import threading
 import time
+from collections import Counter
 from typing import Any
 
 from websockets.exceptions import ConnectionClosed
@@ -58,7 +59,8 @@ class HealthyClient:
         assert json.loads(self.ws.recv(timeout=20))["op"] == "subscribed"
         self.lock = threading.Lock()
         self.frames: list[tuple[float, float]] = []  # (arrival monotonic s, latency ms)
-        self.dropped = 0
+        self.dropped: Counter[str] = Counter()
+        """Dropped messages by kind, from the ``dropped`` notices."""
         self.closed: ConnectionClosed | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="healthy-ws", daemon=True)
@@ -80,7 +82,7 @@ class HealthyClient:
                     newest_ns = max(s["stamp_ns"] for s in msg["samples"])
                     self.frames.append((now_s, (now_ns - newest_ns) * 1e-6))
                 elif msg["op"] == "dropped":
-                    self.dropped += msg["count"]
+                    self.dropped.update(msg["kinds"])
 
     def window(self, t0: float, t1: float) -> dict[str, Any]:
         """Frames that arrived between the monotonic times ``t0`` and ``t1``: count, rate (Hz), latency
@@ -110,19 +112,20 @@ def _round(x: float | None, digits: int = 1) -> float | None:
 
 class RawClient:
     """A WebSocket client on a plain socket (module docstring): RFC 6455 handshake, masked text frames
-    out, and frames in only when :meth:`read_messages` is called."""
+    out, and frames in only when :meth:`read_messages` is called (which answers the pings it reads)."""
 
-    def __init__(self, system: System, *, rcvbuf: int = 4096) -> None:
+    def __init__(self, port: int, *, token: str = ADMIN_TOKEN, rcvbuf: int = 4096, path: str = "/api/v1/ws") -> None:
+        """Connect to ``ws://127.0.0.1:{port}{path}`` with ``token`` as a Bearer header."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)  # before connect: fixes the window
         self.sock.settimeout(20)
-        self.sock.connect(("127.0.0.1", system.http_port))
+        self.sock.connect(("127.0.0.1", port))
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall(
             (
-                f"GET /api/v1/ws HTTP/1.1\r\nHost: 127.0.0.1:{system.http_port}\r\nUpgrade: websocket\r\n"
+                f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
                 f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                f"Authorization: Bearer {ADMIN_TOKEN}\r\n\r\n"
+                f"Authorization: Bearer {token}\r\n\r\n"
             ).encode()
         )
         got = b""
@@ -134,18 +137,22 @@ class RawClient:
         self._buf = bytearray(rest)
         assert head.startswith(b"HTTP/1.1 101"), head
         self.close_code: int | None = None
+        self.bytes_read = 0
+        """Payload bytes of the frames read so far."""
 
     def send_text(self, text: str) -> None:
         """One masked text frame (blocks only when the server stops reading)."""
-        data = text.encode()
+        self._send_frame(0x1, text.encode())
+
+    def _send_frame(self, opcode: int, data: bytes) -> None:
         mask = os.urandom(4)
         n = len(data)
         if n < 126:
-            header = struct.pack("!BB", 0x81, 0x80 | n)
+            header = struct.pack("!BB", 0x80 | opcode, 0x80 | n)
         elif n < 1 << 16:
-            header = struct.pack("!BBH", 0x81, 0x80 | 126, n)
+            header = struct.pack("!BBH", 0x80 | opcode, 0x80 | 126, n)
         else:
-            header = struct.pack("!BBQ", 0x81, 0x80 | 127, n)
+            header = struct.pack("!BBQ", 0x80 | opcode, 0x80 | 127, n)
         self.sock.sendall(header + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
 
     def read_messages(self, duration_s: float, *, limit: int = 100_000) -> list[dict[str, Any]]:
@@ -160,6 +167,8 @@ class RawClient:
             opcode, payload = frame
             if opcode == 0x1:
                 out.append(json.loads(payload))
+            elif opcode == 0x9:  # the server's keepalive ping: answered when read, as a browser does
+                self._send_frame(0xA, payload)
             elif opcode == 0x8:
                 self.close_code = struct.unpack("!H", payload[:2])[0] if len(payload) >= 2 else 1005
         return out
@@ -181,6 +190,7 @@ class RawClient:
             return None
         payload = bytes(self._buf[off : off + n])
         del self._buf[: off + n]
+        self.bytes_read += n
         return opcode, payload
 
     def _fill(self, n: int, end: float) -> bool:
@@ -190,7 +200,7 @@ class RawClient:
                 return False
             self.sock.settimeout(left)
             try:
-                chunk = self.sock.recv(1 << 16)
+                chunk = self.sock.recv(n - len(self._buf))  # no more than needed: a slow reader reads slowly
             except (TimeoutError, OSError):
                 return False
             if not chunk:

@@ -63,12 +63,16 @@ class LiveServer:
 
 
 @contextmanager
-def live_server(**hub_kwargs: Any) -> Iterator[LiveServer]:
+def live_server(*, uvicorn_options: dict[str, Any] | None = None, **hub_kwargs: Any) -> Iterator[LiveServer]:
+    """uvicorn (``uvicorn_options``: more of its ``Config``) serving a hub made with ``hub_kwargs``."""
     hub = Hub(version="test-1", mission_exists=lambda m: m in MISSIONS, **hub_kwargs)
     app = FastAPI()
     app.include_router(router)
     app.state.station = SimpleNamespace(hub=hub, auth=FakeAuth())
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="off"))
+    config = uvicorn.Config(
+        app, host="127.0.0.1", port=0, log_level="warning", lifespan="off", **(uvicorn_options or {})
+    )
+    server = uvicorn.Server(config)
     loops: list[asyncio.AbstractEventLoop] = []
 
     async def main() -> None:
