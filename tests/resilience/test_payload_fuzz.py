@@ -27,10 +27,11 @@ Hypothesis runs derandomized (the same examples in every run), without shrinking
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -90,7 +91,6 @@ class Fleet:
     system: System
     deployed: Deployed
     session: zenoh.Session
-    figures: dict[str, Any] = field(default_factory=dict)
 
 
 @pytest.fixture(scope="module")
@@ -331,8 +331,7 @@ def test_bad_payloads_on_every_key_are_counted_and_the_fleet_keeps_flying(
     for name in ("server", *HOSTS):
         assert "Traceback" not in system.log(name), system.log(name)
     report.update(duration_s=round(duration_s, 1), crashes=0, restarts=0, stored_rows_checked=len(stored),
-                  states_heard_per_uav={u: len(s) for u, s in per_uav.items()})  # fmt: skip
-    fleet.figures["zenoh"] = report
+                  states_heard_per_uav={u: len(s) for u, s in per_uav.items()}, load_1m=os.getloadavg()[0])  # fmt: skip
     resilience_report({"test": "payload_fuzz_zenoh", **report})
 
 
@@ -355,4 +354,4 @@ def test_bad_websocket_frames_get_the_documented_answers(
     assert all(p.poll() is None for p in fleet.system.procs.values())
     assert httpx.get(fleet.system.base + "/readyz", timeout=10).status_code == 200
     assert "Traceback" not in fleet.system.log("server"), fleet.system.log("server")
-    resilience_report({"test": "payload_fuzz_ws", **figures, "crashes": 0})
+    resilience_report({"test": "payload_fuzz_ws", **figures, "crashes": 0, "load_1m": os.getloadavg()[0]})
