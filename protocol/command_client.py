@@ -42,6 +42,7 @@ from protocol.keys import Keys
 from protocol.messages import Command, CommandOp, CommandReply, UavMode
 
 __all__ = [
+    "MALFORMED_REPLY",
     "AttemptFailed",
     "CommandAttempt",
     "CommandClient",
@@ -60,6 +61,9 @@ IMMEDIATE_FRACTION = 0.5
 
 ZENOH_TIMEOUT = "Timeout"
 """The error reply Zenoh itself gives a get whose matching queryable did not answer within the timeout."""
+
+MALFORMED_REPLY = "malformed reply: "
+"""How the reason of an attempt whose reply did not decode as a CommandReply begins (the DecodeError follows)."""
 
 
 @dataclass(frozen=True)
@@ -210,7 +214,7 @@ def _checked_reply(data: bytes, uav_id: str, command_id: str) -> CommandReply | 
     try:
         reply = decode(data, CommandReply)
     except DecodeError as e:
-        return AttemptFailed(f"malformed reply: {e.reason}", retry=False)
+        return AttemptFailed(f"{MALFORMED_REPLY}{e.reason}", retry=False)
     if reply.command_id != command_id:
         return AttemptFailed(f"reply is for command {reply.command_id!r}, not {command_id!r}", retry=False)
     if reply.uav_id != uav_id:

@@ -32,6 +32,7 @@
   registry). Without ``router_required`` every DELETE is reported at once.
 * Target states: one wildcard subscriber on ``keys.all_target_states`` (the targets' measured
   tracks); decoded and checked against the key like the UAV states, malformed ones counted.
+* Command replies that do not decode are counted in ``malformed`` too (the command fails as before).
 
 The subscriber callbacks run on Zenoh's threads. They decode and call the registered
 callbacks, which must hand the data over through a queue (:class:`server.fleet.inbox.BusInbox`).
@@ -61,7 +62,7 @@ from protocol import (
     encode,
     has_match,
 )
-from protocol.command_client import zenoh_attempt
+from protocol.command_client import MALFORMED_REPLY, zenoh_attempt
 from server.bus.base import (
     BusError,
     CallbackList,
@@ -162,8 +163,12 @@ class ZenohBus:
 
     # -- commands ---------------------------------------------------------------------------
     def send_command(self, uav_id: str, command: Command, timeout_s: float) -> CommandReply | BusError:
-        """One ``get`` on the UAV's command key (:func:`protocol.command_client.zenoh_attempt`)."""
-        return zenoh_attempt(self.session, self.keys, uav_id, command, timeout_s)
+        """One ``get`` on the UAV's command key (:func:`protocol.command_client.zenoh_attempt`); a reply
+        that does not decode is also counted in :attr:`malformed` (under the command key)."""
+        result = zenoh_attempt(self.session, self.keys, uav_id, command, timeout_s)
+        if isinstance(result, BusError) and result.reason.startswith(MALFORMED_REPLY):
+            self.malformed.record(self.keys.uav_cmd(uav_id), result.reason)
+        return result
 
     # -- events -----------------------------------------------------------------------------
     def publish_event(self, event: GcsEvent) -> None:

@@ -99,8 +99,8 @@ class StationCollector(Collector):
         )
         yield CounterMetricFamily(
             "skyring_bus_malformed",
-            "target states and liveliness tokens the station's bus refused: not decoded, or an id that is "
-            "not its key's (UAV states: skyring_telemetry_malformed_total)",
+            "target states, liveliness tokens and command replies the station's bus refused: not decoded, "
+            "or an id that is not its key's (UAV states: skyring_telemetry_malformed_total)",
             value=float(st.bus.malformed.total),
         )
         ingest = st.ingest.health()

@@ -1,7 +1,7 @@
-"""``/metrics``' ``skyring_bus_malformed_total``: the target states and liveliness tokens the station's
-bus refuses are counted where an operator can see them (docs/api.md, Prometheus metrics; before it,
-the bus counted them in memory only and no scrape showed them — found by
-tests/resilience/test_payload_fuzz.py)."""
+"""``/metrics``' ``skyring_bus_malformed_total``: the target states, liveliness tokens and command
+replies the station's bus refuses are counted where an operator can see them (docs/api.md,
+Prometheus metrics; before it, the bus counted target states and tokens in memory only, no scrape
+showed them, and replies not at all — found by tests/resilience/test_payload_fuzz.py)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ from pathlib import Path
 import zenoh
 from fastapi.testclient import TestClient
 
-from protocol import ENCODING, Keys, TargetState, encode
+from protocol import ENCODING, Command, CommandReply, Keys, TargetState, encode
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
 from server.app import create_app
+from server.bus.base import BusError
+from server.bus.zenoh_bus import ZenohBus
 from server.settings import load_settings
 from tests.integration.api.conftest import ADMIN_TOKEN, wait_until
 from tests.integration.api.test_router_link_api import _metric
@@ -45,3 +47,41 @@ def test_bad_target_states_and_tokens_are_counted_in_metrics(tmp_path: Path) -> 
     finally:
         peer.close()  # type: ignore[no-untyped-call]
         router.close()  # type: ignore[no-untyped-call]
+
+
+def test_a_command_reply_that_does_not_decode_is_counted() -> None:
+    port = free_loopback_port()
+    keys = Keys()
+    with open_router(port) as router, ZenohBus(router, keys) as bus:
+        agent = zenoh.open(build_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
+        replies = iter([b"{not json", encode(_reply("someone-else")), encode(_reply("c-3"))])
+        queryable = agent.declare_queryable(
+            keys.uav_cmd("uav-1"), lambda q: q.reply(q.key_expr, next(replies), encoding=ENCODING)
+        )
+        try:
+            assert wait_until(lambda: _answers(bus, "c-0"), 10)  # the queryable is reachable (first reply used)
+            assert bus.malformed.count("skyring/uav/uav-1/cmd") == 1
+            failed = bus.send_command("uav-1", _hold("c-2"), 5.0)  # decodes, but for another command
+            assert isinstance(failed, BusError) and failed.reason.startswith("reply is for command"), failed
+            assert bus.malformed.total == 1  # not malformed: a valid reply that does not fit
+            ok = bus.send_command("uav-1", _hold("c-3"), 5.0)
+            assert isinstance(ok, CommandReply) and ok.ok, ok
+            assert bus.malformed.total == 1
+        finally:
+            queryable.undeclare()  # type: ignore[no-untyped-call]
+            agent.close()  # type: ignore[no-untyped-call]
+
+
+def _hold(command_id: str) -> Command:
+    return Command(op="hold", command_id=command_id, stamp_ns=1, t_s=0.0)
+
+
+def _reply(command_id: str) -> CommandReply:
+    return CommandReply(command_id=command_id, uav_id="uav-1", ok=True, reason="", stamp_ns=1, t_s=0.0, mode="hold")
+
+
+def _answers(bus: ZenohBus, command_id: str) -> bool:
+    """One attempt got the (malformed) first reply: the queryable was matched."""
+    result = bus.send_command("uav-1", _hold(command_id), 2.0)
+    assert isinstance(result, BusError), result
+    return result.reason.startswith("malformed reply: not JSON")
