@@ -6,7 +6,8 @@ client with the storage worker, ``skyring target``, two ``skyring agent`` hosts 
 4-UAV ring). A Zenoh peer of the test publishes and asks on the real keys of that fleet
 (:data:`RECEIVED`; the test fails when :class:`protocol.Keys` gains a key kind this table does not
 name): UAV states on ``uav-1``'s key, target states on ``target-1``'s, commands to ``uav-1``,
-queries to ``host-a``'s stats, liveliness tokens under ``alive/uav/``. Each payload is first decoded
+queries to ``host-a``'s stats, liveliness tokens under ``alive/uav/``, and, as a UAV of the test
+(``fuzz-1``), bad replies to the station's commands. Each payload is first decoded
 by the test with the receiver's rules; only those the receiver must refuse are sent (the ones valid
 by chance are counted and left out: a valid ``release`` would end the mission).
 
@@ -29,6 +30,7 @@ from __future__ import annotations
 import json
 import os
 import sqlite3
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -41,11 +43,11 @@ import zenoh
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from protocol import ENCODING, MAX_COMMAND_BYTES, Command, Keys, TargetState, decode, encode
+from protocol import ENCODING, MAX_COMMAND_BYTES, Command, CommandReply, Keys, TargetState, UavState, decode, encode
 from protocol.codec import DEFAULT_MAX_BYTES
 from protocol.keys import ID_PATTERN
 from protocol.zenoh_config import build_config, has_match
-from tests.integration.system.conftest import System, wait_until
+from tests.integration.system.conftest import ADMIN_TOKEN, System, wait_until
 from tests.resilience.fleet import HOSTS, UAVS, Deployed, deployed_fleet
 from tests.resilience.fuzz_payloads import bad_envelopes, key_checked, refused, token_chunks
 from tests.resilience.ws_fuzz import fuzz_websocket
@@ -55,13 +57,21 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 RECEIVED: dict[str, str] = {
     "uav_state": "the station's storage worker; agents reading a neighbour",
     "target_state": "the station's bus; agents of the target's mission",
-    "uav_cmd": "the agent's command queryable",
+    "uav_cmd": "the agent's command queryable; the station reads its replies",
     "agent_stats": "the agent host's stats queryable",
     "alive_uav": "the station's liveliness subscriber",
 }
 """Key kinds (builders of :class:`protocol.Keys`) that the station or an agent receives: all fuzzed."""
 NOT_RECEIVED: dict[str, str] = {"gcs_events": "published by the station; neither the station nor an agent subscribes"}
-EXAMPLES = {"uav_state": 300, "target_state": 200, "uav_cmd": 200, "agent_stats": 30, "alive_uav": 40, "ws": 250}
+EXAMPLES = {
+    "uav_state": 300,
+    "target_state": 200,
+    "uav_cmd": 200,
+    "uav_cmd_reply": 40,
+    "agent_stats": 30,
+    "alive_uav": 40,
+    "ws": 250,
+}
 """Hypothesis examples per kind (the whole file: ~60-90 s on a loaded 2-core machine)."""
 FUZZ = settings(
     derandomize=True,
@@ -74,6 +84,8 @@ KEYS = Keys()
 TARGET = "target-1"
 FUZZED_UAV = "uav-1"
 HOST = "host-a"
+FAKE_UAV = "fuzz-1"
+"""A UAV of the test (a Zenoh peer with its token, states and command queryable) that answers commands badly."""
 
 
 def test_every_key_kind_the_fleet_receives_is_fuzzed() -> None:
@@ -83,7 +95,7 @@ def test_every_key_kind_the_fleet_receives_is_fuzzed() -> None:
         if not name.startswith(("_", "parse_", "all_")) and name != "prefix"
     }  # fmt: skip
     assert builders == set(RECEIVED) | set(NOT_RECEIVED), "a key kind was added: fuzz it here (or say why not)"
-    assert set(EXAMPLES) == set(RECEIVED) | {"ws"}
+    assert set(EXAMPLES) == set(RECEIVED) | {"uav_cmd_reply", "ws"}
 
 
 @dataclass
@@ -355,3 +367,69 @@ def test_bad_websocket_frames_get_the_documented_answers(
     assert httpx.get(fleet.system.base + "/readyz", timeout=10).status_code == 200
     assert "Traceback" not in fleet.system.log("server"), fleet.system.log("server")
     resilience_report({"test": "payload_fuzz_ws", **figures, "crashes": 0, "load_1m": os.getloadavg()[0]})
+
+
+def test_bad_command_replies_fail_the_command_and_are_counted(
+    fleet: Fleet, resilience_report: Callable[[dict[str, Any]], str]
+) -> None:
+    """The station's side of a command: a UAV answers ``POST /uavs/{id}/commands`` with hypothesis-made
+    replies; each command fails with 409 ``command_refused`` naming why (a reply is final: not retried,
+    protocol.command_client.deliver), and those that do not decode are counted in
+    ``skyring_bus_malformed_total`` (a decodable one answers another command: not malformed)."""
+    system, session = fleet.system, fleet.session
+    reply = [b""]
+    queryable = session.declare_queryable(
+        KEYS.uav_cmd(FAKE_UAV), lambda q: q.reply(q.key_expr, reply[0], encoding=ENCODING)
+    )
+    token = session.liveliness().declare_token(KEYS.alive_uav(FAKE_UAV))
+    pub = _publisher(fleet, KEYS.uav_state(FAKE_UAV))
+    stop = threading.Event()
+
+    def fly() -> None:  # parked far from the ring, 10 states a second
+        seq = 0
+        while not stop.wait(0.1):
+            pub.put(encode(_idle_state(seq)))
+            seq += 1
+
+    flying = threading.Thread(target=fly, daemon=True)
+    flying.start()
+    auth = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+    malformed = 0
+
+    def command(payload: bytes) -> bool:
+        nonlocal malformed
+        bad = refused(payload, lambda p: decode(p, CommandReply))
+        reply[0] = payload
+        r = httpx.post(f"{system.base}/api/v1/uavs/{FAKE_UAV}/commands", json={"op": "hold"}, headers=auth, timeout=60)
+        assert (r.status_code, r.json()["code"]) == (409, "command_refused"), r.text  # a final answer, not retried
+        assert ("malformed reply: " if bad else "reply is for command") in r.text, r.text
+        malformed += bad
+        return True
+
+    try:
+        uav_url = f"{system.base}/api/v1/uavs/{FAKE_UAV}"
+        assert wait_until(lambda: httpx.get(uav_url, headers=auth, timeout=10).json().get("link") == "active", 30)
+        bus0 = metric(system, "skyring_bus_malformed_total")
+        template = CommandReply(command_id="api.hold.0", uav_id=FAKE_UAV, ok=True, reason="", stamp_ns=1, t_s=0.0,
+                                mode="hold")  # fmt: skip
+        counts = fuzz(bad_envelopes(json.loads(encode(template)), oversize_bytes=DEFAULT_MAX_BYTES),
+                      EXAMPLES["uav_cmd_reply"], command)  # fmt: skip
+        counted = settle(lambda: metric(system, "skyring_bus_malformed_total"), bus0 + malformed) - bus0
+    finally:
+        stop.set()
+        flying.join(timeout=5)
+        for entity in (pub, token, queryable):
+            entity.undeclare()  # type: ignore[no-untyped-call]
+    assert counted == malformed > EXAMPLES["uav_cmd_reply"] // 2, (counted, malformed, counts)
+    assert all(p.poll() is None for p in system.procs.values())
+    assert "Traceback" not in system.log("server"), system.log("server")
+    resilience_report({"test": "payload_fuzz_command_replies", "sent": counts["sent"], "malformed": malformed,
+                       "counted": counted, "decodable_for_another_command": counts["sent"] - malformed,
+                       "crashes": 0, "load_1m": os.getloadavg()[0]})  # fmt: skip
+
+
+def _idle_state(seq: int) -> UavState:
+    return UavState(uav_id=FAKE_UAV, seq=seq, t_s=0.0, stamp_ns=time.time_ns(), x_m=5000.0, y_m=5000.0, z_m=100.0,
+                    heading_rad=0.0, airspeed_mps=0.0, turn_rate_radps=0.0, vx_mps=0.0, vy_mps=0.0, mode="idle",
+                    mission_id=None, slot=None, degraded=False, estimate_x_mps=0.0, estimate_y_mps=0.0, range_m=None,
+                    bearing_rad=None)  # fmt: skip
