@@ -7,7 +7,10 @@ direct links, so it keeps seeing the fleet while the router is down.
 
 :func:`deployed_fleet` starts it all and the paper's 4-UAV ring through the API, on the system
 tests' :class:`~tests.integration.system.conftest.System` (its ``system`` fixture stops every
-process afterwards).
+process afterwards). Its ``placements`` put agent hosts elsewhere (a
+:class:`~tests.integration.system.conftest.Placement` each: the router endpoint, a command prefix
+such as ``ip netns exec NAME``, extra arguments): tests/resilience/test_network_faults.py runs them
+in network namespaces of their own, the router also listening on the namespaces' links.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,17 +31,18 @@ import zenoh
 from protocol import UavState, decode
 from protocol.presets import load_preset
 from protocol.zenoh_config import build_config
-from tests.integration.system.conftest import System, wait_until
+from tests.integration.system.conftest import Placement, System, wait_until
 
 UAVS = ["uav-1", "uav-2", "uav-3", "uav-4"]
 HOSTS = {"host-a": ["uav-1", "uav-2"], "host-b": ["uav-3", "uav-4"]}
 """Each ring neighbour pair (1-2, 2-3, 3-4, 4-1 in slot order ccw) spans both hosts at least twice."""
 
 
-def start_router(system: System, timeout_s: float = 30.0) -> float:
-    """(Re)start ``skyring router`` on ``system.zenoh_port``; wall seconds until it accepts TCP."""
+def start_router(system: System, timeout_s: float = 30.0, *, also_listen: Sequence[str] = ()) -> float:
+    """(Re)start ``skyring router`` on ``system.zenoh_port`` (and ``also_listen``: the root side of
+    agent-host namespaces' links); wall seconds until it accepts TCP on loopback."""
     t0 = time.monotonic()
-    system.spawn("router", ["router", "--listen", system.router])
+    system.spawn("router", ["router", "--listen", system.router, *(a for e in also_listen for a in ("--listen", e))])
 
     def accepting() -> bool:
         with socket.socket() as s:
@@ -50,11 +54,13 @@ def start_router(system: System, timeout_s: float = 30.0) -> float:
 
 
 class Watcher:
-    """A Zenoh peer of the test: every UAV state with its receipt time (monotonic s), and host stats."""
+    """A Zenoh peer of the test: every UAV state with its receipt time (monotonic s; and wall UNIX
+    ns in :attr:`received_ns`, same index, to compare with the sender's ``stamp_ns``), and host stats."""
 
     def __init__(self, router: str) -> None:
         self.lock = threading.Lock()
         self.states: list[tuple[float, UavState]] = []
+        self.received_ns: list[int] = []
         self.session = zenoh.open(build_config(mode="peer", connect=[router]))
         self.sub = self.session.declare_subscriber("skyring/uav/*/state", self._on_sample)
 
@@ -62,11 +68,22 @@ class Watcher:
         st = decode(sample.payload.to_bytes(), UavState)
         with self.lock:
             self.states.append((time.monotonic(), st))
+            self.received_ns.append(time.time_ns())
 
     def between(self, t0: float, t1: float) -> list[UavState]:
         """States received between the monotonic times ``t0`` and ``t1``."""
         with self.lock:
             return [st for t, st in self.states if t0 <= t <= t1]
+
+    def latencies_s(self, t0: float, t1: float, ids: Sequence[str]) -> list[float]:
+        """Receipt wall time minus ``stamp_ns`` (s) of the states of ``ids`` received between the
+        monotonic times ``t0`` and ``t1`` (one machine, one clock)."""
+        with self.lock:
+            return [
+                (r - st.stamp_ns) * 1e-9
+                for (t, st), r in zip(self.states, self.received_ns, strict=True)
+                if t0 <= t <= t1 and st.uav_id in ids
+            ]
 
     def host_stats(self, host: str) -> dict[str, Any]:
         """The stats queryable's reply of agent host ``host`` (a few tries)."""
@@ -100,16 +117,21 @@ class Deployed:
 
 
 @contextmanager
-def deployed_fleet(system: System, tmp_path: Path, *, time_scale: float) -> Iterator[Deployed]:
+def deployed_fleet(
+    system: System, tmp_path: Path, *, time_scale: float, placements: Mapping[str, Placement] | None = None
+) -> Iterator[Deployed]:
     """Router, client-mode server, target, two agent hosts, the paper's 4-UAV ring started at
     ``time_scale``; enters once the station reports every UAV ``tracking`` the mission and 2 s
-    later (every agent hears its neighbours); the watcher is closed on leaving."""
-    start_router(system)
+    later (every agent hears its neighbours); the watcher is closed on leaving. ``placements``:
+    per host, where it runs (default: on loopback, like everything else); the router also listens
+    on their endpoints."""
+    placed = placements or {}
+    start_router(system, also_listen=sorted({p.connect for p in placed.values() if p.connect is not None}))
     system.serve({"SKYRING_ZENOH_CONNECT": json.dumps([system.router])})
     spec_path = tmp_path / "paper-4uav-ring.json"
     spec_path.write_text(load_preset("paper-4uav-ring").model_dump_json())
     system.target()
-    system.agents(spec_path, HOSTS)
+    system.agents(spec_path, HOSTS, placed)
     watcher = Watcher(system.router)
     try:
         yield _started(system, spec_path, watcher, time_scale)

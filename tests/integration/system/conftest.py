@@ -10,7 +10,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,17 @@ def wait_until(cond: Callable[[], bool], timeout_s: float, every_s: float = 0.1)
     return False
 
 
+@dataclass(frozen=True)
+class Placement:
+    """Where and how an agent host runs: the router endpoint it connects to (None: the system's),
+    a command prefix that starts it there (``ip netns exec NAME``) and extra ``skyring agent``
+    arguments (``--mode client``)."""
+
+    connect: str | None = None
+    wrap: tuple[str, ...] = ()
+    args: tuple[str, ...] = ()
+
+
 @dataclass
 class System:
     """Processes of one test, their logs, and an API client."""
@@ -58,12 +69,16 @@ class System:
     def database_url(self) -> str:
         return f"sqlite:///{self.workdir / 'skyring.db'}"
 
-    def spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    def spawn(
+        self, name: str, argv: list[str], env: dict[str, str] | None = None, *, wrap: Sequence[str] = ()
+    ) -> subprocess.Popen[bytes]:
+        """Start ``skyring ARGV`` as ``name``, logging to ``name.log``; ``wrap`` prefixes the command
+        (``ip netns exec NS``: it execs the program, so the process is still the one signalled)."""
         log = self.workdir / f"{name}.log"
         self.logs[name] = log
         with log.open("ab") as out:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "skyring.cli", *argv],
+                [*wrap, sys.executable, "-m", "skyring.cli", *argv],
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
@@ -88,12 +103,18 @@ class System:
         )
         return proc
 
-    def agents(self, spec_path: Path, hosts: dict[str, list[str]]) -> None:
+    def agents(
+        self, spec_path: Path, hosts: dict[str, list[str]], placements: Mapping[str, Placement] | None = None
+    ) -> None:
+        """One ``skyring agent`` per host with its UAVs, each where its :class:`Placement` says
+        (default: a peer of :attr:`router` on loopback)."""
         for host, ids in hosts.items():
-            argv = ["agent", "--from-spec", str(spec_path), "--host-id", host, "--connect", self.router]
+            where = (placements or {}).get(host, Placement())
+            endpoint = where.connect or self.router
+            argv = ["agent", "--from-spec", str(spec_path), "--host-id", host, "--connect", endpoint, *where.args]
             for u in ids:
                 argv += ["--id", u]
-            self.spawn(host, argv)
+            self.spawn(host, argv, wrap=where.wrap)
 
     def target(self) -> None:
         self.spawn("target", ["target", "--id", "target-1", "--connect", self.router])
