@@ -39,7 +39,7 @@ p50/p99 (the watcher's receipt wall time minus the state's ``stamp_ns``: one mac
 clock); stale/lost events per phase; ``stale_s`` / ``lost_s`` after the last state heard;
 ``resume_s`` (heal to all four active with a fresh state), ``readmit_s`` (heal to all four
 tracking the mission); the round trips of the self-check, the drop counters, the delay line's own
-figures. Durations are the issue's (30 s, 15 s); the file takes ~100 s wall.
+figures. Durations are the issue's (30 s, 15 s); the file takes 75-130 s wall (2 cores, load 7-13).
 """
 
 from __future__ import annotations
