@@ -282,8 +282,9 @@ def test_loss_delay_then_a_partition_between_an_agent_namespace_and_the_router(
         assert part_counters["dropped"] > 0, part_counters
         assert all(phases["partition"][u]["received"] == 0 for u in FAULTED), phases["partition"]
         stale_s, lost_s, lost = figures["stale_s"], figures["lost_s"], after["lost"]
-        assert sorted(stale_s) == FAULTED and all(1.0 <= s < 2.5 for s in stale_s.values()), stale_s
-        assert lost == FAULTED and min(lost_s.values()) >= 3.0 and max(lost_s.values()) < PARTITION_S, lost_s
+        # (ages from the watcher's receipt of the last state: the station's own may differ by a few ms)
+        assert sorted(stale_s) == FAULTED and all(0.95 <= s < 2.5 for s in stale_s.values()), stale_s
+        assert lost == FAULTED and min(lost_s.values()) >= 2.95 and max(lost_s.values()) < PARTITION_S, lost_s
         stall_s = figures["control_max_gap_s_from_partition"]
         if stall_s >= ROUTER_BLOCK_S - 1.0:
             pytest.xfail(
