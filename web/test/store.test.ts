@@ -74,16 +74,21 @@ describe("Store", () => {
     expect(st.events.map((x) => x.stamp_ns)).toEqual([17, 18]);
   });
 
-  it("applies a 1000-UAV frame quickly (the feed's 10 Hz budget is 100 ms)", () => {
+  it("applies 20 frames of 1000 UAVs: one row per UAV, each at its newest sample, trails bounded", () => {
+    // how fast is bench/dashboard.py's business (frame times in a real Chromium), not a timed assertion here
     const st = new Store(() => 0);
+    const pos = (i: number, k: number): [number, number] => [300 * Math.cos(i + k * 0.01), 300 * Math.sin(i + k * 0.01)];
     const frames = Array.from({ length: 20 }, (_, k) =>
-      stateColumns(Array.from({ length: 1000 }, (_, i) => sample(`uav-${i}`, k * 0.1, 300 * Math.cos(i + k * 0.01), 300 * Math.sin(i + k * 0.01)))),
+      stateColumns(Array.from({ length: 1000 }, (_, i) => sample(`uav-${i}`, k * 0.1, ...pos(i, k)))),
     );
-    const t0 = performance.now();
     for (const f of frames) st.applyState(f);
-    const perFrame = (performance.now() - t0) / frames.length;
     expect(st.ids.length).toBe(1000);
-    expect(perFrame).toBeLessThan(20); // generous: ~1 ms here
+    expect(new Set(st.ids).size).toBe(1000);
+    for (const i of [0, 499, 999]) {
+      const row = st.ids.indexOf(`uav-${i}`);
+      expect(st.trailPoint(row, 0)).toEqual(pos(i, 19).map((v) => expect.closeTo(v, 3)));
+      expect(st.trailPoint(row, TRAIL)).toBeNull();
+    }
   });
 });
 
