@@ -39,7 +39,7 @@ PUBLIC = {
     ],
     "server.clock": ["Clock", "ManualClock", "SystemClock"],
     "server.live.targets": ["TargetTracks"],
-    "server.fleet.commands": ["CommandPolicy", "CommandSender", "Outcome", "UavResult"],
+    "server.fleet.commands": ["CommandPolicy", "CommandSender", "Outcome", "SUPERSEDED", "UavResult"],
     "server.fleet.registry": ["LINK_STATES", "FleetRegistry", "LinkState", "LinkTransition", "UavRecord"],
     "server.formation.manager": ["FormationManager", "JoinError", "OperationResult"],
     "server.hub.fanout": [
@@ -141,6 +141,7 @@ PUBLIC = {
         "mission_limits",
         "state_sample",
         "store",
+        "stored_seqs",
     ],
     "server.services": ["Services", "build_services"],
     "server.services.errors": [

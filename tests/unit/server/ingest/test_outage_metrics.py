@@ -8,6 +8,7 @@ from typing import Any, cast
 
 from prometheus_client import CollectorRegistry, generate_latest
 
+from protocol import MalformedCounter
 from server.api.routes.health import StationCollector
 from server.bus.router_link import RouterWatch
 from server.ingest.source import IngestHealth
@@ -45,7 +46,9 @@ def test_the_collector_exposes_the_outage_counters_and_gauges() -> None:
         worker=SimpleNamespace(ticks=0, max_tick_s=0.0),
         gate=StateGate(),
         registry=SimpleNamespace(unknown_states=0),
-        bus=SimpleNamespace(router_link=RouterWatch(required=False, now_mono_s=0.0).state),  # embedded
+        bus=SimpleNamespace(  # embedded router
+            router_link=RouterWatch(required=False, now_mono_s=0.0).state, malformed=MalformedCounter()
+        ),
     )
     registry = CollectorRegistry(auto_describe=False)
     registry.register(StationCollector(cast(Station, station)))

@@ -588,6 +588,8 @@ def test_alert_book_on_its_own_separation_hysteresis_and_link_updates() -> None:
     book.drop_departed(None, 4.0, out)
     assert [(e[0], e[1]["uav_ids"], e[1]["detail"]) for e in out] == [("alert.cleared", ["a"], "left the formation")]
     assert book.raised() == []
+
+
 def test_a_started_vehicle_parked_until_t0_is_not_a_violation(make_state: StateFactory) -> None:
     """Once started (mode tracking) an agent still holds its vehicle at the start point until t0 and
     publishes airspeed and turn rate 0 at t_s < 0: no alert. A state of another mission, or one
