@@ -56,7 +56,7 @@ import math
 import time
 import uuid
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any, Literal
 
@@ -229,19 +229,37 @@ class FormationManager:
 
         One result per mission re-planned; a single result with ``mission=None`` when it flew none.
         """
-        missions = self.missions_of(uav_id)
-        if not missions:
-            ev = self.emit("uav.lost", None, {"uav_id": uav_id, "reason": reason})
-            return [OperationResult(None, {}, [ev])]
+        return self.on_lost_all({uav_id: reason})
+
+    def on_lost_all(self, lost: Mapping[str, str]) -> list[OperationResult]:
+        """UAVs lost together (``uav_id: reason``, e.g. one registry update after a host died): a
+        ``uav.lost`` event each, and **one** re-plan of each running mission that flies any of them,
+        without all of them at once. Re-planning UAV by UAV would re-assign the survivors once per
+        lost UAV, and command UAVs about to be judged lost too: a 500-UAV host killed kept the
+        manager in re-plans for minutes (bench/soak.py). One result per mission re-planned, then one
+        with ``mission=None`` per lost UAV that flew none."""
+        by_mission: dict[str, tuple[Mission, dict[str, str]]] = {}
+        idle: list[OperationResult] = []
+        for uav_id, reason in lost.items():
+            missions = self.missions_of(uav_id)
+            if not missions:
+                ev = self.emit("uav.lost", None, {"uav_id": uav_id, "reason": reason})
+                idle.append(OperationResult(None, {}, [ev]))
+            for m in missions:
+                by_mission.setdefault(m.id, (m, {}))[1][uav_id] = reason
         out = []
-        for m in missions:
-            ev = self.emit("uav.lost", m, {"uav_id": uav_id, "reason": reason, "slot_ids": list(m.slot_ids)})
-            result = OperationResult(m, {}, [ev])
+        for m, removed in by_mission.values():
+            events = [
+                self.emit("uav.lost", m, {"uav_id": u, "reason": r, "slot_ids": list(m.slot_ids)})
+                for u, r in removed.items()
+            ]
+            result = OperationResult(m, {}, events)
+            names = ", ".join(list(removed)[:3]) + (f" and {len(removed) - 3} more" if len(removed) > 3 else "")
             result.replan = self.replanner.replan(
-                m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=f"{uav_id} lost"
+                m, without(m.slot_ids, list(removed)), removed=dict(removed), reason=f"{names} lost"
             )
             out.append(result)
-        return out
+        return out + idle
 
     def remove(self, mission_id: str, uav_id: str, reason: str) -> OperationResult:
         """Take ``uav_id`` out of a running mission (e.g. released by an operator) and re-plan the others."""

@@ -7,9 +7,9 @@
    the :class:`~server.fleet.registry.FleetRegistry`;
 2. ``registry.update(now)``: link transitions;
 3. a UAV seen for the first time is a ``uav.discovered`` event, a change to ``stale`` or
-   back to ``active`` is ``uav.stale`` / ``uav.active``; a change to ``lost`` goes to
-   :meth:`FormationManager.on_lost <server.formation.manager.FormationManager.on_lost>`, which emits
-   ``uav.lost`` and re-plans the mission the UAV flew;
+   back to ``active`` is ``uav.stale`` / ``uav.active``; the changes to ``lost`` of one update go
+   together to :meth:`FormationManager.on_lost_all <server.formation.manager.FormationManager.on_lost_all>`,
+   which emits ``uav.lost`` for each and re-plans each mission they flew once;
 4. :meth:`FormationManager.poll <server.formation.manager.FormationManager.poll>`: ring gap refreshes
    that became due (:mod:`server.formation.regap`).
 
@@ -52,12 +52,10 @@ class FleetSupervisor:
         self.inbox.drain_into(registry)
         report = StepReport()
         flying: dict[str, list[Mission]] | None = None  # built once, when a link changes (a re-plan rebuilds it)
+        lost: dict[str, str] = {}
         for t in registry.update(now_mono_s):
             if t.new == "lost":
-                for result in self.manager.on_lost(t.uav_id, t.reason):
-                    report.losses.append(result)
-                    report.events.extend(result.all_events())
-                flying = None
+                lost[t.uav_id] = t.reason  # together below: one re-plan per mission
                 continue
             kind = "discovered" if t.old is None else t.new
             detail = {"uav_id": t.uav_id, "link": t.new, "previous": t.old, "reason": t.reason}
@@ -65,6 +63,10 @@ class FleetSupervisor:
                 flying = self.manager.running_by_uav()
             flown = flying.get(t.uav_id, [])
             report.events.append(self.manager.emit(f"uav.{kind}", flown[0] if flown else None, detail))
+        if lost:
+            for result in self.manager.on_lost_all(lost):
+                report.losses.append(result)
+                report.events.extend(result.all_events())
         report.refreshes = self.manager.poll(now_mono_s)
         for result in report.refreshes:
             report.events.extend(result.events)

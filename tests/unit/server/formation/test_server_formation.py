@@ -297,6 +297,42 @@ def test_losing_every_uav_aborts_the_mission(manager: FormationManager, clock: M
     assert [e.type for e in r.all_events()] == ["uav.lost", "mission.aborted"]
 
 
+def test_uavs_lost_together_are_replanned_once_per_mission(
+    manager: FormationManager, bus: InMemoryBus, clock: ManualClock
+) -> None:
+    m = _start(manager, clock, "paper-4uav-ring")
+    idle_before = len(bus.sent)
+    gone = "liveliness token deleted"
+    r, idle = manager.on_lost_all({"uav-2": gone, "uav-4": gone, "uav-9": "x"})
+    assert r.mission is m and idle.mission is None and [e.detail["uav_id"] for e in idle.events] == ["uav-9"]
+    assert m.slot_ids == ["uav-1", "uav-3"] and m.version == 2  # one re-plan, not two
+    assert m.removed == {"uav-2": gone, "uav-4": gone}
+    assert [e.type for e in r.all_events()] == ["uav.lost", "uav.lost", "mission.replanned"]
+    replanned = r.all_events()[2].detail
+    assert replanned["reason"] == "uav-2, uav-4 lost" and replanned["spacing_deg"] == pytest.approx(180.0)
+    sent = bus.sent[idle_before:]
+    assert sorted(s.uav_id for s in sent) == ["uav-1", "uav-3"] and {s.command.op for s in sent} == {"assign"}
+    assert m.graph().edges() == graph_of("ring", ["uav-1", "uav-3"]).edges()
+
+
+def test_the_supervisor_hands_the_losses_of_one_update_over_together(
+    manager: FormationManager, bus: InMemoryBus, registry: FleetRegistry, clock: ManualClock
+) -> None:
+    m = _start(manager, clock, "paper-4uav-ring")
+    sup = FleetSupervisor(manager, BusInbox(bus, clock=clock))
+    for u in ("uav-1", "uav-2", "uav-3", "uav-4"):
+        bus.inject_liveliness(u, True)
+    sup.step()
+    for u in ("uav-2", "uav-3", "uav-4"):  # a host of three UAVs dies: its tokens go at once
+        bus.inject_liveliness(u, False)
+    step = sup.step()
+    assert m.slot_ids == ["uav-1"] and m.version == 2
+    assert [e.type for e in step.events].count("mission.replanned") == 1
+    assert [e.detail["uav_id"] for e in step.events if e.type == "uav.lost"] == ["uav-2", "uav-3", "uav-4"]
+    replanned = next(e for e in step.events if e.type == "mission.replanned")
+    assert replanned.detail["reason"] == "uav-2, uav-3, uav-4 lost"
+
+
 def test_spec_for_revalidates_the_new_spec() -> None:
     spec = load_preset("paper-4uav-chain")
     twice = [spec.uavs[0], spec.uavs[0]]
