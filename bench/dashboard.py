@@ -27,6 +27,7 @@ import json
 import math
 import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,6 +35,8 @@ from typing import Any
 
 import httpx
 from playwright.sync_api import sync_playwright
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.integration.system: the real processes
 
 from protocol.mission import MissionSpec
 from tests.integration.system.conftest import ADMIN_TOKEN, System, wait_until
