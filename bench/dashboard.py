@@ -183,6 +183,9 @@ def main() -> None:
     a = ap.parse_args()
     if not (a.minutes > 0 and a.uavs >= 2):
         ap.error("--minutes must be > 0 and --uavs >= 2")
+    # the console is measured here, not the bus: its processes run unauthenticated, as in the test
+    # suite (tests/conftest.py); bench/pipeline.py --bus-auth measures the authenticated bus
+    os.environ["SKYRING_ZENOH_AUTH"] = "false"
     print(json.dumps(run(a.minutes, a.uavs), indent=2))
 
 
