@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Final, Literal, NamedTuple, TypeAlias
+from typing import Final, Literal, NamedTuple, Protocol, TypeAlias
 
 from protocol.clock import TIME_SCALE_MAX
 from protocol.messages import UavState
@@ -58,6 +58,9 @@ __all__ = [
 
 ImplausibleKind: TypeAlias = Literal["speed", "turn", "seq_back", "time_jump"]
 KINDS: Final[tuple[ImplausibleKind, ...]] = ("speed", "turn", "seq_back", "time_jump")
+_Bounds: TypeAlias = tuple[int, float, float, float, float, float, float, float]
+"""seq_window, stamp_jump_s, time scale, time_jump_s, margin x speed_max_mps, slack_m,
+margin x turn_rate_max_radps, turn_slack_rad: what :func:`_judge` reads of the limits."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +82,8 @@ class PlausibilityLimits:
     """Wall seconds the sender's stamps may run ahead of the receipt clock (bursts after a stall)."""
     restart_silence_s: float = 1.0
     restart_run: int = 10
+    bounds: _Bounds = field(init=False, repr=False, compare=False)
+    """Derived once from the fields above (:data:`_Bounds`)."""
 
     def __post_init__(self) -> None:
         for name in ("speed_max_mps", "turn_rate_max_radps", "margin", "time_jump_s", "stamp_jump_s"):
@@ -93,6 +98,10 @@ class PlausibilityLimits:
             raise ValueError(f"time_scale must be in (0, {TIME_SCALE_MAX:g}], got {self.time_scale!r}")
         if self.seq_window < 0 or self.restart_run < 1:
             raise ValueError(f"need seq_window >= 0 and restart_run >= 1, got {self.seq_window}, {self.restart_run}")
+        scale = self.time_scale if self.time_scale is not None else TIME_SCALE_MAX
+        bounds = (self.seq_window, self.stamp_jump_s, scale, self.time_jump_s, self.margin * self.speed_max_mps,
+                  self.slack_m, self.margin * self.turn_rate_max_radps, self.turn_slack_rad)  # fmt: skip
+        object.__setattr__(self, "bounds", bounds)
 
 
 def limits_for(
@@ -135,43 +144,79 @@ def fix_of(state: UavState, received_s: float) -> Fix:
     return Fix(s.seq, s.t_s, s.stamp_ns, s.x_m, s.y_m, s.heading_rad, s.mission_id, s.mode, received_s)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+_TAU: Final = 2.0 * math.pi
+
+
+class Judged(Protocol):
+    """What the judge reads of a state: a :class:`Fix`, or a :class:`~protocol.messages.UavState` itself
+    (the gate's fast path: no copy per state), with its receipt time given apart."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def t_s(self) -> float: ...
+    @property
+    def stamp_ns(self) -> int: ...
+    @property
+    def x_m(self) -> float: ...
+    @property
+    def y_m(self) -> float: ...
+    @property
+    def heading_rad(self) -> float: ...
+    @property
+    def mission_id(self) -> str | None: ...
+    @property
+    def mode(self) -> str: ...
 
 
 def judge(prev: Fix, new: Fix, limits: PlausibilityLimits) -> ImplausibleKind | None:
     """Why ``new`` cannot follow the accepted ``prev`` under ``limits``, or None (module docstring)."""
-    lim = limits
-    if new.seq < prev.seq - lim.seq_window:
+    return _judge(prev, prev.received_s, new, new.received_s, limits.bounds)
+
+
+def _judge(p: Judged, p_recv: float, n: Judged, n_recv: float, b: _Bounds) -> ImplausibleKind | None:
+    """:func:`judge` on ``p`` received at ``p_recv`` and ``n`` at ``n_recv`` (s), with the limits' bounds.
+
+    Runs for every state the station and the agents receive (twice per state on the station's side):
+    written for CPython's speed (locals, no calls), one expression per rule of the
+    module docstring."""
+    seq_window, stamp_jump_s, scale, time_jump_s, reach_mps, slack_m, turn_radps, turn_slack_rad = b
+    seq, p_seq = n.seq, p.seq
+    if seq < p_seq - seq_window:
         return "seq_back"
-    newer = new.seq > prev.seq
-    d_recv = new.received_s - prev.received_s
-    d_stamp = (new.stamp_ns - prev.stamp_ns) * 1e-9
-    if d_stamp > max(d_recv, 0.0) + lim.stamp_jump_s or (newer and d_stamp < -lim.stamp_jump_s):
+    newer = seq > p_seq
+    d_recv = n_recv - p_recv
+    d_stamp = (n.stamp_ns - p.stamp_ns) * 1e-9
+    if d_stamp > (d_recv if d_recv > 0.0 else 0.0) + stamp_jump_s or (newer and d_stamp < -stamp_jump_s):
         return "time_jump"
-    scale = lim.time_scale if lim.time_scale is not None else TIME_SCALE_MAX
-    same_clock = new.mission_id == prev.mission_id and new.mode == prev.mode
+    same_clock = n.mission_id == p.mission_id and n.mode == p.mode
     if same_clock:
-        dt = new.t_s - prev.t_s
-        if (newer and dt < -lim.time_jump_s) or dt > scale * max(d_stamp, 0.0) + lim.time_jump_s:
+        dt = n.t_s - p.t_s
+        if (newer and dt < -time_jump_s) or dt > scale * (d_stamp if d_stamp > 0.0 else 0.0) + time_jump_s:
             return "time_jump"
-        dt_abs = abs(dt)
+        dt_abs = dt if dt >= 0.0 else -dt
     else:  # the stamps are bounded by the receipt clock above: a liar gains stamp_jump_s at most
         dt_abs = scale * max(abs(d_recv), abs(d_stamp))
-    dist = math.hypot(new.x_m - prev.x_m, new.y_m - prev.y_m)
-    if dist > lim.margin * lim.speed_max_mps * dt_abs + lim.slack_m:
+    dx = n.x_m - p.x_m
+    dy = n.y_m - p.y_m
+    reach_m = reach_mps * dt_abs + slack_m  # >= 0
+    if dx * dx + dy * dy > reach_m * reach_m:
         return "speed"
-    if same_clock and math.isfinite(new.heading_rad) and math.isfinite(prev.heading_rad):
-        allowed = lim.margin * lim.turn_rate_max_radps * dt_abs + lim.turn_slack_rad
-        if allowed < math.pi and abs(_wrap(new.heading_rad - prev.heading_rad)) > allowed:
+    if same_clock:
+        allowed = turn_radps * dt_abs + turn_slack_rad
+        # an unknown (NaN) or infinite heading makes the difference NaN, and no comparison holds
+        if allowed < math.pi and abs((n.heading_rad - p.heading_rad + math.pi) % _TAU - math.pi) > allowed:
             return "turn"
     return None
 
 
 @dataclass(slots=True)
 class _Track:
-    accepted: Fix
-    candidate: Fix | None = None
+    accepted: Judged
+    accepted_s: float
+    """When ``accepted`` was received (the receiver's monotonic s)."""
+    candidate: Judged | None = None
+    candidate_s: float = 0.0
     run: int = 0
 
 
@@ -187,26 +232,38 @@ class PlausibilityTracker:
 
     def check(self, uav_id: str, fix: Fix, limits: PlausibilityLimits) -> ImplausibleKind | None:
         """Judge ``fix`` of ``uav_id``: None if accepted (the baseline follows it when newer), else the kind."""
+        return self.check_state(uav_id, fix, fix.received_s, limits)
+
+    def check_state(
+        self, uav_id: str, state: Judged, received_s: float, limits: PlausibilityLimits
+    ) -> ImplausibleKind | None:
+        """:meth:`check` of ``state`` itself (a :class:`~protocol.messages.UavState`, kept as the baseline:
+        states are immutable), received at ``received_s``."""
         tr = self._tracks.get(uav_id)
         if tr is None:
-            self._tracks[uav_id] = _Track(fix)
+            self._tracks[uav_id] = _Track(state, received_s)
             return None
         prev = tr.accepted
-        kind = judge(prev, fix, limits)
+        b = limits.bounds
+        kind = _judge(prev, tr.accepted_s, state, received_s, b)
         if kind is None:
-            if fix.seq > prev.seq:
-                tr.accepted = fix
-            tr.candidate, tr.run = None, 0
+            if state.seq > prev.seq:
+                tr.accepted, tr.accepted_s = state, received_s
+            if tr.candidate is not None:
+                tr.candidate, tr.run = None, 0
             return None
-        silent = fix.received_s - prev.received_s >= limits.restart_silence_s
-        if silent and fix.seq < prev.seq:
-            self._adopt(tr, fix)
+        silent = received_s - tr.accepted_s >= limits.restart_silence_s
+        if silent and state.seq < prev.seq:
+            self._adopt(tr, state, received_s)
             return None
         cand = tr.candidate
-        tr.run = tr.run + 1 if cand is not None and fix.seq > cand.seq and judge(cand, fix, limits) is None else 1
-        tr.candidate = fix
+        follows = (
+            cand is not None and state.seq > cand.seq and _judge(cand, tr.candidate_s, state, received_s, b) is None
+        )
+        tr.run = tr.run + 1 if follows else 1
+        tr.candidate, tr.candidate_s = state, received_s
         if silent and tr.run >= limits.restart_run:
-            self._adopt(tr, fix)
+            self._adopt(tr, state, received_s)
             return None
         self.quarantined[kind] += 1
         return kind
@@ -214,14 +271,18 @@ class PlausibilityTracker:
     def accept(self, uav_id: str, fix: Fix) -> None:
         """Take ``fix`` of ``uav_id`` as its baseline unjudged (a state the receiver knows to be genuine,
         e.g. an agent host's own vehicle's)."""
+        self.accept_state(uav_id, fix, fix.received_s)
+
+    def accept_state(self, uav_id: str, state: Judged, received_s: float) -> None:
+        """:meth:`accept` of ``state`` itself, received (or sent) at ``received_s``."""
         tr = self._tracks.get(uav_id)
         if tr is None:
-            self._tracks[uav_id] = _Track(fix)
+            self._tracks[uav_id] = _Track(state, received_s)
         else:
-            tr.accepted, tr.candidate, tr.run = fix, None, 0
+            tr.accepted, tr.accepted_s, tr.candidate, tr.run = state, received_s, None, 0
 
-    def _adopt(self, tr: _Track, fix: Fix) -> None:
-        tr.accepted, tr.candidate, tr.run = fix, None, 0
+    def _adopt(self, tr: _Track, state: Judged, received_s: float) -> None:
+        tr.accepted, tr.accepted_s, tr.candidate, tr.run = state, received_s, None, 0
         self.restarts += 1
 
     def forget(self, uav_id: str) -> None:

@@ -46,7 +46,7 @@ from protocol import (
     decode,
     encode,
 )
-from protocol.plausible import PlausibilityTracker, fix_of
+from protocol.plausible import PlausibilityTracker
 from uav_agent.engine import EngineConfig, EngineStats, advance
 from uav_agent.vehicle import Sample, Vehicle, neighbour_limits
 
@@ -263,7 +263,7 @@ class AgentHost:
             u = decode(data, UavState)
             if u.uav_id != who:
                 raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
-            if self.plausible.check(who, fix_of(u, mono_s), neighbour_limits(readers)) is not None:
+            if self.plausible.check_state(who, u, mono_s, neighbour_limits(readers)) is not None:
                 return None
             self.latency_ns.append(time.time_ns() - u.stamp_ns)
             return Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, mono_s)
@@ -378,7 +378,7 @@ class AgentHost:
         if sub is None:
             return
         sample = Sample(state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.t_s, state.seq, mono_s)
-        self.plausible.accept(v.uav_id, fix_of(state, mono_s))  # the baseline a remote claim is judged against
+        self.plausible.accept_state(v.uav_id, state, mono_s)  # the baseline a remote claim is judged against
         self.latency_ns.append(time.time_ns() - now_ns)
         for r in sub.readers:
             self._take(r, links.state_key, sub.who, sample)

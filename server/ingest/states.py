@@ -41,7 +41,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from protocol import MalformedCounter, UavState
 from protocol.mission import MissionSpec
-from protocol.plausible import FLEET_LIMITS, KINDS, ImplausibleKind, PlausibilityLimits, PlausibilityTracker, fix_of
+from protocol.plausible import FLEET_LIMITS, KINDS, ImplausibleKind, PlausibilityLimits, PlausibilityTracker
 from protocol.plausible import limits_for as _limits_for
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
 from server.store.telemetry import newest_seqs
@@ -119,11 +119,11 @@ class StateGate:
         now = self._clock()
         out: list[UavState] = []
         with self._lock:
-            check, limits, pending = self._tracker.check, self._limits, self._pending
+            check, limits, pending = self._tracker.check_state, self._limits, self._pending
             for st in states:
                 mission = st.mission_id
                 lim = limits.get(mission, FLEET_LIMITS) if mission is not None else FLEET_LIMITS
-                kind = check(st.uav_id, fix_of(st, now), lim)
+                kind = check(st.uav_id, st, now, lim)
                 if kind is None:
                     out.append(st)
                 else:
