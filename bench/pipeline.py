@@ -180,7 +180,9 @@ def _self_cpu() -> float:
 class Server:
     """One ``skyring serve`` process and an HTTP client of it."""
 
-    def __init__(self, procs: Procs, *, batch_size: int | None = None, bus: dict[str, Path] | None = None) -> None:
+    def __init__(
+        self, procs: Procs, *, batch_size: int | None = None, bus: dict[str, Path] | None = None, gate: bool = True
+    ) -> None:
         import httpx
 
         from protocol.zenoh_config import free_loopback_port
@@ -203,6 +205,8 @@ class Server:
             env["SKYRING_ZENOH_STORAGE_CREDENTIALS_FILE"] = str(bus["storage"])
         if batch_size is not None:
             env["SKYRING_WRITER_BATCH_SIZE"] = str(batch_size)
+        if not gate:  # docs/plausibility.md: only to measure what the gate costs
+            env["SKYRING_PLAUSIBILITY_GATE"] = "false"
         self.proc = procs.spawn(
             "server",
             [sys.executable, "-m", "skyring.cli", "serve", "--port", str(self.http_port), "--log-level", "warning"],
@@ -276,16 +280,18 @@ class Server:
             time.sleep(0.5)
         return m
 
-    def wait_uavs(self, n: int, timeout_s: float) -> None:
-        """Until the fleet registry knows ``n`` UAVs (their discovery events are behind us)."""
+    def wait_uavs(self, n: int, timeout_s: float, link: str | None = None) -> None:
+        """Until the fleet registry knows ``n`` UAVs (their discovery events are behind us), or has
+        ``n`` with that ``link`` state."""
         deadline = time.monotonic() + timeout_s
+        prefix = "uavs{" if link is None else f'uavs{{link="{link}"}}'
         while time.monotonic() < deadline:
             m = self.metrics()
-            known = sum(v for k, v in m.items() if k.startswith("uavs{"))
+            known = sum(v for k, v in m.items() if k.startswith(prefix))
             if known >= n:
                 return
             time.sleep(0.5)
-        raise RuntimeError(f"the server did not discover {n} UAVs within {timeout_s} s")
+        raise RuntimeError(f"the server did not judge {n} UAVs {link or 'known'} within {timeout_s} s")
 
     def _read(self, sql: str, params: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
         """Rows of one query on the server's SQLite file, opened read-only."""
@@ -440,6 +446,8 @@ def run_publisher(args: argparse.Namespace) -> int:
     session = zenoh.open(build_config(mode="peer", connect=[args.connect], credentials=args.credentials))
     block = zenoh.CongestionControl.BLOCK
     pubs = [session.declare_publisher(keys.uav_state(u), encoding=ENCODING, congestion_control=block) for u in ids]
+    # as an agent host does: a UAV joins the station's fleet through its liveliness token (docs/plausibility.md)
+    tokens = [session.liveliness().declare_token(keys.alive_uav(u)) for u in ids]
     deadline = time.monotonic() + 30
     while not has_match(pubs[0]) and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -478,6 +486,8 @@ def run_publisher(args: argparse.Namespace) -> int:
     cpu = (_self_cpu() - cpu0) / elapsed
     for p in pubs:
         p.undeclare()  # type: ignore[no-untyped-call]
+    for tok in tokens:
+        tok.undeclare()  # type: ignore[no-untyped-call]
     session.close()  # type: ignore[no-untyped-call]
     print(
         json.dumps(
@@ -504,8 +514,9 @@ def small_spec(name: str) -> dict[str, Any]:
     return spec
 
 
-STALE_SETTLE_S = 1.5
-"""Server mode: wait between discovering the synthetic fleet and the window (> the 1 s stale limit)."""
+STALE_SETTLE_S = 1.0
+"""Server mode: wait after every synthetic UAV, silent since its seq 0, has been judged lost (their
+stale and lost events are stored before the window, not in it)."""
 
 
 def start_profiler(procs: Procs, server: Server, out: str | None, seconds: float) -> None:
@@ -536,6 +547,7 @@ def run_server(
     profile: str | None = None,
     with_ws: bool = True,
     bus_auth: bool = False,
+    gate: bool = True,
 ) -> dict[str, Any]:
     uavs_total = max(publishers, round(rate / 10))
     per = [uavs_total // publishers + (1 if k < uavs_total % publishers else 0) for k in range(publishers)]
@@ -544,7 +556,7 @@ def run_server(
         ws: WsClient | None = None
         bus = bus_files(Path(tmp), per) if bus_auth else None
         try:
-            server = Server(procs, batch_size=batch_size, bus=bus)
+            server = Server(procs, batch_size=batch_size, bus=bus, gate=gate)
             mission = server.api("POST", "/api/v1/missions", small_spec("bench-synthetic"))["id"]
             if with_ws:
                 ws = WsClient(server.ws_url, [mission])
@@ -564,8 +576,9 @@ def run_server(
                 if not p.stdout.readline():
                     raise RuntimeError(f"publisher-{k} failed: {procs.log_tail(f'publisher-{k}')}")
             server.wait_uavs(uavs_total, 120.0)
-            # Every UAV has been silent since its seq 0: let the server judge them all stale now, so
-            # a uav.stale in the window is the pipeline's doing, not a UAV discovered just before it.
+            # Every UAV has been silent since its seq 0: let the server judge them all stale and lost now,
+            # so a uav.stale or uav.lost in the window is the pipeline's doing, not the warm-up's.
+            server.wait_uavs(uavs_total, 60.0, link="lost")
             time.sleep(STALE_SETTLE_S)
             log(f"server mode: {rate}/s from {uavs_total} UAVs in {publishers} publisher(s) for {seconds} s")
             start_profiler(procs, server, profile, seconds)
@@ -591,7 +604,8 @@ def run_server(
                     raise RuntimeError(f"publisher-{k} printed nothing: {procs.log_tail(f'publisher-{k}')}")
                 outs.append(json.loads(lines[-1]))
             window = time.monotonic() - procs.t0
-            window_end_ns = time.time_ns()
+            # the publishers' sending, not their exit (their tokens go then, and their UAVs are lost)
+            window_end_ns = window_ns + round(max(o["elapsed_s"] for o in outs) * 1e9)
             cpu = procs.cpu_shares()
             for k, o in enumerate(outs):  # gone by now: their own account of their CPU
                 cpu[f"publisher-{k}"] = o["cpu_share_of_one_core"]
@@ -606,6 +620,8 @@ def run_server(
                 "uavs": uavs_total,
                 "publishers": publishers,
                 "seconds": seconds,
+                "bus_auth": bus_auth,
+                "plausibility_gate": gate,
                 "server_ready_s": round(server.ready_after_s, 2),
                 "sent": sent,
                 "sent_per_s": round(sent / max(o["elapsed_s"] for o in outs)),
@@ -638,6 +654,7 @@ def _server_side(m: dict[str, float], sent: int, stored: int) -> dict[str, Any]:
         "batches": int(m.get("telemetry_batches_total", 0)),
         "ingest_max_lag_s": round(m.get("telemetry_max_lag_seconds", 0.0), 3),
         "manager_tick_max_s": round(m.get("manager_tick_max_seconds", 0.0), 3),
+        "quarantined": int(sum(v for k, v in m.items() if k.startswith("states_quarantined_total{"))),
     }
 
 
@@ -864,6 +881,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", help="server mode: py-spy the server over the window into this file (collapsed)")
     ap.add_argument("--no-ws", action="store_true", help="server mode: no WebSocket client (the ingest path alone)")
     ap.add_argument("--bus-auth", action="store_true", help="server mode: the authenticated bus (docs/operations.md)")
+    ap.add_argument(
+        "--gate-off", action="store_true", help="server mode: SKYRING_PLAUSIBILITY_GATE=false (bench/trust.py)"
+    )
     ap.add_argument("--sweep", action="store_true", help="bounded steps of increasing load")
     ap.add_argument("--rates", default="20000,40000,60000,80000", help="server sweep rates")
     ap.add_argument("--sizes", default="500,1000,2000", help="full sweep sizes")
@@ -889,8 +909,9 @@ def main(argv: list[str] | None = None) -> int:
 
         def run(x: int) -> dict[str, Any]:
             return run_server(
-                x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws, args.bus_auth
-            )
+                x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws, args.bus_auth,
+                not args.gate_off,
+            )  # fmt: skip
     else:
         steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]
 
