@@ -121,6 +121,11 @@ class Settings(BaseSettings):
     command_attempts: int = Field(3, ge=1, le=10)
     separation_horizontal_m: float = Field(50.0, gt=0, le=10_000)
     separation_vertical_m: float = Field(30.0, gt=0, le=10_000)
+    plausibility_gate: bool = Field(
+        True,
+        description="quarantine implausible UAV states (docs/plausibility.md); false believes every state "
+        "and logs a warning: only to measure the gate's cost (bench/pipeline.py --gate-off)",
+    )
     fleet_admit_tokenless: bool = Field(
         False,
         description="list and command UAVs heard only through their states, without a liveliness token "

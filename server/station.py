@@ -152,7 +152,13 @@ class Station:
         self.events = EventLog(
             self.engine, publish=self.hub.publish_events, publish_station=self.hub.publish_station_events
         )
-        self.gate = StateGate()  # implausible states reach none of the station's consumers (issue 15)
+        # implausible states reach none of the station's consumers (issue 15)
+        self.gate = StateGate(enabled=s.plausibility_gate)
+        if not s.plausibility_gate:
+            log.warning(
+                "the plausibility gate is off (SKYRING_PLAUSIBILITY_GATE=false): every UAV state is believed, "
+                "an impossible one too (for measuring the gate's cost only)"
+            )
         client = json.loads(config.get_json("mode")) == "client"  # of a separate router: watch the link
         self.bus = ZenohBus(self.session, self.keys, states=GatedStates(self.ingest, self.gate), router_required=client)
         self.live = LiveBuffer()

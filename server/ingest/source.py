@@ -96,11 +96,18 @@ class LocalIngest:
     Owns ``writer`` (closed by :meth:`close`); bad payloads are counted in :attr:`malformed`."""
 
     def __init__(
-        self, session: zenoh.Session, keys: Keys, writer: TelemetryWriter, *, last_seq: Mapping[str, int] | None = None
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        writer: TelemetryWriter,
+        *,
+        last_seq: Mapping[str, int] | None = None,
+        gate: bool = True,
     ) -> None:
         self.writer = writer
-        # implausible states are not stored; ``last_seq``: the store's newest seq per UAV (stored_seqs)
-        self.counter = SeqCounter(StateGate(), last_seq=last_seq)
+        # implausible states are not stored (unless ``gate`` is off); ``last_seq``: the store's newest
+        # seq per UAV (stored_seqs)
+        self.counter = SeqCounter(StateGate(enabled=gate), last_seq=last_seq)
         self.malformed = MalformedCounter()
         self._states = ZenohStates(session, keys, self.malformed)
         self._states.on_states(self._store)  # first: stored before anyone else sees it
@@ -208,6 +215,7 @@ def open_ingest(
             batch_size=s.writer_batch_size,
             max_delay_s=s.writer_max_delay_s,
             queue_size=s.writer_queue_size,
+            gate=s.plausibility_gate,
         )
         relayed = RelayedIngest(storage, session, keys)
         storage.start(wait=False)  # its imports take ~1 s: the station goes on starting meanwhile
@@ -217,4 +225,4 @@ def open_ingest(
     writer = TelemetryWriter(
         engine, maxsize=s.writer_queue_size, batch_size=s.writer_batch_size, max_delay_s=s.writer_max_delay_s
     )
-    return LocalIngest(session, keys, writer, last_seq=stored_seqs(engine))
+    return LocalIngest(session, keys, writer, last_seq=stored_seqs(engine), gate=s.plausibility_gate)

@@ -84,9 +84,12 @@ class StateGate:
     """Quarantine of implausible states (module docstring; :mod:`protocol.plausible`); thread-safe.
 
     A state of a mission set with :meth:`set_limits` is judged with that mission's limits, any other
-    with :data:`~protocol.plausible.FLEET_LIMITS`. ``clock``: the receipt clock (monotonic s)."""
+    with :data:`~protocol.plausible.FLEET_LIMITS`. ``clock``: the receipt clock (monotonic s).
+    ``enabled=False``: every state is admitted unjudged (``SKYRING_PLAUSIBILITY_GATE=false``, to
+    measure the gate's cost; nothing is ever quarantined)."""
 
-    def __init__(self, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, *, clock: Callable[[], float] = time.monotonic, enabled: bool = True) -> None:
+        self.enabled = enabled
         self._lock = threading.Lock()
         self._clock = clock
         self._tracker = PlausibilityTracker()
@@ -116,6 +119,8 @@ class StateGate:
 
     def admit(self, states: Sequence[UavState]) -> Sequence[UavState]:
         """The plausible ones of ``states`` received together, in order (``states`` itself when all are)."""
+        if not self.enabled:
+            return states
         now = self._clock()
         out: list[UavState] = []
         with self._lock:

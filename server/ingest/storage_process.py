@@ -106,6 +106,7 @@ class StorageProcess:
         max_delay_s: float = 0.2,
         queue_size: int = 100_000,
         report_s: float = 0.2,
+        gate: bool = True,
         on_states: Callable[[list[UavState]], None] | None = None,
     ) -> None:
         self.on_states = on_states
@@ -121,6 +122,8 @@ class StorageProcess:
             self.argv.append("--no-own-zid")
         self.argv += ["--batch-size", str(batch_size), "--max-delay-s", str(max_delay_s)]
         self.argv += ["--queue-size", str(queue_size), "--report-s", str(report_s)]
+        if not gate:
+            self.argv.append("--no-gate")
         self._lock = threading.Lock()
         self._proc: subprocess.Popen[bytes] | None = None
         self._reader: threading.Thread | None = None

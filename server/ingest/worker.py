@@ -61,6 +61,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--queue-size", type=int, default=100_000)
     p.add_argument("--report-s", type=float, default=0.2)
     p.add_argument("--channel-size", type=int, default=20_000, help="Zenoh FIFO channel capacity (samples)")
+    p.add_argument("--no-gate", action="store_true", help="store every state unjudged (plausibility_gate off)")
     p.add_argument("--relay-fd", type=int, help="write the newest decoded states to this pipe (server.ingest.relay)")
     return p
 
@@ -104,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     malformed = MalformedCounter()
     # implausible states are not stored and move no seq baseline; the baseline starts from the store's
     # newest seq per UAV, so what was sent while no ingest ran (a killed server) is counted in gaps
-    counter = SeqCounter(StateGate(), last_seq=stored_seqs(engine))
+    counter = SeqCounter(StateGate(enabled=not args.no_gate), last_seq=stored_seqs(engine))
     stop = threading.Event()
     relay: RelaySender | None = None
     if args.relay_fd is not None:

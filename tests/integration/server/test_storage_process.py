@@ -237,3 +237,41 @@ def test_the_station_hears_states_through_its_bus_either_way_decoded_once(
         bus.close()
         ingest.close()
         engine.dispose()
+
+
+def _at(uav: str, seq: int, x_m: float) -> bytes:
+    return encode(UavState(
+        uav_id=uav, seq=seq, t_s=0.1 * seq, stamp_ns=time.time_ns(), x_m=x_m, y_m=0.0, z_m=3.0, heading_rad=0.0,
+        airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="idle",
+    ))  # fmt: skip
+
+
+@pytest.mark.parametrize("gate", [True, False])
+def test_the_worker_stores_no_impossible_state_unless_its_gate_is_off(
+    setup: tuple[str, str, zenoh.Session], gate: bool
+) -> None:
+    """20 states 2 m apart, then 5 at x = 5000 m: quarantined and not stored by the gate, all stored
+    without it (``SKYRING_PLAUSIBILITY_GATE=false`` reaches the worker as ``--no-gate``)."""
+    endpoint, url, _ = setup
+    storage = StorageProcess(database_url=url, prefix="skyring", connect=[endpoint], max_delay_s=0.05, gate=gate)
+    assert ("--no-gate" in storage.argv) is (not gate)
+    storage.start()
+    peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    try:
+        pub = peer.declare_publisher(Keys().uav_state("uav-9"), encoding=ENCODING,
+                                     congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+        assert _wait(lambda: has_match(pub))
+        for seq in range(25):
+            pub.put(_at("uav-9", seq, 2.0 * seq if seq < 20 else 5000.0))
+        stored = 20 if gate else 25
+        assert _wait(lambda: storage.counters()["decoded"] == 25 and storage.counters()["written"] == stored), (
+            storage.counters()
+        )
+        time.sleep(0.3)  # nothing more comes
+        assert storage.counters()["written"] == stored
+    finally:
+        peer.close()  # type: ignore[no-untyped-call]
+        storage.stop()
+    with make_engine(url).connect() as conn:
+        cov = repo.seq_coverage(conn, None, "uav-9")
+    assert (cov.rows, cov.max_seq) == (stored, stored - 1)

@@ -27,6 +27,7 @@ MALFORMED: dict[str, str] = {
     "separation_horizontal_m": "0",
     "separation_vertical_m": "nan",
     "fleet_admit_tokenless": "sometimes",
+    "plausibility_gate": "perhaps",
     "ingest_process": "perhaps",
     "writer_batch_size": "0",
     "writer_max_delay_s": "later",

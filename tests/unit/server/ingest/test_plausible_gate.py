@@ -218,3 +218,13 @@ def test_the_registry_holds_a_uav_implausible_for_a_while_in_wall_time(clock: Ma
     clock.advance(0.2)
     reg.update()
     assert not rec.implausible and rec.quarantined == 5
+
+
+def test_a_gate_that_is_off_admits_every_state_and_counts_none(make_state: StateFactory) -> None:
+    """``SKYRING_PLAUSIBILITY_GATE=false`` (to measure the gate's cost): the spoofs pass, nothing is noted."""
+    gate = StateGate(clock=lambda: 0.0, enabled=False)
+    g = Genuine(make_state)
+    batch = [g.next(), spoof(make_state, g, 1), spoof(make_state, g, 2)]
+    assert gate.admit(batch) is batch
+    assert gate.take_quarantined() == {}
+    assert gate.counts() == {"speed": 0, "turn": 0, "seq_back": 0, "time_jump": 0, "restarts": 0}
