@@ -548,7 +548,10 @@ def run_server(
     with_ws: bool = True,
     bus_auth: bool = False,
     gate: bool = True,
+    before_window: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
+    """One server-mode run (module docstring). ``before_window``: called once the fleet is warm, just
+    before the window opens (bench/trust.py lines up two runs with it)."""
     uavs_total = max(publishers, round(rate / 10))
     per = [uavs_total // publishers + (1 if k < uavs_total % publishers else 0) for k in range(publishers)]
     with tempfile.TemporaryDirectory(prefix="skyring-pipeline-") as tmp:
@@ -580,6 +583,8 @@ def run_server(
             # so a uav.stale or uav.lost in the window is the pipeline's doing, not the warm-up's.
             server.wait_uavs(uavs_total, 60.0, link="lost")
             time.sleep(STALE_SETTLE_S)
+            if before_window is not None:
+                before_window()
             log(f"server mode: {rate}/s from {uavs_total} UAVs in {publishers} publisher(s) for {seconds} s")
             start_profiler(procs, server, profile, seconds)
             procs.mark()

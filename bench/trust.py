@@ -8,13 +8,16 @@ synthetic BLOCK publishers of valid states, one WebSocket client) ``--pairs`` ti
   the ACL of docs/operations.md) and the plausibility gate judging every state (the defaults);
 - ``off``: ``SKYRING_ZENOH_AUTH=false`` and ``SKYRING_PLAUSIBILITY_GATE=false``.
 
-Arms alternate on, off, off, on, ... so a drift of the machine's speed hits both alike. The cost per
+Arms alternate on, off, off, on, ... so a drift of the machine's speed hits both alike; with
+``--concurrent`` each pair's two runs go at once instead (two servers, each at ``--rate``, their
+windows opened together), so both see the same machine for the whole window: on a box whose speed
+moves 2-3x within minutes (other work on it) that is the comparison that holds. The cost per
 state is the station's CPU (``skyring serve``, its router included, and its storage worker) in
 microseconds per state sent in the window; each pair gives the ratio on / off (target <= 1.05, i.e.
 at most 5 % more CPU). Each run must itself be clean (zero loss, nothing quarantined: the
 publishers' states are genuine) or the pair is reported as invalid.
 
-    python bench/trust.py [--rate 20000] [--seconds 20] [--pairs 3]
+    python bench/trust.py [--rate 20000] [--seconds 20] [--pairs 3] [--concurrent]
 
 Not a test: the machine's speed moves 2-3x within minutes; the ratio, not the absolute figure, is
 what this compares. Results, dated: docs/plausibility.md "Cost".
@@ -26,6 +29,8 @@ import argparse
 import json
 import statistics
 import sys
+import threading
+from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Any
 
@@ -55,15 +60,40 @@ def clean(row: dict[str, Any]) -> str | None:
     return None
 
 
-def run_arm(trusting: bool, args: argparse.Namespace) -> dict[str, Any]:
+def run_arm(
+    trusting: bool, args: argparse.Namespace, before_window: Callable[[], None] | None = None
+) -> dict[str, Any]:
     before = calibration()
     try:
-        row = run_server(args.rate, args.seconds, args.publishers, None, None, True, bus_auth=trusting, gate=trusting)
+        row = run_server(
+            args.rate, args.seconds, args.publishers, None, None, True,
+            bus_auth=trusting, gate=trusting, before_window=before_window,
+        )  # fmt: skip
     except Exception as e:  # a failed run is reported, not hidden
         row = {"error": f"{type(e).__name__}: {e}"}
     row["date"] = datetime.now(UTC).isoformat(timespec="seconds")
     row["calibration"] = {"before": before, "after": calibration()}
     return row
+
+
+def run_together(args: argparse.Namespace) -> dict[bool, dict[str, Any]]:
+    """Both arms at once, their windows opened together (a barrier; a run that fails before its
+    window breaks it, so the other does not wait for it)."""
+    barrier = threading.Barrier(2, timeout=600)
+    rows: dict[bool, dict[str, Any]] = {}
+
+    def arm(trusting: bool) -> None:
+        try:
+            rows[trusting] = run_arm(trusting, args, barrier.wait)
+        finally:
+            barrier.abort()  # harmless once both have passed it
+
+    threads = [threading.Thread(target=arm, args=(t,)) for t in (True, False)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="window of each run, s (5-300)")
     ap.add_argument("--pairs", type=int, default=3, help="runs of each arm (3-20)")
     ap.add_argument("--publishers", type=int, default=1, help="publisher processes (1-8)")
+    ap.add_argument("--concurrent", action="store_true", help="each pair's two runs at once (module docstring)")
     args = ap.parse_args(argv)
     if not (1000 <= args.rate <= 60_000 and 5 <= args.seconds <= 300 and 3 <= args.pairs <= 20):
         ap.error("--rate in [1000, 60000], --seconds in [5, 300], --pairs in [3, 20]")
@@ -80,10 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     pairs = []
     for i in range(args.pairs):
         order = (True, False) if i % 2 == 0 else (False, True)
-        rows = {trusting: run_arm(trusting, args) for trusting in order}
+        rows = run_together(args) if args.concurrent else {trusting: run_arm(trusting, args) for trusting in order}
         on, off = rows[True], rows[False]
         why = {arm: w for arm, r in (("on", on), ("off", off)) if (w := clean(r)) is not None}
-        pair: dict[str, Any] = {"order": ["on" if t else "off" for t in order], "invalid": why or None}
+        runs = "together" if args.concurrent else ["on" if t else "off" for t in order]
+        pair: dict[str, Any] = {"order": runs, "invalid": why or None}
         if not why:
             us_on, us_off = station_us_per_state(on), station_us_per_state(off)
             pair.update(us_on=round(us_on, 2), us_off=round(us_off, 2), ratio=round(us_on / us_off, 4))
@@ -100,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "rate_per_s": args.rate,
         "seconds": args.seconds,
+        "concurrent": args.concurrent,
         "pairs_valid": len(ratios),
         "station_us_per_state_on": _mw([p["us_on"] for p in pairs if "us_on" in p]),
         "station_us_per_state_off": _mw([p["us_off"] for p in pairs if "us_off" in p]),
