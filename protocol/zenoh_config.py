@@ -12,7 +12,9 @@ Command line (:func:`add_zenoh_arguments`)::
 Precedence: the config file is the base; ``--mode``, ``--connect`` and ``--listen`` replace
 the file's values when given. Without a file, a peer listens on ``tcp/127.0.0.1:0`` and a
 router on ``tcp/127.0.0.1:7447`` (loopback only; Zenoh's own default is every interface).
-Multicast scouting is off unless asked for (argument) or enabled by the config file.
+Multicast scouting is off unless asked for (argument) or enabled by the config file. A router
+closes a link whose transmit queue stays full for :data:`ROUTER_WAIT_BEFORE_CLOSE_US` (0.5 s)
+instead of Zenoh's 5 s (:func:`build_config`, docs/wire.md §5).
 
 The bus is authenticated by default (docs/operations.md, "Bus security"): ``credentials`` (a
 file of :mod:`protocol.bus_auth`, 0600) adds the user, password, ZID and, for a listener, the
@@ -21,7 +23,8 @@ the explicit opt-out; a session without either is refused with one line.
 
 Zenoh 1.x API used: ``zenoh.Config()`` / ``zenoh.Config.from_file(path)`` then
 ``Config.insert_json5(key, json5_text)`` with keys ``mode``, ``connect/endpoints``,
-``listen/endpoints``, ``scouting/multicast/enabled``; ``zenoh.open(config)``.
+``listen/endpoints``, ``scouting/multicast/enabled``,
+``transport/link/tx/queue/congestion_control/block/wait_before_close`` (µs); ``zenoh.open(config)``.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ __all__ = [
     "DEFAULT_ROUTER_PORT",
     "LOOPBACK_PEER_LISTEN",
     "MODES",
+    "ROUTER_WAIT_BEFORE_CLOSE_US",
+    "WAIT_BEFORE_CLOSE_KEY",
     "Mode",
     "add_zenoh_arguments",
     "auth_opted_out",
@@ -66,6 +71,8 @@ DEFAULT_ROUTER_ENDPOINT: Final = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
 LOOPBACK_PEER_LISTEN: Final = "tcp/127.0.0.1:0"
 """A peer's default listen endpoint: loopback, port chosen by the OS, learned by gossip."""
 
+_ZENOH_DEFAULTS: Final = zenoh.Config()
+"""Zenoh's own defaults, to tell a value a config file set from one it left alone."""
 _HOST_PORT_PROTOCOLS: Final = frozenset({"tcp", "udp", "tls", "quic", "ws"})
 _PATH_PROTOCOLS: Final = frozenset({"unixsock-stream"})
 
@@ -77,6 +84,20 @@ CREDENTIALS_ENV: Final = "SKYRING_ZENOH_CREDENTIALS_FILE"
 
 RECONNECT_RETRY: Final = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 """Reconnect policy of sessions that connect to a router (unless their config file sets one)."""
+
+WAIT_BEFORE_CLOSE_KEY: Final = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+"""Zenoh 1.10's longest wait (µs) for room in a link's transmit queue when pushing a BLOCK message;
+when it runs out the link's transport is closed (Zenoh's default 5 000 000)."""
+ROUTER_WAIT_BEFORE_CLOSE_US: Final = 500_000
+"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.5 s, not Zenoh's 5 s.
+
+A router forwards the messages of one incoming link one after the other, so while it waits for room
+toward one consumer that cannot take a BLOCK state (a partitioned or frozen agent host), it forwards
+nothing else of that sender to anyone (eclipse-zenoh/zenoh#1876): with 5 s every other UAV of that
+sender was judged lost (1 s stale, 3 s lost). 0.5 s keeps such a stall under the 1 s stale threshold;
+the stuck link is then closed, as Zenoh would have after 5 s, and its session re-opens once the
+consumer reads again. Only a consumer that reads nothing for 0.5 s with its socket buffers full is
+cut off: the storage worker and the agents never hold Zenoh's delivery (docs/wire.md §5)."""
 
 
 def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:
@@ -253,16 +274,17 @@ def build_config(
 ) -> zenoh.Config:
     """A validated ``zenoh.Config``.
 
-        ``mode``: None keeps the file's mode (Zenoh default peer). ``connect`` / ``listen``:
-        replace the file's endpoints when non-empty; with neither a file nor ``listen``, peers
-        and routers listen on loopback (module docstring). ``multicast_scouting``: True or
-        False forces it; None (default) means off unless the config file enables it.
-        ``credentials``: a :mod:`protocol.bus_auth` file (0600) applied last; ``acl_file`` replaces
-        its access-control list; ``own_zid=False`` leaves the file's ZID out (a second session on the
-    same identity, such as the station's storage worker). A client takes only the user and password
-    (it accepts no links). Raises ValueError for a bad mode or endpoint, a config file that
-        is missing or that Zenoh cannot parse, or a credentials file refused by
-        :func:`protocol.bus_auth.load_credentials` (the message names the file).
+    ``mode``: None keeps the file's mode (Zenoh default peer). ``connect`` / ``listen``: replace
+    the file's endpoints when non-empty; with neither a file nor ``listen``, peers and routers
+    listen on loopback (module docstring). ``multicast_scouting``: True or False forces it; None
+    (default) means off unless the config file enables it. A router's ``wait_before_close`` is
+    :data:`ROUTER_WAIT_BEFORE_CLOSE_US` unless the config file sets a value other than Zenoh's
+    default. ``credentials``: a :mod:`protocol.bus_auth` file (0600) applied last; ``acl_file``
+    replaces its access-control list; ``own_zid=False`` leaves the file's ZID out (a second session
+    on the same identity, such as the station's storage worker). A client takes only the user and
+    password (it accepts no links). Raises ValueError for a bad mode or endpoint, a config file
+    that is missing or that Zenoh cannot parse, or a credentials file refused by
+    :func:`protocol.bus_auth.load_credentials` (the message names the file).
     """
     if mode is not None and mode not in MODES:
         raise ValueError(f"mode {mode!r} is not one of {', '.join(MODES)}")
@@ -287,6 +309,10 @@ def build_config(
             listen_eps = [DEFAULT_ROUTER_ENDPOINT]
     if listen_eps:
         config.insert_json5("listen/endpoints", json.dumps(listen_eps))
+    if effective_mode == "router" and config.get_json(WAIT_BEFORE_CLOSE_KEY) == _ZENOH_DEFAULTS.get_json(
+        WAIT_BEFORE_CLOSE_KEY
+    ):  # the file kept Zenoh's 5 s: a router must not stall every sender on one stuck consumer
+        config.insert_json5(WAIT_BEFORE_CLOSE_KEY, json.dumps(ROUTER_WAIT_BEFORE_CLOSE_US))
     if multicast_scouting is None:
         from_file = json.loads(config.get_json("scouting/multicast/enabled"))
         multicast_scouting = bool(from_file) if from_file is not None else False

@@ -23,12 +23,12 @@ at ``TIME_SCALE``.
 2. **Partition** for ``PARTITION_S``: every packet between host-a and the router dropped. Nothing
    of host-a is heard (no other path); its UAVs go stale after 1 s and lost after 3 s of silence
    (counted from the last state heard, like the frozen-host test), the ring is re-planned to
-   host-b's pair, whose UAVs never go stale. **Known failure** (the test reports it as an xfail
-   when it sees it): the router blocks up to Zenoh's ``wait_before_close`` (5 s) on each BLOCK
-   state it cannot queue for the partitioned client, and meanwhile forwards nothing else from
-   that link's sender (eclipse-zenoh/zenoh#1876): host-b's states reach the station 5 s late, its
-   UAVs go lost and the mission aborts. Measured with ``wait_before_close`` 0.3 s on the router:
-   host-b's worst gap 0.31 s and every assertion here holds.
+   host-b's pair, whose UAVs never go stale: host-b's states never stall 1 s or more. A router
+   blocks up to its ``wait_before_close`` on each BLOCK state it cannot queue for the partitioned
+   client and meanwhile forwards nothing else from that state's sender (eclipse-zenoh/zenoh#1876):
+   with Zenoh's 5 s, host-b's states reached the station 5 s late, its UAVs were lost and the
+   mission aborted (issue 13); a Skyring router waits 0.5 s (``protocol.zenoh_config``), then
+   closes the stuck link.
 3. **Heal**: host-a's UAVs are heard again (``active``: its Zenoh session re-links, or re-opens
    when Zenoh's lease of 10 s ran out during the partition) and an operator re-admits the lost
    ones with a join (docs/operations.md), so the mission flies all four again.
@@ -53,6 +53,7 @@ from typing import Any
 
 import pytest
 
+from protocol.zenoh_config import ROUTER_WAIT_BEFORE_CLOSE_US
 from tests.integration.system.conftest import Placement, System, wait_until
 from tests.integration.system.conftest import system as system  # the fixture: every process stopped at the end
 from tests.resilience.delayline import delay_line
@@ -71,9 +72,10 @@ DEGRADED_S = 30.0
 PARTITION_S = 15.0
 FAULTED = HOSTS["host-a"]
 CONTROL = HOSTS["host-b"]
-ROUTER_BLOCK_S = 5.0
-"""Zenoh 1.10's ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (5 s): how
-long a router blocks on a BLOCK message for a link whose queue is full before closing that link."""
+ROUTER_BLOCK_S = ROUTER_WAIT_BEFORE_CLOSE_US * 1e-6
+"""A Skyring router's ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (0.5 s;
+Zenoh 1.10's default is 5 s): how long it blocks on a BLOCK message for a link whose queue is full
+before closing that link, forwarding nothing else of the sender meanwhile."""
 RESUME_WAIT_S = 45.0
 """Heal to every UAV active again: a TCP connect attempt made during the partition is retried
 with back-off (SYN at 1, 3, 7, 15 s), so a session re-opens seconds after the heal."""
@@ -286,13 +288,10 @@ def test_loss_delay_then_a_partition_between_an_agent_namespace_and_the_router(
         assert sorted(stale_s) == FAULTED and all(0.95 <= s < 2.5 for s in stale_s.values()), stale_s
         assert lost == FAULTED and min(lost_s.values()) >= 2.95 and max(lost_s.values()) < PARTITION_S, lost_s
         stall_s = figures["control_max_gap_s_from_partition"]
-        if stall_s >= ROUTER_BLOCK_S - 1.0:
-            pytest.xfail(
-                f"known: host-b's states stalled {stall_s:.1f} s at the router, which blocks up to Zenoh's "
-                f"wait_before_close ({ROUTER_BLOCK_S:g} s) on each BLOCK state it cannot push to the partitioned "
-                "client (eclipse-zenoh/zenoh#1876); the station may lose host-b's UAVs and abort the mission"
-            )
-        assert stall_s < 1.0, f"host-b's states stalled {stall_s} s while host-a was partitioned"
+        assert stall_s < 1.0, (
+            f"host-b's states stalled {stall_s} s while host-a was partitioned: does the router wait longer than "
+            f"{ROUTER_BLOCK_S:g} s on a BLOCK state for the cut host (eclipse-zenoh/zenoh#1876)?"
+        )
         control_events = [u for k in ("uav.stale", "uav.lost") for u in figures["events_partition"].get(k, [])]
         assert not set(control_events) & set(CONTROL), (figures["events_partition"], phases["partition"])
         # 3. heal: heard again, re-admitted, all four fly the mission

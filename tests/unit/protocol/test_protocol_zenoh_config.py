@@ -14,6 +14,8 @@ import zenoh
 from protocol.zenoh_config import (
     DEFAULT_ROUTER_ENDPOINT,
     LOOPBACK_PEER_LISTEN,
+    ROUTER_WAIT_BEFORE_CLOSE_US,
+    WAIT_BEFORE_CLOSE_KEY,
     add_zenoh_arguments,
     build_config,
     config_from_args,
@@ -150,6 +152,30 @@ def test_router_defaults_to_loopback_7447() -> None:
     assert _get(config, "listen/endpoints") == [DEFAULT_ROUTER_ENDPOINT] == ["tcp/127.0.0.1:7447"]
 
 
+def test_a_router_waits_half_a_second_for_a_stuck_link_not_zenohs_five() -> None:
+    """issue 13: a router forwards nothing else of a sender while it waits on one consumer."""
+    assert _get(zenoh.Config(), WAIT_BEFORE_CLOSE_KEY) == 5_000_000  # Zenoh 1.10's default, µs
+    assert ROUTER_WAIT_BEFORE_CLOSE_US == 500_000
+    assert _get(build_config(mode="router"), WAIT_BEFORE_CLOSE_KEY) == ROUTER_WAIT_BEFORE_CLOSE_US
+    for mode in ("peer", "client"):  # their own publishers' queues: left as Zenoh has them
+        assert _get(build_config(mode=mode, connect=["tcp/127.0.0.1:7447"]), WAIT_BEFORE_CLOSE_KEY) == 5_000_000
+
+
+def test_a_router_config_file_may_set_its_own_wait_before_close(tmp_path: Path) -> None:
+    path = _write(tmp_path, '{mode: "router", transport: {link: {tx: {queue: {congestion_control: '
+                  "{block: {wait_before_close: 2000000}}}}}}}")  # fmt: skip
+    assert _get(build_config(config_file=path), WAIT_BEFORE_CLOSE_KEY) == 2_000_000
+    plain = _write(tmp_path, '{mode: "router"}', name="plain.json5")
+    assert _get(build_config(config_file=plain), WAIT_BEFORE_CLOSE_KEY) == ROUTER_WAIT_BEFORE_CLOSE_US
+
+
+@pytest.mark.parametrize("name", ["router.json5", "router-auth.json5", "router-tls.json5"])
+def test_the_committed_router_configs_say_half_a_second_for_zenohd(name: str) -> None:
+    """docker-compose runs the official zenohd with these files: they must carry the value themselves."""
+    config = zenoh.Config.from_file(Path(__file__).resolve().parents[3] / "deploy" / "zenoh" / name)
+    assert _get(config, WAIT_BEFORE_CLOSE_KEY) == ROUTER_WAIT_BEFORE_CLOSE_US
+
+
 def test_client_gets_no_listen_endpoints_inserted() -> None:
     config = build_config(mode="client", connect=["tcp/127.0.0.1:7447"])
     assert _get(config, "mode") == "client"
@@ -204,8 +230,8 @@ def test_directory_is_not_a_config_file(tmp_path: Path) -> None:
         build_config(config_file=tmp_path)
 
 
-def _write(tmp_path: Path, text: str) -> Path:
-    path = tmp_path / "zenoh.json5"
+def _write(tmp_path: Path, text: str, name: str = "zenoh.json5") -> Path:
+    path = tmp_path / name
     path.write_text(text)
     return path
 
