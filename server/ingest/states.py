@@ -272,8 +272,10 @@ def stored_seqs(engine: Engine) -> dict[str, int]:
 def store(states: Sequence[UavState], counter: SeqCounter, writer: TelemetryWriter, *, block_s: float = 0.0) -> None:
     """Count decoded states received together and offer them to ``writer`` as one batch.
 
-    ``block_s``: how long to wait for room in the writer's queue (0: never, a full queue drops,
-    counted there; the storage worker waits instead: back-pressure, not loss)."""
+    ``block_s``: how long to wait for room in the writer's queue (0, the default and what the
+    storage worker does: never; a full queue drops, counted there). A wait holds the caller's
+    thread, and with it Zenoh's delivery when that thread drains a subscriber: back-pressure on
+    every BLOCK publisher behind the same router (issue 13)."""
     now = time.time_ns()
     admitted = counter.on_states(states)  # a quarantined state is not stored
     if admitted:

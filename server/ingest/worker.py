@@ -8,9 +8,14 @@ the GIL with the API and the fleet watch (docs/capacity.md). It opens a Zenoh *c
 router, declares one subscriber on ``{prefix}/uav/*/state`` with a bounded FIFO channel, and one
 thread drains it in batches: decode (:func:`protocol.decode`), count malformed payloads and ``seq``
 gaps (:class:`server.ingest.states.SeqCounter`, from the newest ``seq`` stored per UAV: what was sent
-while no worker ran counts too), offer the batch to a :class:`~server.store.TelemetryWriter`,
-*waiting* for room when its queue is full: nothing is dropped for speed; when storage falls behind,
-Zenoh stops reading and BLOCK publishers slow down. With ``--relay-fd N`` the decoded states also go
+while no worker ran counts too), offer the batch to a :class:`~server.store.TelemetryWriter`.
+
+The drain never waits for the store (issue 13): when storage falls behind (a PostgreSQL restart, a
+slow disk) the writer's queue, bounded by ``--queue-size`` samples (~0.7 kB each decoded), takes the
+backlog in this process's memory, and what exceeds the bound is counted in ``dropped_queue_full``.
+So a slow store never holds Zenoh's delivery: the router never waits on this link, and neither the
+station's live view (the relay, fed first) nor any BLOCK publisher (the agents, whose neighbour
+states go through the same router) slows down. With ``--relay-fd N`` the decoded states also go
 to the station on that pipe, the newest per UAV every 10 ms (:mod:`server.ingest.relay`).
 
 Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the subscriber
@@ -121,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if states:
             if relay is not None:  # first: the station's live view must not wait for a slow store
                 relay.put(states)
-            store(states, counter, writer, block_s=10.0)  # back-pressure; a store stalled longer drops (counted)
+            store(states, counter, writer)  # never waits: beyond the queue's bound, dropped (counted)
 
     def report(**extra: Any) -> None:
         line = {

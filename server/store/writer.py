@@ -171,8 +171,8 @@ class TelemetryWriter:
 
         ``mission_id``: the mission the sample is stored under (None: no mission);
         ``received_ns``: UNIX ns when it arrived (default now). ``block_s``: how long to wait
-        for room when the queue is full (0, the default: never block; the storage worker waits,
-        so that back-pressure reaches the publishers instead of samples being dropped). Returns
+        for room when the queue is full (0, the default: never block; a producer that drains
+        Zenoh must not wait: it would stall every BLOCK publisher behind its router). Returns
         False, and counts the sample as dropped, when there is no room or the writer is closed.
         """
         item: _Item = (state, time.time_ns() if received_ns is None else received_ns, mission_id)

@@ -5,6 +5,14 @@ Zenoh publisher of 50 UAVs at 10 Hz through a router on a free loopback port.
 The invariant (server.store.writer): within the writer's bound nothing is dropped — every
 published ``(uav_id, seq)`` is in the store exactly once after the database is back and the
 backlog is written — and the writer saw the outage (failed attempts, one outage, a backlog).
+
+The fleet stays live meanwhile (issue 13: a restart at 10 000 states/s left every UAV stale for
+more than 50 s while the worker waited for room in its queue): the station's live feed (the
+worker's relay pipe) and a neighbour's (a second session subscribed through the router) hear every
+UAV throughout, never ``STALE_AFTER_S`` without a state (tests/resilience/live_feeds.py). Beyond
+the bound (a queue smaller than the outage's backlog) the worker still never waits: the excess is
+counted as dropped, every accepted sample is stored, and the fleet stays live too.
+
 Timings are printed (``RESILIENCE {json}``) and checked only against generous sanity bounds.
 """
 
@@ -23,30 +31,38 @@ import zenoh
 from sqlalchemy import text
 
 from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
+from server.settings import Settings
 from server.store import make_engine, upgrade
+from tests.resilience.live_feeds import BusFeed, RelayFeed
 from tests.resilience.load import JsonLines, declare_publishers, state_payload
 from tests.waiting import wait_until
 
 if TYPE_CHECKING:
     from tests.resilience.conftest import PgCluster
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]
 
 N_UAVS = 50
 RATE_HZ = 10.0
 BEFORE_S = 3.0  # publishing before the kill
 DOWN_S = 5.0  # from the kill returning to the restart
 AFTER_S = 3.0  # publishing after the restart
+UAVS = [f"uav-{i}" for i in range(N_UAVS)]
 QUEUE_SIZE = 100_000  # the worker's default bound, far above what 5 s of this fleet needs
+SMALL_QUEUE = 1000  # 2 s of this fleet: a 5 s outage's backlog exceeds it
+STALE_AFTER_S = Settings.model_fields["stale_after_s"].default  # the station's judgement (1 s)
 
 
 class Worker:
     """The storage worker as a child process; every report line it prints is kept (:attr:`reports`)."""
 
-    def __init__(self, endpoint: str, database_url: str) -> None:
+    def __init__(self, endpoint: str, database_url: str, *, queue_size: int, relay: RelayFeed) -> None:
         cmd = [sys.executable, "-m", "server.ingest.worker", "--connect", endpoint, "--database-url", database_url,
-               "--report-s", "0.1", "--queue-size", str(QUEUE_SIZE)]  # fmt: skip
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+               "--report-s", "0.1", "--queue-size", str(queue_size), "--relay-fd", str(relay.write_fd)]  # fmt: skip
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, pass_fds=(relay.write_fd,)
+        )
+        relay.start()
         assert self.proc.stdout is not None
         self.reports = JsonLines(self.proc.stdout)
         self.ready = self.reports.ready
@@ -65,39 +81,43 @@ class Worker:
         return self.latest()
 
 
-def _publish(session: zenoh.Session, ticks: int, sent: list[int]) -> Callable[[], None]:
+def _publish(session: zenoh.Session, ticks: int, sent: list[int], put_s: list[float]) -> Callable[[], None]:
     """A loop putting one state per UAV every 1/RATE_HZ s for ``ticks`` ticks (BLOCK: never
-    dropped on the way); ``sent[0]`` counts the puts."""
-    pubs = declare_publishers(session, [f"uav-{i}" for i in range(N_UAVS)])
+    dropped on the way); ``sent[0]`` counts the puts, ``put_s`` gets each tick's time in ``put``."""
+    pubs = declare_publishers(session, UAVS)
     assert wait_until(lambda: all(has_match(p) for p in pubs), 15.0), "the worker's subscriber never matched"
 
     def run() -> None:
         t0 = time.monotonic()
         for tick in range(ticks):
             time.sleep(max(0.0, t0 + tick / RATE_HZ - time.monotonic()))
-            for i, pub in enumerate(pubs):
-                pub.put(state_payload(f"uav-{i}", tick, RATE_HZ))
+            t_tick = time.monotonic()
+            for uav, pub in zip(UAVS, pubs, strict=True):
+                pub.put(state_payload(uav, tick, RATE_HZ))
                 sent[0] += 1
+            put_s.append(time.monotonic() - t_tick)
 
     return run
 
 
-def test_a_postgres_restart_mid_mission_drops_and_duplicates_no_sample(
-    pg_cluster: PgCluster, resilience_report: Callable[[dict[str, Any]], str]
-) -> None:
+def _outage(pg_cluster: PgCluster, queue_size: int) -> dict[str, Any]:
+    """Publish ``N_UAVS`` x ``RATE_HZ`` for BEFORE_S + DOWN_S + AFTER_S with PostgreSQL down DOWN_S in
+    the middle, into a worker with ``queue_size``; the figures (the worker's final report under
+    ``final``, the store's counts, the live feeds' gaps over the outage and the catch-up)."""
     url = pg_cluster.url
     upgrade(url)
     port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     ticks = round((BEFORE_S + DOWN_S + AFTER_S) * RATE_HZ)
-    sent = [0]
-    with open_router(port):
-        worker = Worker(endpoint, url)
+    sent, put_s = [0], []  # type: tuple[list[int], list[float]]
+    relay = RelayFeed()
+    with open_router(port), BusFeed(endpoint) as bus:
+        worker = Worker(endpoint, url, queue_size=queue_size, relay=relay)
         peer: zenoh.Session | None = None
         try:
             assert worker.ready.wait(20), "the storage worker never became ready"
             peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
-            publisher = threading.Thread(target=_publish(peer, ticks, sent), name="publisher", daemon=True)
+            publisher = threading.Thread(target=_publish(peer, ticks, sent, put_s), name="publisher", daemon=True)
             publisher.start()
             assert wait_until(lambda: worker.latest().get("written", 0) > 0, BEFORE_S + 5), worker.latest()
             time.sleep(max(0.0, BEFORE_S - 1.0))  # well inside the mission, batches going in
@@ -106,18 +126,22 @@ def test_a_postgres_restart_mid_mission_drops_and_duplicates_no_sample(
             t_down = time.monotonic()
             time.sleep(DOWN_S)
             pg_cluster.start()
-            down_s = time.monotonic() - t_down
+            t_up = time.monotonic()
+            down_s = t_up - t_down
             publisher.join(BEFORE_S + DOWN_S + AFTER_S + 20)
             assert not publisher.is_alive(), "the publisher was held up (back-pressure) far beyond its schedule"
-            t_up = time.monotonic()
-            assert wait_until(lambda: worker.latest().get("written", 0) >= sent[0], 30.0), worker.latest()
-            stored_after_s = time.monotonic() - t_up
+            t_published = time.monotonic()
+            done = lambda: (r := worker.latest()).get("written", 0) + r.get("dropped", 0) >= sent[0]  # noqa: E731
+            assert wait_until(done, 30.0), worker.latest()
+            stored_after_s = time.monotonic() - t_published
         finally:
             if peer is not None:
                 peer.close()  # type: ignore[no-untyped-call]
             final = worker.stop()
-    assert worker.proc.returncode == 0
-
+            relay.join(5.0)
+    assert worker.proc.returncode == 0 and relay.error is None, relay.error
+    # the live window: from the kill until the last tick's states (the catch-up runs inside it)
+    t_end = t_published - 1.5 / RATE_HZ
     engine = make_engine(url)
     try:
         with engine.connect() as conn:
@@ -131,22 +155,77 @@ def test_a_postgres_restart_mid_mission_drops_and_duplicates_no_sample(
             ).scalar_one()  # fmt: skip
     finally:
         engine.dispose()
-    published = sent[0]
-    resilience_report({
-        "test": "postgres_restart", "published": published, "stored": rows, "duplicates": rows - distinct,
-        "missing": missing, "max_queue_depth": final["max_queue_depth"], "catch_up_s": round(final["catch_up_s"], 3),
-        "down_s": round(down_s, 3), "outage_s": round(final["outage_s"], 3), "write_errors": final["write_errors"],
-        "dropped": final["dropped"], "commits_recovered": final["commits_recovered"],
-        "stored_after_publishing_s": round(stored_after_s, 3), "written_before_kill": written_before,
+    relay_gaps, bus_gaps = relay.max_gap_s(UAVS, t_down, t_end), bus.max_gap_s(UAVS, t_down, t_end)
+    return {
+        "published": sent[0], "ticks": ticks, "stored": rows, "distinct": distinct, "duplicates": rows - distinct,
+        "missing": missing, "uavs_stored": per_uav, "queue_size": queue_size, "final": final,
+        "down_s": round(down_s, 3), "stored_after_publishing_s": round(stored_after_s, 3),
+        "written_before_kill": written_before, "live_window_s": round(t_end - t_down, 3),
+        "relay_max_gap_s": max(relay_gaps.values()), "relay_states_while_down": relay.count(t_down + 0.5, t_up),
+        "bus_max_gap_s": max(bus_gaps.values()), "bus_states_while_down": bus.count(t_down + 0.5, t_up),
+        "put_tick_s_max": round(max(put_s), 3),
+    }  # fmt: skip
+
+
+def _report(f: dict[str, Any], report: Callable[[dict[str, Any]], str], test: str) -> None:
+    final = f["final"]
+    keys = ("max_queue_depth", "outage_s", "write_errors", "dropped", "dropped_queue_full", "commits_recovered")
+    report({
+        "test": test, **{k: v for k, v in f.items() if k not in ("final", "distinct")},
+        **{k: final[k] for k in keys}, "catch_up_s": round(final["catch_up_s"], 3),
     })  # fmt: skip
 
-    assert published == N_UAVS * ticks
-    assert (rows, distinct, rows - distinct, missing, per_uav) == (published, published, 0, 0, N_UAVS)
-    assert final["dropped"] == 0 and final["written"] == published
+
+def _assert_live(f: dict[str, Any]) -> None:
+    """No UAV judged stale by the station or by a neighbour, and both heard states while the store was down."""
+    per_uav_down = RATE_HZ * (DOWN_S - 0.5) * N_UAVS
+    assert f["relay_states_while_down"] >= 0.5 * per_uav_down, f  # the relay coalesces: at most one per UAV per 10 ms
+    assert f["bus_states_while_down"] >= 0.8 * per_uav_down, f
+    assert f["relay_max_gap_s"] < STALE_AFTER_S, f"the station's live feed went {f['relay_max_gap_s']} s silent: {f}"
+    assert f["bus_max_gap_s"] < STALE_AFTER_S, f"the router's other subscriber went {f['bus_max_gap_s']} s silent: {f}"
+
+
+def _assert_outage_seen(f: dict[str, Any]) -> None:
+    final = f["final"]
     assert final["outages"] == 1 and final["write_errors"] >= 1 and final["store_unavailable"] == 0
+    # Generous sanity bounds on the timings (2 cores shared with other work).
+    assert DOWN_S <= f["down_s"] < DOWN_S + 10
+    assert DOWN_S * 0.8 <= final["outage_s"] < f["down_s"] + 10  # the first attempt after the restart went through
+    assert 0 <= final["catch_up_s"] < 10
+
+
+def test_a_postgres_restart_mid_mission_drops_and_duplicates_no_sample(
+    pg_cluster: PgCluster, resilience_report: Callable[[dict[str, Any]], str]
+) -> None:
+    f = _outage(pg_cluster, QUEUE_SIZE)
+    _report(f, resilience_report, "postgres_restart")
+    final, published = f["final"], f["published"]
+    assert published == N_UAVS * f["ticks"]
+    assert (f["stored"], f["distinct"], f["duplicates"], f["missing"], f["uavs_stored"]) == (
+        published, published, 0, 0, N_UAVS
+    )  # fmt: skip
+    assert final["dropped"] == 0 and final["written"] == published
+    _assert_outage_seen(f)
     # It buffered the outage: at least half of what 5 s of this fleet publishes was queued at once.
     assert N_UAVS * RATE_HZ * DOWN_S / 2 <= final["max_queue_depth"] <= QUEUE_SIZE
-    # Generous sanity bounds on the timings (2 cores shared with other work).
-    assert DOWN_S <= down_s < DOWN_S + 10
-    assert DOWN_S * 0.8 <= final["outage_s"] < down_s + 10  # the first attempt after the restart went through
-    assert 0 <= final["catch_up_s"] < 10
+    _assert_live(f)
+
+
+def test_beyond_its_bound_the_worker_counts_what_it_drops_and_the_fleet_stays_live(
+    pg_cluster: PgCluster, resilience_report: Callable[[dict[str, Any]], str]
+) -> None:
+    """A queue of SMALL_QUEUE (2 s of this fleet) against a 5 s outage: the worker does not wait for
+    room (that would hold Zenoh's delivery, and every publisher behind the router): it drops what
+    exceeds the bound, counted, and stores every sample it accepted, each once."""
+    f = _outage(pg_cluster, SMALL_QUEUE)
+    _report(f, resilience_report, "postgres_restart_beyond_bound")
+    final, published = f["final"], f["published"]
+    assert published == N_UAVS * f["ticks"]
+    assert final["max_queue_depth"] == SMALL_QUEUE
+    # the backlog beyond the bound: at least what 5 s publish minus the queue and a batch in flight
+    assert final["dropped_queue_full"] >= N_UAVS * RATE_HZ * DOWN_S - 2 * SMALL_QUEUE, final
+    assert final["dropped"] == final["dropped_queue_full"]  # none lost for another reason
+    assert f["duplicates"] == 0 and f["stored"] == final["written"] == published - final["dropped"], f
+    assert f["missing"] == final["dropped"], f  # what is not stored is exactly what was counted
+    _assert_outage_seen(f)
+    _assert_live(f)
