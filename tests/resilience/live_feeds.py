@@ -11,6 +11,11 @@
 Both give :meth:`max_gap_s` per UAV over a window (s of monotonic time, the window's edges
 counted: a UAV silent since before the window has a gap from its last state), the figure the
 station's registry judges by (``stale`` after ``STALE_AFTER_S`` without a state).
+
+:class:`StallMeter` is the yardstick: a thread of the test process (which hosts the router and
+both feeds) that sleeps ``period_s`` in a loop and keeps how much later than asked it woke. On a
+loaded 2-core machine the process itself may not run for a second or more; a gap that long in
+the feeds then says nothing about the store.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from protocol import Keys, UavState
 from protocol.zenoh_config import build_config
 from server.ingest.relay import RelayError, read_frames
 
-__all__ = ["BusFeed", "RelayFeed", "max_gaps_s"]
+__all__ = ["BusFeed", "RelayFeed", "StallMeter", "max_gaps_s"]
 
 
 def max_gaps_s(heard: dict[str, list[float]], uavs: Sequence[str], t0: float, t1: float) -> dict[str, float]:
@@ -67,6 +72,43 @@ class _Heard:
             return sum(bisect.bisect_right(ts, t1) - bisect.bisect_left(ts, t0) for ts in self.times.values())
 
 
+class StallMeter:
+    """The test process's own scheduling stalls (module docstring); use as a context manager."""
+
+    def __init__(self, period_s: float = 0.01) -> None:
+        self._period_s = period_s
+        self._lock = threading.Lock()
+        self._late: list[tuple[float, float]] = []  # (woke at, s later than asked)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-meter", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            asked = time.monotonic() + self._period_s
+            if self._stop.wait(self._period_s):
+                return
+            now = time.monotonic()
+            with self._lock:
+                self._late.append((now, now - asked))
+
+    def max_stall_s(self, t0: float, t1: float) -> float:
+        """The longest time the process did not run (beyond the period) between ``t0`` and ``t1``."""
+        with self._lock:
+            late = [d for t, d in self._late if t0 <= t <= t1]
+        return round(max(late, default=0.0), 3)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def __enter__(self) -> StallMeter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class RelayFeed(_Heard):
     """The read end of a worker's relay pipe (module docstring): :attr:`write_fd` goes to the
     worker (``pass_fds``, ``--relay-fd``); call :meth:`start` once the worker holds it."""
@@ -101,20 +143,33 @@ class RelayFeed(_Heard):
 
 class BusFeed(_Heard):
     """A client session of ``endpoint`` subscribed to ``{prefix}/uav/*/state`` (module docstring);
-    the UAV id is read from the key, nothing is decoded. Use as a context manager."""
+    the UAV id is read from the key, nothing is decoded. Use as a context manager.
 
-    def __init__(self, endpoint: str, keys: Keys | None = None) -> None:
+    Its subscriber is a Zenoh FIFO channel drained by a thread every ``poll_s``, as the agent hosts
+    drain theirs: Zenoh's delivery never waits for this process's GIL, so a loaded test process is
+    not itself the slow consumer that holds up the router."""
+
+    def __init__(self, endpoint: str, keys: Keys | None = None, *, poll_s: float = 0.005) -> None:
         super().__init__()
         self._keys = keys if keys is not None else Keys()
+        self._poll_s = poll_s
+        self._stop = threading.Event()
         self._session = zenoh.open(build_config(mode="client", connect=[endpoint]))
-        self._sub = self._session.declare_subscriber(self._keys.all_uav_states, self._on_sample)
+        self._sub = self._session.declare_subscriber(self._keys.all_uav_states, zenoh.handlers.FifoChannel(100_000))
+        self._thread = threading.Thread(target=self._drain, name="bus-feed", daemon=True)
+        self._thread.start()
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        parts = str(sample.key_expr).split("/")
-        if len(parts) >= 2:
-            self.note([parts[-2]])
+    def _drain(self) -> None:
+        while not self._stop.wait(self._poll_s):
+            ids = []
+            while (sample := self._sub.try_recv()) is not None:
+                ids.append(str(sample.key_expr).split("/")[-2])
+            if ids:
+                self.note(ids)
 
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
         self._sub.undeclare()  # type: ignore[no-untyped-call]
         self._session.close()  # type: ignore[no-untyped-call]
 

@@ -1,6 +1,7 @@
 """Resilience 4: PostgreSQL killed (``pg_ctl -m immediate``) and down 5 s in the middle of a
-mission's telemetry, under a real storage worker (``python -m server.ingest.worker``) fed by a real
-Zenoh publisher of 50 UAVs at 10 Hz through a router on a free loopback port.
+mission's telemetry, under a real storage worker (``python -m server.ingest.worker``) fed by a
+publisher process of 50 UAVs at 10 Hz (tests/resilience/load.py, BLOCK) through a real Zenoh router
+on a free loopback port.
 
 The invariant (server.store.writer): within the writer's bound nothing is dropped — every
 published ``(uav_id, seq)`` is in the store exactly once after the database is back and the
@@ -9,7 +10,9 @@ backlog is written — and the writer saw the outage (failed attempts, one outag
 The fleet stays live meanwhile (issue 13: a restart at 10 000 states/s left every UAV stale for
 more than 50 s while the worker waited for room in its queue): the station's live feed (the
 worker's relay pipe) and a neighbour's (a second session subscribed through the router) hear every
-UAV throughout, never ``STALE_AFTER_S`` without a state (tests/resilience/live_feeds.py). Beyond
+UAV throughout, never ``STALE_AFTER_S`` without a state (tests/resilience/live_feeds.py), nor
+a tick of BLOCK puts held that long, beyond what the machine's own stalls explain (the load
+process late for its next tick, the test process, which hosts the router, not running). Beyond
 the bound (a queue smaller than the outage's backlog) the worker still never waits: the excess is
 counted as dropped, every accepted sample is stored, and the fleet stays live too.
 
@@ -18,23 +21,22 @@ Timings are printed (``RESILIENCE {json}``) and checked only against generous sa
 
 from __future__ import annotations
 
+import itertools
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import pytest
-import zenoh
 from sqlalchemy import text
 
-from protocol.zenoh_config import build_config, free_loopback_port, has_match, open_router
+from protocol.zenoh_config import free_loopback_port, open_router
 from server.settings import Settings
 from server.store import make_engine, upgrade
-from tests.resilience.live_feeds import BusFeed, RelayFeed
-from tests.resilience.load import JsonLines, declare_publishers, state_payload
+from tests.resilience.live_feeds import BusFeed, RelayFeed, StallMeter
+from tests.resilience.load import JsonLines, LoadProcess, load_ids
 from tests.waiting import wait_until
 
 if TYPE_CHECKING:
@@ -47,7 +49,7 @@ RATE_HZ = 10.0
 BEFORE_S = 3.0  # publishing before the kill
 DOWN_S = 5.0  # from the kill returning to the restart
 AFTER_S = 3.0  # publishing after the restart
-UAVS = [f"uav-{i}" for i in range(N_UAVS)]
+UAVS = load_ids(N_UAVS)
 QUEUE_SIZE = 100_000  # the worker's default bound, far above what 5 s of this fleet needs
 SMALL_QUEUE = 1000  # 2 s of this fleet: a 5 s outage's backlog exceeds it
 STALE_AFTER_S = Settings.model_fields["stale_after_s"].default  # the station's judgement (1 s)
@@ -81,44 +83,24 @@ class Worker:
         return self.latest()
 
 
-def _publish(session: zenoh.Session, ticks: int, sent: list[int], put_s: list[float]) -> Callable[[], None]:
-    """A loop putting one state per UAV every 1/RATE_HZ s for ``ticks`` ticks (BLOCK: never
-    dropped on the way); ``sent[0]`` counts the puts, ``put_s`` gets each tick's time in ``put``."""
-    pubs = declare_publishers(session, UAVS)
-    assert wait_until(lambda: all(has_match(p) for p in pubs), 15.0), "the worker's subscriber never matched"
-
-    def run() -> None:
-        t0 = time.monotonic()
-        for tick in range(ticks):
-            time.sleep(max(0.0, t0 + tick / RATE_HZ - time.monotonic()))
-            t_tick = time.monotonic()
-            for uav, pub in zip(UAVS, pubs, strict=True):
-                pub.put(state_payload(uav, tick, RATE_HZ))
-                sent[0] += 1
-            put_s.append(time.monotonic() - t_tick)
-
-    return run
-
-
 def _outage(pg_cluster: PgCluster, queue_size: int) -> dict[str, Any]:
-    """Publish ``N_UAVS`` x ``RATE_HZ`` for BEFORE_S + DOWN_S + AFTER_S with PostgreSQL down DOWN_S in
-    the middle, into a worker with ``queue_size``; the figures (the worker's final report under
-    ``final``, the store's counts, the live feeds' gaps over the outage and the catch-up)."""
+    """A load process of ``N_UAVS`` x ``RATE_HZ`` for BEFORE_S + DOWN_S + AFTER_S (BLOCK publishers,
+    tests/resilience/load.py) with PostgreSQL down DOWN_S in the middle, into a worker with
+    ``queue_size``; the figures (the worker's final report under ``final``, the store's counts, the
+    live feeds' gaps over the outage and the catch-up, the publisher's own)."""
     url = pg_cluster.url
     upgrade(url)
     port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     ticks = round((BEFORE_S + DOWN_S + AFTER_S) * RATE_HZ)
-    sent, put_s = [0], []  # type: tuple[list[int], list[float]]
     relay = RelayFeed()
-    with open_router(port), BusFeed(endpoint) as bus:
+    with StallMeter() as meter, open_router(port), BusFeed(endpoint) as bus:
         worker = Worker(endpoint, url, queue_size=queue_size, relay=relay)
-        peer: zenoh.Session | None = None
+        load: LoadProcess | None = None
         try:
             assert worker.ready.wait(20), "the storage worker never became ready"
-            peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
-            publisher = threading.Thread(target=_publish(peer, ticks, sent, put_s), name="publisher", daemon=True)
-            publisher.start()
+            load = LoadProcess(endpoint, uavs=N_UAVS, rate_hz=RATE_HZ, max_ticks=ticks)
+            assert load.ready.wait(30), load.stderr()
             assert wait_until(lambda: worker.latest().get("written", 0) > 0, BEFORE_S + 5), worker.latest()
             time.sleep(max(0.0, BEFORE_S - 1.0))  # well inside the mission, batches going in
             written_before = worker.latest()["written"]
@@ -128,20 +110,25 @@ def _outage(pg_cluster: PgCluster, queue_size: int) -> dict[str, Any]:
             pg_cluster.start()
             t_up = time.monotonic()
             down_s = t_up - t_down
-            publisher.join(BEFORE_S + DOWN_S + AFTER_S + 20)
-            assert not publisher.is_alive(), "the publisher was held up (back-pressure) far beyond its schedule"
+            status = load.proc.wait(timeout=BEFORE_S + DOWN_S + AFTER_S + 20)  # raises if held up that long
+            assert status == 0, load.stderr()
             t_published = time.monotonic()
-            done = lambda: (r := worker.latest()).get("written", 0) + r.get("dropped", 0) >= sent[0]  # noqa: E731
+            sent = N_UAVS * len(load.done())
+            done = lambda: (r := worker.latest()).get("written", 0) + r.get("dropped", 0) >= sent  # noqa: E731
             assert wait_until(done, 30.0), worker.latest()
             stored_after_s = time.monotonic() - t_published
         finally:
-            if peer is not None:
-                peer.close()  # type: ignore[no-untyped-call]
+            if load is not None:
+                load.stop()
             final = worker.stop()
             relay.join(5.0)
     assert worker.proc.returncode == 0 and relay.error is None, relay.error
     # the live window: from the kill until the last tick's states (the catch-up runs inside it)
-    t_end = t_published - 1.5 / RATE_HZ
+    ticks_done = load.done()
+    mono_ns = time.time_ns() - time.monotonic_ns()  # wall ns - monotonic ns, to place the ticks
+    last_put = (ticks_done[-1]["last_ns"] - mono_ns) * 1e-9
+    t_end = min(t_published, last_put)
+    in_window = [t for t in ticks_done if (t["first_ns"] - mono_ns) * 1e-9 >= t_down - 1.0]
     engine = make_engine(url)
     try:
         with engine.connect() as conn:
@@ -150,20 +137,27 @@ def _outage(pg_cluster: PgCluster, queue_size: int) -> dict[str, Any]:
             ).one()
             missing = conn.execute(
                 text("SELECT count(*) FROM generate_series(0, :n - 1) AS u(i) CROSS JOIN generate_series(0, :t - 1)"
-                     " AS s(q) WHERE NOT EXISTS (SELECT 1 FROM telemetry WHERE uav_id = 'uav-' || u.i AND seq = s.q)"),
-                {"n": N_UAVS, "t": ticks},
+                     " AS s(q) WHERE NOT EXISTS (SELECT 1 FROM telemetry WHERE uav_id = 'load-' || lpad(u.i::text, 4,"
+                     " '0') AND seq = s.q)"),
+                {"n": N_UAVS, "t": len(ticks_done)},
             ).scalar_one()  # fmt: skip
     finally:
         engine.dispose()
     relay_gaps, bus_gaps = relay.max_gap_s(UAVS, t_down, t_end), bus.max_gap_s(UAVS, t_down, t_end)
     return {
-        "published": sent[0], "ticks": ticks, "stored": rows, "distinct": distinct, "duplicates": rows - distinct,
-        "missing": missing, "uavs_stored": per_uav, "queue_size": queue_size, "final": final,
-        "down_s": round(down_s, 3), "stored_after_publishing_s": round(stored_after_s, 3),
+        "published": sent, "ticks": ticks, "ticks_done": len(ticks_done), "stored": rows, "distinct": distinct,
+        "duplicates": rows - distinct, "missing": missing, "uavs_stored": per_uav, "queue_size": queue_size,
+        "final": final, "down_s": round(down_s, 3), "stored_after_publishing_s": round(stored_after_s, 3),
         "written_before_kill": written_before, "live_window_s": round(t_end - t_down, 3),
         "relay_max_gap_s": max(relay_gaps.values()), "relay_states_while_down": relay.count(t_down + 0.5, t_up),
         "bus_max_gap_s": max(bus_gaps.values()), "bus_states_while_down": bus.count(t_down + 0.5, t_up),
-        "put_tick_s_max": round(max(put_s), 3),
+        # the publisher's own: the longest tick of puts (BLOCK: back-pressure would show here), and
+        # how late beyond its period it began a tick after the last one's puts (its process starved)
+        "put_tick_s_max": round(max((t["last_ns"] - t["first_ns"]) * 1e-9 for t in in_window), 3),
+        "test_process_stall_s": meter.max_stall_s(t_down, t_end),
+        "publisher_late_s": round(max(0.0, max(
+            (b["first_ns"] - a["last_ns"]) * 1e-9 - 1 / RATE_HZ for a, b in itertools.pairwise(in_window)
+        )), 3),
     }  # fmt: skip
 
 
@@ -181,8 +175,13 @@ def _assert_live(f: dict[str, Any]) -> None:
     per_uav_down = RATE_HZ * (DOWN_S - 0.5) * N_UAVS
     assert f["relay_states_while_down"] >= 0.5 * per_uav_down, f  # the relay coalesces: at most one per UAV per 10 ms
     assert f["bus_states_while_down"] >= 0.8 * per_uav_down, f
-    assert f["relay_max_gap_s"] < STALE_AFTER_S, f"the station's live feed went {f['relay_max_gap_s']} s silent: {f}"
-    assert f["bus_max_gap_s"] < STALE_AFTER_S, f"the router's other subscriber went {f['bus_max_gap_s']} s silent: {f}"
+    # A machine stall is not the store's doing: the publisher's process late beyond its period, or
+    # this process (the router's and the feeds') not running, adds to the bound (module docstring).
+    machine_s = f["publisher_late_s"] + f["test_process_stall_s"]
+    bound_s = STALE_AFTER_S + machine_s
+    assert f["relay_max_gap_s"] < bound_s, f"the station's live feed went {f['relay_max_gap_s']} s silent: {f}"
+    assert f["bus_max_gap_s"] < bound_s, f"the router's other subscriber went {f['bus_max_gap_s']} s silent: {f}"
+    assert f["put_tick_s_max"] < bound_s, f"a tick's BLOCK puts were held up: {f}"
 
 
 def _assert_outage_seen(f: dict[str, Any]) -> None:
@@ -200,7 +199,7 @@ def test_a_postgres_restart_mid_mission_drops_and_duplicates_no_sample(
     f = _outage(pg_cluster, QUEUE_SIZE)
     _report(f, resilience_report, "postgres_restart")
     final, published = f["final"], f["published"]
-    assert published == N_UAVS * f["ticks"]
+    assert f["ticks_done"] == f["ticks"] and published == N_UAVS * f["ticks"]
     assert (f["stored"], f["distinct"], f["duplicates"], f["missing"], f["uavs_stored"]) == (
         published, published, 0, 0, N_UAVS
     )  # fmt: skip
@@ -220,7 +219,7 @@ def test_beyond_its_bound_the_worker_counts_what_it_drops_and_the_fleet_stays_li
     f = _outage(pg_cluster, SMALL_QUEUE)
     _report(f, resilience_report, "postgres_restart_beyond_bound")
     final, published = f["final"], f["published"]
-    assert published == N_UAVS * f["ticks"]
+    assert f["ticks_done"] == f["ticks"] and published == N_UAVS * f["ticks"]
     assert final["max_queue_depth"] == SMALL_QUEUE
     # the backlog beyond the bound: at least what 5 s publish minus the queue and a batch in flight
     assert final["dropped_queue_full"] >= N_UAVS * RATE_HZ * DOWN_S - 2 * SMALL_QUEUE, final
