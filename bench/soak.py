@@ -21,7 +21,9 @@ an affected UAV not ``active``, or ``/readyz`` not 200 / not answering), ``heal_
 fault was undone) and ``resume_s`` (heal to the first poll at which ``/readyz`` is 200, every
 vehicle is ``active`` and as many missions run as before the fault), and ``lost_by_seq``: samples
 missing from the store by seq over the fault's minute (the sum of every UAV's seq gaps between
-consecutive stored samples; a restarted host starts its seqs again and opens no gap). It also
+consecutive stored samples; a restarted host starts its seqs again and opens no gap), and
+``most_stale`` / ``most_lost``: the most UAVs the station showed stale / lost at one poll from the
+fault until resumed (a PostgreSQL restart should leave both 0: the fleet stays live). It also
 reports RSS (MiB) and open fds of every process (the storage worker and PostgreSQL's postmaster
 included) at start, max and end, the samples the hosts published (their final count; a missing
 count fails the run) against the rows stored, and the machine's calibration before and after.
@@ -166,6 +168,15 @@ class Deployment:
             raise RuntimeError(f"{method} {path}: {r.status_code} {r.text[:300]}")
         return r.json() if r.content else None
 
+    def start_mission(self, mission_id: str) -> None:
+        """Start a mission; a start whose answer timed out on a loaded machine and whose retry is
+        refused as already running (409) has started it."""
+        try:
+            self.api("POST", f"/api/v1/missions/{mission_id}/start", {"time_scale": 1})
+        except RuntimeError:
+            if self.api("GET", f"/api/v1/missions/{mission_id}")["state"] != "running":
+                raise
+
     def view(self) -> tuple[bool, dict[str, str], int]:
         """(``/readyz`` is 200, link by UAV, running missions); a station that does not answer is
         (False, {}, -1)."""
@@ -278,9 +289,12 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
     detect_s: float | None = None
     healed_at: float | None = None
     resume_s: float | None = None
+    worst: dict[str, int] = {"stale": 0, "lost": 0}  # the most UAVs in each state at one poll
     while time.monotonic() - t0 < fault.heal_after_s() + RESUME_TIMEOUT_S:
         now = time.monotonic() - t0
         ready, links, running = dep.view()
+        for k in worst:
+            worst[k] = max(worst[k], sum(1 for v in links.values() if v == k))
         if detect_s is None and fault.visible(ready, links, victim_uavs):
             detect_s = now
         if healed_at is None:
@@ -304,6 +318,8 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
         "missions_running_before": missions_before,
         "missions_running_after": running,
         "links_after": {k: sum(1 for v in links.values() if v == k) for k in ("active", "stale", "lost")},
+        "most_stale": worst["stale"],
+        "most_lost": worst["lost"],
     }
 
 
@@ -351,7 +367,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             t = time.monotonic()
             for s in specs:
                 mid = dep.api("POST", "/api/v1/missions", s)["id"]
-                dep.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1})
+                dep.start_mission(mid)
             start_s = time.monotonic() - t
             log(f"{args.uavs} UAVs in {len(specs)} missions started in {start_s:.1f} s")
             victim_uavs = {u["id"] for s in specs for i, u in enumerate(s["uavs"]) if i % args.hosts == args.hosts - 1}
