@@ -283,6 +283,7 @@ class Fault:
 
 def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_before: int) -> dict[str, Any]:
     """Inject, watch, heal, watch; the figures of the module docstring (s since the fault)."""
+    _, links_before, _ = dep.view()
     t0 = time.monotonic()
     t0_ns = time.time_ns()
     fault.inject()
@@ -317,6 +318,7 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
         "resume_s": None if resume_s is None else round(resume_s, 2),
         "missions_running_before": missions_before,
         "missions_running_after": running,
+        "links_before": {k: sum(1 for v in links_before.values() if v == k) for k in ("active", "stale", "lost")},
         "links_after": {k: sum(1 for v in links.values() if v == k) for k in ("active", "stale", "lost")},
         "most_stale": worst["stale"],
         "most_lost": worst["lost"],
