@@ -97,7 +97,8 @@ nothing else of that sender to anyone (eclipse-zenoh/zenoh#1876): with 5 s every
 sender was judged lost (1 s stale, 3 s lost). 0.5 s keeps such a stall under the 1 s stale threshold;
 the stuck link is then closed, as Zenoh would have after 5 s, and its session re-opens once the
 consumer reads again. Only a consumer that reads nothing for 0.5 s with its socket buffers full is
-cut off: the storage worker and the agents never hold Zenoh's delivery (docs/wire.md §5)."""
+cut off: the storage worker and the agents take samples on Zenoh channels drained by threads of
+their own, which never wait on anything slow (docs/wire.md §5)."""
 
 
 def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:

@@ -1,6 +1,6 @@
 """The telemetry storage process (server.ingest.worker via server.ingest.storage_process.StorageProcess) over a
-real Zenoh router and a real SQLite file: every sample stored, counters, back-pressure instead
-of loss, monotonic counters across a restart after SIGKILL, clean stop, bad arguments."""
+real Zenoh router and a real SQLite file: every sample stored, counters, monotonic counters across
+a restart after SIGKILL, clean stop, bad arguments."""
 
 from __future__ import annotations
 
