@@ -60,6 +60,11 @@ def clean(row: dict[str, Any]) -> str | None:
     return None
 
 
+ARMS: dict[str, tuple[bool, bool]] = {"on": (True, True), "auth": (True, False), "gate": (False, True)}
+"""The "on" arm's settings (bus_auth, gate) by ``--on``: both (the issue's comparison), or one of them
+alone, to tell their costs apart; the "off" arm always has neither."""
+
+
 def run_arm(
     trusting: bool, args: argparse.Namespace, before_window: Callable[[], None] | None = None
 ) -> dict[str, Any]:
@@ -67,7 +72,8 @@ def run_arm(
     try:
         row = run_server(
             args.rate, args.seconds, args.publishers, None, None, True,
-            bus_auth=trusting, gate=trusting, before_window=before_window,
+            bus_auth=trusting and ARMS[args.on][0], gate=trusting and ARMS[args.on][1],
+            before_window=before_window,
         )  # fmt: skip
     except Exception as e:  # a failed run is reported, not hidden
         row = {"error": f"{type(e).__name__}: {e}"}
@@ -103,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=3, help="runs of each arm (3-20)")
     ap.add_argument("--publishers", type=int, default=1, help="publisher processes (1-8)")
     ap.add_argument("--concurrent", action="store_true", help="each pair's two runs at once (module docstring)")
+    ap.add_argument("--on", choices=sorted(ARMS), default="on", help="what the 'on' arm turns on (ARMS)")
     args = ap.parse_args(argv)
     if not (1000 <= args.rate <= 60_000 and 5 <= args.seconds <= 300 and 3 <= args.pairs <= 20):
         ap.error("--rate in [1000, 60000], --seconds in [5, 300], --pairs in [3, 20]")
@@ -133,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         "rate_per_s": args.rate,
         "seconds": args.seconds,
         "concurrent": args.concurrent,
+        "on_arm": {"bus_auth": ARMS[args.on][0], "plausibility_gate": ARMS[args.on][1]},
         "pairs_valid": len(ratios),
         "station_us_per_state_on": _mw([p["us_on"] for p in pairs if "us_on" in p]),
         "station_us_per_state_off": _mw([p["us_off"] for p in pairs if "us_off" in p]),
