@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Final, Literal, NamedTuple, Protocol, TypeAlias
 
@@ -267,6 +268,33 @@ class PlausibilityTracker:
             return None
         self.quarantined[kind] += 1
         return kind
+
+    def check_many(
+        self,
+        states: Sequence[UavState],
+        received_s: float,
+        limits: Mapping[str | None, PlausibilityLimits],
+        default: PlausibilityLimits,
+    ) -> list[tuple[int, ImplausibleKind]]:
+        """:meth:`check_state` of each of ``states`` received together at ``received_s``, with the limits
+        of its mission (``default`` for a mission not in ``limits``): the index and kind of each rejected
+        one, in order (empty when all are accepted). The usual case — a known UAV with no candidate
+        track, plausibly following its baseline — is judged here at once; any other goes the whole way."""
+        tracks = self._tracks
+        rejected: list[tuple[int, ImplausibleKind]] = []
+        for i, st in enumerate(states):
+            lim = limits.get(st.mission_id, default)
+            tr = tracks.get(st.uav_id)
+            if tr is not None and tr.candidate is None:
+                prev = tr.accepted
+                if _judge(prev, tr.accepted_s, st, received_s, lim.bounds) is None:
+                    if st.seq > prev.seq:
+                        tr.accepted, tr.accepted_s = st, received_s
+                    continue
+            kind = self.check_state(st.uav_id, st, received_s, lim)
+            if kind is not None:
+                rejected.append((i, kind))
+        return rejected
 
     def accept(self, uav_id: str, fix: Fix) -> None:
         """Take ``fix`` of ``uav_id`` as its baseline unjudged (a state the receiver knows to be genuine,

@@ -73,7 +73,7 @@ from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
 from server.ingest.source import IngestSource, open_ingest
-from server.ingest.states import GatedStates, LiveBuffer, StateGate
+from server.ingest.states import LiveBuffer
 from server.live.targets import TargetTracks
 from server.services import Services, build_services
 from server.services.events import EventLog
@@ -152,15 +152,16 @@ class Station:
         self.events = EventLog(
             self.engine, publish=self.hub.publish_events, publish_station=self.hub.publish_station_events
         )
-        # implausible states reach none of the station's consumers (issue 15)
-        self.gate = StateGate(enabled=s.plausibility_gate)
+        # implausible states reach none of the station's consumers (issue 15): the ingest judged them
+        # once, where they are stored (the storage worker, or here), and delivers only the admitted
+        self.gate = self.ingest.gate
         if not s.plausibility_gate:
             log.warning(
                 "the plausibility gate is off (SKYRING_PLAUSIBILITY_GATE=false): every UAV state is believed, "
                 "an impossible one too (for measuring the gate's cost only)"
             )
         client = json.loads(config.get_json("mode")) == "client"  # of a separate router: watch the link
-        self.bus = ZenohBus(self.session, self.keys, states=GatedStates(self.ingest, self.gate), router_required=client)
+        self.bus = ZenohBus(self.session, self.keys, states=self.ingest, router_required=client)
         self.live = LiveBuffer()
         self._live_reg = self.bus.on_states(self.live.on_states)
         self.targets = TargetTracks()

@@ -12,7 +12,7 @@ keeps its receipt time, so the order in which a batch is applied does not change
 states: the registry keeps the newest receipt time, and a deleted token stays lost until the
 token appears again, whatever samples of that UAV are still queued.
 
-Given the station's :class:`~server.ingest.states.StateGate`, a drain also hands the registry the
+Given the station's gate (:class:`~server.ingest.states.Gate`), a drain also hands the registry the
 states it quarantined (:meth:`~server.fleet.registry.FleetRegistry.observe_implausible`); a state
 of a UAV the registry does not admit (no token, not expected) is dropped there and counted.
 """
@@ -29,7 +29,7 @@ from protocol import UavState
 from server.bus.base import Bus, Registration
 from server.clock import Clock, SystemClock
 from server.fleet.registry import FleetRegistry
-from server.ingest.states import StateGate
+from server.ingest.states import Gate
 
 __all__ = ["BusInbox", "DrainStats"]
 
@@ -64,7 +64,7 @@ class BusInbox:
     """
 
     def __init__(
-        self, bus: Bus, *, clock: Clock | None = None, max_liveliness: int = 100_000, gate: StateGate | None = None
+        self, bus: Bus, *, clock: Clock | None = None, max_liveliness: int = 100_000, gate: Gate | None = None
     ) -> None:
         self.clock: Clock = clock if clock is not None else SystemClock()
         self.gate = gate

@@ -19,7 +19,8 @@ and :meth:`~IngestSource.close`. Two kinds, chosen by :func:`open_ingest`:
   counts it (:class:`~server.ingest.states.SeqCounter`), offers it to a
   :class:`~server.store.TelemetryWriter` thread, then delivers it.
 
-Either way a sample is decoded once from JSON, by whoever stores it (docs/operations.md).
+Either way a sample is decoded once from JSON, and judged once for plausibility (the ingest's
+:attr:`~IngestSource.gate`), by whoever stores it (docs/operations.md, docs/plausibility.md).
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ from protocol import Keys, MalformedCounter, UavState
 from server.bus.base import Registration, StateCallback, StateCallbacks, StatesCallback, StateSource
 from server.bus.credentials import BusAuth
 from server.bus.zenoh_bus import ZenohStates
-from server.ingest.states import SeqCounter, StateGate, ingest_report, store, stored_seqs
+from server.ingest.gate_link import WorkerGate
+from server.ingest.states import Gate, GatedStates, SeqCounter, StateGate, ingest_report, store, stored_seqs
 from server.ingest.storage_process import StorageProcess, router_endpoint_for, telemetry_counters
 from server.settings import Settings
 from server.store import TelemetryWriter
@@ -67,6 +69,11 @@ class IngestHealth:
 
 class IngestSource(StateSource, Protocol):
     """The station's source of states and its telemetry storage (module docstring)."""
+
+    @property
+    def gate(self) -> Gate:
+        """The plausibility gate its states have passed (only admitted states are delivered)."""
+        ...
 
     def counters(self) -> dict[str, float]:
         """The telemetry counters of ``/metrics`` (:func:`~server.ingest.storage_process.telemetry_counters`)."""
@@ -105,21 +112,25 @@ class LocalIngest:
         gate: bool = True,
     ) -> None:
         self.writer = writer
-        # implausible states are not stored (unless ``gate`` is off); ``last_seq``: the store's newest
-        # seq per UAV (stored_seqs)
-        self.counter = SeqCounter(StateGate(enabled=gate), last_seq=last_seq)
+        # implausible states are neither stored nor delivered (unless ``gate`` is off); ``last_seq``:
+        # the store's newest seq per UAV (stored_seqs)
+        self.gate: StateGate = StateGate(enabled=gate)
+        self.counter = SeqCounter(self.gate, last_seq=last_seq)
         self.malformed = MalformedCounter()
+        self._callbacks = StateCallbacks()
         self._states = ZenohStates(session, keys, self.malformed)
-        self._states.on_states(self._store)  # first: stored before anyone else sees it
+        self._states.on_states(self._store)
 
     def _store(self, states: Sequence[UavState]) -> None:
-        store(states, self.counter, self.writer)  # never waits: a full queue drops (counted)
+        admitted = store(states, self.counter, self.writer)  # never waits: a full queue drops (counted)
+        if admitted:
+            self._callbacks.deliver(admitted)  # stored before anyone else sees it
 
     def on_state(self, callback: StateCallback) -> Registration:
-        return self._states.on_state(callback)
+        return self._callbacks.on_state(callback)
 
     def on_states(self, callback: StatesCallback) -> Registration:
-        return self._states.on_states(callback)
+        return self._callbacks.on_states(callback)
 
     def counters(self) -> dict[str, float]:
         return telemetry_counters(ingest_report(self.counter, self.malformed, self.writer))
@@ -149,6 +160,7 @@ class RelayedIngest:
         if storage.on_states is not None:
             raise ValueError("the storage process relays its states to another consumer already")
         self.storage = storage
+        self.gate: WorkerGate = WorkerGate(storage)  # the worker relays only what it admitted
         self.malformed = MalformedCounter()
         self._session = session
         self._keys = keys
@@ -186,11 +198,13 @@ class RelayedIngest:
         """A state subscriber of this process for the duration of the block, delivering as the
         relay does (each sample then also comes through the relay once it feeds: both consumers
         of the station keep only the newest state per UAV)."""
-        with (
-            ZenohStates(self._session, self._keys, self.malformed) as direct,
-            direct.on_states(self._callbacks.deliver),
-        ):
-            yield
+        with ZenohStates(self._session, self._keys, self.malformed) as direct:
+            gated = GatedStates(direct, self.gate.local)  # judged here, as the worker judges what it relays
+            try:
+                with gated.on_states(self._callbacks.deliver):
+                    yield
+            finally:
+                gated.close()
 
     def close(self) -> None:
         self.storage.stop()

@@ -16,10 +16,12 @@
 * :class:`StateGate` quarantines implausible states (:mod:`protocol.plausible`: impossible motion
   for the mission's limits, a ``seq`` far back, a ``t_s`` jump; issue 15): a :class:`SeqCounter`
   given one counts and stores only the states it admits (a quarantined state is not stored, and
-  moves no ``seq`` baseline: gaps and out-of-order counts stay right under a spoofed sequence), and
-  :class:`GatedStates` puts one in front of the ground station's consumers (live buffer, fleet
-  registry, live metrics), which then never see a quarantined state. The gate counts them by kind
-  and keeps, per UAV, those not yet taken by the fleet inbox (:meth:`StateGate.take_quarantined`).
+  moves no ``seq`` baseline: gaps and out-of-order counts stay right under a spoofed sequence); the
+  ingest that stores them delivers only those to the ground station's consumers (live buffer, fleet
+  registry, live metrics; :mod:`server.ingest.source`), which then never see a quarantined state:
+  each state is judged once. :class:`GatedStates` puts a gate in front of another source (what the
+  station hears directly while recovering). The gate counts them by kind and keeps, per UAV, those
+  not yet taken by the fleet inbox (:meth:`StateGate.take_quarantined`).
 
 Both take a batch under one lock and are registered on a state source
 (:class:`server.bus.base.StateSource`), so they run on its thread (Zenoh's, the worker's drain,
@@ -33,7 +35,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import msgspec
 from sqlalchemy import Engine
@@ -48,10 +50,13 @@ from server.store.telemetry import newest_seqs
 from server.store.writer import TelemetryWriter
 
 __all__ = [
+    "Followed",
+    "Gate",
     "GatedStates",
     "LiveBuffer",
     "SeqCounter",
     "StateGate",
+    "followed_limits",
     "ingest_report",
     "mission_limits",
     "state_sample",
@@ -80,6 +85,36 @@ def mission_limits(spec: MissionSpec, time_scale: float | None = None) -> Plausi
     )
 
 
+Followed = dict[str, tuple[MissionSpec, float, PlausibilityLimits]]
+"""Mission id -> (spec, time scale, its limits): what a gate judges each mission's states with."""
+
+
+def followed_limits(known: Followed, missions: Iterable[tuple[str, MissionSpec, float]]) -> tuple[Followed, bool]:
+    """The limits of ``missions`` ``(id, spec, time_scale)``, reusing those of ``known`` whose spec (the
+    same object) and time scale are unchanged, and whether they differ from ``known``."""
+    now: Followed = {}
+    for mid, spec, scale in missions:
+        had = known.get(mid)
+        now[mid] = (
+            had
+            if had is not None and had[0] is spec and had[1] == scale
+            else (spec, scale, mission_limits(spec, scale))
+        )
+    return now, now.keys() != known.keys() or any(now[k] is not known[k] for k in now)
+
+
+class Gate(Protocol):
+    """What the station asks of its plausibility gate: :class:`StateGate` (it judges here) or
+    :class:`server.ingest.gate_link.WorkerGate` (its storage worker judges)."""
+
+    enabled: bool
+
+    def admit(self, states: Sequence[UavState]) -> Sequence[UavState]: ...
+    def follow(self, missions: Iterable[tuple[str, MissionSpec, float]]) -> None: ...
+    def take_quarantined(self) -> dict[str, tuple[int, ImplausibleKind]]: ...
+    def counts(self) -> dict[str, int]: ...
+
+
 class StateGate:
     """Quarantine of implausible states (module docstring; :mod:`protocol.plausible`); thread-safe.
 
@@ -93,48 +128,40 @@ class StateGate:
         self._lock = threading.Lock()
         self._clock = clock
         self._tracker = PlausibilityTracker()
-        self._limits: dict[str, PlausibilityLimits] = {}
+        self._limits: dict[str | None, PlausibilityLimits] = {}
         self._pending: dict[str, tuple[int, ImplausibleKind]] = {}
-        self._followed: dict[str, tuple[MissionSpec, float, PlausibilityLimits]] = {}
+        self._followed: Followed = {}
 
     def set_limits(self, by_mission: Mapping[str, PlausibilityLimits]) -> None:
         """The limits of each mission by id (replacing the previous ones)."""
         with self._lock:
-            self._limits = dict(by_mission)
+            self._limits = {k: v for k, v in by_mission.items()}  # keys widened to str | None
 
     def follow(self, missions: Iterable[tuple[str, MissionSpec, float]]) -> None:
         """Judge the states of these missions ``(id, spec, time_scale)`` with :func:`mission_limits`
         (every other state with the fleet's); limits are rebuilt only for a new spec or time scale."""
-        known = self._followed
-        now: dict[str, tuple[MissionSpec, float, PlausibilityLimits]] = {}
-        for mid, spec, scale in missions:
-            had = known.get(mid)
-            if had is not None and had[0] is spec and had[1] == scale:
-                now[mid] = had
-            else:
-                now[mid] = (spec, scale, mission_limits(spec, scale))
-        if now.keys() != known.keys() or any(now[k] is not known[k] for k in now):
-            self.set_limits({k: v[2] for k, v in now.items()})
-        self._followed = now
+        self._followed, changed = followed_limits(self._followed, missions)
+        if changed:
+            self.set_limits({k: v[2] for k, v in self._followed.items()})
 
     def admit(self, states: Sequence[UavState]) -> Sequence[UavState]:
         """The plausible ones of ``states`` received together, in order (``states`` itself when all are)."""
-        if not self.enabled:
+        if not self.enabled or not states:
             return states
         now = self._clock()
-        out: list[UavState] = []
         with self._lock:
-            check, limits, pending = self._tracker.check_state, self._limits, self._pending
-            for st in states:
-                mission = st.mission_id
-                lim = limits.get(mission, FLEET_LIMITS) if mission is not None else FLEET_LIMITS
-                kind = check(st.uav_id, st, now, lim)
-                if kind is None:
-                    out.append(st)
-                else:
-                    before = pending.get(st.uav_id)
-                    pending[st.uav_id] = ((before[0] if before is not None else 0) + 1, kind)
-        return states if len(out) == len(states) else out
+            rejected = self._tracker.check_many(states, now, self._limits, FLEET_LIMITS)
+            if not rejected:
+                return states
+            pending = self._pending
+            for i, kind in rejected:
+                uav = states[i].uav_id
+                before = pending.get(uav)
+                pending[uav] = ((before[0] if before is not None else 0) + 1, kind)
+        out = list(states)
+        for i, _ in reversed(rejected):
+            del out[i]
+        return out
 
     def take_quarantined(self) -> dict[str, tuple[int, ImplausibleKind]]:
         """Per UAV, the states quarantined since the last call and the kind of the last one."""
@@ -274,8 +301,11 @@ def stored_seqs(engine: Engine) -> dict[str, int]:
         return {}
 
 
-def store(states: Sequence[UavState], counter: SeqCounter, writer: TelemetryWriter, *, block_s: float = 0.0) -> None:
-    """Count decoded states received together and offer them to ``writer`` as one batch.
+def store(
+    states: Sequence[UavState], counter: SeqCounter, writer: TelemetryWriter, *, block_s: float = 0.0
+) -> Sequence[UavState]:
+    """Count decoded states received together and offer them to ``writer`` as one batch; those
+    the counter's gate admitted (all, without a gate).
 
     ``block_s``: how long to wait for room in the writer's queue (0: never, a full queue drops,
     counted there; the storage worker waits instead: back-pressure, not loss)."""
@@ -283,16 +313,22 @@ def store(states: Sequence[UavState], counter: SeqCounter, writer: TelemetryWrit
     admitted = counter.on_states(states)  # a quarantined state is not stored
     if admitted:
         writer.offer_many(admitted, received_ns=now, block_s=block_s)
+    return admitted
 
 
 def ingest_report(counter: SeqCounter, malformed: MalformedCounter, writer: TelemetryWriter) -> dict[str, Any]:
     """The counters of one ingest: the writer's :meth:`~server.store.TelemetryWriter.stats`, and
     ``received`` (malformed included), ``decoded``, ``malformed``, ``gaps``, ``out_of_order``, ``uavs``
-    and, when ``counter`` has a gate, ``quarantined_{kind}`` (:data:`~protocol.plausible.KINDS`)."""
+    and, when ``counter`` has a gate, ``quarantined_{kind}`` (:data:`~protocol.plausible.KINDS`) and
+    ``plausible_restarts``."""
     c = counter.counters()
     bad = malformed.total
     gate = counter.gate
-    quarantined = {f"quarantined_{k}": n for k, n in gate.counts().items() if k in KINDS} if gate is not None else {}
+    quarantined: dict[str, int] = {}
+    if gate is not None:
+        counts = gate.counts()
+        quarantined = {f"quarantined_{k}": counts[k] for k in KINDS}
+        quarantined["plausible_restarts"] = counts["restarts"]
     return {
         **quarantined,
         **writer.stats(),

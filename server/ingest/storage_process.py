@@ -10,6 +10,10 @@ With ``on_states`` the worker also relays the states it decodes (:mod:`server.in
 pipe of its own (``--relay-fd``); a reader thread per worker hands every batch to ``on_states``,
 and :attr:`StorageProcess.feeding` says whether that feed can be trusted now. The ground station
 sees it as a state source (:class:`server.ingest.source.RelayedIngest`).
+
+The worker judges every state's plausibility once (:mod:`server.ingest.gate_link`): :meth:`StorageProcess.set_limits`
+tells it the followed missions' limits (and tells a restarted worker again), and
+:meth:`StorageProcess.take_quarantined` hands over the quarantine notes of its reports.
 """
 
 from __future__ import annotations
@@ -28,7 +32,9 @@ from pathlib import Path
 from typing import IO, Any, BinaryIO, Final
 
 from protocol import UavState
+from protocol.plausible import KINDS, ImplausibleKind, PlausibilityLimits
 from protocol.zenoh_config import endpoint_address
+from server.ingest.gate_link import limits_line, merge_notes, parse_notes
 from server.ingest.relay import RelayError, read_frames
 from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
 
@@ -53,6 +59,8 @@ COUNTER_KEYS: Final = (
     "out_of_order",
     "batches",
     "write_errors",
+    *(f"quarantined_{k}" for k in KINDS),
+    "plausible_restarts",
     *OUTAGE_COUNTERS,
 )
 """Monotonic counters summed over worker restarts; the rest (queue depth, lag) are the current worker's."""
@@ -137,6 +145,9 @@ class StorageProcess:
         self._base = dict.fromkeys(COUNTER_KEYS, 0.0)
         self._stopping = False
         self.restarts = 0
+        self._limits_line: bytes | None = None
+        """The newest limits sent (None: none yet; the worker judges with the fleet's)."""
+        self._notes: dict[str, tuple[int, ImplausibleKind]] = {}
 
     # -- lifetime ---------------------------------------------------------------------------
     def start(self, timeout_s: float = 30.0, *, wait: bool = True) -> None:
@@ -165,6 +176,7 @@ class StorageProcess:
         reader = threading.Thread(target=self._read, args=(proc.stdout,), name="skyring-storage-reports", daemon=True)
         with self._lock:
             self._proc, self._reader = proc, reader
+            self._send_locked(self._limits_line)  # a restarted worker judges as the last one did
             self._latest_mono_s = 0.0
             self._ready_mono_s = 0.0
             self._relayed_frames = 0
@@ -265,6 +277,30 @@ class StorageProcess:
         with self._lock:
             return time.monotonic() - self._latest_mono_s if self._latest_mono_s else float("inf")
 
+    # -- plausibility ----------------------------------------------------------------------
+    def set_limits(self, by_mission: Mapping[str, PlausibilityLimits]) -> None:
+        """Have the worker judge these missions' states with their limits (every other: the fleet's)."""
+        line = limits_line(by_mission)
+        with self._lock:
+            self._limits_line = line
+            self._send_locked(line)
+
+    def _send_locked(self, line: bytes | None) -> None:
+        proc = self._proc
+        if line is None or proc is None or proc.stdin is None or proc.poll() is not None:
+            return
+        try:
+            proc.stdin.write(line)
+            proc.stdin.flush()
+        except (BrokenPipeError, ValueError, OSError):  # it is dying: the next one is told at its start
+            log.warning("the storage worker could not be told the missions' limits (it is exiting)")
+
+    def take_quarantined(self) -> dict[str, tuple[int, ImplausibleKind]]:
+        """Per UAV, the states the worker quarantined since the last call, and the kind of the last one."""
+        with self._lock:
+            notes, self._notes = self._notes, {}
+        return notes
+
     # -- counters ---------------------------------------------------------------------------
     def counters(self) -> dict[str, float]:
         """The latest counters, summed over restarts (module docstring)."""
@@ -315,7 +351,9 @@ class StorageProcess:
                     self._ready_mono_s = time.monotonic()
                 self._ready.set()
                 continue
+            notes = parse_notes(line.pop("quarantined_uavs", None))
             with self._lock:
+                merge_notes(self._notes, notes)
                 self._latest = line
                 self._latest_mono_s = time.monotonic()
                 if line.get("linked"):

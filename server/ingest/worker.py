@@ -10,13 +10,17 @@ thread drains it in batches: decode (:func:`protocol.decode`), count malformed p
 gaps (:class:`server.ingest.states.SeqCounter`, from the newest ``seq`` stored per UAV: what was sent
 while no worker ran counts too), offer the batch to a :class:`~server.store.TelemetryWriter`,
 *waiting* for room when its queue is full: nothing is dropped for speed; when storage falls behind,
-Zenoh stops reading and BLOCK publishers slow down. With ``--relay-fd N`` the decoded states also go
-to the station on that pipe, the newest per UAV every 10 ms (:mod:`server.ingest.relay`).
+Zenoh stops reading and BLOCK publishers slow down. Each state is judged for plausibility first
+(:class:`server.ingest.states.StateGate`, with the limits the station sends on stdin,
+:mod:`server.ingest.gate_link`): a quarantined one is neither stored nor relayed, and is noted in the
+next report (``quarantined_uavs``). With ``--relay-fd N`` the admitted states also go to the station
+on that pipe, the newest per UAV every 10 ms (:mod:`server.ingest.relay`).
 
 Protocol with its parent, on stdout, one JSON object per line: ``{"ready": true}`` once the subscriber
 is declared, then every ``--report-s`` the counters (``received``, ``decoded``, ``malformed``,
 ``gaps``, ``out_of_order``, the writer's ``written``, ``dropped``, ``queue_depth``, ``batches``,
 ``write_errors``, ``max_lag_s``, ...; ``linked``; with a relay ``relay_frames``, ``relay_states``).
+Its stdin takes ``{"limits": ...}`` lines (:func:`server.ingest.gate_link.limits_line`).
 SIGTERM (or stdin closing) stops it: subscriber undeclared, queue written, a last report, exit 0.
 Errors in arguments exit 2 with one line on stderr.
 """
@@ -26,12 +30,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import itertools
 import json
 import logging
 import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
@@ -76,8 +82,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from protocol import Keys, MalformedCounter
     from protocol.zenoh_config import auth_opted_out, build_config
     from server.bus.zenoh_bus import decode_state_sample
+    from server.ingest.gate_link import MAX_NOTES, parse_limits_line
     from server.ingest.relay import RelaySender
-    from server.ingest.states import SeqCounter, StateGate, ingest_report, store, stored_seqs
+    from server.ingest.states import SeqCounter, StateGate, ingest_report, stored_seqs
     from server.store import TelemetryWriter, make_engine
 
     try:
@@ -105,7 +112,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     malformed = MalformedCounter()
     # implausible states are not stored and move no seq baseline; the baseline starts from the store's
     # newest seq per UAV, so what was sent while no ingest ran (a killed server) is counted in gaps
-    counter = SeqCounter(StateGate(enabled=not args.no_gate), last_seq=stored_seqs(engine))
+    # judged once, here, with the limits the station sends (server.ingest.gate_link); only what is
+    # admitted is relayed to the station
+    gate = StateGate(enabled=not args.no_gate)
+    counter = SeqCounter(gate, last_seq=stored_seqs(engine))
     stop = threading.Event()
     relay: RelaySender | None = None
     if args.relay_fd is not None:
@@ -120,13 +130,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     def handle(samples: list[zenoh.Sample]) -> None:
         states = [s for sample in samples if (s := decode_state_sample(sample, keys, malformed)) is not None]
         if states:
-            if relay is not None:  # first: the station's live view must not wait for a slow store
-                relay.put(states)
-            store(states, counter, writer, block_s=10.0)  # back-pressure; a store stalled longer drops (counted)
+            now_ns = time.time_ns()
+            admitted = counter.on_states(states)  # judged and counted
+            if admitted:
+                if relay is not None:  # first: the station's live view must not wait for a slow store
+                    relay.put(admitted)
+                # back-pressure; a store stalled longer drops (counted)
+                writer.offer_many(admitted, received_ns=now_ns, block_s=10.0)
 
     def report(**extra: Any) -> None:
+        notes = gate.take_quarantined()
         line = {
             **ingest_report(counter, malformed, writer),
+            **({"quarantined_uavs": dict(itertools.islice(notes.items(), MAX_NOTES))} if notes else {}),
             "linked": linked(),
             **({"relay_frames": relay.frames, "relay_states": relay.states} if relay is not None else {}),
             **extra,
@@ -142,7 +158,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def watch_parent() -> None:  # stdin closes when the parent dies: do not outlive it
         with contextlib.suppress(OSError, ValueError):
-            sys.stdin.read()
+            for raw in sys.stdin.buffer:  # the missions' limits, a line each time they change
+                try:
+                    gate.set_limits(parse_limits_line(raw))
+                except ValueError as e:  # a bad line changes nothing
+                    log.warning("ignored a limits line from the station: %s", e)
         stop.set()
 
     threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()

@@ -275,3 +275,55 @@ def test_the_worker_stores_no_impossible_state_unless_its_gate_is_off(
     with make_engine(url).connect() as conn:
         cov = repo.seq_coverage(conn, None, "uav-9")
     assert (cov.rows, cov.max_seq) == (stored, stored - 1)
+
+
+def _m1(uav: str, seq: int, x_m: float) -> bytes:
+    return encode(UavState(
+        uav_id=uav, seq=seq, t_s=0.1 * seq, stamp_ns=time.time_ns(), x_m=x_m, y_m=0.0, z_m=3.0, heading_rad=0.0,
+        airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="tracking", mission_id="m1",
+    ))  # fmt: skip
+
+
+def test_the_worker_judges_with_the_missions_limits_it_is_told_and_relays_only_what_it_admits(
+    setup: tuple[str, str, zenoh.Session],
+) -> None:
+    """One judge per state (server.ingest.gate_link): told mission m1's limits (30 m/s, real time), the
+    worker quarantines a 20 m step in 0.1 s — plausible for the fleet's limits (27.5 m), not for m1's
+    (9.5 m) — stores and relays none of it, and notes it for the station; a restarted worker is told
+    the limits again."""
+    from protocol.plausible import limits_for
+
+    endpoint, url, _ = setup
+    relayed: list[UavState] = []
+    storage = StorageProcess(
+        database_url=url, prefix="skyring", connect=[endpoint], max_delay_s=0.05, on_states=relayed.extend
+    )
+    storage.set_limits({"m1": limits_for(airspeed_max_mps=30.0, turn_rate_max_radps=0.3, time_scale=1.0)})
+    storage.start()
+    peer = zenoh.open(build_config(mode="peer", connect=[endpoint]))
+    try:
+        pub = peer.declare_publisher(Keys().uav_state("uav-5"), encoding=ENCODING,
+                                     congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+        assert _wait(lambda: has_match(pub))
+
+        def judged(base: int, workers: int) -> None:
+            for seq in range(base, base + 10):
+                pub.put(_m1("uav-5", seq, 2.0 * seq))  # 20 m/s
+            pub.put(_m1("uav-5", base + 10, 2.0 * (base + 9) + 20.0))  # 20 m in 0.1 s: 200 m/s
+            assert _wait(lambda: storage.counters()["quarantined_speed"] == workers), storage.counters()
+            assert _wait(lambda: storage.counters()["written"] == 10 * workers), storage.counters()
+            assert storage.take_quarantined() == {"uav-5": (1, "speed")}  # with the same report
+            assert all(st.seq % 100 != 10 for st in relayed)  # never relayed
+
+        judged(0, 1)
+        pid = storage.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        assert _wait(lambda: not storage.alive)
+        assert storage.check() is True
+        assert _wait(lambda: storage.ready and storage.pid != pid and storage.feeding)
+        assert _wait(lambda: has_match(pub))
+        judged(100, 2)  # the new worker was told m1's limits at its start
+    finally:
+        peer.close()  # type: ignore[no-untyped-call]
+        storage.stop()

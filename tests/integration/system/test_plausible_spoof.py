@@ -96,7 +96,8 @@ def test_a_lying_source_on_uav_1_is_quarantined_alerted_once_and_changes_nothing
             if "skyring/uav/uav-1/state" in v["subscriptions"]
         }
         assert len(readers) == 2, readers
-        assert all(peer.host_stats(host)["implausible"] == {} for host in hosts)  # the genuine flight trips nothing
+        implausible = [peer.host_stats(host)["implausible"] for host in hosts]
+        assert implausible == [{}] * len(hosts), implausible  # the genuine flight trips nothing
 
         pre0 = time.monotonic()
         pre_err = []

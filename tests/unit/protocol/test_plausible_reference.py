@@ -105,3 +105,22 @@ def test_the_tracker_on_wire_states_follows_its_path_on_fixes(
             assert fix_of(st_, f.received_s) == f
             assert on_fixes.check("uav-1", f, lim) == on_states.check_state("uav-1", st_, f.received_s, lim)
     assert on_fixes.quarantined == on_states.quarantined and on_fixes.restarts == on_states.restarts
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(pairs(), st.sampled_from(["uav-1", "uav-2", "uav-3"])), min_size=2, max_size=30), LIMITS)
+def test_a_batch_judged_at_once_gets_the_verdicts_of_one_state_at_a_time(
+    chain: list[tuple[tuple[Fix, Fix], str]], lim: PlausibilityLimits
+) -> None:
+    one, many = PlausibilityTracker(), PlausibilityTracker()
+    by_mission = {"m2": PlausibilityLimits(speed_max_mps=10.0, turn_rate_max_radps=0.1)}
+    for (prev, new), uav in chain:
+        for f in (prev, new):
+            batch = [wire(f, uav), wire(f._replace(seq=f.seq + 1), uav)]  # two of one UAV in one batch
+            want = [
+                (i, k)
+                for i, s in enumerate(batch)
+                if (k := one.check_state(uav, s, f.received_s, by_mission.get(s.mission_id, lim))) is not None
+            ]
+            assert many.check_many(batch, f.received_s, by_mission, lim) == want
+    assert one.quarantined == many.quarantined and one.restarts == many.restarts
