@@ -133,3 +133,67 @@ def test_metrics_block_update_equals_per_sample_updates() -> None:
     block.update_block(t[400:], x[400:], y[400:], r[400:], th[400:], u1[400:], u2[400:], clip[400:])
     assert [one.result((b,)) for b in range(B)] == [block.result((b,)) for b in range(B)]
     assert one.result((0,)).constraint_violations > 0 and one.result((0,)).radius_settle_s is not None
+
+
+# (n, architecture, wind m/s, adaptive, target velocity m/s, heading capture, airspeed limits m/s, dt s, mission s):
+# every feature of the loop at n = 3..12, each factor on and off across the cases (issue 16 target 4)
+FEATURE_CASES = [
+    (3, "ring", (0.0, 0.0), False, (0.0, 0.0), "saturated", (10.0, 30.0), 0.05, 40.0),
+    (3, "chain", (3.0, -2.0), True, (4.0, 1.0), "saturated", (10.0, 30.0), 0.05, 40.0),
+    (5, "ring", (-2.5, 1.5), False, (3.0, -2.0), "saturated", (10.0, 30.0), 0.05, 40.0),
+    (5, "chain", (0.0, 0.0), True, (0.0, 0.0), "loiter", (10.0, 30.0), 0.05, 40.0),
+    (6, "ring", (2.0, 2.0), True, (0.0, 0.0), "saturated", (10.0, 30.0), 0.02, 30.0),
+    (8, "chain", (1.0, -3.0), False, (0.0, 0.0), "saturated", (18.0, 22.0), 0.05, 40.0),
+    (8, "ring", (0.0, 0.0), True, (-3.0, 2.0), "saturated", (10.0, 30.0), 0.05, 40.0),
+    (10, "ring", (-1.5, -2.5), True, (2.0, 3.0), "loiter", (16.0, 24.0), 0.05, 40.0),
+    (12, "ring", (3.0, 0.5), False, (0.0, 0.0), "saturated", (18.0, 22.0), 0.05, 40.0),
+    (12, "chain", (0.0, 0.0), False, (-4.0, 0.0), "loiter", (10.0, 30.0), 0.05, 40.0),
+]
+
+
+def _feature_case(case: tuple, seed: int) -> tuple[simulate_mod.LoopParams, np.ndarray]:  # type: ignore[type-arg]
+    n, arch, wind, adaptive, target_v, capture, (vmin, vmax), _, _ = case
+    p = replace(
+        spec_loop_params(load_preset("paper-4uav-ring")),
+        architecture=arch,
+        spacing_rad=2 * math.pi / n,
+        wind_mps=wind,
+        adaptive=adaptive,
+        target_position_m=(150.0, -80.0),
+        target_velocity_mps=target_v,
+        heading_capture=capture,
+        airspeed_min_mps=vmin,
+        airspeed_max_mps=vmax,
+    )
+    rng = np.random.default_rng(seed)
+    bearing = np.sort(rng.uniform(0.0, 2 * math.pi, n))  # slots in counter-clockwise order
+    r = rng.uniform(150.0, 1500.0, n)  # inside and outside the 300 m circle
+    s0 = np.stack([150.0 + r * np.cos(bearing), -80.0 + r * np.sin(bearing), rng.uniform(-math.pi, math.pi, n)], -1)
+    return p, s0
+
+
+@needs_numba
+@pytest.mark.parametrize("case", FEATURE_CASES, ids=lambda c: f"n{c[0]}-{c[1]}-wind{c[2] != (0.0, 0.0)}-adapt{c[3]}")
+def test_kernel_matches_numpy_path_across_features(case: tuple) -> None:  # type: ignore[type-arg]
+    """Kernel vs numpy path to 1e-9 (m, rad, m/s) on every recorded series, the final state and the
+    metrics, and each case's features really act (adaptation started, limits hit, loiter turns)."""
+    p, s0 = _feature_case(case, seed=case[0] * 7 + len(case[1]))
+    dt, mission = case[-2:]
+    a = simulate(p, s0, duration_s=mission, dt_s=dt, backend="numpy", record_every=2)
+    b = simulate(p, s0, duration_s=mission, dt_s=dt, backend="numba", record_every=2)
+    assert (a.backend, b.backend) == ("numpy", "numba")
+    assert a.final_state.shape == b.final_state.shape == (7 if p.adaptive else 3, case[0])
+    assert _max_diff(a, b) < 1e-9
+    _close_metrics(a, b)
+    sa = a.series
+    assert sa is not None
+    if p.adaptive:  # the estimator started for every UAV and moved
+        assert np.all(np.abs(sa.estimate_x_mps[-1]) + np.abs(sa.estimate_y_mps[-1]) > 0.0)
+    if p.airspeed_max_mps - p.airspeed_min_mps < 10.0:  # tight limits: the airspeed saturates
+        assert (
+            np.isclose(sa.airspeed_mps, p.airspeed_max_mps).any()
+            or np.isclose(sa.airspeed_mps, p.airspeed_min_mps).any()
+        )
+    assert np.isclose(np.abs(sa.turn_rate_radps), p.turn_rate_max_radps).any()  # the turn-rate limit acts
+    if p.target_velocity_mps != (0.0, 0.0):
+        assert sa.target_x_m[-1] == pytest.approx(150.0 + mission * p.target_velocity_mps[0])
