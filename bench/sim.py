@@ -7,8 +7,11 @@ Carlo batch against one run. Not a test: numbers on a 2-core machine are noisy (
 
 The ``simulator`` section (issue 16 target 4, :func:`simulator_section`) times ``simulate()`` of
 the paper ring on every backend against a plain-Python per-UAV RK4 loop of the guidance and
-heading laws alone, in the same run, with the numba compile and cache-load times and Monte
-Carlo vehicle-steps/s; ``--simulator`` runs that section only.
+heading laws alone (:func:`plain_python_rk4`), in alternating rounds of the same run (the
+baseline first in even rounds, last in odd ones), and reports the speed-up per round (median and
+worst: both timings of a round see the same load) beside the ratio of the medians, with the
+numba compile and cache-load times, bench/calibrate.py's calibration, the date and the load
+average, and Monte Carlo vehicle-steps/s; ``--simulator`` runs that section only.
 
     python bench/sim.py [--quick] [--simulator]
 """
@@ -117,13 +120,19 @@ def batch_throughput(budget_s: float) -> dict[str, object]:
 # --- simulator section (issue 16 target 4) -------------------------------------------------
 
 
-def plain_python_rk4(states: list[tuple[float, float, float]], steps: int, p: LoopParams, dt: float = 0.05) -> float:
+def plain_python_rk4(
+    states: list[tuple[float, float, float]], steps: int, p: LoopParams, dt: float = 0.05
+) -> tuple[float, float]:
     """The issue's baseline: a plain-Python per-UAV RK4 loop of the guidance and heading laws alone.
 
     Per UAV (x, y, psi) around a fixed target at the origin, speed v0: psi_d = theta - phi + pi
     (phi = 2 atan(rd/r), CONTROL_SPEC §3-§4), its exact rate, u2 = sat(-k wrap(psi - psi_d) +
     psi_d_dot) (§6), unicycle (§2). No spacing law, no adaptation, no airspeed limits, no
-    metrics, no recording. Returns wall seconds for ``steps`` steps of every UAV.
+    metrics, no recording. Returns (wall s, process CPU s) for ``steps`` steps of every UAV.
+
+    Written as a careful Python programmer would, so the ratio is not flattered: ``math``
+    functions on floats (no numpy per-call overhead), parameters hoisted into locals, one
+    function call per law evaluation returning a tuple, the state in plain lists, updated in place.
     """
     rd, v0, k, wmax = p.radius_m, p.nominal_mps, p.heading_gain_per_s, p.turn_rate_max_radps
     two_pi, h = 2.0 * math.pi, 0.5 * dt
@@ -139,7 +148,7 @@ def plain_python_rk4(states: list[tuple[float, float, float]], steps: int, p: Lo
         return xd, yd, min(max(-k * e + psi_d_dot, -wmax), wmax)
 
     fleet_state = [list(s) for s in states]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         for st in fleet_state:
             x, y, psi = st
@@ -150,7 +159,7 @@ def plain_python_rk4(states: list[tuple[float, float, float]], steps: int, p: Lo
             st[0] = x + dt / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
             st[1] = y + dt / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
             st[2] = psi + dt / 6.0 * (c1 + 2.0 * (c2 + c3) + c4)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def _stats(samples: list[float]) -> dict[str, float]:
@@ -189,11 +198,15 @@ def jit_times() -> dict[str, object]:
     return out
 
 
-def _paper_ring_us(backend: str, mission_s: float, record: bool = False) -> float:
+def _paper_ring_us(backend: str, mission_s: float, record: bool = False, calls: int = 1) -> tuple[float, float]:
+    """(wall µs, process CPU µs) per UAV-step of ``calls`` back-to-back ``simulate()`` runs of the
+    paper ring, each ``mission_s`` long, so per-call costs (mode set-up, metrics, result) count in full."""
     ring = load_preset("paper-4uav-ring")
-    t0 = time.perf_counter()
-    simulate_spec(ring, duration_s=mission_s, dt_s=0.05, record=record, backend=backend)  # type: ignore[arg-type]
-    return (time.perf_counter() - t0) / (ring.n_uavs * round(mission_s / 0.05)) * 1e6
+    t0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(calls):
+        simulate_spec(ring, duration_s=mission_s, dt_s=0.05, record=record, backend=backend)  # type: ignore[arg-type]
+    per = 1e6 / (calls * ring.n_uavs * round(mission_s / 0.05))
+    return (time.perf_counter() - t0) * per, (time.process_time() - c0) * per
 
 
 def _vehicle_steps_per_s(backend: str, n: int, runs: int, mission_s: float) -> float:
@@ -227,32 +240,50 @@ def simulator_section(*, quick: bool, repeats: int = 3) -> dict[str, object]:
     states = [tuple(map(float, s)) for s in spec_initial_state(ring)]
     p = spec_loop_params(ring)
     steps = round(mission / 0.05)
-    base: list[float] = []
-    sims: dict[str, list[float]] = {b: [] for b in backends}
-    recorded: list[float] = []
-    for _ in range(repeats):  # interleaved, so load changes hit every figure alike
-        base.append(plain_python_rk4(states, steps, p) / (len(states) * steps) * 1e6)  # type: ignore[arg-type]
-        for b in backends:
-            sims[b].append(_paper_ring_us(b, mission if b != "numpy" else mission / 4))
-        if have_numba:
-            recorded.append(_paper_ring_us("numba", mission, record=True))
-    med_base = statistics.median(base)
-    rows: dict[str, object] = {}
-    for b, us in sims.items():
-        rows[b] = {
-            "us_per_uav_step": _stats(us),
-            "speedup_vs_plain_python": round(med_base / statistics.median(us), 2),
-            "speedup_worst_pairing": round(min(base) / max(us), 2),
-            "real_time_factor": round(1e6 / (statistics.median(us) * ring.n_uavs) * 0.05, 1),
+    # simulate() runs of the same mission as the baseline; the compiled one is ~7x faster, so 4
+    # back-to-back calls keep its timing above ~0.1 s; numpy, ~30x slower, runs a quarter mission
+    missions = {"numba": mission, "scalar": mission, "numpy": mission / 4}
+    calls = {"numba": 4, "scalar": 1, "numpy": 1}
+    labels = ["plain", *backends, *(["numba_recording_series"] if have_numba else [])]
+    wall: dict[str, list[float]] = {k: [] for k in labels}  # µs per UAV-step, one entry per round
+    cpu: dict[str, list[float]] = {k: [] for k in labels}
+    for i in range(repeats):  # alternating rounds: the baseline first in even rounds, last in odd ones
+        for what in labels if i % 2 == 0 else labels[::-1]:
+            if what == "plain":
+                w, c = (x / (len(states) * steps) * 1e6 for x in plain_python_rk4(states, steps, p))  # type: ignore[arg-type]
+            else:
+                b = "numba" if what == "numba_recording_series" else what
+                w, c = _paper_ring_us(b, missions[b], record=what != b, calls=calls[b])
+            wall[what].append(w)
+            cpu[what].append(c)
+
+    def per_round(times: dict[str, list[float]], what: str) -> dict[str, object]:
+        ratios = [b / u for b, u in zip(times["plain"], times[what], strict=True)]  # same round, same load
+        return {
+            "median": round(statistics.median(ratios), 2),
+            "worst": round(min(ratios), 2),
+            "rounds": [round(r, 2) for r in ratios],
         }
-    if recorded:
-        rows["numba_recording_series"] = {
-            "us_per_uav_step": _stats(recorded),
-            "speedup_vs_plain_python": round(med_base / statistics.median(recorded), 2),
+
+    rows: dict[str, object] = {}
+    for what in labels[1:]:
+        b = "numba" if what == "numba_recording_series" else what
+        med = statistics.median(wall[what])
+        rows[what] = {
+            "mission_s": missions[b],
+            "calls_per_round": calls[b],
+            "us_per_uav_step": _stats(wall[what]),
+            "speedup_per_round": per_round(wall, what),
+            "speedup_vs_plain_python": round(statistics.median(wall["plain"]) / med, 2),
+            "speedup_worst_pairing": round(min(wall["plain"]) / max(wall[what]), 2),
+            "cpu_us_per_uav_step": _stats(cpu[what]),
+            "cpu_speedup_per_round": per_round(cpu, what),
+            "real_time_factor": round(1e6 / (med * ring.n_uavs) * 0.05, 1),
         }
     section["paper_4uav_ring"] = {
-        "mission_s": mission,
-        "plain_python_guidance_heading_rk4_us_per_uav_step": _stats(base),
+        "plain_python_mission_s": mission,
+        "plain_python_guidance_heading_rk4_us_per_uav_step": _stats(wall["plain"]),
+        "plain_python_cpu_us_per_uav_step": _stats(cpu["plain"]),
         "simulate": rows,
     }
     mc: dict[str, object] = {}
@@ -268,9 +299,10 @@ def simulator_section(*, quick: bool, repeats: int = 3) -> dict[str, object]:
             per[b] = {"median": round(statistics.median(vals)), "worst": round(min(vals)), "mission_s": dur}
         mc[label] = {"n": n, "runs": runs, "vehicle_steps_per_s": per}
     section["monte_carlo"] = mc
-    numba_row = rows.get("numba")
+    fast = per_round(wall, "numba") if have_numba else {"median": 0.0, "worst": 0.0}
     section["targets"] = {
-        "simulate_ge_5x_plain_python": isinstance(numba_row, dict) and numba_row["speedup_vs_plain_python"] >= 5,
+        "simulate_ge_5x_plain_python_median": float(fast["median"]) >= 5,  # type: ignore[arg-type]
+        "simulate_ge_5x_plain_python_every_round": float(fast["worst"]) >= 5,  # type: ignore[arg-type]
     }
     return section
 
