@@ -13,7 +13,7 @@ worst: both timings of a round see the same load) beside the ratio of the median
 numba compile and cache-load times, bench/calibrate.py's calibration, the date and the load
 average, and Monte Carlo vehicle-steps/s; ``--simulator`` runs that section only.
 
-    python bench/sim.py [--quick] [--simulator]
+    python bench/sim.py [--quick] [--simulator] [--repeats N]
 """
 
 from __future__ import annotations
@@ -240,10 +240,11 @@ def simulator_section(*, quick: bool, repeats: int = 3) -> dict[str, object]:
     states = [tuple(map(float, s)) for s in spec_initial_state(ring)]
     p = spec_loop_params(ring)
     steps = round(mission / 0.05)
-    # simulate() runs of the same mission as the baseline; the compiled one is ~7x faster, so 4
-    # back-to-back calls keep its timing above ~0.1 s; numpy, ~30x slower, runs a quarter mission
+    # simulate() runs of the same mission as the baseline; the compiled one is ~7x faster, so 8
+    # back-to-back calls make its timing about as long as the baseline's (both see the same load
+    # bursts, not a 0.05 s window of one); numpy, ~30x slower, runs a quarter mission
     missions = {"numba": mission, "scalar": mission, "numpy": mission / 4}
-    calls = {"numba": 4, "scalar": 1, "numpy": 1}
+    calls = {"numba": 8, "scalar": 1, "numpy": 1}
     labels = ["plain", *backends, *(["numba_recording_series"] if have_numba else [])]
     wall: dict[str, list[float]] = {k: [] for k in labels}  # µs per UAV-step, one entry per round
     cpu: dict[str, list[float]] = {k: [] for k in labels}
@@ -311,12 +312,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="short budgets (smoke run)")
     ap.add_argument("--simulator", action="store_true", help="only the simulator section (issue 16 target 4)")
+    ap.add_argument("--repeats", type=int, default=3, help="rounds of the simulator section (>= 3)")
     args = ap.parse_args()
+    if args.repeats < 3:
+        ap.error("--repeats must be >= 3 (median and worst of at least 3 runs)")
     budget = 0.3 if args.quick else 2.0
     result: dict[str, object] = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__},
     }
-    result["simulator"] = simulator_section(quick=args.quick)
+    result["simulator"] = simulator_section(quick=args.quick, repeats=args.repeats)
     if args.simulator:
         print(json.dumps(result, indent=2))
         return
