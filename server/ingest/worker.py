@@ -159,12 +159,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
 
     def watch_parent() -> None:  # stdin closes when the parent dies: do not outlive it
-        with contextlib.suppress(OSError, ValueError):
-            for raw in sys.stdin.buffer:  # the missions' limits, a line each time they change
-                try:
-                    gate.set_limits(parse_limits_line(raw))
-                except ValueError as e:  # a bad line changes nothing
-                    log.warning("ignored a limits line from the station: %s", e)
+        # the missions' limits, a line each time they change. Read from the descriptor, not through
+        # sys.stdin: a daemon thread blocked in a buffered read holds that object's lock, and the
+        # interpreter's shutdown then aborts (SIGABRT) trying to close it.
+        pending = b""
+        with contextlib.suppress(OSError):
+            while chunk := os.read(0, 65536):
+                *lines, pending = (pending + chunk).split(b"\n")
+                for raw in lines:
+                    try:
+                        gate.set_limits(parse_limits_line(raw))
+                    except ValueError as e:  # a bad line changes nothing
+                        log.warning("ignored a limits line from the station: %s", e)
+                if len(pending) > 1 << 20:
+                    log.warning("ignored an overlong limits line from the station")
+                    pending = b""
         stop.set()
 
     threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
