@@ -72,17 +72,25 @@ class Assignment:
     params: LoopParams
     gap_prev_rad: float | None = None
     gap_next_rad: float | None = None
+    _plausibility: tuple[float, PlausibilityLimits] | None = field(default=None, repr=False, compare=False)
 
-    @cached_property
+    @property
     def plausibility(self) -> PlausibilityLimits:
-        """What a neighbour of this mission can do (issue 15: an implausible neighbour state is ignored)."""
+        """What a neighbour of this mission can do (issue 15: an implausible neighbour state is ignored),
+        on the mission's clock as it is now: a start may change :attr:`time_scale`, and limits built for
+        the assignment's scale would take every state of a faster clock for a time jump."""
+        cached = self._plausibility
+        if cached is not None and cached[0] == self.time_scale:
+            return cached[1]
         c = self.control
-        return limits_for(
+        lim = limits_for(
             airspeed_max_mps=c.airspeed_max_mps,
             turn_rate_max_radps=c.turn_rate_max_radps,
             wind_mps=c.wind_mps,
             time_scale=self.time_scale,
         )
+        self._plausibility = (self.time_scale, lim)
+        return lim
 
     @cached_property  # control and neighbours never change (a re-plan is a new Assignment; start may move the clock)
     def ahead_id(self) -> str | None:

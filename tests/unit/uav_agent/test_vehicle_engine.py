@@ -258,3 +258,25 @@ def test_return_home_flies_the_heading_law_with_the_missions_gain(gain: float | 
     advance([v], int(0.05e9), 0.0, CFG, EngineStats(), lambda _: None)
     assert abs(-k * 0.05 + rate) < v.turn_rate_max_radps  # unsaturated: the gain shows
     assert v.turn_rate_radps == pytest.approx(-k * 0.05 + rate, abs=1e-12)
+
+
+def test_neighbours_are_judged_on_the_clock_the_start_set() -> None:
+    """The assignment's limits follow a start that changes the time scale: judged at the assignment's
+    2x, a neighbour's 4 mission s in 0.1 s of stamps would be a time jump at the started 50x it is not
+    (found under load, where a catching-up host publishes such steps: 197-252 false time jumps in the
+    spoof test)."""
+    from protocol.plausible import Fix, judge
+
+    spec = load_preset("paper-4uav-ring")
+    v = Vehicle("uav-1", 500.0, 500.0, 0.0, parked=True)
+    cmds = dict(plan_assignments(spec, mission_id="m1", t0_ns=0, time_scale=2.0, target_id="t"))
+    assert v.handle(cmds["uav-1"], 0, dt_s=0.05) == (True, "")
+    assert v.mission is not None
+    before = v.mission.plausibility
+    assert before.time_scale == 2.0 and v.mission.plausibility is before  # kept while the clock stays
+    prev = Fix(10, 100.0, 10**18, 500.0, 0.0, 0.0, "m1", "tracking", 5.0)
+    new = Fix(11, 104.0, 10**18 + 100_000_000, 501.0, 0.0, 0.0, "m1", "tracking", 5.1)
+    assert judge(prev, new, before) == "time_jump"
+    assert v.handle(_cmd("start", time_scale=50.0), 0, dt_s=0.05) == (True, "")
+    after = v.mission.plausibility
+    assert after.time_scale == 50.0 and judge(prev, new, after) is None
