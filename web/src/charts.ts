@@ -201,6 +201,17 @@ export class Charts {
     this.updateKey(store, selected);
   }
 
+  /** How many charts there are (the render loop updates one per animation frame: `updateOne`). */
+  get count(): number {
+    return this.charts.length;
+  }
+
+  /** Chart `k` only (and the colour key with the first): spreads a refresh of the five over five frames. */
+  updateOne(k: number, store: Store, spec: Record<string, unknown> | null, selected: string[]): void {
+    this.charts[k % this.charts.length].update(store, spec, this.win, selected, false);
+    if (k % this.charts.length === 0) this.updateKey(store, selected);
+  }
+
   /** The colour key shared by the charts (one line per UAV, or the envelope and the selection). */
   private updateKey(store: Store, selected: string[]): void {
     const n = store.ids.length;

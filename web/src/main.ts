@@ -13,6 +13,7 @@
 import "./style.css";
 import { Api, ApiError, type Mission, type MissionEvent, type Prediction, predictionWords, type Role } from "./api";
 import { CatchUp } from "./catchup";
+import { coalesced } from "./coalesce";
 import { Charts, type WindowS } from "./charts";
 import { el, guard, setText } from "./dom";
 import type { WorkerIn, WorkerOut } from "./feed/frames";
@@ -271,7 +272,11 @@ async function refreshMissions(): Promise<void> {
   renderMission();
 }
 
-async function refreshMission(withGraph = false): Promise<void> {
+/** The open mission (and its graph when `withGraph`) fetched again; coalesced (coalesce.ts): an
+ * event storm costs two fetches of the 1000-UAV mission, not one per event. */
+const refreshMission = coalesced(fetchMission, (a: boolean, b: boolean) => a || b);
+
+async function fetchMission(withGraph: boolean): Promise<void> {
   if (!missionId || !role) return;
   const id = missionId;
   try {
@@ -348,6 +353,8 @@ function route(): void {
     b.tabIndex = t === tab ? 0 : -1;
     $(`panel-${t}`).hidden = t !== tab;
   }
+  if (tab === "fleet") table.refresh(mission, true);
+  if (tab === "events") events.render(true);
   if (role && id && id !== missionId) void openMission(id);
 }
 window.addEventListener("hashchange", route);
@@ -389,39 +396,54 @@ void pollReady();
 
 let lastSlow = 0;
 let lastCharts = 0;
+let chartTurn = 0;
+
+/** The panels, header pills and status words (four times a second). */
+function slowWork(now: number): void {
+  lastSlow = now;
+  if (tab === "fleet") table.refresh(mission); // a hidden panel costs nothing (route() redraws it when shown)
+  if (tab === "events") events.render();
+  if (tab === "graph" && mission) polar.draw(store, mission.architecture, ((mission.uavs[0]?.spacing_deg ?? 90) * Math.PI) / 180);
+  const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
+  const feed = $("feed");
+  setText(feed, `feed: ${words}`);
+  feed.title = feed.textContent ?? "";
+  feed.className = `pill ${cls}`;
+  const rd = $("ready");
+  setText(rd, ready.ready ? "server ready" : `server not ready: ${ready.why}`);
+  rd.title = rd.textContent ?? "";
+  rd.className = `pill ${ready.ready ? "good" : "bad"}`;
+  const dr = $("dropped");
+  dr.hidden = store.framesDropped === 0;
+  setText(dr, `frames dropped: ${store.framesDropped}`);
+  setText($("feed-error"), feedError ? `server said: ${feedError}` : "");
+  const ses = $("session");
+  setText(ses, sessionWatch.words());
+  ses.className = `pill ${sessionWatch.restarts ? "warn" : "muted"}`;
+  ses.title = sessionWatch.sessionId ? `server session id ${sessionWatch.sessionId}${store.gapsFilled ? `; ${store.gapsFilled} events gap-filled` : ""}` : "";
+  setText($("tline"), Number.isFinite(store.lastT) ? `t = ${store.lastT.toFixed(1)} s` : "t = –");
+  setText($("convergence"), convergenceWords());
+}
+
+function nextChart(now: number): void {
+  if (chartTurn === 0) lastCharts = now;
+  charts.updateOne(chartTurn, store, mission?.spec ?? null, [...table.selected]);
+  chartTurn = (chartTurn + 1) % charts.count;
+}
+
+/**
+ * One animation frame. At most one heavy job per frame — the map's redraw (a state frame or the
+ * view changed), else the panels (every 250 ms), else one of the five charts (each every 500 ms)
+ * — so a state frame's work is spread over the next frames instead of one long frame (issue 14:
+ * p95 frame time). A job kept waiting a whole second runs anyway (a map redrawn every frame while
+ * the view is dragged must not starve the panels).
+ */
 function frame(now: number): void {
   replay.tick(now);
-  map.draw(now);
+  const drew = map.draw(now);
   follow.checked = map.follow;
-  if (now - lastSlow > 250) {
-    lastSlow = now;
-    table.refresh(mission);
-    events.render();
-    if (tab === "graph" && mission) polar.draw(store, mission.architecture, ((mission.uavs[0]?.spacing_deg ?? 90) * Math.PI) / 180);
-    const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
-    const feed = $("feed");
-    setText(feed, `feed: ${words}`);
-    feed.title = feed.textContent ?? "";
-    feed.className = `pill ${cls}`;
-    const rd = $("ready");
-    setText(rd, ready.ready ? "server ready" : `server not ready: ${ready.why}`);
-    rd.title = rd.textContent ?? "";
-    rd.className = `pill ${ready.ready ? "good" : "bad"}`;
-    const dr = $("dropped");
-    dr.hidden = store.framesDropped === 0;
-    setText(dr, `frames dropped: ${store.framesDropped}`);
-    setText($("feed-error"), feedError ? `server said: ${feedError}` : "");
-    const ses = $("session");
-    setText(ses, sessionWatch.words());
-    ses.className = `pill ${sessionWatch.restarts ? "warn" : "muted"}`;
-    ses.title = sessionWatch.sessionId ? `server session id ${sessionWatch.sessionId}${store.gapsFilled ? `; ${store.gapsFilled} events gap-filled` : ""}` : "";
-    setText($("tline"), Number.isFinite(store.lastT) ? `t = ${store.lastT.toFixed(1)} s` : "t = –");
-    setText($("convergence"), convergenceWords());
-  }
-  if (now - lastCharts > 500) {
-    lastCharts = now;
-    charts.update(store, mission?.spec ?? null, [...table.selected]);
-  }
+  if (now - lastSlow > (drew ? 1000 : 250)) slowWork(now);
+  else if ((!drew && (chartTurn > 0 || now - lastCharts > 500)) || now - lastCharts > 1000) nextChart(now);
   requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
