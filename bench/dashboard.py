@@ -7,8 +7,14 @@ Chromium (/usr/bin/chromium, driven by Playwright) showing it for ``--minutes`` 
 - frame time (ms between ``requestAnimationFrame`` callbacks) p50 / p95 / p99 over the window;
 - state frames handled per second (the page's store: ``window.skyringStats()``) and the
   ``dropped`` notices the server sent (frames dropped for this slow client);
-- the JS heap (CDP ``Runtime.getHeapUsage``) at 1, 3 and 5 minutes (those within the window), and
-  its growth after the first minute (the warm-up);
+- the JS heap (CDP ``Runtime.getHeapUsage``) at 1, 3 and 5 minutes (those within the window) just
+  after a full garbage collection (``HeapProfiler.collectGarbage``), and its growth after the first
+  minute (the warm-up). Without the collection the figure is mostly garbage not yet collected
+  (2026-12-17: 32.8 / 22.2 / 38.3 MB, down 10 MB between 1 and 3 min): ``js_heap_raw_mb`` keeps it;
+- with ``--reference``, the state frames per second a reference client gets (a plain WebSocket
+  subscriber in this process that only counts them, on the same mission): what the station sends,
+  so that a page short of 10 frames/s is told from a station short of them. Off by default: the
+  station then encodes every frame twice, which costs it CPU on these 2 cores;
 - CPU per process (user + system seconds per wall second, /proc): server (with its storage worker),
   each agent host, Chromium (all its processes).
 
@@ -29,12 +35,16 @@ import os
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
 from playwright.sync_api import sync_playwright
+from websockets.exceptions import WebSocketException
+from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.integration.system: the real processes
 
@@ -94,12 +104,51 @@ def chromium_pids(exclude: set[int]) -> list[int]:
     return pids
 
 
+class ReferenceClient(threading.Thread):
+    """Subscribes to a mission's state channel and counts the state frames it gets (never parses them)."""
+
+    def __init__(self, ws_url: str, token: str, mission_id: str) -> None:
+        super().__init__(daemon=True)
+        self.url, self.token, self.mission_id = ws_url, token, mission_id
+        self.frames = 0
+        self.error = ""
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        try:
+            with connect(
+                self.url, subprotocols=[Subprotocol("skyring.v1"), Subprotocol(f"bearer.{self.token}")], max_size=None
+            ) as ws:
+                ws.recv(timeout=30)  # server_info
+                ws.send(
+                    json.dumps(
+                        {"op": "subscribe", "mission_id": self.mission_id, "channels": ["state"], "max_rate_hz": 10}
+                    )
+                )
+                while not self.stop.is_set():
+                    try:
+                        text = ws.recv(timeout=1.0)
+                    except TimeoutError:
+                        continue
+                    if isinstance(text, str) and '"op":"state"' in text[:64]:
+                        self.frames += 1
+        except (OSError, WebSocketException) as e:  # the figure is then missing, with why; the bench goes on
+            self.error = f"{type(e).__name__}: {e}"
+
+
+def heap_mb(cdp: Any) -> tuple[float, float]:
+    """The JS heap in use (MB): as it is, and just after a full garbage collection."""
+    raw = cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6
+    cdp.send("HeapProfiler.collectGarbage")
+    return raw, cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6
+
+
 def percentile(xs: list[float], q: float) -> float:
     s = sorted(xs)
     return s[min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))] if s else math.nan
 
 
-def run(minutes: float, n: int) -> dict[str, Any]:
+def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="skyring-dashboard-"))
     spec = ring_spec(n)
     spec_path = work / "spec.json"
@@ -118,7 +167,7 @@ def run(minutes: float, n: int) -> dict[str, Any]:
 
         if not wait_until(lambda: active() == n, 180):
             raise RuntimeError(f"only {active()} of {n} UAVs active: {sysm.all_logs()[-2000:]}")
-        mid = sysm.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()))["id"]
+        mid = sysm.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()), timeout_s=120)["id"]
         sysm.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1.0}, timeout_s=120)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
@@ -132,19 +181,28 @@ def run(minutes: float, n: int) -> dict[str, Any]:
             procs = {"server": children(sysm.procs["server"].pid), "host-a": [sysm.procs["host-a"].pid],
                      "host-b": [sysm.procs["host-b"].pid], "chromium": chromium_pids(others)}  # fmt: skip
             cpu0 = {k: cpu_s(v) for k, v in procs.items()}
+            ref = ReferenceClient(sysm.base.replace("http", "ws", 1) + "/api/v1/ws", ADMIN_TOKEN, mid)
+            if reference:
+                ref.start()
+                time.sleep(2.0)  # subscribed
             s0 = page.evaluate("window.skyringStats()")
+            r0 = ref.frames
             t0 = time.monotonic()
             heap: dict[str, float] = {}
+            heap_raw: dict[str, float] = {}
             marks = [m for m in (1, 3, 5) if m <= minutes + 1e-9]
             while (elapsed := time.monotonic() - t0) < minutes * 60:
                 for m in marks:
                     if f"{m}min" not in heap and elapsed >= m * 60 - 1:
-                        heap[f"{m}min"] = cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6
+                        heap_raw[f"{m}min"], heap[f"{m}min"] = heap_mb(cdp)
                 time.sleep(1.0)
             for m in marks:
-                heap.setdefault(f"{m}min", cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6)
+                if f"{m}min" not in heap:
+                    heap_raw[f"{m}min"], heap[f"{m}min"] = heap_mb(cdp)
             wall = time.monotonic() - t0
             s1 = page.evaluate("window.skyringStats()")
+            ref_rate = (ref.frames - r0) / wall
+            ref.stop.set()
             cpu1 = {k: cpu_s(v) for k, v in procs.items()}
             frames: list[float] = page.evaluate("window.__ft")
             browser.close()
@@ -160,8 +218,10 @@ def run(minutes: float, n: int) -> dict[str, Any]:
             "frame_time_ms": {k: round(v, 1) for k, v in ft.items()},
             "frame_time_mean_ms": round(statistics.fmean(frames), 1) if frames else None,
             "state_frames_per_s": round(rate, 2),
+            "reference_client_state_frames_per_s": (ref.error or round(ref_rate, 2)) if reference else None,
             "dropped": s1["framesDropped"] - s0["framesDropped"],
             "js_heap_mb": {k: round(v, 1) for k, v in heap.items()},
+            "js_heap_raw_mb": {k: round(v, 1) for k, v in heap_raw.items()},
             "heap_growth_after_warmup_pct": None if growth is None else round(growth, 1),
             "cpu_cores": {k: round((cpu1[k] - cpu0[k]) / wall, 2) for k in procs},
             "load_average_1min": round(os.getloadavg()[0], 1),
@@ -180,13 +240,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=5.0, help="measurement window (after the page shows every UAV)")
     ap.add_argument("--uavs", type=int, default=1000)
+    ap.add_argument(
+        "--reference", action="store_true", help="also count the state frames a plain WebSocket client gets"
+    )
     a = ap.parse_args()
     if not (a.minutes > 0 and a.uavs >= 2):
         ap.error("--minutes must be > 0 and --uavs >= 2")
     # the console is measured here, not the bus: its processes run unauthenticated, as in the test
     # suite (tests/conftest.py); bench/pipeline.py --bus-auth measures the authenticated bus
     os.environ["SKYRING_ZENOH_AUTH"] = "false"
-    print(json.dumps(run(a.minutes, a.uavs), indent=2))
+    print(json.dumps(run(a.minutes, a.uavs, a.reference), indent=2))
 
 
 if __name__ == "__main__":
