@@ -17,6 +17,7 @@ import { coalesced } from "./coalesce";
 import { Charts, type WindowS } from "./charts";
 import { el, guard, setText } from "./dom";
 import type { WorkerIn, WorkerOut } from "./feed/frames";
+import { ColumnMemo } from "./feed/memo";
 import type { FeedStatus } from "./feed/ws";
 import { MapView } from "./map";
 import { EventsPanel } from "./panels/events";
@@ -213,7 +214,10 @@ function onStationEvent(e: MissionEvent): void {
   catchUp.onFreeUavEvent(e);
 }
 
+const memo = new ColumnMemo(); // every state frame goes through it, shown or not (memo.ts)
+
 function onFeed(m: WorkerOut): void {
+  if (m.kind === "state") memo.expand(m.mission_id, m.cols);
   if (m.kind === "status") {
     store.feed = m.status;
     if (m.status.state === "live") onLive(m.status.session_id, m.status.server_time_ns);
@@ -397,12 +401,16 @@ void pollReady();
 let lastSlow = 0;
 let lastCharts = 0;
 let chartTurn = 0;
+let lastHidden = 0;
 
 /** The panels, header pills and status words (four times a second). */
 function slowWork(now: number): void {
   lastSlow = now;
-  if (tab === "fleet") table.refresh(mission); // a hidden panel costs nothing (route() redraws it when shown)
-  if (tab === "events") events.render();
+  // A hidden panel is brought up to date every 2 s only (route() redraws it when shown).
+  const hiddenToo = now - lastHidden > 2000;
+  if (hiddenToo) lastHidden = now;
+  if (tab === "fleet" || hiddenToo) table.refresh(mission);
+  if (tab === "events" || hiddenToo) events.render();
   if (tab === "graph" && mission) polar.draw(store, mission.architecture, ((mission.uavs[0]?.spacing_deg ?? 90) * Math.PI) / 180);
   const [words, cls] = role ? feedWords(store.feed, now) : ["not signed in", "warn"];
   const feed = $("feed");

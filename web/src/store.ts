@@ -111,6 +111,12 @@ export class Store {
   /** State frames applied since the store was made (bench/dashboard.py reads it; reset keeps counting). */
   stateFrames = 0;
 
+  /** The ids array of the last state frame and each of its entries' UAV index (memo.ts: a frame
+   * with the very same array skips the id lookups). */
+  private frameIds: string[] | null = null;
+  private frameIndex = new Int32Array(0);
+  private turnRow = new Float64Array(0);
+
   constructor(private readonly now: () => number = () => performance.now()) {}
 
   /** Forget every UAV, series and event (another mission is shown). */
@@ -156,9 +162,17 @@ export class Store {
     let ty = 0;
     let nt = 0;
     let tMax = -Infinity;
-    const turnRow = new Float64Array(Math.max(this.ids.length, c.n) + c.n).fill(NaN);
+    if (c.ids !== this.frameIds || this.frameIndex.length < c.n) {
+      if (this.frameIndex.length < c.n) this.frameIndex = new Int32Array(c.n);
+      for (let k = 0; k < c.n; k++) this.frameIndex[k] = this.indexOf(c.ids[k]);
+      this.frameIds = c.ids;
+    }
+    const rowLength = Math.max(this.ids.length, c.n);
+    if (this.turnRow.length < rowLength) this.turnRow = new Float64Array(rowLength * 2);
+    const turnRow = this.turnRow;
+    turnRow.fill(NaN, 0, rowLength);
     for (let k = 0; k < c.n; k++) {
-      const i = this.indexOf(c.ids[k]);
+      const i = this.frameIndex[k];
       if (c.t_s[k] < this.t[i]) continue; // older than what we hold
       this.x[i] = c.x_m[k];
       this.y[i] = c.y_m[k];

@@ -10,6 +10,9 @@ export interface StateColumns {
   n: number;
   ids: string[];
   modes: string[];
+  /** Set by the feed worker (memo.ts): ids / modes are the previous frame's of this mission. */
+  sameIds?: boolean;
+  sameModes?: boolean;
   t_s: Float64Array;
   x_m: Float64Array;
   y_m: Float64Array;

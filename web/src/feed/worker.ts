@@ -9,6 +9,7 @@
  */
 import { bearerProtocols, subprotocolSafe } from "../session";
 import { stateColumns, transferables, type WorkerIn, type WorkerOut } from "./frames";
+import { ColumnMemo } from "./memo";
 import { CLOSE_UNAUTHORIZED, FactoryError, FeedClient, type SocketLike } from "./ws";
 
 const post = (m: WorkerOut, transfer: ArrayBuffer[] = []): void => (self as unknown as Worker).postMessage(m, transfer);
@@ -16,6 +17,7 @@ const post = (m: WorkerOut, transfer: ArrayBuffer[] = []): void => (self as unkn
 let client: FeedClient | null = null;
 let pinger: ReturnType<typeof setInterval> | null = null;
 let station = false;
+const memo = new ColumnMemo();
 
 /** A socket logged in by a one-use ticket (`POST /api/v1/ws-tickets`, then `?ticket=`). */
 async function ticketSocket(url: string, token: string): Promise<WebSocket> {
@@ -38,6 +40,7 @@ function onMessage(msg: Record<string, unknown>, bytes: number): void {
   switch (msg.op) {
     case "state": {
       const cols = stateColumns(Array.isArray(msg.samples) ? msg.samples : []);
+      memo.shrink(String(msg.mission_id), cols);
       post({ kind: "state", mission_id: String(msg.mission_id), cols, bytes }, transferables(cols));
       break;
     }
