@@ -1,8 +1,9 @@
 /**
  * The console's shell: sign-in, the header's honest states (feed, readiness, role), the hash
  * route (`#/mission/<id>/<tab>`), the render loop and the wiring between the modules. The
- * network (feed worker, REST answers) writes the store; the render loop reads it: the map every
- * animation frame, the table, events and status four times a second, the charts twice.
+ * network (feed worker, REST answers) writes the store; the render loop reads it, one heavy job
+ * per animation frame (`frame`): the map, else the table, events and status four times a second,
+ * else one chart (each twice a second).
  *
  * Nothing about missions or the fleet is polled: the station channel (`subscribe_station`)
  * says when a mission's lifecycle or a free UAV's link changed, the mission channel when the
