@@ -178,7 +178,7 @@ def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
         if not wait_until(lambda: active() >= math.ceil(0.99 * n), STARTUP_S):
             raise RuntimeError(f"only {seen['active']} of {n} UAVs active: {sysm.all_logs()[-2000:]}")
         mid = sysm.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()), timeout_s=120)["id"]
-        sysm.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1.0}, timeout_s=120)
+        sysm.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1.0}, timeout_s=STARTUP_S)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
             page = browser.new_context(viewport={"width": 1600, "height": 900}).new_page()
