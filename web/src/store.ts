@@ -18,7 +18,10 @@ import { Series } from "./series";
 export const TRAIL = 20;
 export const STALE_MS = 1000;
 export const LOST_MS = 3000;
-export const MAX_EVENTS = 5000;
+/** Events held in the page: the newest 1000 (the panel shows 300; older ones stay in the station,
+ * GET .../events). 5000 grew the JS heap by 2.4 MB in 5 minutes of an alert storm at 1000 UAVs
+ * (~11 events/s, bench/dashboard.py 2026-12-17), +37 % after warm-up; 1000 is reached in 90 s. */
+export const MAX_EVENTS = 1000;
 const LINK_RANK: Record<Link, number> = { active: 0, stale: 1, lost: 2 };
 
 export interface Alert {

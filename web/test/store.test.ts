@@ -108,3 +108,20 @@ describe("measured target", () => {
     ]);
   });
 });
+
+describe("events held", () => {
+  it("keeps the newest MAX_EVENTS of an alert storm, in store order, each once", async () => {
+    const { MAX_EVENTS } = await import("../src/store");
+    const st = new Store(() => 0);
+    for (let id = 1; id <= 3300; id++) {
+      const e = { id, type: id % 2 ? "alert.raised" : "alert.cleared", mission_id: "m-1", detail: { kind: "degraded", uav_ids: [`d-${id % 1000}`] }, t_s: id / 11, stamp_ns: id };
+      st.applyEvent(e);
+      if (id % 7 === 0) st.applyEvent(e); // the feed and a gap fill overlap
+    }
+    expect(MAX_EVENTS).toBe(1000);
+    expect(st.events.length).toBe(1000);
+    expect(st.events[0].id).toBe(2301);
+    expect(st.events[999].id).toBe(3300);
+    expect(st.lastEventId).toBe(3300);
+  });
+});
