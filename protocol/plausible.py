@@ -10,7 +10,10 @@ the mission is unknown). It is rejected, with one of :data:`KINDS`, when:
   (same mission and mode), its ``t_s`` went back by more than ``time_jump_s`` on a newer ``seq``,
   or forward by more than ``time_scale x`` the stamps' advance plus ``time_jump_s``
   (DESIGN §7: ``t_s`` runs at ``time_scale`` mission seconds per wall second; an agent that catches
-  up publishes several states with one stamp, but never ahead of its clock);
+  up publishes several states with one stamp, but never ahead of its clock). A tracker forgives the
+  forward leap when the state is not ahead of the most on-time state it accepted on that clock
+  (:func:`lead_s` plus ``time_jump_s``): a receiver whose queue dropped part of a catch-up burst sees
+  such leaps under one stamp;
 * ``speed`` — it moved further than ``margin x speed_max_mps x |dt| + slack_m`` (ENU metres;
   ``dt`` in mission seconds on the same clock, else the larger of the receipt and stamp intervals
   x ``time_scale``: an assign or a start may move the clock, never the aircraft);
@@ -54,6 +57,7 @@ __all__ = [
     "PlausibilityTracker",
     "fix_of",
     "judge",
+    "lead_s",
     "limits_for",
 ]
 
@@ -172,11 +176,23 @@ class Judged(Protocol):
 
 def judge(prev: Fix, new: Fix, limits: PlausibilityLimits) -> ImplausibleKind | None:
     """Why ``new`` cannot follow the accepted ``prev`` under ``limits``, or None (module docstring)."""
-    return _judge(prev, prev.received_s, new, new.received_s, limits.bounds)
+    return _judge(prev, prev.received_s, new, new.received_s, limits.bounds, -math.inf)
 
 
-def _judge(p: Judged, p_recv: float, n: Judged, n_recv: float, b: _Bounds) -> ImplausibleKind | None:
-    """:func:`judge` on ``p`` received at ``p_recv`` and ``n`` at ``n_recv`` (s), with the limits' bounds.
+def lead_s(state: Judged, scale: float) -> float:
+    """How far ``state``'s mission clock runs ahead of its stamps: ``t_s - scale x stamp`` (mission s, up
+    to a constant of the mission's start). A sender is never ahead of its clock, only behind it when it
+    catches up, so this never exceeds its value for a state sent on time."""
+    return state.t_s - scale * (state.stamp_ns * 1e-9)
+
+
+def _judge(p: Judged, p_recv: float, n: Judged, n_recv: float, b: _Bounds, lead_max: float) -> ImplausibleKind | None:
+    """:func:`judge` on ``p`` received at ``p_recv`` and ``n`` at ``n_recv`` (s), with the limits' bounds;
+    ``lead_max``: the largest :func:`lead_s` of this UAV's accepted states on this clock (-inf: unknown).
+
+    ``t_s`` running ahead of the stamps since ``p`` is a time jump only if ``n`` is also ahead of the
+    most on-time state seen: a sender that fell behind catches up with several states under one stamp,
+    and a receiver that missed some of them (its queue full) sees ``t_s`` leap under the same stamp.
 
     Runs for every state the station and the agents receive (twice per state on the station's side):
     written for CPython's speed (locals, no calls), one expression per rule of the
@@ -193,7 +209,10 @@ def _judge(p: Judged, p_recv: float, n: Judged, n_recv: float, b: _Bounds) -> Im
     same_clock = n.mission_id == p.mission_id and n.mode == p.mode
     if same_clock:
         dt = n.t_s - p.t_s
-        if (newer and dt < -time_jump_s) or dt > scale * (d_stamp if d_stamp > 0.0 else 0.0) + time_jump_s:
+        if (newer and dt < -time_jump_s) or (
+            dt > scale * (d_stamp if d_stamp > 0.0 else 0.0) + time_jump_s
+            and n.t_s - scale * (n.stamp_ns * 1e-9) > lead_max + time_jump_s
+        ):
             return "time_jump"
         dt_abs = dt if dt >= 0.0 else -dt
     else:  # the stamps are bounded by the receipt clock above: a liar gains stamp_jump_s at most
@@ -219,6 +238,24 @@ class _Track:
     candidate: Judged | None = None
     candidate_s: float = 0.0
     run: int = 0
+    lead_max: float = -math.inf
+    """The largest :func:`lead_s` of the accepted states on ``accepted``'s clock, at ``lead_scale``."""
+    lead_scale: float = math.nan
+
+    def lead(self, scale: float) -> float:
+        """:attr:`lead_max` if it was taken at this time scale, else -inf (the judge then compares pairs)."""
+        return self.lead_max if self.lead_scale == scale else -math.inf
+
+    def follow(self, state: Judged, received_s: float, scale: float) -> None:
+        """``state`` (accepted, newer) becomes the baseline; the lead follows it on the same clock."""
+        prev = self.accepted
+        lead = state.t_s - scale * (state.stamp_ns * 1e-9)
+        if self.lead_scale == scale and state.mission_id == prev.mission_id and state.mode == prev.mode:
+            if lead > self.lead_max:
+                self.lead_max = lead
+        else:
+            self.lead_max, self.lead_scale = lead, scale
+        self.accepted, self.accepted_s = state, received_s
 
 
 @dataclass
@@ -240,31 +277,34 @@ class PlausibilityTracker:
     ) -> ImplausibleKind | None:
         """:meth:`check` of ``state`` itself (a :class:`~protocol.messages.UavState`, kept as the baseline:
         states are immutable), received at ``received_s``."""
+        b = limits.bounds
+        scale = b[2]
         tr = self._tracks.get(uav_id)
         if tr is None:
-            self._tracks[uav_id] = _Track(state, received_s)
+            self._tracks[uav_id] = _Track(state, received_s, lead_max=lead_s(state, scale), lead_scale=scale)
             return None
         prev = tr.accepted
-        b = limits.bounds
-        kind = _judge(prev, tr.accepted_s, state, received_s, b)
+        kind = _judge(prev, tr.accepted_s, state, received_s, b, tr.lead(scale))
         if kind is None:
             if state.seq > prev.seq:
-                tr.accepted, tr.accepted_s = state, received_s
+                tr.follow(state, received_s, scale)
             if tr.candidate is not None:
                 tr.candidate, tr.run = None, 0
             return None
         silent = received_s - tr.accepted_s >= limits.restart_silence_s
         if silent and state.seq < prev.seq:
-            self._adopt(tr, state, received_s)
+            self._adopt(tr, state, received_s, scale)
             return None
         cand = tr.candidate
         follows = (
-            cand is not None and state.seq > cand.seq and _judge(cand, tr.candidate_s, state, received_s, b) is None
+            cand is not None
+            and state.seq > cand.seq
+            and _judge(cand, tr.candidate_s, state, received_s, b, -math.inf) is None
         )
         tr.run = tr.run + 1 if follows else 1
         tr.candidate, tr.candidate_s = state, received_s
         if silent and tr.run >= limits.restart_run:
-            self._adopt(tr, state, received_s)
+            self._adopt(tr, state, received_s, scale)
             return None
         self.quarantined[kind] += 1
         return kind
@@ -286,10 +326,10 @@ class PlausibilityTracker:
             lim = limits.get(st.mission_id, default)
             tr = tracks.get(st.uav_id)
             if tr is not None and tr.candidate is None:
-                prev = tr.accepted
-                if _judge(prev, tr.accepted_s, st, received_s, lim.bounds) is None:
-                    if st.seq > prev.seq:
-                        tr.accepted, tr.accepted_s = st, received_s
+                b = lim.bounds
+                if _judge(tr.accepted, tr.accepted_s, st, received_s, b, tr.lead(b[2])) is None:
+                    if st.seq > tr.accepted.seq:
+                        tr.follow(st, received_s, b[2])
                     continue
             kind = self.check_state(st.uav_id, st, received_s, lim)
             if kind is not None:
@@ -306,11 +346,13 @@ class PlausibilityTracker:
         tr = self._tracks.get(uav_id)
         if tr is None:
             self._tracks[uav_id] = _Track(state, received_s)
-        else:
+        else:  # its lead is taken again at the next judged state (no limits here)
             tr.accepted, tr.accepted_s, tr.candidate, tr.run = state, received_s, None, 0
+            tr.lead_max, tr.lead_scale = -math.inf, math.nan
 
-    def _adopt(self, tr: _Track, state: Judged, received_s: float) -> None:
+    def _adopt(self, tr: _Track, state: Judged, received_s: float, scale: float) -> None:
         tr.accepted, tr.accepted_s, tr.candidate, tr.run = state, received_s, None, 0
+        tr.lead_max, tr.lead_scale = lead_s(state, scale), scale
         self.restarts += 1
 
     def forget(self, uav_id: str) -> None:

@@ -198,3 +198,26 @@ def test_fix_of_reads_a_wire_state() -> None:
         airspeed_mps=20.0, turn_rate_radps=0.0, vx_mps=20.0, vy_mps=0.0, mode="tracking", mission_id="m1",
     )  # fmt: skip
     assert fix_of(st, 3.0) == Fix(7, 1.5, STAMP0, 1.0, 2.0, 0.5, "m1", "tracking", 3.0)
+
+
+def test_a_catch_up_burst_seen_in_part_is_not_a_time_jump_but_running_ahead_of_the_clock_is() -> None:
+    """At 20x a host that fell 1 s behind publishes its missed states under one stamp; a receiver whose
+    queue dropped most of them sees t_s leap 5 mission s between two states of that stamp. The pair alone
+    looks like a time jump; the track knows the sender was on time before, so the leap is only catching
+    up. A state ahead of the sender's clock (its t_s beyond where its stamps put it) stays a time jump."""
+    lim20 = limits_for(airspeed_max_mps=30.0, turn_rate_max_radps=0.3, time_scale=20.0)
+    tr = PlausibilityTracker()
+    # on time: a state every 0.1 mission s = 5 ms of stamps, flying 20 m/s east (0.1 m per state)
+    for k in range(200):
+        t = 0.1 * k
+        assert tr.check("uav-1", fix(k, t, 300.0 + 2.0 * t, stamp_s=t / 20.0, received_s=t / 20.0), lim20) is None
+    # the host stalls 1 s of wall (20 mission s); then states k = 200..399 all stamped at its wake-up
+    wake = 1.995
+    seen = [200, 250, 300, 350, 399]  # what the receiver's queue kept
+    burst = [fix(k, 0.1 * k, 300.0 + 0.2 * k, stamp_s=wake, received_s=wake + 0.01) for k in seen]
+    assert judge(burst[1], burst[2], lim20) == "time_jump"  # a pair of them alone: t_s +5 s under one stamp
+    assert [tr.check("uav-1", f, lim20) for f in burst] == [None] * len(seen)
+    # a liar on the same key: the next seq, stamped at once, but its clock 30 mission s ahead of the sender's
+    liar = fix(400, 0.1 * 399 + 30.0, 300.0 + 0.2 * 399, stamp_s=wake, received_s=wake + 0.02)
+    assert tr.check("uav-1", liar, lim20) == "time_jump"
+    assert tr.quarantined == {"time_jump": 1}
