@@ -94,8 +94,6 @@ class JudgingWorker(Protocol):
 class WorkerGate:
     """The station's view of the gate its storage worker runs (module docstring); thread-safe."""
 
-    enabled = True
-
     def __init__(self, worker: JudgingWorker, local: StateGate | None = None) -> None:
         self._worker = worker
         self.local = local if local is not None else StateGate()
