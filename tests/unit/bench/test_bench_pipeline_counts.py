@@ -4,27 +4,9 @@ machine's calibration (bench/calibrate.py)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from types import ModuleType
 
 import pytest
-
-BENCH = Path(__file__).resolve().parents[3] / "bench"
-
-
-@pytest.fixture(scope="module")
-def pipeline() -> ModuleType:
-    sys.path.insert(0, str(BENCH))  # the bench scripts import their neighbours (calibrate) by name
-    try:
-        spec = importlib.util.spec_from_file_location("bench_pipeline", BENCH / "pipeline.py")
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-    finally:
-        sys.path.remove(str(BENCH))
 
 
 def test_a_missing_count_fails_and_names_every_process_without_one(pipeline: ModuleType) -> None:
@@ -57,11 +39,6 @@ def test_the_full_mode_target_needs_zero_missed_ticks_and_a_p99_within_100_ms(pi
     assert not pipeline.meets(_full_row(lost=1))
 
 
-def test_the_calibration_is_a_positive_time_of_both_loops() -> None:
-    sys.path.insert(0, str(BENCH))
-    try:
-        from calibrate import calibration
-    finally:
-        sys.path.remove(str(BENCH))
-    c = calibration()
+def test_the_calibration_is_a_positive_time_of_both_loops(calibrate: ModuleType) -> None:
+    c = calibrate.calibration()
     assert c["python_1M_sqrt_loop_ms"] > 0 and c["numpy_200x_sin_100k_ms"] > 0 and c["load_average_1min"] >= 0

@@ -3,28 +3,10 @@ and its storage worker only, and a run that lost, dropped or quarantined a genui
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import pytest
-
-BENCH = Path(__file__).resolve().parents[3] / "bench"
-
-
-@pytest.fixture(scope="module")
-def trust() -> ModuleType:
-    sys.path.insert(0, str(BENCH))  # trust.py imports its neighbours (calibrate, pipeline) by name
-    try:
-        spec = importlib.util.spec_from_file_location("bench_trust", BENCH / "trust.py")
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-    finally:
-        sys.path.remove(str(BENCH))
 
 
 def row(**over: Any) -> dict[str, Any]:
