@@ -20,6 +20,7 @@ import { el, guard, setText } from "./dom";
 import type { WorkerIn, WorkerOut } from "./feed/frames";
 import { ColumnMemo } from "./feed/memo";
 import type { FeedStatus } from "./feed/ws";
+import { FrameJobs } from "./framejobs";
 import { MapView } from "./map";
 import { EventsPanel } from "./panels/events";
 import { GraphPanel } from "./panels/graph";
@@ -399,17 +400,12 @@ async function pollReady(): Promise<void> {
 setInterval(() => void pollReady(), 3000);
 void pollReady();
 
-let lastSlow = 0;
-let lastCharts = 0;
-let chartTurn = 0;
-let lastHidden = 0;
+const jobs = new FrameJobs(charts.count);
 
 /** The panels, header pills and status words (four times a second). */
 function slowWork(now: number): void {
-  lastSlow = now;
   // A hidden panel is brought up to date every 2 s only (route() redraws it when shown).
-  const hiddenToo = now - lastHidden > 2000;
-  if (hiddenToo) lastHidden = now;
+  const hiddenToo = jobs.hiddenDue(now);
   if (tab === "fleet" || hiddenToo) table.refresh(mission);
   if (tab === "events" || hiddenToo) events.render();
   if (tab === "graph" && mission) polar.draw(store, mission.architecture, ((mission.uavs[0]?.spacing_deg ?? 90) * Math.PI) / 180);
@@ -434,25 +430,18 @@ function slowWork(now: number): void {
   setText($("convergence"), convergenceWords());
 }
 
-function nextChart(now: number): void {
-  if (chartTurn === 0) lastCharts = now;
-  charts.updateOne(chartTurn, store, mission?.spec ?? null, [...table.selected]);
-  chartTurn = (chartTurn + 1) % charts.count;
-}
-
 /**
- * One animation frame. At most one heavy job per frame — the map's redraw (a state frame or the
- * view changed), else the panels (every 250 ms), else one of the five charts (each every 500 ms)
- * — so a state frame's work is spread over the next frames instead of one long frame (issue 14:
- * p95 frame time). A job kept waiting a whole second runs anyway (a map redrawn every frame while
- * the view is dragged must not starve the panels).
+ * One animation frame: the map's redraw (a state frame or the view changed), and at most one other
+ * heavy job (FrameJobs), so a state frame's work is spread over the next frames instead of one long
+ * frame (issue 14: p95 frame time).
  */
 function frame(now: number): void {
   replay.tick(now);
   const drew = map.draw(now);
   follow.checked = map.follow;
-  if (now - lastSlow > (drew ? 1000 : 250)) slowWork(now);
-  else if ((!drew && (chartTurn > 0 || now - lastCharts > 500)) || now - lastCharts > 1000) nextChart(now);
+  const job = jobs.next(now, drew);
+  if (job === "panels") slowWork(now);
+  else if (job === "chart") charts.updateOne(jobs.takeChart(), store, mission?.spec ?? null, [...table.selected]);
   requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
