@@ -14,7 +14,9 @@ the file's values when given. Without a file, a peer listens on ``tcp/127.0.0.1:
 router on ``tcp/127.0.0.1:7447`` (loopback only; Zenoh's own default is every interface).
 Multicast scouting is off unless asked for (argument) or enabled by the config file. A router
 closes a link whose transmit queue stays full for :data:`ROUTER_WAIT_BEFORE_CLOSE_US` (0.5 s)
-instead of Zenoh's 5 s (:func:`build_config`, docs/wire.md §5).
+instead of Zenoh's 5 s (:func:`build_config`, docs/wire.md §5). A router that scouts nothing
+(multicast off, no ``connect``) opens without Zenoh's 0.5 s scouting wait
+(:data:`LONE_ROUTER_SCOUTING_DELAY_MS`).
 
 The bus is authenticated by default (docs/operations.md, "Bus security"): ``credentials`` (a
 file of :mod:`protocol.bus_auth`, 0600) adds the user, password, ZID and, for a listener, the
@@ -23,7 +25,7 @@ the explicit opt-out; a session without either is refused with one line.
 
 Zenoh 1.x API used: ``zenoh.Config()`` / ``zenoh.Config.from_file(path)`` then
 ``Config.insert_json5(key, json5_text)`` with keys ``mode``, ``connect/endpoints``,
-``listen/endpoints``, ``scouting/multicast/enabled``,
+``listen/endpoints``, ``scouting/multicast/enabled``, ``scouting/delay`` (ms),
 ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (µs); ``zenoh.open(config)``.
 """
 
@@ -45,9 +47,11 @@ __all__ = [
     "CREDENTIALS_ENV",
     "DEFAULT_ROUTER_ENDPOINT",
     "DEFAULT_ROUTER_PORT",
+    "LONE_ROUTER_SCOUTING_DELAY_MS",
     "LOOPBACK_PEER_LISTEN",
     "MODES",
     "ROUTER_WAIT_BEFORE_CLOSE_US",
+    "SCOUTING_DELAY_KEY",
     "WAIT_BEFORE_CLOSE_KEY",
     "Mode",
     "add_zenoh_arguments",
@@ -88,6 +92,13 @@ RECONNECT_RETRY: Final = {"period_init_ms": 250, "period_max_ms": 1000, "period_
 WAIT_BEFORE_CLOSE_KEY: Final = "transport/link/tx/queue/congestion_control/block/wait_before_close"
 """Zenoh 1.10's longest wait (µs) for room in a link's transmit queue when pushing a BLOCK message;
 when it runs out the link's transport is closed (Zenoh's default 5 000 000)."""
+SCOUTING_DELAY_KEY: Final = "scouting/delay"
+"""How long (ms) ``zenoh.open`` of a peer or a router waits for what scouting finds before it returns
+(Zenoh 1.10: 500 ms, also with multicast scouting off)."""
+LONE_ROUTER_SCOUTING_DELAY_MS: Final = 0
+"""The :data:`SCOUTING_DELAY_KEY` of a router that scouts nothing (multicast off, no ``connect``
+endpoints; unless its config file sets one): its listeners are up when ``open`` returns, so the
+wait was 0.5 s of every ground station's and ``skyring router``'s start for nothing."""
 ROUTER_WAIT_BEFORE_CLOSE_US: Final = 500_000
 """A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.5 s, not Zenoh's 5 s.
 
@@ -280,7 +291,8 @@ def build_config(
     listen on loopback (module docstring). ``multicast_scouting``: True or False forces it; None
     (default) means off unless the config file enables it. A router's ``wait_before_close`` is
     :data:`ROUTER_WAIT_BEFORE_CLOSE_US` unless the config file sets a value other than Zenoh's
-    default. ``credentials``: a :mod:`protocol.bus_auth` file (0600) applied last; ``acl_file``
+    default; a router that scouts nothing opens at once (:data:`LONE_ROUTER_SCOUTING_DELAY_MS`).
+    ``credentials``: a :mod:`protocol.bus_auth` file (0600) applied last; ``acl_file``
     replaces its access-control list; ``own_zid=False`` leaves the file's ZID out (a second session
     on the same identity, such as the station's storage worker). A client takes only the user and
     password (it accepts no links). Raises ValueError for a bad mode or endpoint, a config file
@@ -318,6 +330,13 @@ def build_config(
         from_file = json.loads(config.get_json("scouting/multicast/enabled"))
         multicast_scouting = bool(from_file) if from_file is not None else False
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if (
+        effective_mode == "router" and not multicast_scouting
+        and not json.loads(config.get_json("connect/endpoints"))
+        and json.loads(config.get_json(SCOUTING_DELAY_KEY)) is None
+    ):  # fmt: skip
+        # nothing to scout for: Zenoh's open would only sleep (issue 16 target 6, start-up)
+        config.insert_json5(SCOUTING_DELAY_KEY, json.dumps(LONE_ROUTER_SCOUTING_DELAY_MS))
     if credentials is not None:
         from protocol.bus_auth import apply_credentials, load_credentials
 

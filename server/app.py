@@ -36,6 +36,7 @@ from server.api.routes.session import router as session_router
 from server.api.routes.tokens import router as tokens_router
 from server.api.routes.uavs import router as uavs_router
 from server.api.routes.ws import router as ws_router
+from server.early import EarlyStart
 from server.settings import Settings, load_settings
 from server.station import Station
 
@@ -60,15 +61,18 @@ def server_version() -> str:
         return "0.0.0+unknown"
 
 
-def create_app(settings: Settings | None = None, *, web_dir: Path | None = None) -> FastAPI:
-    """A ground-station app for ``settings`` (default: from the environment, validated now)."""
+def create_app(
+    settings: Settings | None = None, *, web_dir: Path | None = None, early: EarlyStart | None = None
+) -> FastAPI:
+    """A ground-station app for ``settings`` (default: from the environment, validated now); ``early``:
+    the bus credentials and held storage worker ``skyring serve`` started already (:mod:`server.early`)."""
     cfg = settings if settings is not None else load_settings()
     version = server_version()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         logredact.install()  # uvicorn has set its handlers up by now: no token in any log line
-        station = Station(cfg, version=version)
+        station = Station(cfg, version=version, early=early)
         try:
             await asyncio.to_thread(station.start)
         except BaseException:

@@ -64,6 +64,7 @@ from protocol.zenoh_config import build_config
 from server.api.auth import Authenticator
 from server.bus.credentials import BusAuth, resolve_bus_auth
 from server.bus.zenoh_bus import ZenohBus
+from server.early import EarlyStart
 from server.fleet.commands import CommandPolicy
 from server.fleet.inbox import BusInbox
 from server.fleet.registry import FleetRegistry
@@ -72,7 +73,7 @@ from server.formation.persist import MissionPersister
 from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker
 from server.hub.fanout import Hub
-from server.ingest.source import IngestSource, open_ingest
+from server.ingest.source import IngestSource, open_ingest, spawn_ingest
 from server.ingest.states import LiveBuffer
 from server.live.targets import TargetTracks
 from server.services import Services, build_services
@@ -101,8 +102,17 @@ def _announce(text: str) -> None:
 class Station:
     """The ground station's runtime (module docstring). :meth:`start` then :meth:`stop`, once."""
 
-    def __init__(self, settings: Settings, *, version: str, announce: Callable[[str], None] = _announce) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        version: str,
+        announce: Callable[[str], None] = _announce,
+        early: EarlyStart | None = None,
+    ) -> None:
         self.settings = settings
+        self._early = early
+        """What ``skyring serve`` started before importing the station (:mod:`server.early`), taken by start()."""
         self.version = version
         self.keys = Keys(settings.key_prefix)
         self._announce = announce
@@ -126,14 +136,26 @@ class Station:
         """Open everything (blocking; the lifespan runs it in a thread). Raises on a failed part."""
         s = self.settings
         self.started_ns = time.time_ns()
-        upgrade(s.database_url)
-        self.engine = make_engine(s.database_url)
-        self.bus_auth = resolve_bus_auth(s)
-        config = self._zenoh_config()
-        self.session = zenoh.open(config)
-        self.ingest: IngestSource = open_ingest(
-            s, self.engine, self.session, self.keys, bus_auth=self.bus_auth
-        )  # early: the worker starts
+        taken = self._early.take() if self._early is not None else None
+        if taken is not None:  # skyring serve spawned the worker before importing the station
+            self.bus_auth, spawned = taken
+        else:
+            self.bus_auth = resolve_bus_auth(s)
+            # first the storage worker, held: its imports (~1 s) run on the other core while this process
+            # migrates the store and opens the router; released by open_ingest (issue 16 target 6)
+            spawned = spawn_ingest(s, self.keys, bus_auth=self.bus_auth)
+        try:
+            upgrade(s.database_url)
+            self.engine = make_engine(s.database_url)
+            config = self._zenoh_config()
+            self.session = zenoh.open(config)
+            self.ingest: IngestSource = open_ingest(
+                s, self.engine, self.session, self.keys, bus_auth=self.bus_auth, spawned=spawned
+            )
+        except BaseException:
+            if spawned is not None:
+                spawned.close()  # the held worker exits, having opened nothing
+            raise
         self.auth = Authenticator(self.engine, enabled=s.auth_enabled)
         secret = s.admin_token.get_secret_value() if s.admin_token is not None else None
         created = self.auth.bootstrap_admin(secret)

@@ -12,9 +12,13 @@ import argparse
 import logging
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from skyring.runtime import fail
+
+if TYPE_CHECKING:  # the station's modules are imported only once the worker is spawned (server.early)
+    from server.early import EarlyStart
+    from server.settings import Settings
 
 
 def add_parser(sub: Any, name: str) -> None:
@@ -90,11 +94,24 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
+    from server.early import start_early
+
+    try:  # the storage worker first, held: it imports while this process does (issue 16 target 6)
+        early = start_early(settings)
+    except ValueError as e:
+        return fail("serve", str(e))
+    try:
+        return _serve(args, settings, early)
+    finally:
+        early.close()  # a no-op once the station took them over
+
+
+def _serve(args: argparse.Namespace, settings: Settings, early: EarlyStart) -> int:
     import uvicorn
 
     from server.app import create_app
 
-    app = create_app(settings)
+    app = create_app(settings, early=early)
     config = uvicorn.Config(
         app,
         host=settings.host,

@@ -6,7 +6,8 @@ inbox and the live buffer register on the bus as on any other. An :class:`Ingest
 source plus what the station asks about storage: :meth:`~IngestSource.counters` (``/metrics``),
 :meth:`~IngestSource.health` (``/readyz``, whether silence means anything), :meth:`~IngestSource.poll`
 (restart what died), :meth:`~IngestSource.listening` (hear the fleet at once, for restart recovery)
-and :meth:`~IngestSource.close`. Two kinds, chosen by :func:`open_ingest`:
+and :meth:`~IngestSource.close`. Two kinds, chosen by :func:`open_ingest` (the worker spawned
+earlier, held, by :func:`spawn_ingest`):
 
 * :class:`RelayedIngest` (default, ``SKYRING_INGEST_PROCESS``): the storage worker process
   (:class:`~server.ingest.storage_process.StorageProcess`) subscribes, decodes, counts and stores
@@ -45,7 +46,7 @@ from server.ingest.storage_process import StorageProcess, router_endpoint_for, t
 from server.settings import Settings
 from server.store import TelemetryWriter
 
-__all__ = ["IngestHealth", "IngestSource", "LocalIngest", "RelayedIngest", "open_ingest"]
+__all__ = ["IngestHealth", "IngestSource", "LocalIngest", "RelayedIngest", "open_ingest", "spawn_ingest"]
 
 log = logging.getLogger("skyring.server.ingest")
 
@@ -153,16 +154,18 @@ class RelayedIngest:
     """States relayed by the storage worker, delivered in the batches they arrive in (module docstring).
 
     Takes over ``storage`` (not started yet; its ``on_states`` must be unset) and its lifetime:
-    :meth:`close` stops it. ``session`` and ``keys`` serve :meth:`listening` only; bad payloads
+    :meth:`close` stops it. ``session`` (or one given later to :meth:`bind`) and ``keys`` serve
+    :meth:`listening` only; bad payloads
     heard then are counted in :attr:`malformed` (the worker counts them too, for ``/metrics``)."""
 
-    def __init__(self, storage: StorageProcess, session: zenoh.Session, keys: Keys) -> None:
+    def __init__(self, storage: StorageProcess, session: zenoh.Session | None, keys: Keys) -> None:
         if storage.on_states is not None:
             raise ValueError("the storage process relays its states to another consumer already")
         self.storage = storage
         self.gate: WorkerGate = WorkerGate(storage)  # the worker relays only what it admitted
         self.malformed = MalformedCounter()
         self._session = session
+        """None until :meth:`bind` (a worker spawned before the station's session opened)."""
         self._keys = keys
         self._callbacks = StateCallbacks()
         storage.on_states = self._callbacks.deliver
@@ -193,11 +196,17 @@ class RelayedIngest:
     def poll(self) -> None:
         self.storage.check()
 
+    def bind(self, session: zenoh.Session) -> None:
+        """The station's session, for :meth:`listening` (the worker was spawned before it opened)."""
+        self._session = session
+
     @contextlib.contextmanager
     def listening(self) -> Iterator[None]:
         """A state subscriber of this process for the duration of the block, delivering as the
         relay does (each sample then also comes through the relay once it feeds: both consumers
         of the station keep only the newest state per UAV)."""
+        if self._session is None:
+            raise RuntimeError("no Zenoh session to listen with yet (bind() one)")
         with ZenohStates(self._session, self._keys, self.malformed) as direct:
             gated = GatedStates(direct, self.gate.local)  # judged here, as the worker judges what it relays
             try:
@@ -210,30 +219,60 @@ class RelayedIngest:
         self.storage.stop()
 
 
+def _uses_worker(settings: Settings) -> tuple[bool, str | None]:
+    """Whether the settings store telemetry in the storage worker, and the embedded router's endpoint."""
+    s = settings
+    endpoint = router_endpoint_for(s.zenoh_listen) if s.embedded_router else None
+    return s.ingest_process and (endpoint is not None or not s.embedded_router), endpoint
+
+
+def spawn_ingest(settings: Settings, keys: Keys, *, bus_auth: BusAuth | None = None) -> RelayedIngest | None:
+    """The first half of opening the ingest, before the store is migrated (issue 16 target 6): the
+    storage worker the settings ask for, spawned *held* (:meth:`StorageProcess.start`) so that its
+    imports run on the other core while the station migrates the store and opens its session;
+    :func:`open_ingest` releases it. None when telemetry is stored in this process."""
+    s = settings
+    uses_worker, endpoint = _uses_worker(s)
+    if not uses_worker:
+        return None
+    storage = StorageProcess(
+        database_url=s.database_url,
+        prefix=keys.prefix,
+        connect=[endpoint] if endpoint is not None else s.zenoh_connect,
+        zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
+        credentials=bus_auth.storage if bus_auth is not None else None,
+        own_zid=bus_auth.storage_own_zid if bus_auth is not None else True,
+        batch_size=s.writer_batch_size,
+        max_delay_s=s.writer_max_delay_s,
+        queue_size=s.writer_queue_size,
+        gate=s.plausibility_gate,
+    )
+    relayed = RelayedIngest(storage, None, keys)
+    storage.start(wait=False, hold=True)
+    return relayed
+
+
 def open_ingest(
-    settings: Settings, engine: Engine, session: zenoh.Session, keys: Keys, *, bus_auth: BusAuth | None = None
+    settings: Settings,
+    engine: Engine,
+    session: zenoh.Session,
+    keys: Keys,
+    *,
+    bus_auth: BusAuth | None = None,
+    spawned: RelayedIngest | None = None,
 ) -> IngestSource:
     """The ingest ``settings`` ask for, started: the storage worker (connected to the embedded
     router or to ``SKYRING_ZENOH_CONNECT``), or storage in this process when the worker is off
-    or cannot find the router (a port chosen by the OS)."""
+    or cannot find the router (a port chosen by the OS). ``spawned``: the worker
+    :func:`spawn_ingest` started held (released now that the store is migrated and ``session``,
+    the embedded router, listens); without it the worker is spawned here."""
     s = settings
-    endpoint = router_endpoint_for(s.zenoh_listen) if s.embedded_router else None
-    if s.ingest_process and (endpoint is not None or not s.embedded_router):
-        storage = StorageProcess(
-            database_url=s.database_url,
-            prefix=keys.prefix,
-            connect=[endpoint] if endpoint is not None else s.zenoh_connect,
-            zenoh_config=s.zenoh_config_file if not s.embedded_router else None,
-            credentials=bus_auth.storage if bus_auth is not None else None,
-            own_zid=bus_auth.storage_own_zid if bus_auth is not None else True,
-            batch_size=s.writer_batch_size,
-            max_delay_s=s.writer_max_delay_s,
-            queue_size=s.writer_queue_size,
-            gate=s.plausibility_gate,
-        )
-        relayed = RelayedIngest(storage, session, keys)
-        storage.start(wait=False)  # its imports take ~1 s: the station goes on starting meanwhile
-        return relayed
+    if spawned is None:
+        spawned = spawn_ingest(s, keys, bus_auth=bus_auth)
+    if spawned is not None:
+        spawned.bind(session)
+        spawned.storage.release()  # its imports take ~1 s: the station went on starting meanwhile
+        return spawned
     if s.ingest_process:
         log.warning("the router's port is chosen by the OS: telemetry is stored in this process")
     writer = TelemetryWriter(

@@ -18,6 +18,7 @@ tells it the followed missions' limits (and tells a restarted worker again), and
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -148,30 +149,45 @@ class StorageProcess:
         self._limits_line: bytes | None = None
         """The newest limits sent (None: none yet; the worker judges with the fleet's)."""
         self._notes: dict[str, tuple[int, ImplausibleKind]] = {}
+        self._hold_w: int | None = None
+        """The write end of a held worker's hold pipe (None: not held)."""
 
     # -- lifetime ---------------------------------------------------------------------------
-    def start(self, timeout_s: float = 30.0, *, wait: bool = True) -> None:
+    def start(self, timeout_s: float = 30.0, *, wait: bool = True, hold: bool = False) -> None:
         """Start the worker; with ``wait``, until its subscriber is declared (RuntimeError if it is not).
 
         Without ``wait`` it returns at once (the ground station's start is not delayed by the
-        worker's imports); :attr:`ready` tells when samples are being stored."""
+        worker's imports); :attr:`ready` tells when samples are being stored. With ``hold`` (no
+        ``wait``) the worker does its imports, then waits for :meth:`release` before it opens the
+        store and the bus: spawned before the store is migrated, its imports overlap the station's
+        start (issue 16 target 6)."""
+        if hold and wait:
+            raise ValueError("a held worker cannot be waited for: release() it, then wait for ready")
         self._ready.clear()
         argv = list(self.argv)
-        pass_fds: tuple[int, ...] = ()
-        relay_r = relay_w = None
+        pass_fds: list[int] = []
+        relay_r = relay_w = hold_r = hold_w = None
         if self.on_states is not None:
             relay_r, relay_w = os.pipe()  # the worker's RelaySender widens it
             argv += ["--relay-fd", str(relay_w)]
-            pass_fds = (relay_w,)
+            pass_fds.append(relay_w)
+        if hold:
+            hold_r, hold_w = os.pipe()
+            argv += ["--hold-fd", str(hold_r)]
+            pass_fds.append(hold_r)
         try:
             proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=pass_fds)
         except BaseException:
-            if relay_r is not None:
-                os.close(relay_r)
+            for fd in (relay_r, hold_w):
+                if fd is not None:
+                    os.close(fd)
             raise
         finally:
-            if relay_w is not None:
-                os.close(relay_w)  # the child holds it now: its exit ends our reading
+            for fd in (relay_w, hold_r):
+                if fd is not None:
+                    os.close(fd)  # the child holds them now: its exit ends our reading
+        self._close_hold()
+        self._hold_w = hold_w
         assert proc.stdout is not None
         reader = threading.Thread(target=self._read, args=(proc.stdout,), name="skyring-storage-reports", daemon=True)
         with self._lock:
@@ -196,6 +212,28 @@ class StorageProcess:
                 proc.kill()
                 raise RuntimeError(f"the storage worker was not ready after {timeout_s:g} s")
 
+    @property
+    def held(self) -> bool:
+        """The worker was started with ``hold`` and not released yet."""
+        return self._hold_w is not None
+
+    def release(self) -> None:
+        """Let a held worker open the store and the bus (a no-op if it is not held)."""
+        fd, self._hold_w = self._hold_w, None
+        if fd is None:
+            return
+        try:
+            os.write(fd, b"\n")
+        except OSError:  # it died while held: check() restarts it
+            log.warning("the held storage worker could not be released (it exited)")
+        finally:
+            os.close(fd)
+
+    def _close_hold(self) -> None:
+        fd, self._hold_w = self._hold_w, None
+        if fd is not None:
+            os.close(fd)  # a held worker reads the end of the pipe and exits with status 0
+
     def check(self) -> bool:
         """Restart the worker if it died (call it periodically); True when it was restarted."""
         with self._lock:
@@ -219,8 +257,13 @@ class StorageProcess:
         self._stopping = True
         with self._lock:
             proc, reader = self._proc, self._reader
+        held = self.held
+        self._close_hold()
         if proc is None:
             return
+        if held:  # it exits by itself on the closed pipe, having opened nothing
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=timeout_s)
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
             try:

@@ -28,6 +28,12 @@ is declared, then every ``--report-s`` the counters (``received``, ``decoded``, 
 Its stdin takes ``{"limits": ...}`` lines (:func:`server.ingest.gate_link.limits_line`).
 SIGTERM (or stdin closing) stops it: subscriber undeclared, queue written, a last report, exit 0.
 Errors in arguments exit 2 with one line on stderr.
+
+With ``--hold-fd N`` it does its imports and checks its arguments, then waits until a byte arrives
+on that pipe before it opens the store and the bus (issue 16 target 6): the station spawns it before
+migrating the store, so the worker's ~1 s of imports runs on the other core meanwhile, and releases
+it once the store is migrated and the router listens. The pipe closing first (the station stopping
+or gone) ends it with status 0, having opened nothing.
 """
 
 from __future__ import annotations
@@ -73,7 +79,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--channel-size", type=int, default=20_000, help="Zenoh FIFO channel capacity (samples)")
     p.add_argument("--no-gate", action="store_true", help="store every state unjudged (plausibility_gate off)")
     p.add_argument("--relay-fd", type=int, help="write the newest decoded states to this pipe (server.ingest.relay)")
+    p.add_argument("--hold-fd", type=int, help="wait for a byte on this pipe before opening the store and the bus")
     return p
+
+
+def _held(fd: int) -> bool:
+    """Wait on the hold pipe: True once released (a byte), False if it closed first (module docstring).
+    OSError for a descriptor that is not open."""
+    try:
+        return os.read(fd, 1) != b""
+    finally:
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -106,6 +123,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             credentials=args.credentials,
             own_zid=not args.no_own_zid,
         )
+    except ValueError as e:
+        sys.stderr.write(f"ingest worker: error: {e}\n")
+        return 2
+    if args.hold_fd is not None:
+        try:
+            if not _held(args.hold_fd):
+                return 0  # the station stopped before the store was ready: nothing was opened
+        except OSError as e:
+            sys.stderr.write(f"ingest worker: error: --hold-fd {args.hold_fd}: {e.strerror}\n")
+            return 2
+    try:
         engine = make_engine(args.database_url)
         writer = TelemetryWriter(
             engine, maxsize=args.queue_size, batch_size=args.batch_size, max_delay_s=args.max_delay_s

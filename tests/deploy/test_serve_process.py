@@ -92,3 +92,34 @@ def test_a_normal_stop_logs_no_error(tmp_path: Path, stop: signal.Signals) -> No
     assert errors == [] and "Traceback" not in text, text
     assert "Application shutdown complete" in text, text
     assert subprocess.run(_healthcheck(http), capture_output=True, timeout=30).returncode != 0  # down: unhealthy
+
+
+def _processes_with(needle: str) -> list[str]:
+    """Command lines of running processes that contain ``needle``."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if needle in cmdline:
+            found.append(f"{proc.name}: {cmdline}")
+    return found
+
+
+def test_a_start_that_fails_after_the_early_worker_leaves_no_worker_behind(tmp_path: Path) -> None:
+    """issue 16 target 6: ``skyring serve`` spawns its storage worker (held) before the station starts;
+    when the station then cannot start (its store unreachable), serve exits with an error and the
+    worker is gone with it, having opened nothing."""
+    http, bus, pg = free_loopback_port(), free_loopback_port(), free_loopback_port()
+    url = f"postgresql+psycopg://postgres@127.0.0.1:{pg}/skyring_nowhere_{pg}"  # nothing listens there
+    argv = ["serve", "--port", str(http), "--zenoh-listen", f"tcp/127.0.0.1:{bus}"]
+    r = subprocess.run(
+        [sys.executable, "-m", "skyring.cli", *argv],
+        env=_env(tmp_path, SKYRING_DATABASE_URL=url), capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode != 0, r.stderr
+    assert "127.0.0.1" in r.stderr and str(pg) in r.stderr, r.stderr  # the store it could not reach is named
+    assert wait_until(lambda: not _processes_with(f"skyring_nowhere_{pg}"), 30, 0.2), _processes_with(
+        f"skyring_nowhere_{pg}"
+    )

@@ -169,10 +169,60 @@ def test_the_worker_does_not_outlive_its_parent(setup: tuple[str, str, zenoh.Ses
     assert proc.wait(timeout=30) == 0
 
 
+def test_a_held_worker_waits_for_the_store_and_the_router_until_released(tmp_path: Path) -> None:
+    """issue 16 target 6: spawned before the store is migrated and before the router listens (as the
+    station spawns it), a held worker opens neither; released once both exist, it stores."""
+    port = free_loopback_port()
+    url = f"sqlite:///{tmp_path / 'store.db'}"
+    storage = StorageProcess(database_url=url, prefix="skyring", connect=[f"tcp/127.0.0.1:{port}"], max_delay_s=0.05)
+    storage.start(wait=False, hold=True)
+    try:
+        assert storage.held
+        assert not _wait(lambda: storage.ready or not storage.alive, 3.0)  # held: neither ready nor failed
+        assert not (tmp_path / "store.db").exists()  # the store was not opened
+        upgrade(url)
+        with open_router(port) as router:
+            storage.release()
+            assert not storage.held
+            assert _wait(lambda: storage.ready and storage.report_age_s() < 1.0), storage.counters()
+            pub = router.declare_publisher(Keys().uav_state("uav-1"), encoding=ENCODING,
+                                           congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+            assert _wait(lambda: has_match(pub))
+            for seq in range(50):
+                pub.put(_state("uav-1", seq))
+            assert _wait(lambda: storage.counters()["written"] == 50), storage.counters()
+            storage.stop()
+    finally:
+        storage.stop()
+    assert not storage.alive
+
+
+def test_a_held_worker_stopped_before_its_release_exits_having_opened_nothing(tmp_path: Path) -> None:
+    """The station failed to start (or stopped) before releasing it: the worker ends with status 0,
+    with no store file created and no error logged as a crash."""
+    url = f"sqlite:///{tmp_path / 'never.db'}"
+    storage = StorageProcess(database_url=url, prefix="skyring", connect=[f"tcp/127.0.0.1:{free_loopback_port()}"])
+    storage.start(wait=False, hold=True)
+    pid = storage.pid
+    assert pid is not None and storage.alive
+    storage.stop()
+    assert not storage.alive and not storage.held
+    assert storage._proc is not None and storage._proc.returncode == 0  # by itself, not by the SIGTERM
+    assert not (tmp_path / "never.db").exists()
+
+
+def test_hold_and_wait_together_are_refused(tmp_path: Path) -> None:
+    storage = StorageProcess(database_url=f"sqlite:///{tmp_path / 'x.db'}", prefix="skyring")
+    with pytest.raises(ValueError, match="held worker"):
+        storage.start(wait=True, hold=True)
+    assert not storage.alive
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [(["--report-s", "0"], "--report-s"), (["--channel-size", "0"], "--channel-size"),
-     (["--connect", "nowhere"], "endpoint"), (["--relay-fd", "987"], "--relay-fd 987")],
+     (["--connect", "nowhere"], "endpoint"), (["--relay-fd", "987"], "--relay-fd 987"),
+     (["--hold-fd", "986"], "--hold-fd 986")],
 )  # fmt: skip
 def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
     r = subprocess.run(

@@ -13,8 +13,10 @@ import zenoh
 
 from protocol.zenoh_config import (
     DEFAULT_ROUTER_ENDPOINT,
+    LONE_ROUTER_SCOUTING_DELAY_MS,
     LOOPBACK_PEER_LISTEN,
     ROUTER_WAIT_BEFORE_CLOSE_US,
+    SCOUTING_DELAY_KEY,
     WAIT_BEFORE_CLOSE_KEY,
     add_zenoh_arguments,
     build_config,
@@ -167,6 +169,34 @@ def test_a_router_config_file_may_set_its_own_wait_before_close(tmp_path: Path) 
     assert _get(build_config(config_file=path), WAIT_BEFORE_CLOSE_KEY) == 2_000_000
     plain = _write(tmp_path, '{mode: "router"}', name="plain.json5")
     assert _get(build_config(config_file=plain), WAIT_BEFORE_CLOSE_KEY) == ROUTER_WAIT_BEFORE_CLOSE_US
+
+
+def test_a_router_that_scouts_nothing_opens_without_zenohs_scouting_wait(tmp_path: Path) -> None:
+    """issue 16 target 6: Zenoh's open sleeps its scouting delay (500 ms) even with multicast off."""
+    assert _get(zenoh.Config(), SCOUTING_DELAY_KEY) is None  # Zenoh's built-in 500 ms applies
+    assert LONE_ROUTER_SCOUTING_DELAY_MS == 0
+    assert _get(build_config(mode="router"), SCOUTING_DELAY_KEY) == 0
+    # anything to wait for keeps Zenoh's wait: routers to connect to, multicast scouting, peers
+    assert _get(build_config(mode="router", connect=["tcp/127.0.0.1:7448"]), SCOUTING_DELAY_KEY) is None
+    assert _get(build_config(mode="router", multicast_scouting=True), SCOUTING_DELAY_KEY) is None
+    assert _get(build_config(mode="peer"), SCOUTING_DELAY_KEY) is None
+    assert _get(build_config(mode="client", connect=["tcp/127.0.0.1:7447"]), SCOUTING_DELAY_KEY) is None
+    path = _write(tmp_path, '{mode: "router", scouting: {delay: 250}}')  # a file's own value is kept
+    assert _get(build_config(config_file=path), SCOUTING_DELAY_KEY) == 250
+
+
+def test_a_router_opened_without_the_wait_takes_a_client_at_once() -> None:
+    """Its listener is up when open returns: a client connecting right after is linked to it."""
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    router = zenoh.open(build_config(mode="router", listen=[endpoint], multicast_scouting=False))
+    try:
+        client = zenoh.open(build_config(mode="client", connect=[endpoint]))
+        try:
+            assert [str(z) for z in client.info.routers_zid()] == [str(router.info.zid())]
+        finally:
+            client.close()  # type: ignore[no-untyped-call]
+    finally:
+        router.close()  # type: ignore[no-untyped-call]
 
 
 @pytest.mark.parametrize("name", ["router.json5", "router-auth.json5", "router-tls.json5"])

@@ -131,7 +131,14 @@ PUBLIC = {
         "subscribed",
     ],
     "server.bus.zenoh_bus": ["ZenohBus", "ZenohStates", "decode_state_sample"],
-    "server.ingest.source": ["IngestHealth", "IngestSource", "LocalIngest", "RelayedIngest", "open_ingest"],
+    "server.ingest.source": [
+        "IngestHealth",
+        "IngestSource",
+        "LocalIngest",
+        "RelayedIngest",
+        "open_ingest",
+        "spawn_ingest",
+    ],
     "server.ingest.gate_link": [
         "MAX_NOTES",
         "WorkerGate",
