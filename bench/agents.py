@@ -23,6 +23,7 @@ from typing import Any
 import zenoh
 
 from protocol import Command, CommandReply, Keys
+from protocol.command_client import AttemptFailed, CommandPolicy, deliver_all, zenoh_attempt
 from protocol.mission import MissionSpec
 from protocol.zenoh_config import build_config, free_loopback_port, open_router
 from uav_agent.swarm import Observer, plan_assignments, send_command
@@ -52,7 +53,7 @@ def ring_spec(n: int) -> MissionSpec:
     )
 
 
-def measure(n: int, window_s: float) -> dict[str, Any]:
+def measure(n: int, window_s: float, max_parallel: int | None) -> dict[str, Any]:
     port = free_loopback_port()
     router = open_router(port)
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -73,6 +74,7 @@ def measure(n: int, window_s: float) -> dict[str, Any]:
             keys.prefix,
             "--connect",
             endpoint,
+            "--insecure-bus",  # the bench's router (open_router) authenticates no one
         ],
         stdout=subprocess.DEVNULL,
         stderr=open(f"/tmp/skyring-bench-agent-{n}.log", "wb"),  # noqa: SIM115
@@ -81,19 +83,38 @@ def measure(n: int, window_s: float) -> dict[str, Any]:
     obs = Observer(session, keys)
     try:
         t_start = time.monotonic()
-        if not obs.wait_alive([f"b-{i + 1}" for i in range(n)], 300.0):
-            raise RuntimeError(f"{n} vehicles not alive")
+        ids = [f"b-{i + 1}" for i in range(n)]
+        while not obs.wait_alive(ids, 1.0):
+            if host.poll() is not None:  # a host that failed to start is a failed run, at once
+                with open(f"/tmp/skyring-bench-agent-{n}.log", "rb") as f:
+                    tail = f.read()[-2000:].decode(errors="replace")
+                raise RuntimeError(f"the agent host exited with status {host.returncode}: {tail}")
+            if time.monotonic() - t_start > 300.0:
+                raise RuntimeError(f"{n} vehicles not alive after 300 s")
         declared_s = time.monotonic() - t_start
         obs.close()  # the bench itself should not load the router with every state
         spec = ring_spec(n)
         t0 = time.monotonic()
         cmds = plan_assignments(spec, mission_id="bench", t0_ns=time.time_ns(), time_scale=1.0, target_id="t")
-        for uid, c in cmds:
-            s = Command(op="start", command_id=f"start-{uid}", stamp_ns=time.time_ns(), t_s=0.0)
-            for cmd in (c, s):
-                r = send_command(session, keys, uid, cmd, timeout_s=10.0)
-                if not (isinstance(r, CommandReply) and r.ok):
-                    raise RuntimeError(f"{cmd.op} {uid}: {r}")
+        starts = {
+            uid: Command(op="start", command_id=f"start-{uid}", stamp_ns=time.time_ns(), t_s=0.0) for uid, _ in cmds
+        }
+        if max_parallel is None:  # one command at a time, waiting for each reply
+            for uid, c in cmds:
+                for cmd in (c, starts[uid]):
+                    r = send_command(session, keys, uid, cmd, timeout_s=10.0)
+                    if not (isinstance(r, CommandReply) and r.ok):
+                        raise RuntimeError(f"{cmd.op} {uid}: {r}")
+        else:  # as the station's manager does: every assign, then every start, max_parallel at a time
+            policy = CommandPolicy(max_parallel=max_parallel)
+
+            def attempt(uid: str, cmd: Command, timeout_s: float) -> CommandReply | AttemptFailed:
+                return zenoh_attempt(session, keys, uid, cmd, timeout_s)
+
+            for batch in (dict(cmds), starts):
+                failed = {u: r for u, r in deliver_all(attempt, batch, policy).items() if not r.ok}
+                if failed:
+                    raise RuntimeError(f"{len(failed)} of {len(batch)} failed, e.g. {next(iter(failed.values()))}")
         assign_s = time.monotonic() - t0
         time.sleep(3.0)  # warm-up: neighbours' first samples, gap initialisation
         a, cpu_a, ta = stats(session, keys, "bench-host"), cpu_s(host.pid), time.monotonic()
@@ -109,6 +130,7 @@ def measure(n: int, window_s: float) -> dict[str, Any]:
             "degraded": degraded,
             "declare_s": round(declared_s, 2),
             "assign_s": round(assign_s, 2),
+            "assign_max_parallel": max_parallel,
             "window_s": round(tb - ta, 2),
             "ticks_per_s": round(ticks / (tb - ta)),
             "expected_ticks_per_s": 20 * n,
@@ -132,9 +154,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", default="100,500,1000,1500", help="comma-separated fleet sizes")
     ap.add_argument("--window", type=float, default=10.0, help="measurement window, s")
+    ap.add_argument(
+        "--max-parallel", type=int, default=CommandPolicy().max_parallel,
+        help="commands in flight at once while assigning, as the station sends them (0: one at a time)",
+    )  # fmt: skip
     args = ap.parse_args()
+    if args.max_parallel < 0:
+        ap.error(f"--max-parallel must be >= 0, got {args.max_parallel}")
     sizes = [int(s) for s in args.sizes.split(",")]
-    rows = [measure(n, args.window) for n in sizes]
+    rows = [measure(n, args.window, args.max_parallel or None) for n in sizes]
     best = max((r["vehicles"] for r in rows if r["sustained"]), default=0)
     at100 = next((r for r in rows if r["vehicles"] == 100), None)
     print(
@@ -144,7 +172,10 @@ def main() -> None:
                 "rows": rows,
                 "max_sustained_vehicles_measured": best,
                 "latency_at_100_ms": at100["latency_ms"] if at100 else None,
-                "targets": {"ge_1000_vehicles_per_host": best >= 1000},
+                "targets": {
+                    "ge_1000_vehicles_per_host": best >= 1000,
+                    "assign_1000_le_3_s": next((r["assign_s"] <= 3.0 for r in rows if r["vehicles"] == 1000), None),
+                },
                 "note": "missed ticks: controller ticks that could not run within their own period",
             },
             indent=2,
