@@ -24,7 +24,10 @@
   :class:`~server.formation.worker.ManagerWorker` thread: API operations are jobs on it
   (:class:`~server.services.jobs.ManagerJobs`), and between them a 10 Hz tick drains the inbox,
   judges links, re-plans, updates the live mission monitors (:class:`~server.services.live.LiveMetrics`),
-  persists changed missions, stores the events and refreshes the fleet snapshot the API serves;
+  persists changed missions, stores the events and refreshes the fleet snapshot the API serves.
+  The thread never waits on the fleet: operations that command it (starts, aborts, joins, fleet
+  commands, re-plans after a loss, recovery) are :class:`~server.formation.ops.OpRunner` operations
+  (:attr:`ops`) whose command batches go out on sender threads and whose answers come back as jobs;
 * the token :class:`~server.api.auth.Authenticator` (first admin token from ``SKYRING_ADMIN_TOKEN``,
   or created and announced once) and the WebSocket :class:`~server.hub.fanout.Hub`;
 * the application services the API calls (:attr:`services`, :mod:`server.services`): missions,
@@ -37,9 +40,11 @@ Restart recovery: the first job loads every stored mission, listens until every 
 running mission has been heard (through :meth:`IngestSource.listening
 <server.ingest.source.IngestSource.listening>`, since the storage worker may not relay yet; at most
 ``lost_after_s``; agents retry their router link every second,
-:data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.recover
-<server.formation.manager.FormationManager.recover>`, which continues running missions without
-re-assigning UAVs that already fly them. :attr:`recovered` turns True when that is done.
+:data:`protocol.zenoh_config.RECONNECT_RETRY`), and hands the missions to :meth:`FormationManager.take_over
+<server.formation.manager.FormationManager.take_over>`, whose reconciliations (operations, one per
+running mission) continue running missions without re-assigning UAVs that already fly them; the
+fleet watch resumes at once (a loss waits for its mission's reconciliation). :attr:`recovered`
+turns True when every reconciliation is done.
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any
 
 import zenoh
@@ -67,7 +73,7 @@ from server.bus.zenoh_bus import ZenohBus
 from server.fleet.commands import CommandPolicy
 from server.fleet.inbox import BusInbox
 from server.fleet.registry import FleetRegistry
-from server.formation.manager import FormationManager
+from server.formation.manager import FormationManager, OperationResult
 from server.formation.persist import MissionPersister
 from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker
@@ -108,6 +114,8 @@ class Station:
         self._announce = announce
         self.started_ns = 0
         self.recovered = False
+        """Recovery done: the stored missions taken over and each running one reconciled with its fleet."""
+        self._taken_over = False
         self.recovery_error: str | None = None
         self._fanout_task: asyncio.Task[None] | None = None
         self._closed = False
@@ -177,7 +185,6 @@ class Station:
             policy=CommandPolicy(timeout_s=s.command_timeout_s, attempts=s.command_attempts),
             on_event=self.events.queue,
         )
-        self.supervisor = FleetSupervisor(self.manager, self.inbox)
         self._frozen_shape: tuple[int, int, int] = (-1, -1, -1)
         self._frozen_at_s = -math.inf
         gc.freeze()  # the imports, the app and the store's metadata live as long as the station
@@ -195,6 +202,8 @@ class Station:
             publish_metrics=self.hub.publish_metrics,
             targets=self.targets,
         )
+        self.ops = self.services.jobs.ops
+        self.supervisor = FleetSupervisor(self.manager, self.inbox, run_op=self.ops.run)  # never waits on the fleet
         self.worker.start()
         self.worker.submit(self._recover)
 
@@ -242,6 +251,7 @@ class Station:
         self._closed = True
         parts: list[tuple[str, Callable[[], object]]] = [
             ("worker", lambda: self.worker.stop()),
+            ("ops", lambda: self.ops.close()),  # operations in flight fail at once: no caller hangs
             ("manager", lambda: self.manager.close()),
             ("inbox", lambda: self.inbox.close()),
             ("_live_reg", lambda: self._live_reg.cancel()),
@@ -266,16 +276,35 @@ class Station:
             expected = {u for m in missions if m.state == "running" for u in m.slot_ids}
             with self.ingest.listening():  # the storage worker may not relay states yet
                 self._listen_for(expected)
-            self.manager.recover(missions)
-            running = [m.id for m in missions if m.state == "running"]
-            if running:
-                log.info("recovered %d running mission(s): %s", len(running), ", ".join(running))
+            reconciling = [self.ops.run(mission_id, op) for mission_id, op in self.manager.take_over(missions).items()]
         except Exception as e:
-            self.recovery_error = f"{type(e).__name__}: {e}"
+            self._recovered(f"{type(e).__name__}: {e}")
             log.exception("mission recovery failed")
+            return
         finally:
-            self.recovered = True
+            self._taken_over = True  # the fleet watch goes on (a loss waits for its mission's reconciliation)
             self.services.jobs.settle()
+        if not reconciling:
+            self._recovered(None)
+            return
+        left = [len(reconciling)]
+
+        def done(f: Future[OperationResult]) -> None:  # the manager thread, or the one that stops the station
+            error = f.exception()
+            if error is not None and self.recovery_error is None:
+                self.recovery_error = f"{type(error).__name__}: {error}"
+                log.error("reconciling a mission failed: %s", self.recovery_error)
+            left[0] -= 1
+            if not left[0]:
+                log.info("recovered %d running mission(s)", len(reconciling))
+                self._recovered(self.recovery_error)
+
+        for f in reconciling:
+            f.add_done_callback(done)
+
+    def _recovered(self, error: str | None) -> None:
+        self.recovery_error = error
+        self.recovered = True
 
     def _listen_for(self, expected: set[str]) -> None:
         """Hear the fleet before recovery: until every UAV of a running mission has sent a state,
@@ -295,7 +324,7 @@ class Station:
     def _tick(self) -> None:
         self.ingest.poll()  # restarts a dead storage worker
         self.registry.set_hearing(*self._hearing())
-        if not self.recovered:
+        if not self._taken_over:
             return
         self.gate.follow((m.id, m.spec, m.time_scale) for m in self.manager.missions() if m.state in _GATED)
         self.supervisor.step()

@@ -8,7 +8,7 @@ representatives and the mission clock, and the agents fly on local information.
 
 Operations and their semantics:
 
-* :meth:`~FormationManager.start` — slot order and theta_d from
+* :meth:`~FormationManager.start_op` — slot order and theta_d from
   :func:`protocol.mission.slot_ids`; ring gaps from each UAV's *current* bearing as
   last reported (its position seen from the spec's target), else its initial bearing; the
   clock ``t0 = now + lead``. Every UAV gets an ``assign`` (retried with the same
@@ -16,20 +16,18 @@ Operations and their semantics:
   mission runs if at least one UAV acked ``start``; those are the active UAVs. UAVs that did
   not start are taken out at once with a re-plan of the others (so nobody waits for a
   neighbour that will never fly), each reported with its reason.
-* :meth:`~FormationManager.on_lost` — a lost UAV leaves the formation it flies: survivors keep
+* :meth:`~FormationManager.loss_ops` — a lost UAV leaves the formation it flies: survivors keep
   their relative slot order (:func:`sim_core.formation.without`), the chain is re-linked, the
   ring closes over the gap, theta_d = 2 pi / (n - 1), ring gaps from the survivors' current
   bearings. Survivors whose slot, neighbours or spacing changed get a new ``assign`` (same
   mission and clock: agents keep tracking, docs/agents.md). The spec sent lists exactly the
   remaining UAVs, in slot order (:meth:`FormationManager.spec_for`). Losing the last UAV
   aborts the mission.
-* :meth:`~FormationManager.join` — the UAV is placed by its current bearing
-  (:func:`sim_core.formation.insert_by_bearing`); it is assigned first (if it does not ack,
-  nothing else changes), then the members whose plan changed, then it is started.
-* :meth:`~FormationManager.abort` / :meth:`~FormationManager.complete` — ``abort`` or
+* :meth:`~FormationManager.join_op` — :mod:`server.formation.joining`.
+* :meth:`~FormationManager.abort_op` / :meth:`~FormationManager.complete_op` — ``abort`` or
   ``release`` to every UAV of the formation; the state changes whatever the UAVs answer
   (an operator's decision), and each answer is reported.
-* :meth:`~FormationManager.recover` — after a ground-station restart: missions from a store
+* :meth:`~FormationManager.take_over` — after a ground-station restart: missions from a store
   are taken over; for each running one, UAVs whose last state says ``tracking`` (or ``hold``)
   this mission in their planned slot are left alone, reachable UAVs that are not flying it
   are assigned and started again, lost ones are re-planned away, and UAVs not heard yet are
@@ -42,12 +40,15 @@ current bearings (:meth:`~FormationManager.poll`, :mod:`server.formation.regap`)
 Re-plans, recovery reconciliation and gap refreshes are the manager's
 :class:`~server.formation.replan.Replanner`, given the manager's command builders.
 
-Every operation returns an :class:`OperationResult` (:mod:`server.formation.outcomes`: per-UAV
-:class:`~server.fleet.commands.UavResult`, the events, and a ``refusal`` when a start or a join
-sent its commands and did not happen) and publishes its events (``mission.started``, ``mission.replanned``,
-``uav.lost``, ``uav.joined``, ``mission.aborted``, ...) through the bus; the last
-``max_events`` are kept in :attr:`FormationManager.events`. Not thread-safe: one owner thread
-calls it (commands to different UAVs still go out in parallel).
+Every operation is an :data:`~server.formation.ops.Op` (``*_op``): a generator that yields its
+command batches and is resumed with the fleet's answers, so that its owner never waits on the
+fleet (:class:`~server.formation.ops.OpRunner`; the plain methods ``start``, ``join``, ``abort``,
+... run it inline, blocking, for tests and scripts). It returns an :class:`OperationResult`
+(:mod:`server.formation.outcomes`: per-UAV :class:`~server.fleet.commands.UavResult`, the events,
+and a ``refusal`` when a start or a join sent its commands and did not happen) and publishes its
+events (``mission.started``, ``mission.replanned``, ``uav.lost``, ...) through the bus as the
+answers arrive; the last ``max_events`` are kept in :attr:`FormationManager.events`. Not
+thread-safe: one owner thread calls it and runs the operations' steps.
 """
 
 from __future__ import annotations
@@ -56,29 +57,32 @@ import math
 import time
 import uuid
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import replace
-from typing import Any, Literal
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, Literal, TypeVar
 
 from protocol import Command, CommandOp, GcsEvent, validate_id
 from protocol.clock import check_time_scale
 from protocol.keys import new_mission_id
 from protocol.messages import assign_command
-from protocol.mission import MissionSpec, UavSpec, initial_bearings, slot_ids
+from protocol.mission import MissionSpec, initial_bearings, slot_ids
 from server.bus.base import Bus
 from server.clock import Clock
 from server.fleet.commands import CommandPolicy, CommandSender, UavResult
 from server.fleet.registry import FleetRegistry
+from server.formation.joining import join
 from server.formation.mission import Mission, MissionNotFound, plan_detail
-from server.formation.outcomes import JoinError, OperationResult, Refusal, plain, reason_of, results_detail, why
+from server.formation.ops import Batch, Op, run_inline
+from server.formation.outcomes import JoinError, OperationResult, Refusal, plain, results_detail, why
 from server.formation.regap import GapRefreshWatch
-from server.formation.replan import Replanner, current_bearing_rad, differs, replan_detail, spec_for
-from sim_core.angles import wrap_scalar
-from sim_core.formation import SlotPlan, insert_by_bearing, plan_formation, without
+from server.formation.replan import Replanner, current_bearing_rad, spec_for
+from sim_core.formation import SlotPlan, plan_formation, without
 
 __all__ = ["FormationManager", "JoinError", "OperationResult"]
 
-_BUSY_MODES = ("assigned", "tracking", "hold")
+_LIVE = ("draft", "assigned", "running")
+"""Mission states in which a formation may hold a UAV (a start in flight included)."""
+
+T = TypeVar("T")
 
 
 class FormationManager:
@@ -112,7 +116,13 @@ class FormationManager:
         self.events: deque[GcsEvent] = deque(maxlen=max_events)
         self.gap_refresh = GapRefreshWatch(timeout_s=gap_refresh_timeout_s) if gap_refresh_timeout_s else None
         self.replanner = Replanner(
-            registry, self.clock, self.sender, assign=self._assign, op=self._op, emit=self.emit, watch=self.gap_refresh
+            registry,
+            self.clock,
+            self.sender,
+            assign=self.assign_command,
+            op=self.op_command,
+            emit=self.emit,
+            watch=self.gap_refresh,
         )
         """Re-plans, recovery reconciliation and ring gap refreshes (:mod:`server.formation.replan`)."""
         self.on_event = on_event
@@ -164,7 +174,9 @@ class FormationManager:
         return out
 
     # -- start ------------------------------------------------------------------------------
-    def start(self, mission_id: str, now_ns: int, time_scale: float = 1.0, lead_s: float = 1.0) -> OperationResult:
+    def start_op(
+        self, mission_id: str, now_ns: int, time_scale: float = 1.0, lead_s: float = 1.0
+    ) -> Op[OperationResult]:
         """Assign and start every UAV of a draft (or assigned) mission; t0 = now_ns + lead_s (module docstring)."""
         m = self.get(mission_id)
         m.require("start", "draft", "assigned")
@@ -180,12 +192,12 @@ class FormationManager:
         m.version += 1
         m.active, m.removed = set(), {}
         m.updated_ns = now_ns
-        results = self.sender.send_all({p.uav_id: self._assign(m, p, now_ns) for p in m.plans})
+        results = yield Batch({p.uav_id: self.assign_command(m, p, now_ns) for p in m.plans})
         assigned = [u for u in order if results[u].ok]
         if not assigned:
             return self._start_failed(m, "no UAV acked its assignment", results)
         m.state = "assigned"
-        results.update(self.sender.send_all({u: self._op(m, "start", now_ns) for u in assigned}))
+        results.update((yield Batch({u: self.op_command(m, "start", now_ns) for u in assigned})))
         started = [u for u in assigned if results[u].op == "start" and results[u].ok]
         if not started:
             return self._start_failed(m, "no UAV acked start", results)
@@ -208,15 +220,13 @@ class FormationManager:
         out = OperationResult(m, results, [ev])
         not_started = {u: why(results[u]) for u in order if u not in m.active}
         if not_started:
-            out.replan = self.replanner.replan(
+            out.replan = yield from self.replanner.replan(
                 m, without(order, list(not_started)), removed=not_started, reason="did not start"
             )
             # UAVs that took their assignment but not the start would wait for it forever: release them
             stuck = [u for u in assigned if u not in m.active]
             if stuck:
-                out.replan.results.update(
-                    {u: r for u, r in self.sender.send_all({u: self._op(m, "abort", now_ns) for u in stuck}).items()}
-                )
+                out.replan.results.update((yield Batch({u: self.op_command(m, "abort", now_ns) for u in stuck})))
         return out
 
     def _start_failed(self, m: Mission, reason: str, results: dict[str, UavResult]) -> OperationResult:
@@ -224,44 +234,49 @@ class FormationManager:
         return OperationResult(m, results, [ev], refusal=Refusal(reason, results))
 
     # -- loss -------------------------------------------------------------------------------
-    def on_lost(self, uav_id: str, reason: str = "lost") -> list[OperationResult]:
-        """``uav_id`` is lost: a ``uav.lost`` event, and a re-plan of each running mission it flies.
-
-        One result per mission re-planned; a single result with ``mission=None`` when it flew none.
-        """
-        return self.on_lost_all({uav_id: reason})
-
-    def on_lost_all(self, lost: Mapping[str, str]) -> list[OperationResult]:
-        """UAVs lost together (``uav_id: reason``, e.g. one registry update after a host died): a
-        ``uav.lost`` event each, and **one** re-plan of each running mission that flies any of them,
-        without all of them at once. Re-planning UAV by UAV would re-assign the survivors once per
-        lost UAV, and command UAVs about to be judged lost too: a 500-UAV host killed kept the
-        manager in re-plans for minutes (bench/soak.py). One result per mission re-planned, then one
-        with ``mission=None`` per lost UAV that flew none."""
-        by_mission: dict[str, tuple[Mission, dict[str, str]]] = {}
+    def loss_ops(self, lost: Mapping[str, str]) -> tuple[list[OperationResult], dict[str, Op[OperationResult]]]:
+        """UAVs lost together (``uav_id: reason``, e.g. one registry update after a host died): at once a
+        ``uav.lost`` event (``mission=None``) for each UAV in no formation, and per mission whose
+        formation holds any of them (running, or being started) **one** operation (:meth:`lost_op`),
+        by mission id. Re-planning UAV by UAV would re-assign the survivors once per lost UAV, and
+        command UAVs about to be judged lost too: a 500-UAV host killed kept the manager in re-plans
+        for minutes (bench/soak.py)."""
+        by_mission: dict[str, dict[str, str]] = {}
         idle: list[OperationResult] = []
         for uav_id, reason in lost.items():
-            missions = self.missions_of(uav_id)
+            missions = [m for m in self._missions.values() if m.state in _LIVE and uav_id in m.slot_ids]
             if not missions:
-                ev = self.emit("uav.lost", None, {"uav_id": uav_id, "reason": reason})
-                idle.append(OperationResult(None, {}, [ev]))
+                idle.append(self._lost_alone(uav_id, reason))
             for m in missions:
-                by_mission.setdefault(m.id, (m, {}))[1][uav_id] = reason
-        out = []
-        for m, removed in by_mission.values():
-            events = [
-                self.emit("uav.lost", m, {"uav_id": u, "reason": r, "slot_ids": list(m.slot_ids)})
-                for u, r in removed.items()
-            ]
-            result = OperationResult(m, {}, events)
-            names = ", ".join(list(removed)[:3]) + (f" and {len(removed) - 3} more" if len(removed) > 3 else "")
-            result.replan = self.replanner.replan(
-                m, without(m.slot_ids, list(removed)), removed=dict(removed), reason=f"{names} lost"
-            )
-            out.append(result)
-        return out + idle
+                by_mission.setdefault(m.id, {})[uav_id] = reason
+        return idle, {mid: self.lost_op(mid, removed) for mid, removed in by_mission.items()}
 
-    def remove(self, mission_id: str, uav_id: str, reason: str) -> OperationResult:
+    def lost_op(self, mission_id: str, lost: Mapping[str, str]) -> Op[OperationResult]:
+        """``lost`` UAVs leave ``mission_id``: a ``uav.lost`` event each, and one re-plan without all
+        of them. Judged when it runs (after the operations of the mission before it): UAVs that are
+        no longer in its running formation (a start that did not take them, a re-plan that removed
+        them) get a ``uav.lost`` of no mission, and no re-plan."""
+        m = self.get(mission_id)
+        flying = m.state == "running"
+        removed = {u: r for u, r in lost.items() if flying and u in m.slot_ids}
+        events = [self._lost_alone(u, r).events[0] for u, r in lost.items() if u not in removed]
+        if not removed:
+            return OperationResult(m, {}, events)
+        events += [
+            self.emit("uav.lost", m, {"uav_id": u, "reason": r, "slot_ids": list(m.slot_ids)})
+            for u, r in removed.items()
+        ]
+        result = OperationResult(m, {}, events)
+        names = ", ".join(list(removed)[:3]) + (f" and {len(removed) - 3} more" if len(removed) > 3 else "")
+        result.replan = yield from self.replanner.replan(
+            m, without(m.slot_ids, list(removed)), removed=dict(removed), reason=f"{names} lost"
+        )
+        return result
+
+    def _lost_alone(self, uav_id: str, reason: str) -> OperationResult:
+        return OperationResult(None, {}, [self.emit("uav.lost", None, {"uav_id": uav_id, "reason": reason})])
+
+    def remove_op(self, mission_id: str, uav_id: str, reason: str) -> Op[OperationResult]:
         """Take ``uav_id`` out of a running mission (e.g. released by an operator) and re-plan the others."""
         m = self.get(mission_id)
         m.require("remove a UAV from", "running")
@@ -269,97 +284,36 @@ class FormationManager:
             raise JoinError(f"{uav_id} is not in mission {m.id!r}")
         ev = self.emit("uav.removed", m, {"uav_id": uav_id, "reason": reason, "slot_ids": list(m.slot_ids)})
         out = OperationResult(m, {}, [ev])
-        out.replan = self.replanner.replan(m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=reason)
+        out.replan = yield from self.replanner.replan(
+            m, without(m.slot_ids, [uav_id]), removed={uav_id: reason}, reason=reason
+        )
         return out
 
-    # -- join -------------------------------------------------------------------------------
-    def join(self, mission_id: str, uav_id: str) -> OperationResult:
-        """Add ``uav_id`` to a draft or running mission, placed by its current bearing (module docstring)."""
-        m = self.get(mission_id)
-        m.require("join", "draft", "running")
-        validate_id(uav_id, what="uav id")
-        if uav_id in m.slot_ids or any(u.id == uav_id for u in m.spec.uavs):
-            raise JoinError(f"{uav_id} is already in mission {m.id!r}")
-        rec = self.registry.get(uav_id)
-        if rec is None or rec.last_state is None:
-            raise JoinError(f"{uav_id} has not reported a state: its position is unknown")
-        if rec.link != "active":
-            raise JoinError(f"{uav_id} is {rec.link} ({rec.reason})")
-        st = rec.last_state
-        if st.mission_id not in (None, m.id) and st.mode in _BUSY_MODES:
-            raise JoinError(f"{uav_id} is busy: {st.mode} mission {st.mission_id!r}")
-        newcomer = UavSpec(
-            id=uav_id,
-            position_m=(st.x_m, st.y_m),
-            heading_rad=wrap_scalar(st.heading_rad),
-            altitude_m=min(max(st.z_m, 0.0), 10000.0),
-        )
-        now = self.clock.wall_ns()
-        if m.state == "draft":
-            m.spec = self._spec_or_join_error(m.spec, [*m.spec.uavs, newcomer], None)
-            m.updated_ns = now
-            return OperationResult(m, {}, [self.emit("uav.joined", m, {"uav_id": uav_id, "uavs": _ids(m.spec)})])
-        t_now = m.mission_time_s(now)
-        bearings = {u: self.current_bearing_rad(u, m, target_t_s=t_now) for u in [*m.slot_ids, uav_id]}
-        unknown = sorted(u for u, b in bearings.items() if b is None)
-        if unknown:
-            raise JoinError(f"cannot place {uav_id} by bearing: no position for {', '.join(unknown)}")
-        known = {u: b for u, b in bearings.items() if b is not None}
-        new_ids = insert_by_bearing(m.slot_ids, known, uav_id)
-        by_id = {u.id: u for u in m.spec.uavs} | {uav_id: newcomer}
-        new_spec = self._spec_or_join_error(m.spec, [by_id[u] for u in new_ids], new_ids)
-        plans = plan_formation(m.spec.architecture, new_ids, [known[u] for u in new_ids])
-        version = m.version + 1
-        candidate = replace(m, spec=new_spec, slot_ids=new_ids, plans=plans, version=version)
-        mine = {p.uav_id: p for p in plans}[uav_id]
-        first = self.sender.send(uav_id, self._assign(candidate, mine, now))
-        if not first.ok:
-            ev = self.emit(
-                "uav.join_failed", m, {"uav_id": uav_id, "reason": why(first), **results_detail({uav_id: first})}
-            )
-            return OperationResult(m, {uav_id: first}, [ev], refusal=Refusal(why(first), {uav_id: first}))
-        old = {p.uav_id: p for p in m.plans}
-        changed = [p for p in plans if p.uav_id != uav_id and differs(old.get(p.uav_id), p)]
-        m.spec, m.slot_ids, m.plans, m.version, m.updated_ns = new_spec, new_ids, plans, version, now
-        m.removed.pop(uav_id, None)
-        results = {uav_id: first, **self.sender.send_all({p.uav_id: self._assign(m, p, now) for p in changed})}
-        replanned = self.emit("mission.replanned", m, replan_detail(m, f"{uav_id} joined", {}, results, plans))
-        started = self.sender.send(uav_id, self._op(m, "start", now))
-        results[uav_id] = started
-        out = OperationResult(m, results, [replanned])
-        if started.ok:
-            m.active.add(uav_id)
-            self.replanner.watch_new_neighbours(m, {u: r for u, r in results.items() if u != uav_id}, old)
-            self.replanner.watch_new_neighbours(m, {uav_id: started}, None)
-            slot = mine.slot
-            out.events.append(self.emit("uav.joined", m, {"uav_id": uav_id, "slot": slot, **results_detail(results)}))
-        else:
-            out.events.append(self.emit("uav.join_failed", m, {"uav_id": uav_id, "reason": why(started)}))
-            out.refusal = Refusal(why(started))
-            out.replan = self.replanner.replan(
-                m, without(m.slot_ids, [uav_id]), removed={uav_id: why(started)}, reason="did not start"
-            )
-        return out
+    # -- join (server.formation.joining) ---------------------------------------------------
+    def join_op(self, mission_id: str, uav_id: str) -> Op[OperationResult]:
+        """Add ``uav_id`` to a draft or running mission, placed by its current bearing (module docstring;
+        :func:`server.formation.joining.join`)."""
+        return join(self, mission_id, uav_id)
 
     # -- abort / complete -------------------------------------------------------------------
-    def abort(self, mission_id: str, *, reason: str = "operator") -> OperationResult:
+    def abort_op(self, mission_id: str, *, reason: str = "operator") -> Op[OperationResult]:
         """Abort a mission that is not finished: ``abort`` to every UAV of its formation."""
         m = self.get(mission_id)
         m.require("abort", "draft", "assigned", "running")
-        return self._finish(m, "aborted", "abort", reason)
+        return (yield from self._finish(m, "aborted", "abort", reason))
 
-    def complete(self, mission_id: str) -> OperationResult:
+    def complete_op(self, mission_id: str) -> Op[OperationResult]:
         """Complete a running mission: ``release`` to every UAV of its formation."""
         m = self.get(mission_id)
         m.require("complete", "running")
-        return self._finish(m, "completed", "release", "completed")
+        return (yield from self._finish(m, "completed", "release", "completed"))
 
     def _finish(
         self, m: Mission, state: Literal["aborted", "completed"], op: CommandOp, reason: str
-    ) -> OperationResult:
+    ) -> Op[OperationResult]:
         now = self.clock.wall_ns()
         targets = m.slot_ids if m.state in ("assigned", "running") else []
-        results = self.sender.send_all({u: self._op(m, op, now) for u in targets})
+        results = yield Batch({u: self.op_command(m, op, now) for u in targets})
         m.state = state
         m.active = set()
         m.updated_ns = now
@@ -367,8 +321,9 @@ class FormationManager:
         return OperationResult(m, results, [ev])
 
     # -- recovery ---------------------------------------------------------------------------
-    def recover(self, missions: Iterable[Mission]) -> list[OperationResult]:
-        """Take over missions from a store after a restart; reconcile each running one (module docstring).
+    def take_over(self, missions: Iterable[Mission]) -> dict[str, Op[OperationResult]]:
+        """Take over missions from a store after a restart (module docstring): each is managed from
+        now on, and each running one has a reconciliation to run (:meth:`reconcile_op`), by mission id.
 
         Call it after the registry has listened to the fleet for a moment (at least
         ``stale_after_s``): a UAV it has not heard from is not commanded but expected.
@@ -379,14 +334,57 @@ class FormationManager:
                 raise ValueError(f"mission {m.id!r} is already managed")
         for m in taken:
             self._missions[m.id] = m
-        return [self.reconcile(m.id) for m in taken if m.state == "running"]
+        return {m.id: self.reconcile_op(m.id) for m in taken if m.state == "running"}
 
-    def reconcile(self, mission_id: str) -> OperationResult:
+    def reconcile_op(self, mission_id: str) -> Op[OperationResult]:
         """Bring a running mission's UAVs back to its plan without touching those already flying it
         (:meth:`server.formation.replan.Replanner.reconcile`)."""
         m = self.get(mission_id)
         m.require("reconcile", "running")
-        return self.replanner.reconcile(m)
+        return (yield from self.replanner.reconcile(m))
+
+    # -- the operations run inline (blocking: unit tests and scripts) -------------------------
+    def start(self, mission_id: str, now_ns: int, time_scale: float = 1.0, lead_s: float = 1.0) -> OperationResult:
+        """:meth:`start_op` with its commands sent and waited for on this thread."""
+        return self.inline(self.start_op(mission_id, now_ns, time_scale, lead_s))
+
+    def join(self, mission_id: str, uav_id: str) -> OperationResult:
+        """:meth:`join_op` with its commands sent and waited for on this thread."""
+        return self.inline(self.join_op(mission_id, uav_id))
+
+    def abort(self, mission_id: str, *, reason: str = "operator") -> OperationResult:
+        """:meth:`abort_op` with its commands sent and waited for on this thread."""
+        return self.inline(self.abort_op(mission_id, reason=reason))
+
+    def complete(self, mission_id: str) -> OperationResult:
+        """:meth:`complete_op` with its commands sent and waited for on this thread."""
+        return self.inline(self.complete_op(mission_id))
+
+    def remove(self, mission_id: str, uav_id: str, reason: str) -> OperationResult:
+        """:meth:`remove_op` with its commands sent and waited for on this thread."""
+        return self.inline(self.remove_op(mission_id, uav_id, reason))
+
+    def on_lost(self, uav_id: str, reason: str = "lost") -> list[OperationResult]:
+        """:meth:`on_lost_all` of one UAV."""
+        return self.on_lost_all({uav_id: reason})
+
+    def on_lost_all(self, lost: Mapping[str, str]) -> list[OperationResult]:
+        """:meth:`loss_ops` run inline: one result per mission re-planned, then one with ``mission=None``
+        per lost UAV that flew none."""
+        idle, ops = self.loss_ops(lost)
+        return [self.inline(op) for op in ops.values()] + idle
+
+    def recover(self, missions: Iterable[Mission]) -> list[OperationResult]:
+        """:meth:`take_over` with each reconciliation run inline."""
+        return [self.inline(op) for op in self.take_over(missions).values()]
+
+    def reconcile(self, mission_id: str) -> OperationResult:
+        """:meth:`reconcile_op` with its commands sent and waited for on this thread."""
+        return self.inline(self.reconcile_op(mission_id))
+
+    def inline(self, op: Op[T]) -> T:
+        """Run ``op`` on this thread, each batch sent by :attr:`sender` and waited for (:func:`run_inline`)."""
+        return run_inline(op, self.sender)
 
     # -- ring gap refresh (server.formation.regap) ------------------------------------------
     def poll(self, now_mono_s: float | None = None) -> list[OperationResult]:
@@ -406,16 +404,9 @@ class FormationManager:
 
     spec_for = staticmethod(spec_for)
 
-    def _spec_or_join_error(
-        self, spec: MissionSpec, uavs: Sequence[UavSpec], slot_ids: Sequence[str] | None
-    ) -> MissionSpec:
-        try:
-            return spec_for(spec, uavs, slot_ids)
-        except ValueError as e:
-            raise JoinError(f"the mission with {len(uavs)} UAVs is not valid: {reason_of(e)}") from e
-
     # -- commands and events ----------------------------------------------------------------
-    def _assign(self, m: Mission, plan: SlotPlan, now_ns: int) -> Command:
+    def assign_command(self, m: Mission, plan: SlotPlan, now_ns: int) -> Command:
+        """``m``'s assignment of ``plan``'s UAV (a new command id), stamped ``now_ns`` (wall ns)."""
         assert m.t0_ns is not None
         return assign_command(
             plan,
@@ -429,7 +420,8 @@ class FormationManager:
             target_id=m.target_id,
         )
 
-    def _op(self, m: Mission, op: CommandOp, now_ns: int) -> Command:
+    def op_command(self, m: Mission, op: CommandOp, now_ns: int) -> Command:
+        """A bare ``op`` command of ``m`` (a new command id), stamped ``now_ns`` (wall ns)."""
         return Command(
             op=op, command_id=_command_id(m, op), stamp_ns=now_ns, t_s=m.mission_time_s(now_ns), mission_id=m.id
         )
@@ -454,10 +446,6 @@ class FormationManager:
 def _command_id(m: Mission, op: str) -> str:
     """Unique per command (agents replay the first reply of a known id); readable in audits."""
     return f"{m.id}.v{m.version}.{op}.{uuid.uuid4().hex[:12]}"
-
-
-def _ids(spec: MissionSpec) -> list[str]:
-    return [u.id for u in spec.uavs]
 
 
 def _or(value: float | None, default: float) -> float:

@@ -30,6 +30,7 @@ from server.fleet.commands import CommandSender, UavResult
 from server.fleet.registry import FleetRegistry
 from server.formation.dispatch import Dispatcher
 from server.formation.mission import Mission, plan_detail
+from server.formation.ops import Batch, Op
 from server.formation.outcomes import OperationResult, reason_of, results_detail
 from server.formation.regap import GapRefreshWatch
 from sim_core.formation import SlotPlan, plan_formation, without
@@ -202,9 +203,10 @@ class Replanner:
         """Sends the gap refreshes (:meth:`poll`) so that the manager's loop never waits on the fleet."""
         self._inflight: list[_Refresh] = []
 
-    def replan(self, m: Mission, new_ids: list[str], *, removed: dict[str, str], reason: str) -> OperationResult:
+    def replan(self, m: Mission, new_ids: list[str], *, removed: dict[str, str], reason: str) -> Op[OperationResult]:
         """New plans for ``new_ids`` (slot order); assign the UAVs whose plan changed. No UAV left aborts
-        the mission; a spec that the remaining UAVs cannot fly is a ``mission.replan_failed``."""
+        the mission; a spec that the remaining UAVs cannot fly is a ``mission.replan_failed``. An
+        operation (:mod:`server.formation.ops`): the plan is the mission's before its batch goes out."""
         now = self.clock.wall_ns()
         m.removed.update(removed)
         m.active -= set(removed)
@@ -223,14 +225,15 @@ class Replanner:
         changed = [p for p in plans if differs(old.get(p.uav_id), p)]
         m.spec, m.slot_ids, m.plans = formation.spec, formation.slot_ids, plans
         m.version += 1
-        results = self.sender.send_all({p.uav_id: self._assign(m, p, now) for p in changed})
+        results = yield Batch({p.uav_id: self._assign(m, p, now) for p in changed})
         self.watch_new_neighbours(m, results, old)
         ev = self._emit("mission.replanned", m, replan_detail(m, reason, removed, results, plans))
         return OperationResult(m, results, [ev])
 
-    def reconcile(self, m: Mission) -> OperationResult:
+    def reconcile(self, m: Mission) -> Op[OperationResult]:
         """Bring a running mission's UAVs back to its plan without touching those already flying it:
-        lost UAVs are re-planned away, unheard ones expected, the others assigned and started again."""
+        lost UAVs are re-planned away, unheard ones expected, the others assigned and started again
+        (an operation, :mod:`server.formation.ops`)."""
         now = self.clock.wall_ns()
         flying: list[str] = []
         unheard: list[str] = []
@@ -248,9 +251,9 @@ class Replanner:
             else:
                 todo.append(u)
         plans = {p.uav_id: p for p in fresh_gaps(self.registry, m, self.clock.wall_ns())}
-        results = self.sender.send_all({u: self._assign(m, plans[u], now) for u in todo})
+        results = yield Batch({u: self._assign(m, plans[u], now) for u in todo})
         acked = [u for u in todo if results[u].ok]
-        results.update(self.sender.send_all({u: self._op(m, "start", now) for u in acked}))
+        results.update((yield Batch({u: self._op(m, "start", now) for u in acked})))
         started = [u for u in acked if results[u].op == "start" and results[u].ok]
         m.active = set(flying) | set(started) | (m.active & set(unheard))
         self.watch_new_neighbours(m, {u: results[u] for u in started}, None)
@@ -264,7 +267,9 @@ class Replanner:
         if lost:
             for u, reason in lost.items():
                 out.events.append(self._emit("uav.lost", m, {"uav_id": u, "reason": reason}))
-            out.replan = self.replan(m, without(m.slot_ids, list(lost)), removed=lost, reason="lost before recovery")
+            out.replan = yield from self.replan(
+                m, without(m.slot_ids, list(lost)), removed=lost, reason="lost before recovery"
+            )
         return out
 
     def poll(self, missions: Mapping[str, Mission], now_mono_s: float | None = None) -> list[OperationResult]:

@@ -8,8 +8,12 @@
 2. ``registry.update(now)``: link transitions;
 3. a UAV seen for the first time is a ``uav.discovered`` event, a change to ``stale`` or
    back to ``active`` is ``uav.stale`` / ``uav.active``; the changes to ``lost`` of one update go
-   together to :meth:`FormationManager.on_lost_all <server.formation.manager.FormationManager.on_lost_all>`,
-   which emits ``uav.lost`` for each and re-plans each mission they flew once;
+   together to :meth:`FormationManager.loss_ops <server.formation.manager.FormationManager.loss_ops>`:
+   ``uav.lost`` at once for each UAV in no formation, and one operation per mission that flies any
+   of them (``uav.lost`` for each, one re-plan). With ``run_op`` (the station's
+   :meth:`OpRunner.run <server.formation.ops.OpRunner.run>`) those are handed over by mission id
+   and the step does not wait for their commands (their results are not in the report); without
+   it they run inline (tests);
 4. :meth:`FormationManager.poll <server.formation.manager.FormationManager.poll>`: ring gap refreshes
    that became due (:mod:`server.formation.regap`).
 
@@ -19,12 +23,18 @@ A lost UAV that comes back is not put back into its formation automatically: tha
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from protocol import GcsEvent
 from server.fleet.inbox import BusInbox
 from server.formation.manager import FormationManager, OperationResult
 from server.formation.mission import Mission
+from server.formation.ops import Op
+
+RunOp = Callable[[str, Op[OperationResult]], Any]
+"""Hands an operation over under a key (:meth:`server.formation.ops.OpRunner.run`)."""
 
 __all__ = ["FleetSupervisor", "StepReport"]
 
@@ -42,9 +52,10 @@ class StepReport:
 class FleetSupervisor:
     """Drains the inbox, updates link states, emits link events, hands losses to the manager."""
 
-    def __init__(self, manager: FormationManager, inbox: BusInbox) -> None:
+    def __init__(self, manager: FormationManager, inbox: BusInbox, *, run_op: RunOp | None = None) -> None:
         self.manager = manager
         self.inbox = inbox
+        self.run_op = run_op
 
     def step(self, now_mono_s: float | None = None) -> StepReport:
         """One pass (module docstring); ``now_mono_s`` defaults to the registry's clock."""
@@ -64,7 +75,14 @@ class FleetSupervisor:
             flown = flying.get(t.uav_id, [])
             report.events.append(self.manager.emit(f"uav.{kind}", flown[0] if flown else None, detail))
         if lost:
-            for result in self.manager.on_lost_all(lost):
+            idle, ops = self.manager.loss_ops(lost)
+            if self.run_op is not None:
+                for mission_id, op in ops.items():
+                    self.run_op(mission_id, op)
+                results = idle
+            else:
+                results = [self.manager.inline(op) for op in ops.values()] + idle
+            for result in results:
                 report.losses.append(result)
                 report.events.extend(result.all_events())
         report.refreshes = self.manager.poll(now_mono_s)

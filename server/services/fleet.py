@@ -3,10 +3,12 @@
 :class:`FleetService` keeps a read-only snapshot of the fleet registry (:meth:`~FleetService.refresh`,
 called by the manager thread's tick; one plain dict per UAV) so that the API reads the fleet
 without touching the registry, and merges it with the UAVs the store remembers from before a
-restart. Commands (``hold``, ``resume``, ``return``, ``release``) go out as one job on the manager
-thread, to many UAVs in parallel, each with its own result (:class:`~server.fleet.commands.UavResult`):
-one silent UAV cannot fail the others. A UAV that acked ``return`` or ``release`` leaves the
-formation of every running mission it flew (the manager re-plans the others).
+restart. Commands (``hold``, ``resume``, ``return``, ``release``) go out as one operation
+(:meth:`ManagerJobs.operate <server.services.jobs.ManagerJobs.operate>`: the manager thread does not
+wait for the answers), to many UAVs in parallel, each with its own result
+(:class:`~server.fleet.commands.UavResult`): one silent UAV cannot fail the others. A UAV that
+acked ``return`` or ``release`` leaves the formation of every running mission it flew (the
+manager re-plans the others, after the operations of that mission in flight), before the answer.
 
 Use::
 
@@ -16,9 +18,11 @@ Use::
 
 from __future__ import annotations
 
+import asyncio
 import time
 import uuid
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 from sqlalchemy import Engine
@@ -26,6 +30,7 @@ from sqlalchemy import Engine
 from protocol import Command, CommandOp, validate_id
 from server.fleet.commands import UavResult
 from server.fleet.registry import FleetRegistry, LinkState
+from server.formation.ops import Batch, Op
 from server.ingest.states import state_sample
 from server.services.errors import CommandNoReply, CommandRefused, UavNotFound
 from server.services.jobs import ManagerJobs
@@ -161,12 +166,12 @@ class FleetService:
             raise UavNotFound(f"no uav {unknown[0]!r}: not heard since the ground station started")
         manager = self.jobs.manager
 
-        def job() -> dict[str, UavResult]:
+        def send() -> Op[tuple[dict[str, UavResult], dict[str, list[str]]]]:
             now = self._clock_ns()
-            flown = {u: manager.missions_of(u) for u in ids}
+            flown = {u: [m.id for m in manager.missions_of(u)] for u in ids}
             commands = {}
             for u in ids:
-                m = flown[u][0] if flown[u] else None
+                m = manager.get(flown[u][0]) if flown[u] else None
                 commands[u] = Command(
                     op=op,
                     command_id=f"api.{op}.{uuid.uuid4().hex[:16]}",
@@ -174,15 +179,19 @@ class FleetService:
                     t_s=m.mission_time_s(now) if m is not None else 0.0,
                     mission_id=m.id if m is not None else None,
                 )
-            results = manager.sender.send_all(commands)
-            if op in LEAVES_FORMATION:
-                for u, result in results.items():
-                    if result.ok:
-                        for mission in flown[u]:
-                            manager.remove(mission.id, u, f"{op} commanded by {actor}")
-            return results
+            results = yield Batch(commands)
+            return results, flown
 
-        return await self.jobs.run(job)
+        def leave(mission_id: str, uav_id: str) -> Op[None]:
+            m = next((m for m in manager.missions_of(uav_id) if m.id == mission_id), None)
+            if m is not None:  # not taken out (or deleted) meanwhile
+                yield from manager.remove_op(mission_id, uav_id, f"{op} commanded by {actor}")
+
+        results, flown = await self.jobs.operate(None, send)  # per-UAV order: the sender's locks
+        if op in LEAVES_FORMATION:
+            leaving = [(mid, u) for u, result in results.items() if result.ok for mid in flown[u]]
+            await asyncio.gather(*(self.jobs.operate(mid, partial(leave, mid, u)) for mid, u in leaving))
+        return results
 
     async def command_one(self, uav_id: str, op: CommandOp, *, actor: str) -> UavResult:
         """:meth:`command` to one UAV: its result when it acked, else

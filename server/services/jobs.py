@@ -8,17 +8,25 @@ the store (:class:`~server.formation.persist.MissionPersister`) and the events i
 stored and fanned out (:class:`~server.services.events.EventLog`), so that a read made after
 the answer sees them. The manager thread's tick calls :meth:`~ManagerJobs.settle` for the same
 after its own changes. Exceptions come back as service errors (:func:`server.services.errors.translated`).
+
+Operations that command the fleet go through :meth:`~ManagerJobs.operate` instead: the operation
+(:data:`server.formation.ops.Op`) is handed to :attr:`ManagerJobs.ops` (an
+:class:`~server.formation.ops.OpRunner`) on the manager thread, which sends its command batches
+elsewhere and resumes it there with their answers, settling after every step; the caller awaits
+its final result while the manager thread goes on ticking. Operations of one mission (``key``)
+run one after the other, in the order asked.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from concurrent.futures import Future
 from typing import Any, TypeVar
 
 from server.formation.manager import FormationManager
+from server.formation.ops import Op, OpRunner
 from server.formation.persist import MissionPersister
 from server.services.errors import translated
 from server.services.events import EventLog
@@ -43,6 +51,8 @@ class ManagerJobs:
         self.manager = manager
         self.persister = persister
         self.events = events
+        self.ops = OpRunner(manager.sender, submit, after_step=self.settle)
+        """Runs the operations that command the fleet (:meth:`operate`; the fleet watch's re-plans)."""
 
     async def run(self, fn: Callable[[], T]) -> T:
         """Run ``fn`` on the manager thread after the jobs before it, then :meth:`settle`; its result."""
@@ -53,14 +63,15 @@ class ManagerJobs:
             finally:
                 self.settle()
 
-        try:
-            future: Future[T] = self._submit(job)
-            return await asyncio.wrap_future(future)
-        except Exception as e:
-            service_error = translated(e)
-            if service_error is e:
-                raise
-            raise service_error from e
+        future: Future[T] = self._submit(job)
+        return await _as_service_error(asyncio.wrap_future(future))
+
+    async def operate(self, key: str | None, make: Callable[[], Op[T]]) -> T:
+        """Hand the operation ``make()`` (made on the manager thread) to :attr:`ops` under ``key`` (a
+        mission id; None: no order) and await its result; exceptions as service errors."""
+        handed: Future[Future[T]] = self._submit(lambda: self.ops.run(key, make()))
+        done = await _as_service_error(asyncio.wrap_future(handed))
+        return await _as_service_error(asyncio.wrap_future(done))
 
     def settle(self) -> None:
         """Persist the missions changed since the last call, then store the events queued (manager thread).
@@ -71,3 +82,14 @@ class ManagerJobs:
         except Exception:
             log.exception("persisting missions failed (retried at the next tick)")
         self.events.flush()
+
+
+async def _as_service_error(awaitable: Awaitable[T]) -> T:
+    """``await awaitable``, its exception turned into a service error (:func:`translated`)."""
+    try:
+        return await awaitable
+    except Exception as e:
+        service_error = translated(e)
+        if service_error is e:
+            raise
+        raise service_error from e

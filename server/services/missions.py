@@ -1,11 +1,13 @@
 """The missions service: create, read, start, abort, complete, join, delete, release preview (DESIGN §1, §5, §6, §7).
 
 :class:`MissionService` is what the API's mission routes call. Reads come from the store (the
-missions are persisted before an operation answers); operations run as jobs on the manager
-thread (:class:`~server.services.jobs.ManagerJobs`: persisted, their events stored and fanned
-out), each after a check that the mission is stored, so an unknown mission is refused before
-anything is queued. Outcomes are typed: :class:`MissionView` (the stored mission with each UAV's
-link), :class:`Operation` (the mission after it, a result per UAV commanded, the events), and
+missions are persisted before an operation answers); operations run on the manager thread
+(:meth:`ManagerJobs.operate <server.services.jobs.ManagerJobs.operate>`: the thread does not wait
+for the fleet's answers, the operations of one mission run in the order asked, each step is
+persisted and its events stored and fanned out), each after a check that the mission is stored,
+so an unknown mission is refused before anything is queued. Outcomes are typed: :class:`MissionView`
+(the stored mission with each UAV's link), :class:`Operation` (the mission after it, a result per
+UAV commanded, the events), and
 the refusals of :mod:`server.services.errors` (``StartFailed`` when no UAV started, ``JoinFailed``
 when the UAV did not join, ``InvalidState``, ``JoinRefused``, ``MissionNotFound`` ...).
 
@@ -31,6 +33,7 @@ from protocol.mission import MissionSpec
 from server.fleet.commands import UavResult
 from server.fleet.registry import LinkState
 from server.formation.manager import OperationResult
+from server.formation.ops import Op, no_commands
 from server.services.errors import JoinFailed, MissionNotFound, StartFailed
 from server.services.jobs import ManagerJobs
 from server.services.release_preview import release_preview
@@ -138,7 +141,7 @@ class MissionService:
         results) when no UAV acked its assignment or its start: the mission stays unstarted."""
         manager = self.jobs.manager
         result = await self._operate(
-            mission_id, lambda: manager.start(mission_id, self._clock_ns(), time_scale=time_scale, lead_s=lead_s)
+            mission_id, lambda: manager.start_op(mission_id, self._clock_ns(), time_scale=time_scale, lead_s=lead_s)
         )
         if result.refusal is not None:
             raise StartFailed(mission_id, result.refusal.reason, result.refusal.results)
@@ -147,18 +150,18 @@ class MissionService:
     async def abort(self, mission_id: str, *, reason: str) -> Operation:
         """Abort a mission that is not finished: every UAV of its formation is told to abort."""
         manager = self.jobs.manager
-        return self._operation(await self._operate(mission_id, lambda: manager.abort(mission_id, reason=reason)))
+        return self._operation(await self._operate(mission_id, lambda: manager.abort_op(mission_id, reason=reason)))
 
     async def complete(self, mission_id: str) -> Operation:
         """Complete a running mission: every UAV of its formation is released."""
         manager = self.jobs.manager
-        return self._operation(await self._operate(mission_id, lambda: manager.complete(mission_id)))
+        return self._operation(await self._operate(mission_id, lambda: manager.complete_op(mission_id)))
 
     async def join(self, mission_id: str, uav_id: str) -> Operation:
         """Add ``uav_id`` to a draft or running mission, placed by its current bearing.
         ``JoinRefused`` before any command; :class:`JoinFailed` when it did not take its assignment or start."""
         manager = self.jobs.manager
-        result = await self._operate(mission_id, lambda: manager.join(mission_id, uav_id))
+        result = await self._operate(mission_id, lambda: manager.join_op(mission_id, uav_id))
         if result.refusal is not None:
             raise JoinFailed(mission_id, uav_id, result.refusal.reason, result.refusal.results)
         return self._operation(result)
@@ -181,11 +184,11 @@ class MissionService:
                 manager.forget(mission_id)  # MissionStateError while running or assigned
             persister.delete(mission_id)
 
-        await self.jobs.run(job)
+        await self.jobs.operate(mission_id, lambda: no_commands(job))  # after the mission's operations in flight
 
-    async def _operate(self, mission_id: str, op: Callable[[], OperationResult]) -> OperationResult:
+    async def _operate(self, mission_id: str, op: Callable[[], Op[OperationResult]]) -> OperationResult:
         self.get(mission_id)  # MissionNotFound before queueing anything
-        return await self.jobs.run(op)
+        return await self.jobs.operate(mission_id, op)
 
     def _operation(self, result: OperationResult) -> Operation:
         assert result.mission is not None

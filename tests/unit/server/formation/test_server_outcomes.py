@@ -134,7 +134,9 @@ def test_the_replanner_closes_the_ring_over_a_lost_uav(
     assert isinstance(manager.replanner, Replanner) and manager.replanner.watch is manager.gap_refresh
     m = manager.get("m1")
     before = len(bus.sent)
-    r = manager.replanner.replan(m, ["uav-1", "uav-2", "uav-4"], removed={"uav-3": "lost"}, reason="uav-3 lost")
+    r = manager.inline(
+        manager.replanner.replan(m, ["uav-1", "uav-2", "uav-4"], removed={"uav-3": "lost"}, reason="uav-3 lost")
+    )
     assert m.slot_ids == ["uav-1", "uav-2", "uav-4"] and m.version == 2 and m.removed == {"uav-3": "lost"}
     assert {s.uav_id for s in bus.sent[before:]} == {"uav-1", "uav-2", "uav-4"}  # every spacing changed
     assert r.events[0].detail["spacing_deg"] == pytest.approx(120.0)
@@ -146,7 +148,7 @@ def test_the_replanner_aborts_a_mission_left_without_uavs(
 ) -> None:
     _running_with_newcomer(manager, registry, make_state)
     m = manager.get("m1")
-    r = manager.replanner.replan(m, [], removed=dict.fromkeys(RING_ORDER, "lost"), reason="all lost")
+    r = manager.inline(manager.replanner.replan(m, [], removed=dict.fromkeys(RING_ORDER, "lost"), reason="all lost"))
     assert m.state == "aborted" and m.slot_ids == [] and m.active == set()
     assert r.events[0].detail["reason"] == "no UAV left (all lost)"
 
