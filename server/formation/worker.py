@@ -12,9 +12,11 @@ that take long (commands to a silent UAV) delay the next tick, never overlap it.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any, TypeVar
@@ -24,6 +26,9 @@ __all__ = ["ManagerWorker", "WorkerStopped"]
 log = logging.getLogger("skyring.server.worker")
 
 T = TypeVar("T")
+
+RECENT_TICKS = 600
+"""Ticks whose durations :attr:`ManagerWorker.recent_ticks_s` keeps (about a minute at 10 Hz)."""
 
 
 class WorkerStopped(RuntimeError):
@@ -45,6 +50,8 @@ class ManagerWorker:
         self.tick_errors = 0
         self.last_tick_s = 0.0
         self.max_tick_s = 0.0
+        self.recent_ticks_s: deque[float] = deque(maxlen=RECENT_TICKS)
+        """The durations (s) of the last :data:`RECENT_TICKS` ticks, oldest first (``/metrics`` quantiles)."""
 
     def start(self) -> None:
         self._thread.start()
@@ -114,3 +121,11 @@ class ManagerWorker:
         self.ticks += 1
         self.last_tick_s = dt
         self.max_tick_s = max(self.max_tick_s, dt)
+        self.recent_ticks_s.append(dt)
+
+    def tick_quantiles(self, qs: tuple[float, ...] = (0.5, 0.99, 1.0)) -> dict[float, float]:
+        """Quantiles (nearest rank) of the recent tick durations (s); empty before the first tick."""
+        ticks = sorted(self.recent_ticks_s)
+        if not ticks:
+            return {}
+        return {q: ticks[min(len(ticks), max(1, math.ceil(q * len(ticks)))) - 1] for q in qs}

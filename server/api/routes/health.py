@@ -19,6 +19,7 @@ from server.api.deps import StationDep
 from server.api.schemas import HealthOut, ReadyOut
 from server.fleet.registry import LINK_STATES
 from server.formation.mission import MISSION_STATES
+from server.formation.worker import RECENT_TICKS
 from server.station import Station
 from server.store.outage import OUTAGE_COUNTERS, OUTAGE_GAUGES
 
@@ -130,6 +131,19 @@ class StationCollector(Collector):
         yield CounterMetricFamily("skyring_manager_ticks", "fleet watch ticks", value=float(st.worker.ticks))
         yield GaugeMetricFamily(
             "skyring_manager_tick_max_seconds", "longest fleet watch tick", value=float(st.worker.max_tick_s)
+        )
+        recent = GaugeMetricFamily(
+            "skyring_manager_tick_recent_seconds",
+            f"fleet watch tick durations, quantiles of the last {RECENT_TICKS} ticks (1: their longest)",
+            labels=["quantile"],
+        )
+        for q, tick_s in st.worker.tick_quantiles().items():
+            recent.add_metric([f"{q:g}"], tick_s)
+        yield recent
+        yield GaugeMetricFamily(
+            "skyring_operations_in_flight",
+            "operations commanding the fleet not finished (waiting for answers or for their mission's turn)",
+            value=float(st.ops.busy()),
         )
 
 

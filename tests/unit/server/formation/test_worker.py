@@ -100,3 +100,12 @@ def test_a_long_job_delays_ticks_but_never_overlaps_them() -> None:
 def test_period_must_be_positive() -> None:
     with pytest.raises(ValueError, match="period_s"):
         ManagerWorker(lambda: None, period_s=0)
+
+
+def test_tick_quantiles_are_of_the_recent_ticks_nearest_rank() -> None:
+    w = ManagerWorker(lambda: None)
+    assert w.tick_quantiles() == {}
+    w.recent_ticks_s.extend([0.001 * k for k in range(1, 101)])  # 1..100 ms
+    assert w.tick_quantiles() == {0.5: 0.05, 0.99: 0.099, 1.0: 0.1}
+    w.recent_ticks_s.extend([1.0] * w.recent_ticks_s.maxlen)  # type: ignore[operator]
+    assert w.tick_quantiles((0.5,)) == {0.5: 1.0}  # the old ones have left the window

@@ -43,7 +43,8 @@ def test_the_collector_exposes_the_outage_counters_and_gauges() -> None:
         manager=SimpleNamespace(missions=lambda: []),
         hub=SimpleNamespace(stats=lambda: {}),
         ingest=SimpleNamespace(health=lambda: IngestHealth("ok", True, None, None)),  # in-process storage
-        worker=SimpleNamespace(ticks=0, max_tick_s=0.0),
+        worker=SimpleNamespace(ticks=0, max_tick_s=0.0, tick_quantiles=lambda: {0.5: 0.01, 0.99: 0.05, 1.0: 0.08}),
+        ops=SimpleNamespace(busy=lambda: 2),
         gate=StateGate(),
         registry=SimpleNamespace(unknown_states=0),
         bus=SimpleNamespace(  # embedded router
@@ -55,6 +56,8 @@ def test_the_collector_exposes_the_outage_counters_and_gauges() -> None:
     scrape = generate_latest(registry).decode()
     for line in [
         "skyring_telemetry_outages_total 1.0",
+        'skyring_manager_tick_recent_seconds{quantile="0.99"} 0.05',
+        "skyring_operations_in_flight 2.0",
         "skyring_telemetry_commits_recovered_total 1.0",
         "skyring_telemetry_dropped_queue_full_total 3.0",
         "skyring_telemetry_dropped_write_failed_total 0.0",
