@@ -39,3 +39,8 @@ def trust() -> ModuleType:
 @pytest.fixture(scope="module")
 def calibrate() -> ModuleType:
     return load_bench("calibrate")
+
+
+@pytest.fixture(scope="module")
+def control() -> ModuleType:
+    return load_bench("control")
