@@ -19,8 +19,9 @@ two cores and measure the hosts, not the station's control plane.
 Per phase: the manager's tick durations from ``/metrics`` (``skyring_manager_tick_recent_seconds``:
 quantiles of the last 600 ticks, read at the phase's end, so ``--seconds`` >= 60 makes them the
 phase's), ticks per second (``skyring_manager_ticks_total`` over the phase: 10 when no tick
-waits), the lifetime ``tick_max`` before and after, the most operations in flight seen, every API
-call's duration, and the machine's calibration (bench/calibrate.py) and load average.
+waits), the longest time without a tick (``/metrics`` read every 0.25 s), the lifetime ``tick_max``
+before and after, the most operations in flight seen, every API call's duration, and the machine's
+calibration (bench/calibrate.py) and load average.
 ``--station-root DIR`` runs the station (and the stubs) from another checkout, e.g. the main
 branch, for A/B runs (a station without the tick quantiles reports only ticks/s and tick_max).
 
@@ -178,24 +179,36 @@ def run_host(args: argparse.Namespace) -> int:
 
 
 class Sampler:
-    """Reads ``/metrics`` every 0.25 s: the most operations in flight seen."""
+    """Reads ``/metrics`` every 0.25 s (it does not wait for the manager thread): the most operations
+    in flight seen, and the longest time the tick counter stood still (a tick, or a job, that kept
+    the next tick waiting)."""
 
     def __init__(self, server: Server) -> None:
         self.server = server
         self.max_in_flight = 0.0
+        self.longest_still_s = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        ticks, since = -1.0, time.monotonic()
         while not self._stop.wait(0.25):
             with contextlib.suppress(Exception):
-                self.max_in_flight = max(self.max_in_flight, self.server.metrics().get("operations_in_flight", 0.0))
+                m = self.server.metrics()
+                now = time.monotonic()
+                self.max_in_flight = max(self.max_in_flight, m.get("operations_in_flight", 0.0))
+                if m.get("manager_ticks_total", 0.0) != ticks:
+                    ticks, since = m.get("manager_ticks_total", 0.0), now
+                self.longest_still_s = max(self.longest_still_s, now - since)
 
-    def stop(self) -> float:
+    def stop(self) -> dict[str, float]:
         self._stop.set()
         self._thread.join(5)
-        return self.max_in_flight
+        return {
+            "max_operations_in_flight": self.max_in_flight,
+            "longest_without_tick_s": round(self.longest_still_s, 2),
+        }
 
 
 def _ticks(m: dict[str, float]) -> dict[str, Any]:
@@ -261,6 +274,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             log(f"{args.uavs} UAVs active")
             # -- 1. prompt: start every mission, one after the other
             began, t0 = server.metrics(), time.monotonic()
+            sampler = Sampler(server)
             starts = []
             missions = []
             for s in specs:
@@ -269,7 +283,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 missions.append(mid)
                 log(f"started {mid} in {starts[-1]['s']:.2f} s")
             time.sleep(max(0.0, args.seconds - (time.monotonic() - t0)))
-            prompt = _phase(server, began, t0, starts)
+            prompt = {**_phase(server, began, t0, starts), **sampler.stop()}
             # -- 2. overloaded: host 1 answers after a delay; missions aborted and started again
             slow = procs.procs[hosts[0]].stdin
             assert slow is not None
@@ -288,8 +302,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             with ThreadPoolExecutor(max_workers=max(1, args.cycle)) as pool:
                 calls = [c for cs in pool.map(cycle, range(min(args.cycle, len(specs)))) for c in cs]
             time.sleep(max(0.0, args.seconds - (time.monotonic() - t0)))
-            overloaded = _phase(server, began, t0, calls)
-            overloaded["max_operations_in_flight"] = sampler.stop()
+            overloaded = {**_phase(server, began, t0, calls), **sampler.stop()}
             overloaded["slow_host_uavs"] = sum(len(s["uavs"]) for k, s in enumerate(specs) if k % args.hosts == 0)
             overloaded["calls"] = {c["what"]: round(c["s"], 2) for c in calls}
             return {
@@ -333,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--seconds must be in (0, 600]")
     if args.station_root is not None:
         pipeline.ROOT = args.station_root.resolve()  # the children's PYTHONPATH (pipeline.child_env)
+    os.chdir(pipeline.ROOT)  # and their working directory: ``python -m skyring.cli`` imports from it first
     before = calibration()
     try:
         row = run(args)

@@ -172,12 +172,13 @@ class _Refresh:
 
 
 class Replanner:
-    """Re-plans a mission's formation and sends the assignments it changes (module docstring).
+    """Re-plans a mission's formation and yields the assignments it changes (module docstring).
 
     Part of :class:`~server.formation.manager.FormationManager`, which builds it with its own
     command builders (``assign``: a UAV's assignment; ``op``: a bare command such as ``start``),
-    its ``emit`` and the ring gap refresh ``watch`` (None: no refresh). Not thread-safe: the
-    manager's owner thread calls it.
+    its ``emit`` and the ring gap refresh ``watch`` (None: no refresh). :meth:`replan` and
+    :meth:`reconcile` are operations (:mod:`server.formation.ops`): they yield their command
+    batches. Not thread-safe: the manager's owner thread calls it.
     """
 
     def __init__(
