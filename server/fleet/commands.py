@@ -12,10 +12,10 @@ gets its own :class:`UavResult`.
 Order per UAV: commands are sent from more than one thread (the operations' sender threads,
 :class:`~server.formation.ops.OpRunner`, and the :class:`~server.formation.dispatch.Dispatcher` that
 sends gap refreshes, neither holding the manager up), and agents do not compare plan versions,
-so each attempt holds its UAV's lock: two commands to
-one UAV never overlap, and a command sent with ``still_valid`` (e.g. "the plan it carries is still
-the mission's") is checked again under that lock before every attempt, so one that a newer plan
-overtook is not sent after it (its result: ``refused``, :data:`SUPERSEDED`).
+so each attempt holds its UAV's lock: two commands to one UAV never overlap, and a command sent
+with ``still_valid`` (e.g. "the plan it carries is still the mission's") is checked again under
+that lock before every attempt, so one that a newer plan overtook is not sent after it (its
+result: ``refused``, :data:`SUPERSEDED`).
 """
 
 from __future__ import annotations
