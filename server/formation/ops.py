@@ -23,7 +23,9 @@ Two drivers run them:
   run side by side. Commands to one UAV still never overlap: :class:`CommandSender
   <server.fleet.commands.CommandSender>` holds a lock per UAV. After every step (up to the next
   yield, or the end) ``after_step`` runs on the manager thread (the station persists the missions
-  changed and stores the events emitted, :meth:`server.services.jobs.ManagerJobs.settle`).
+  changed and stores the events emitted, :meth:`server.services.jobs.ManagerJobs.settle`;
+:meth:`OpRunner.midway` names the missions between two steps, which it writes only once their
+operation ended: one write of a 200-UAV formation per start instead of one per step).
 
 Each operation's result (or exception) comes back through the :class:`concurrent.futures.Future`
 that :meth:`OpRunner.run` returned. :meth:`OpRunner.close` fails every operation not finished
@@ -92,6 +94,8 @@ class _Entry:
     op: Op[Any]
     key: str | None
     future: Future[Any] = field(default_factory=Future)
+    started: bool = False
+    ended: bool = False
 
 
 class OpRunner:
@@ -131,6 +135,11 @@ class OpRunner:
         with self._lock:
             return len(self._open)
 
+    def midway(self) -> set[str]:
+        """Keys whose operation has started and not ended (its mission is between two of its steps)."""
+        with self._lock:
+            return {k for k, q in self._queues.items() if q and q[0].started and not q[0].ended}
+
     def close(self) -> None:
         """Fail every operation not finished with :class:`WorkerStopped` and refuse new ones; the
         batches queued are not sent, those being sent end on their own (within one command policy)."""
@@ -164,6 +173,7 @@ class OpRunner:
         """Run ``entry`` (and, as each finishes without waiting, the next ones of its key)."""
         current: _Entry | None = entry
         while current is not None:
+            current.started = True
             if not self._step(current):
                 return  # waiting for a batch
             current = self._next_of(current)
@@ -193,10 +203,12 @@ class OpRunner:
             while not batch.commands:
                 batch = entry.op.send({})
         except StopIteration as stop:
+            entry.ended = True
             self._settle()
             self._finish(entry, stop.value, None)
             return True
         except BaseException as e:  # the operation's own refusal or failure: its caller's
+            entry.ended = True
             self._settle()
             self._finish(entry, None, e)
             return True

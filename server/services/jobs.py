@@ -76,9 +76,14 @@ class ManagerJobs:
     def settle(self) -> None:
         """Persist the missions changed since the last call, then store the events queued (manager thread).
 
-        Failures are logged, not raised: both are retried at the next call (the tick's)."""
+        A mission whose operation is between two steps (:meth:`OpRunner.midway
+        <server.formation.ops.OpRunner.midway>`: a start waiting for its ``start`` acks) is written
+        when the operation ends, as it was when an operation held the manager thread: each write of a
+        large formation competes with the telemetry writes for the store. Failures are logged, not
+        raised: both are retried at the next call (the tick's)."""
         try:
-            self.persister.sync(self.manager.missions())
+            held = self.ops.midway()
+            self.persister.sync(m for m in self.manager.missions() if m.id not in held)
         except Exception:
             log.exception("persisting missions failed (retried at the next tick)")
         self.events.flush()

@@ -8,7 +8,7 @@ the operations run through an :class:`OpRunner` as the station runs them.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future
 from typing import Any
 
@@ -24,10 +24,11 @@ from server.fleet.commands import UavResult
 from server.fleet.inbox import BusInbox
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager, OperationResult
-from server.formation.mission import MissionNotFound
+from server.formation.mission import Mission, MissionNotFound
 from server.formation.ops import Batch, Op, OpRunner, no_commands, run_inline
 from server.formation.supervisor import FleetSupervisor
 from server.formation.worker import ManagerWorker, WorkerStopped
+from server.services.jobs import ManagerJobs
 from tests.waiting import wait_until
 
 RING = ["uav-1", "uav-2", "uav-3", "uav-4"]
@@ -250,3 +251,39 @@ def test_a_failing_batch_is_thrown_into_its_operation(station: Station) -> None:
 def test_max_batches_must_be_positive(station: Station) -> None:
     with pytest.raises(ValueError, match="max_batches"):
         OpRunner(station.manager.sender, station.worker.submit, max_batches=0)
+
+
+class _Persister:
+    """Records the missions each sync was given (the logic under test is which ones)."""
+
+    def __init__(self) -> None:
+        self.synced: list[list[str]] = []
+
+    def sync(self, missions: Iterable[Mission]) -> list[str]:
+        self.synced.append([m.id for m in missions])
+        return self.synced[-1]
+
+
+class _Events:
+    def flush(self) -> None:
+        pass
+
+
+def test_a_mission_between_two_steps_is_persisted_once_its_operation_ended(station: Station) -> None:
+    s = station
+    persister = _Persister()
+    jobs = ManagerJobs(s.worker.submit, manager=s.manager, persister=persister, events=_Events())  # type: ignore[arg-type]
+    _create(s)
+    _create(s, "m2")
+    s.bus.hold("uav-4", "start")
+    started: Future[OperationResult] = s.on_thread(
+        lambda: jobs.ops.run("m1", s.manager.start_op("m1", s.clock.wall_ns()))
+    )
+    assert s.bus.waiting.acquire(timeout=10)
+    assert jobs.ops.midway() == {"m1"}
+    s.on_thread(jobs.settle)  # the tick's settle, mid-start
+    assert persister.synced and all(ids == ["m2"] for ids in persister.synced)  # m1 held, m2 not
+    s.bus.release()
+    assert started.result(timeout=10).refusal is None
+    assert jobs.ops.midway() == set() and "m1" in persister.synced[-1]  # written before the answer
+    jobs.ops.close()
