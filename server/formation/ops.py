@@ -24,8 +24,8 @@ Two drivers run them:
   <server.fleet.commands.CommandSender>` holds a lock per UAV. After every step (up to the next
   yield, or the end) ``after_step`` runs on the manager thread (the station persists the missions
   changed and stores the events emitted, :meth:`server.services.jobs.ManagerJobs.settle`;
-:meth:`OpRunner.midway` names the missions between two steps, which it writes only once their
-operation ended: one write of a 200-UAV formation per start instead of one per step).
+  :meth:`OpRunner.midway` names the missions between two steps, which it writes only once their
+  operation ended: one write of a 200-UAV formation per start instead of one per step).
 
 Each operation's result (or exception) comes back through the :class:`concurrent.futures.Future`
 that :meth:`OpRunner.run` returned. :meth:`OpRunner.close` fails every operation not finished
