@@ -13,9 +13,8 @@ sample they would have decoded (same numbers, no loopback and no second decode);
 subscribers take samples from other sessions only (``Locality.REMOTE``), so nothing is
 delivered twice. A neighbour state from another session that is implausible after the last one
 accepted from that neighbour (:mod:`protocol.plausible`, the mission's limits) is ignored and
-counted by kind (``implausible`` in the stats). The control loop thread applies commands (queued by
-Zenoh in a ring per vehicle, taken at the start of each pass: at most one pass, <= 50 ms, late),
-steps the vehicles (:mod:`uav_agent.engine`) and publishes. A bad payload is counted and logged at most once per
+counted by kind (``implausible`` in the stats). The control loop thread applies commands, steps the vehicles
+(:mod:`uav_agent.engine`) and publishes. A bad payload is counted and logged at most once per
 second per source, never fatal. ``{prefix}/agent/{host_id}/stats`` answers with counters.
 """
 
@@ -60,9 +59,6 @@ WAKE_MARGIN_S = 0.0005
 """How long after a tick is due the loop wakes for it (wall s)."""
 REPLY_MEMORY = 64
 """Replies remembered per vehicle, so a retried command_id is answered without acting twice."""
-COMMAND_QUEUE = 32
-"""Command queries a vehicle's ring holds between two loop passes (oldest dropped beyond: unanswered,
-its sender retries). The station has one command in flight per UAV."""
 
 
 @dataclass
@@ -125,7 +121,7 @@ class AgentHost:
         self._subs: dict[str, _Subscription] = {}
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
-        self._wake = threading.Event()  # set by stop(): the loop ends without waiting a tick
+        self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
         self._lock = threading.Lock()  # guards vehicles against the stats queryable's reader thread
         self._stats_q: Any = None
         self.plausible = PlausibilityTracker()
@@ -139,13 +135,10 @@ class AgentHost:
         """Declare every vehicle's token and queryable, and the stats queryable."""
         for uid in self.vehicles:
             links = self._links[uid]
-            # queries wait in a ring channel that the loop drains (_take_queries): a Python callback
-            # runs on Zenoh's receive thread, which then waits for the GIL behind the control loop
-            # (~3 ms a query at 1000 vehicles: 1000 assigns took 3 s whatever the station's
-            # parallelism) and receives nothing else meanwhile; a full ring drops the oldest query,
-            # whose sender retries with the same command_id
-            ring: zenoh.handlers.RingChannel[zenoh.Query] = zenoh.handlers.RingChannel(COMMAND_QUEUE)
-            links.queryable = self.session.declare_queryable(self.keys.uav_cmd(uid), ring)
+            # run on Zenoh's own thread (it only decodes and queues the command): a plain callable
+            # would get a Python thread of its own, one per vehicle (1000 idle threads per host)
+            on_query = zenoh.handlers.Callback(self._on_query_for(uid), indirect=False)
+            links.queryable = self.session.declare_queryable(self.keys.uav_cmd(uid), on_query)
             # a declared publisher caches its route: session.put re-resolves it against every
             # declared queryable and token (zenoh 1.10: ~150 us per put with 1000 of each)
             links.publisher = self.session.declare_publisher(
@@ -291,29 +284,25 @@ class AgentHost:
                 v.neighbours[who] = s
 
     # -- commands ---------------------------------------------------------------------------
-    def _take_queries(self) -> None:
-        """Move the command queries waiting in the vehicles' rings to :attr:`_commands` (loop thread);
-        a query that is not a valid command is answered with an error at once."""
-        for uid, links in self._links.items():
-            queryable = links.queryable
-            if queryable is None:
-                continue
-            while (query := queryable.try_recv()) is not None:
-                payload = query.payload
-                if payload is None:
-                    self.malformed.record(f"{uid}<-cmd", "query without payload")
-                    query.reply_err(b"command query needs a JSON Command payload")
-                    continue
-                try:
-                    cmd = decode(payload.to_bytes(), Command, max_bytes=MAX_COMMAND_BYTES)
-                except DecodeError as e:
-                    self.malformed.record(f"{uid}<-cmd", e.reason)
-                    query.reply_err(f"malformed command: {e.reason}".encode())
-                    continue
-                self._commands.append((uid, query, cmd))
+    def _on_query_for(self, uid: str) -> Any:
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload
+            if payload is None:
+                self.malformed.record(f"{uid}<-cmd", "query without payload")
+                query.reply_err(b"command query needs a JSON Command payload")
+                return
+            try:
+                cmd = decode(payload.to_bytes(), Command, max_bytes=MAX_COMMAND_BYTES)
+            except DecodeError as e:
+                self.malformed.record(f"{uid}<-cmd", e.reason)
+                query.reply_err(f"malformed command: {e.reason}".encode())
+                return
+            self._commands.append((uid, query, cmd))
+            self._wake.set()
+
+        return on_query
 
     def _apply_commands(self) -> None:
-        self._take_queries()
         reassigned = False
         while self._commands:
             uid, query, cmd = self._commands.popleft()
