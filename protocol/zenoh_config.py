@@ -13,7 +13,7 @@ Precedence: the config file is the base; ``--mode``, ``--connect`` and ``--liste
 the file's values when given. Without a file, a peer listens on ``tcp/127.0.0.1:0`` and a
 router on ``tcp/127.0.0.1:7447`` (loopback only; Zenoh's own default is every interface).
 Multicast scouting is off unless asked for (argument) or enabled by the config file. A router
-closes a link whose transmit queue stays full for :data:`ROUTER_WAIT_BEFORE_CLOSE_US` (0.5 s)
+closes a link whose transmit queue stays full for :data:`ROUTER_WAIT_BEFORE_CLOSE_US` (0.3 s)
 instead of Zenoh's 5 s (:func:`build_config`, docs/wire.md §5).
 
 The bus is authenticated by default (docs/operations.md, "Bus security"): ``credentials`` (a
@@ -48,6 +48,7 @@ __all__ = [
     "LOOPBACK_PEER_LISTEN",
     "MODES",
     "ROUTER_WAIT_BEFORE_CLOSE_US",
+    "TARGET_STATE_PRIORITY",
     "WAIT_BEFORE_CLOSE_KEY",
     "Mode",
     "add_zenoh_arguments",
@@ -88,17 +89,27 @@ RECONNECT_RETRY: Final = {"period_init_ms": 250, "period_max_ms": 1000, "period_
 WAIT_BEFORE_CLOSE_KEY: Final = "transport/link/tx/queue/congestion_control/block/wait_before_close"
 """Zenoh 1.10's longest wait (µs) for room in a link's transmit queue when pushing a BLOCK message;
 when it runs out the link's transport is closed (Zenoh's default 5 000 000)."""
-ROUTER_WAIT_BEFORE_CLOSE_US: Final = 500_000
-"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.5 s, not Zenoh's 5 s.
+ROUTER_WAIT_BEFORE_CLOSE_US: Final = 300_000
+"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.3 s, not Zenoh's 5 s (docs/wire.md §5).
 
-A router forwards the messages of one incoming link one after the other, so while it waits for room
-toward one consumer that cannot take a BLOCK state (a partitioned or frozen agent host), it forwards
-nothing else of that sender to anyone (eclipse-zenoh/zenoh#1876): with 5 s every other UAV of that
-sender was judged lost (1 s stale, 3 s lost). 0.5 s keeps such a stall under the 1 s stale threshold;
-the stuck link is then closed, as Zenoh would have after 5 s, and its session re-opens once the
-consumer reads again. Only a consumer that reads nothing for 0.5 s with its socket buffers full is
-cut off: the storage worker and the agents take samples on Zenoh channels drained by threads of
-their own, which never wait on anything slow (docs/wire.md §5)."""
+A Zenoh 1.10 router pushes each message toward its consumers from the receiving link's task; a BLOCK
+message toward a consumer whose transmit queue is full (a partitioned or frozen host) waits up to
+this long, holding that queue's lock, and only then is the consumer's link closed, asynchronously.
+Every sender with a BLOCK message of the same priority already on its way to that consumer waits
+behind the lock and then up to this long again (read in Zenoh's pipeline and measured: the target's
+state timed out, then a host's UAV state queued behind it; eclipse-zenoh/zenoh#1876). A sender is
+stalled up to ``period + k * wait``, k such senders: with 0.5 s and k = 2 another host's states
+stopped 1.0-1.1 s at 10 Hz, over the 1 s stale threshold; 0.3 s keeps k = 2 at 0.7 s, and the
+target's own priority (:data:`TARGET_STATE_PRIORITY`) takes it out of the UAV states' queue (k = 1).
+The cost: a consumer whose queue stays full 0.3 s (it reads nothing while its socket buffers and
+the router's queue, two 64 kB batches per priority, are full) is cut off and re-opens its session;
+the test's 50 ms + 5 % loss link never was (tests/resilience/test_network_faults.py)."""
+TARGET_STATE_PRIORITY: Final = zenoh.Priority.DATA_HIGH
+"""The priority of target states (``uav_agent.target``); UAV states keep Zenoh's default ``DATA``.
+
+A router queues each priority toward a consumer apart, behind a lock of its own: a target state that
+waits for room toward a cut-off host no longer holds up the other hosts' UAV states to it, nor they
+it (:data:`ROUTER_WAIT_BEFORE_CLOSE_US`). Ahead of UAV states on a busy link: one 10 Hz stream."""
 
 
 def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:

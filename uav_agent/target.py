@@ -1,7 +1,8 @@
 """Simulated target: a constant-velocity track published on ``{prefix}/target/{id}/state``.
 
 Position at mission time t: ``p0 + v t`` (ENU m, m/s) on the mission clock (t0_ns, time_scale)
-of DESIGN §7, published at a fixed mission-time rate with congestion control BLOCK.
+of DESIGN §7, published at a fixed mission-time rate with congestion control BLOCK, at priority
+:data:`protocol.zenoh_config.TARGET_STATE_PRIORITY` (not the UAV states' ``DATA``: docs/wire.md §5).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import zenoh
 
 from protocol import ENCODING, Keys, TargetState, encode
 from protocol.clock import check_time_scale
+from protocol.zenoh_config import TARGET_STATE_PRIORITY
 from sim_core.kinematics import track_position
 
 __all__ = ["TargetSimulator"]
@@ -80,6 +82,7 @@ class TargetSimulator:
                     encode(self.state_at(t, now)),
                     encoding=ENCODING,
                     congestion_control=zenoh.CongestionControl.BLOCK,
+                    priority=TARGET_STATE_PRIORITY,
                 )
                 self.seq += 1
             next_t = (k + 1) * self.period_s
