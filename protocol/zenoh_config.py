@@ -99,8 +99,9 @@ Every sender with a BLOCK message of the same priority already on its way to tha
 behind the lock and then up to this long again (read in Zenoh's pipeline and measured: the target's
 state timed out, then a host's UAV state queued behind it; eclipse-zenoh/zenoh#1876). A sender is
 stalled up to ``period + k * wait``, k such senders: with 0.5 s and k = 2 another host's states
-stopped 1.0-1.1 s at 10 Hz, over the 1 s stale threshold; 0.3 s keeps k = 2 at 0.7 s, and the
-target's own priority (:data:`TARGET_STATE_PRIORITY`) takes it out of the UAV states' queue (k = 1).
+stopped up to 1.08 s at 10 Hz, over the 1 s stale threshold; with 0.3 s up to 0.78 s, and the
+target's own priority (:data:`TARGET_STATE_PRIORITY`) takes it out of the UAV states' queue (k = 1;
+docs/capacity.md, "Router wait").
 The cost: a consumer whose queue stays full 0.3 s (it reads nothing while its socket buffers and
 the router's queue, two 64 kB batches per priority, are full) is cut off and re-opens its session;
 the test's 50 ms + 5 % loss link never was (tests/resilience/test_network_faults.py)."""

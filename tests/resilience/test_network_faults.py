@@ -27,11 +27,14 @@ at ``TIME_SCALE``.
    blocks up to its ``wait_before_close`` on each BLOCK state it cannot queue for the partitioned
    client and meanwhile forwards nothing else from that state's sender (eclipse-zenoh/zenoh#1876):
    with Zenoh's 5 s, host-b's states reached the station 5 s late, its UAVs were lost and the
-   mission aborted (issue 13); a Skyring router waits 0.5 s (``protocol.zenoh_config``), then
-   closes the stuck link.
+   mission aborted (issue 13). A Skyring router waits 0.3 s (``protocol.zenoh_config``), then
+   closes the stuck link; a second sender's BLOCK state of the same priority already on its way to
+   the cut host waits behind the first as long again (two waits in a row: with 0.5 s host-b's states
+   stopped 1.0-1.1 s), so target states go at a priority of their own.
 3. **Heal**: host-a's UAVs are heard again (``active``: its Zenoh session re-links, or re-opens
    when Zenoh's lease of 10 s ran out during the partition) and an operator re-admits the lost
-   ones with a join (docs/operations.md), so the mission flies all four again.
+   ones with a join (docs/operations.md; retried while the station refuses it as stale, which a
+   loaded machine's late state can make it do once), so the mission flies all four again.
 
 Figures (``RESILIENCE {json}``): per phase (``baseline``, ``degraded``, ``partition``, ``healed``)
 and UAV, states received / expected (by seq and by the publish rate), seq gaps and latency
@@ -51,10 +54,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 from protocol.zenoh_config import ROUTER_WAIT_BEFORE_CLOSE_US
-from tests.integration.system.conftest import Placement, System, wait_until
+from server.settings import Settings
+from tests.integration.system.conftest import ADMIN_TOKEN, Placement, System, wait_until
 from tests.integration.system.conftest import system as system  # the fixture: every process stopped at the end
 from tests.resilience.delayline import delay_line
 from tests.resilience.fleet import HOSTS, UAVS, Watcher, deployed_fleet, event_types
@@ -73,9 +78,13 @@ PARTITION_S = 15.0
 FAULTED = HOSTS["host-a"]
 CONTROL = HOSTS["host-b"]
 ROUTER_BLOCK_S = ROUTER_WAIT_BEFORE_CLOSE_US * 1e-6
-"""A Skyring router's ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (0.5 s;
+"""A Skyring router's ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (0.3 s;
 Zenoh 1.10's default is 5 s): how long it blocks on a BLOCK message for a link whose queue is full
 before closing that link, forwarding nothing else of the sender meanwhile."""
+STALE_S = Settings.model_fields["stale_after_s"].default
+"""The registry's stale threshold (1 s): host-b's states must never stop that long."""
+JOIN_RETRY_S = 20.0
+"""How long a re-admission is retried while the station refuses it as stale (:func:`_join`)."""
 RESUME_WAIT_S = 45.0
 """Heal to every UAV active again: a TCP connect attempt made during the partition is retried
 with back-off (SYN at 1, 3, 7, 15 s), so a session re-opens seconds after the heal."""
@@ -110,6 +119,21 @@ def _window(watcher: Watcher, t0: float, t1: float) -> dict[str, dict[str, Any]]
             "latency_ms_p99": _percentile_ms(lat, 0.99),
         }
     return out
+
+
+def _gaps_over(watcher: Watcher, t0: float, t1: float, ids: list[str], over_s: float) -> list[list[float]]:
+    """Every receipt gap longer than ``over_s`` of the UAVs ``ids`` between the monotonic times ``t0``
+    and ``t1``, as ``[s after t0 the gap began, gap s]``: two router waits in a row show as two gaps
+    with one state between them, which ``max_gap_s`` alone would report as one wait."""
+    with watcher.lock:
+        heard = {u: sorted(t for t, st in watcher.states if t0 <= t <= t1 and st.uav_id == u) for u in ids}
+    gaps = {
+        (round(a - t0, 2), round(b - a, 3))
+        for ts in heard.values()
+        for a, b in itertools.pairwise(ts)
+        if b - a > over_s
+    }
+    return [list(g) for g in sorted(gaps)]
 
 
 def _link_events(system: System, mid: str, t0_ns: int, t1_ns: int) -> dict[str, list[str]]:
@@ -165,8 +189,9 @@ def _heal_and_readmit(system: System, mid: str, part0_ns: int, heal_ns: int) -> 
 
     if not wait_until(settled, 20) or mission()["state"] != "running":
         return out
+    out["joins_refused_stale"] = 0
     for u in lost:  # an operator re-admits them (docs/operations.md): a join, placed by bearing
-        done = system.api("POST", f"/api/v1/missions/{mid}/uavs", {"uav_id": u})
+        done = _join(system, mid, u, out)
         out["joined"] += [e["detail"]["uav_id"] for e in done["events"] if e["type"] == "uav.joined"]
 
     def flying_all() -> bool:
@@ -176,6 +201,29 @@ def _heal_and_readmit(system: System, mid: str, part0_ns: int, heal_ns: int) -> 
     if wait_until(flying_all, 20):
         out["readmit_s"] = round(time.monotonic() - healed, 3)
     return out
+
+
+def _join(system: System, mid: str, uav_id: str, out: dict[str, Any]) -> dict[str, Any]:
+    """Join ``uav_id`` to the mission as an operator would: again, for up to ``JOIN_RETRY_S``, while the
+    station refuses it as stale (on a loaded machine a healed UAV's state may come 1 s late once more);
+    each refusal counted in ``out["joins_refused_stale"]``. Any other refusal fails at once."""
+    deadline = time.monotonic() + JOIN_RETRY_S
+    while True:
+        r = httpx.post(
+            f"{system.base}/api/v1/missions/{mid}/uavs",
+            json={"uav_id": uav_id},
+            headers={"Authorization": f"Bearer {ADMIN_TOKEN}"},
+            timeout=30.0,
+        )
+        stale = (
+            r.status_code == 409 and r.json().get("code") == "join_refused" and "stale" in r.json().get("detail", "")
+        )
+        if not stale or time.monotonic() > deadline:
+            assert r.status_code < 400, f"join {uav_id}: {r.status_code} {r.text}"
+            done: dict[str, Any] = r.json()
+            return done
+        out["joins_refused_stale"] += 1
+        time.sleep(0.5)
 
 
 def _silence_s(system: System, mid: str, watcher: Watcher, part0_ns: int, heal_ns: int) -> dict[str, dict[str, float]]:
@@ -253,6 +301,7 @@ def test_loss_delay_then_a_partition_between_an_agent_namespace_and_the_router(
                 "partition_counters": part_counters,
                 "phases": phases,
                 "control_max_gap_s_from_partition": max(phases["after_partition"][u]["max_gap_s"] for u in CONTROL),
+                "control_gaps_over_0_2_s": _gaps_over(watcher, part0, end, CONTROL, 0.2),
                 "events_degraded": _link_events(system, mid, deg0_ns, deg1_ns),
                 "events_partition": _link_events(system, mid, part0_ns, heal_ns),
                 "events_after_heal": _link_events(system, mid, heal_ns, end_ns),
@@ -288,18 +337,18 @@ def test_loss_delay_then_a_partition_between_an_agent_namespace_and_the_router(
         assert sorted(stale_s) == FAULTED and all(0.95 <= s < 2.5 for s in stale_s.values()), stale_s
         assert lost == FAULTED and min(lost_s.values()) >= 2.95 and max(lost_s.values()) < PARTITION_S, lost_s
         stall_s = figures["control_max_gap_s_from_partition"]
-        # a BLOCK state for the cut host waits up to ROUTER_BLOCK_S, and one queued behind it may wait
-        # again before the router closes the link: measured 0.50-0.52 s (3 runs on a loaded machine) and
-        # 0.96-1.08 s (two CI runs at load 1, where host-b's uav-4 was judged stale once). Known and open:
-        # two waits reach the station's 1 s stale threshold.
-        if stall_s >= 2 * ROUTER_BLOCK_S - 0.1:
-            pytest.xfail(
-                f"known: host-b's states stalled {stall_s:.2f} s, two router waits of {ROUTER_BLOCK_S:g} s in a "
-                "row toward the cut host (eclipse-zenoh/zenoh#1876), at the station's 1 s stale threshold"
-            )
-        assert stall_s < 2 * ROUTER_BLOCK_S + 0.3, (
-            f"host-b's states stalled {stall_s} s while host-a was partitioned: does the router wait longer than "
-            f"{ROUTER_BLOCK_S:g} s on a BLOCK state for the cut host (eclipse-zenoh/zenoh#1876)?"
+        # host-b's states wait for the router at most period + k * ROUTER_BLOCK_S, k = senders with a BLOCK
+        # state of the UAV states' priority on its way to the cut host (protocol.zenoh_config): k = 1 here,
+        # the target has a priority of its own. Measured 2026-12-17/18 (docs/capacity.md, "Router wait"):
+        # 0.11-0.44 s in 4 runs at load 2-9 (the router never waited: host-a's 10 s lease closed its link
+        # first); 0.30-0.78 s with the target at DATA (two waits of 0.3 s in a row), 0.50-1.08 s with 0.5 s
+        # (when the router waited).
+        # Under the stale threshold, or host-b's UAVs are judged stale while flying. At load 20-40 the
+        # machine alone stops every stream 1-3 s (all four UAVs stale before any fault): no figure then.
+        assert stall_s < STALE_S, (
+            f"host-b's states stopped {stall_s} s from the partition on (gaps {figures['control_gaps_over_0_2_s']}): "
+            f"router waits of {ROUTER_BLOCK_S:g} s in a row toward the cut host (eclipse-zenoh/zenoh#1876), or a "
+            "machine stall (then every stream shows it: see the phases' max_gap_s)?"
         )
         control_events = [u for k in ("uav.stale", "uav.lost") for u in figures["events_partition"].get(k, [])]
         assert not set(control_events) & set(CONTROL), (figures["events_partition"], phases["partition"])
