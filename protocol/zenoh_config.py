@@ -13,7 +13,7 @@ Precedence: the config file is the base; ``--mode``, ``--connect`` and ``--liste
 the file's values when given. Without a file, a peer listens on ``tcp/127.0.0.1:0`` and a
 router on ``tcp/127.0.0.1:7447`` (loopback only; Zenoh's own default is every interface).
 Multicast scouting is off unless asked for (argument) or enabled by the config file. A router
-closes a link whose transmit queue stays full for :data:`ROUTER_WAIT_BEFORE_CLOSE_US` (0.3 s)
+closes a link whose transmit queue stays full for :data:`ROUTER_WAIT_BEFORE_CLOSE_US` (0.5 s)
 instead of Zenoh's 5 s (:func:`build_config`, docs/wire.md §5).
 
 The bus is authenticated by default (docs/operations.md, "Bus security"): ``credentials`` (a
@@ -89,8 +89,8 @@ RECONNECT_RETRY: Final = {"period_init_ms": 250, "period_max_ms": 1000, "period_
 WAIT_BEFORE_CLOSE_KEY: Final = "transport/link/tx/queue/congestion_control/block/wait_before_close"
 """Zenoh 1.10's longest wait (µs) for room in a link's transmit queue when pushing a BLOCK message;
 when it runs out the link's transport is closed (Zenoh's default 5 000 000)."""
-ROUTER_WAIT_BEFORE_CLOSE_US: Final = 300_000
-"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.3 s, not Zenoh's 5 s (docs/wire.md §5).
+ROUTER_WAIT_BEFORE_CLOSE_US: Final = 500_000
+"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.5 s, not Zenoh's 5 s (docs/wire.md §5).
 
 A Zenoh 1.10 router pushes each message toward its consumers from the receiving link's task; a BLOCK
 message toward a consumer whose transmit queue is full (a partitioned or frozen host) waits up to
@@ -98,13 +98,14 @@ this long, holding that queue's lock, and only then is the consumer's link close
 Every sender with a BLOCK message of the same priority already on its way to that consumer waits
 behind the lock and then up to this long again (read in Zenoh's pipeline and measured: the target's
 state timed out, then a host's UAV state queued behind it; eclipse-zenoh/zenoh#1876). A sender is
-stalled up to ``period + k * wait``, k such senders: with 0.5 s and k = 2 another host's states
-stopped up to 1.08 s at 10 Hz, over the 1 s stale threshold; with 0.3 s up to 0.78 s, and the
-target's own priority (:data:`TARGET_STATE_PRIORITY`) takes it out of the UAV states' queue (k = 1;
-docs/capacity.md, "Router wait").
-The cost: a consumer whose queue stays full 0.3 s (it reads nothing while its socket buffers and
-the router's queue, two 64 kB batches per priority, are full) is cut off and re-opens its session;
-the test's 50 ms + 5 % loss link never was (tests/resilience/test_network_faults.py)."""
+stalled up to ``period + k * wait``, k such senders: with k = 2 another host's states stopped up to
+1.08 s at 10 Hz, over the 1 s stale threshold; the target's own priority
+(:data:`TARGET_STATE_PRIORITY`) takes it out of the UAV states' queue (k = 1: up to 0.6 s). A shorter
+wait costs the station: with 0.3 s the embedded router closed the storage worker's link at 40 k
+states/s (3 of 3 runs logged; 61-107 k states lost in 4 of 5), with 0.5 s never (5 runs; docs/capacity.md,
+"Router wait"). Only a consumer whose queue
+stays full 0.5 s (it reads nothing while its socket buffers and the router's queue, two 64 kB batches
+per priority, are full) is cut off; its session re-opens once it reads again."""
 TARGET_STATE_PRIORITY: Final = zenoh.Priority.DATA_HIGH
 """The priority of target states (``uav_agent.target``); UAV states keep Zenoh's default ``DATA``.
 

@@ -27,10 +27,10 @@ at ``TIME_SCALE``.
    blocks up to its ``wait_before_close`` on each BLOCK state it cannot queue for the partitioned
    client and meanwhile forwards nothing else from that state's sender (eclipse-zenoh/zenoh#1876):
    with Zenoh's 5 s, host-b's states reached the station 5 s late, its UAVs were lost and the
-   mission aborted (issue 13). A Skyring router waits 0.3 s (``protocol.zenoh_config``), then
+   mission aborted (issue 13). A Skyring router waits 0.5 s (``protocol.zenoh_config``), then
    closes the stuck link; a second sender's BLOCK state of the same priority already on its way to
-   the cut host waits behind the first as long again (two waits in a row: with 0.5 s host-b's states
-   stopped 1.0-1.1 s), so target states go at a priority of their own.
+   the cut host waits behind the first as long again (two waits in a row: host-b's states stopped
+   1.0-1.1 s), so target states go at a priority of their own.
 3. **Heal**: host-a's UAVs are heard again (``active``: its Zenoh session re-links, or re-opens
    when Zenoh's lease of 10 s ran out during the partition) and an operator re-admits the lost
    ones with a join (docs/operations.md; retried while the station refuses it as stale, which a
@@ -78,7 +78,7 @@ PARTITION_S = 15.0
 FAULTED = HOSTS["host-a"]
 CONTROL = HOSTS["host-b"]
 ROUTER_BLOCK_S = ROUTER_WAIT_BEFORE_CLOSE_US * 1e-6
-"""A Skyring router's ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (0.3 s;
+"""A Skyring router's ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (0.5 s;
 Zenoh 1.10's default is 5 s): how long it blocks on a BLOCK message for a link whose queue is full
 before closing that link, forwarding nothing else of the sender meanwhile."""
 STALE_S = Settings.model_fields["stale_after_s"].default
@@ -339,12 +339,11 @@ def test_loss_delay_then_a_partition_between_an_agent_namespace_and_the_router(
         stall_s = figures["control_max_gap_s_from_partition"]
         # host-b's states wait for the router at most period + k * ROUTER_BLOCK_S, k = senders with a BLOCK
         # state of the UAV states' priority on its way to the cut host (protocol.zenoh_config): k = 1 here,
-        # the target has a priority of its own. Measured 2026-12-17/18 (docs/capacity.md, "Router wait"):
-        # 0.11-0.44 s in 4 runs at load 2-9 (the router never waited: host-a's 10 s lease closed its link
-        # first); 0.30-0.78 s with the target at DATA (two waits of 0.3 s in a row), 0.50-1.08 s with 0.5 s
-        # (when the router waited).
-        # Under the stale threshold, or host-b's UAVs are judged stale while flying. At load 20-40 the
-        # machine alone stops every stream 1-3 s (all four UAVs stale before any fault): no figure then.
+        # the target has a priority of its own, so 0.6 s at most. Measured 2026-12-17/18 (docs/capacity.md,
+        # "Router wait"): 0.43-0.60 s in 4 runs at load 4-9, one timed-out push each time
+        # the router waited; with the target at DATA 0.50-1.08 s (two waits in a row, uav-4 stale
+        # once). At load 20-40 the machine alone stops every stream 1-3 s (all four UAVs stale before any
+        # fault): this bound, like the no-stale one below, holds only on a machine that keeps up.
         assert stall_s < STALE_S, (
             f"host-b's states stopped {stall_s} s from the partition on (gaps {figures['control_gaps_over_0_2_s']}): "
             f"router waits of {ROUTER_BLOCK_S:g} s in a row toward the cut host (eclipse-zenoh/zenoh#1876), or a "

@@ -153,12 +153,11 @@ def test_router_defaults_to_loopback_7447() -> None:
     assert _get(config, "listen/endpoints") == [DEFAULT_ROUTER_ENDPOINT] == ["tcp/127.0.0.1:7447"]
 
 
-def test_a_router_waits_0_3_s_for_a_stuck_link_not_zenohs_five() -> None:
-    """issue 13: a router forwards nothing else of a sender while it waits on one consumer, and a
-    second sender's state queued behind the first waits as long again: two waits stay under the
-    1 s stale threshold with a 10 Hz period to spare (0.1 + 2 * 0.3 s)."""
+def test_a_router_waits_half_a_second_for_a_stuck_link_not_zenohs_five() -> None:
+    """issue 13: a router forwards nothing else of a sender while it waits on one consumer (and a
+    second sender's state of the same priority queued behind the first waits as long again)."""
     assert _get(zenoh.Config(), WAIT_BEFORE_CLOSE_KEY) == 5_000_000  # Zenoh 1.10's default, µs
-    assert ROUTER_WAIT_BEFORE_CLOSE_US == 300_000
+    assert ROUTER_WAIT_BEFORE_CLOSE_US == 500_000
     assert _get(build_config(mode="router"), WAIT_BEFORE_CLOSE_KEY) == ROUTER_WAIT_BEFORE_CLOSE_US
     for mode in ("peer", "client"):  # their own publishers' queues: left as Zenoh has them
         assert _get(build_config(mode=mode, connect=["tcp/127.0.0.1:7447"]), WAIT_BEFORE_CLOSE_KEY) == 5_000_000
@@ -173,7 +172,7 @@ def test_a_router_config_file_may_set_its_own_wait_before_close(tmp_path: Path) 
 
 
 @pytest.mark.parametrize("name", ["router.json5", "router-auth.json5", "router-tls.json5"])
-def test_the_committed_router_configs_say_0_3_s_for_zenohd(name: str) -> None:
+def test_the_committed_router_configs_say_half_a_second_for_zenohd(name: str) -> None:
     """docker-compose runs the official zenohd with these files: they must carry the value themselves."""
     config = zenoh.Config.from_file(Path(__file__).resolve().parents[3] / "deploy" / "zenoh" / name)
     assert _get(config, WAIT_BEFORE_CLOSE_KEY) == ROUTER_WAIT_BEFORE_CLOSE_US
