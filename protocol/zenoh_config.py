@@ -52,6 +52,7 @@ __all__ = [
     "MODES",
     "ROUTER_WAIT_BEFORE_CLOSE_US",
     "SCOUTING_DELAY_KEY",
+    "TARGET_STATE_PRIORITY",
     "WAIT_BEFORE_CLOSE_KEY",
     "Mode",
     "add_zenoh_arguments",
@@ -100,16 +101,28 @@ LONE_ROUTER_SCOUTING_DELAY_MS: Final = 0
 endpoints; unless its config file sets one): its listeners are up when ``open`` returns, so the
 wait was 0.5 s of every ground station's and ``skyring router``'s start for nothing."""
 ROUTER_WAIT_BEFORE_CLOSE_US: Final = 500_000
-"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.5 s, not Zenoh's 5 s.
+"""A Skyring router's :data:`WAIT_BEFORE_CLOSE_KEY` (µs): 0.5 s, not Zenoh's 5 s (docs/wire.md §5).
 
-A router forwards the messages of one incoming link one after the other, so while it waits for room
-toward one consumer that cannot take a BLOCK state (a partitioned or frozen agent host), it forwards
-nothing else of that sender to anyone (eclipse-zenoh/zenoh#1876): with 5 s every other UAV of that
-sender was judged lost (1 s stale, 3 s lost). 0.5 s keeps such a stall under the 1 s stale threshold;
-the stuck link is then closed, as Zenoh would have after 5 s, and its session re-opens once the
-consumer reads again. Only a consumer that reads nothing for 0.5 s with its socket buffers full is
-cut off: the storage worker and the agents take samples on Zenoh channels drained by threads of
-their own, which never wait on anything slow (docs/wire.md §5)."""
+A Zenoh 1.10 router pushes each message toward its consumers from the receiving link's task; a BLOCK
+message toward a consumer whose transmit queue is full (a partitioned or frozen host) waits up to
+this long, holding that queue's lock, and only then is the consumer's link closed, asynchronously.
+Every sender with a BLOCK message of the same priority already on its way to that consumer waits
+behind the lock and then up to this long again (read in Zenoh's pipeline and measured: the target's
+state timed out, then a host's UAV state queued behind it; eclipse-zenoh/zenoh#1876). A sender is
+stalled up to ``period + k * wait``, k such senders: with k = 2 another host's states stopped up to
+1.08 s at 10 Hz, over the 1 s stale threshold; the target's own priority
+(:data:`TARGET_STATE_PRIORITY`) takes it out of the UAV states' queue (k = 1: up to 0.6 s). A shorter
+wait costs the station: with 0.3 s the embedded router closed the storage worker's link at 40 k
+states/s (3 of 3 runs logged; 61-107 k states lost in 4 of 5), with 0.5 s never (5 runs; docs/capacity.md,
+"Router wait"). Only a consumer whose queue
+stays full 0.5 s (it reads nothing while its socket buffers and the router's queue, two 64 kB batches
+per priority, are full) is cut off; its session re-opens once it reads again."""
+TARGET_STATE_PRIORITY: Final = zenoh.Priority.DATA_HIGH
+"""The priority of target states (``uav_agent.target``); UAV states keep Zenoh's default ``DATA``.
+
+A router queues each priority toward a consumer apart, behind a lock of its own: a target state that
+waits for room toward a cut-off host no longer holds up the other hosts' UAV states to it, nor they
+it (:data:`ROUTER_WAIT_BEFORE_CLOSE_US`). Ahead of UAV states on a busy link: one 10 Hz stream."""
 
 
 def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:
