@@ -4,37 +4,50 @@ Pure data structures, no I/O and no clock of their own (times are monotonic seco
 so the rate and drop rules are tested with a fake clock.
 
 :class:`Subscription` — one client's interest in one mission. Producers *offer* data; the
-hub's ticker *flushes* it when due: at most one flush a period (``1 / max_rate_hz`` seconds, less
-at most :data:`FLUSH_SLACK_S` of scheduling slack, see :meth:`Subscription.flush`), each
-giving at most one ``state`` frame with the newest sample per UAV offered since the previous
-flush (by arrival), every event offered since (in order, never coalesced; at most
-``max_events`` held, the oldest dropped beyond that) and the latest metrics if they changed.
-Not thread-safe: the hub calls it under its lock.
+hub's ticker *flushes* it when due, each flush giving at most one ``state`` frame with the newest
+sample per UAV offered since the previous flush (by arrival), every event offered since (in
+order, never coalesced; at most ``max_events`` held, the oldest dropped beyond that) and the
+latest metrics if they changed. Not thread-safe: the hub calls it under its lock.
+
+*Rate.* A flush is allowed one period (``P = 1 / max_rate_hz``) after the previous one's
+schedule — a *virtual schedule* that moves one period per flush, never back (a generic cell
+rate algorithm: ``next_due_s = max(next_due_s, sent) + P``, see :meth:`Subscription.flush`) —
+or up to :data:`CATCH_UP_PERIODS` of a period earlier for the frame of the round right after
+the previous frame's, while the rounds come no faster than the rate (:data:`PACE_ROUNDS`).
+So n flushes span at least ``(n - 1) P`` minus :data:`CATCH_UP_PERIODS` of a period (and
+:data:`FLUSH_SLACK_S`): at most ``max_rate_hz`` a second on average, in any one second at most
+one more (at a whole-number rate; a strict one-period spacing with its slack allowed as many),
+and never two closer than a quarter period. Why the early frame: the mission's
+rounds come at 10 Hz, as fast as a 10 Hz subscription may go, so with one period between
+frames every round completing later than the next one (the last of 1000 samples arriving
+40-80 ms late at times) pushed the schedule back, the next on-time round found the frame not
+yet allowed and was skipped — 46 of 595 rounds in a minute with 1000 UAVs on 2 hosts, 9.1
+frames/s (``bench/ws_rounds.py``, docs/capacity.md). Catching up on the virtual schedule sends
+those rounds too, while the average rate stays the subscription's.
 
 *Rounds.* A mission's UAVs publish on one grid of mission time (every 0.1 s of ``t_s``, DESIGN
 §4), so the samples of one instant — a *round* — arrive together, spread over a few tens of
 ms. A state frame waits for its round rather than leaving on a free-running timer, so that a
-frame holds one instant and its samples do not wait up to a period (docs/capacity.md): once a
-period has passed since the previous flush, the frame goes out as soon as every UAV
-*expected* (one that offered a sample within the last :data:`EXPECT_WINDOW_S`) has offered the
-newest round — :meth:`Subscription.offer_states` says when a round completes, so the hub can
-wake its ticker. Bounds, so that a silent UAV or an irregular source never holds frames back
-for long:
+frame holds one instant and its samples do not wait up to a period (docs/capacity.md): once the
+flush is allowed, the frame goes out as soon as every UAV *expected* (one that offered a sample
+within the last :data:`EXPECT_WINDOW_S`) has offered the newest round —
+:meth:`Subscription.offer_states` says when a round completes, so the hub can wake its ticker.
+Bounds, so that a silent UAV or an irregular source never holds frames back for long:
 
-- an incomplete round is flushed as it is :data:`HOLD_PERIODS` of a period after the flush
-  became allowed;
+- an incomplete round is flushed as it is :data:`HOLD_PERIODS` of a period after the schedule's
+  time (``next_due_s``);
 - a round that completed more than :data:`MAX_AGE_PERIODS` of a period before the flush became
-  allowed is old — flushing it then would keep every later frame that late (the frame times
+  allowed is old — flushing it then would keep every later frame that late (the schedule
   would ratchet to the slowest round seen) — so the frame waits for the next round instead,
   at most one more period;
 - samples without a finite ``t_s`` take no part in rounds; with nothing to wait for (no
-  expected UAV, no state channel) a flush is due as soon as the period allows;
+  expected UAV, no state channel) a flush is due as soon as the schedule allows;
 - a newest round that goes silent for :data:`EXPECT_WINDOW_S` (one UAV's ``t_s`` far ahead of
   the others', or the mission clock set back) is forgotten: rounds start again from the next
   sample;
 - a source whose samples are not on a common grid (each UAV its own ``t_s``, as from vehicles
   with their own clocks) has no rounds to wait for: when less than half of a frame's samples
-  were of its newest round, the next flushes go on the period alone (judged again at each one).
+  were of its newest round, the next flushes go on the schedule alone (judged again at each one).
 
 :class:`OutQueue` — what is waiting to go out on one socket, in three lanes: control (acks,
 errors, pongs; sent first), events (``event`` and ``station_event`` frames) and data (``state``
@@ -59,11 +72,13 @@ import msgspec
 from server.hub import messages as wm
 
 __all__ = [
+    "CATCH_UP_PERIODS",
     "CONTROL_LANE_SIZE",
     "EXPECT_WINDOW_S",
     "FLUSH_SLACK_S",
     "HOLD_PERIODS",
     "MAX_AGE_PERIODS",
+    "PACE_ROUNDS",
     "OutQueue",
     "Subscription",
 ]
@@ -71,6 +86,10 @@ __all__ = [
 Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
 """A UAV state: a JSON-ready dict or a wire struct (:class:`protocol.UavState`)."""
 
+CATCH_UP_PERIODS = 0.75
+"""How much earlier than its schedule (in periods) the frame of the round right after the previous frame's may leave."""
+PACE_ROUNDS = 10
+"""Frames catch up only while the last this many rounds began over at least this many periods less one."""
 CONTROL_LANE_SIZE = 32
 """Acks, errors and pongs held for one client; a client that floods us is closed long before."""
 EXPECT_WINDOW_S = 0.5
@@ -116,6 +135,8 @@ class Subscription:
         self._flushed_key: int | None = None  # the newest round at the last flush: late samples of it wait
         self._rounds_on = True  # whether the mission's samples come in rounds (judged at each flush)
         self._round_every_s: float | None = None  # t_s between the last two rounds (wall s at time scale 1)
+        self._new_rounds = 0  # rounds begun since the last flush (1: the newest follows the flushed one)
+        self._starts: deque[float] = deque(maxlen=PACE_ROUNDS + 1)  # when the latest rounds began (monotonic s)
         self.update(channels, max_rate_hz=max_rate_hz)
 
     def update(self, channels: Iterable[str], *, max_rate_hz: float) -> None:
@@ -151,10 +172,13 @@ class Subscription:
                 # the newest round has gone silent (its one UAV far ahead stopped, or the clock went
                 # back): the rounds start again from this sample's
                 newest = self._flushed_key = self._round_every_s = None
+                self._starts.clear()
             if key != newest:
                 if newest is not None:
                     self._round_every_s = (key - newest) / _ROUND_KEYS_PER_S
                 self._round_key = key
+                self._new_rounds += 1
+                self._starts.append(now_s)
                 self._round_ids = set()
                 self._previous_done_s, self._round_done_s = self._round_done_s, None
             self._round_seen_s = now_s
@@ -187,16 +211,17 @@ class Subscription:
 
     def wake_s(self) -> float:
         """The monotonic time the flush becomes due unless a round completes first (module docstring)."""
-        allowed_s = self.next_due_s
+        scheduled_s = self.next_due_s
         if self._expected == 0 or self._round_key is None or not self._rounds_on:
-            return allowed_s  # no UAV to wait for, or samples not in rounds: the period alone
+            return scheduled_s  # no UAV to wait for, or samples not in rounds: the schedule alone
         period_s = self.period_s
         if self._round_key == self._flushed_key:  # nothing new since the last flush but late samples of its
-            return allowed_s + period_s  # round, events or metrics: they ride with the next round
+            return scheduled_s + period_s  # round, events or metrics: they ride with the next round
         hold_s = HOLD_PERIODS * period_s
         done_s = self._round_done_s if self._round_done_s is not None else self._previous_done_s
         if done_s is None:  # no round complete since the last flush: wait a little for the newest one
-            return allowed_s + hold_s
+            return scheduled_s + hold_s
+        allowed_s = scheduled_s - CATCH_UP_PERIODS * period_s if self._follows_flushed() else scheduled_s
         if done_s >= allowed_s - MAX_AGE_PERIODS * period_s:  # complete and fresh: send it
             return allowed_s
         # complete but old: the next round is due at done_s + every; wait for it if it is that close
@@ -205,21 +230,32 @@ class Subscription:
             return allowed_s
         return max(allowed_s, min(allowed_s + period_s, done_s + every_s + hold_s))
 
+    def _follows_flushed(self) -> bool:
+        """Whether the newest round may catch up on the schedule: it is the one right after the previous
+        frame's, and the rounds come no faster than the rate (the last :data:`PACE_ROUNDS` began over at
+        least that many periods less one; faster ones would only send frames at uneven gaps)."""
+        if self._flushed_key is None or self._new_rounds != 1 or len(self._starts) <= PACE_ROUNDS:
+            return False
+        return self._starts[-1] - self._starts[0] >= (PACE_ROUNDS - 1) * self.period_s
+
     def flush(self, now_s: float) -> list[dict[str, Any]]:
         """The messages due at ``now_s`` (state frame, events, metrics), or [] when not due or nothing pending.
 
-        A due flush moves the earliest next flush one period (``1 / max_rate_hz``) past the moment
-        it became due — or past ``now_s`` if it leaves more than :data:`FLUSH_SLACK_S` after that —
-        whether or not it had anything to send: so the ticker's own lateness does not push every
-        later frame later (frames would drift behind their rounds by it, ~1 ms a frame), and no
-        two flushes are ever closer than one period minus :data:`FLUSH_SLACK_S`.
+        A due flush moves the schedule (:attr:`next_due_s`) one period (``1 / max_rate_hz``) past
+        itself, or past the moment the flush became due if that is later — past ``now_s`` if the
+        flush leaves more than :data:`FLUSH_SLACK_S` after that — whether or not it had anything
+        to send: so the ticker's own lateness does not push every later frame later (frames would
+        drift behind their rounds by it, ~1 ms a frame), a frame sent early (a catching-up round,
+        module docstring) takes its period from the schedule, not from its own time, and n
+        flushes span at least ``(n - 1)`` periods less :data:`CATCH_UP_PERIODS` of one and the slack.
         """
         became_due_s = self.wake_s()
         if now_s < became_due_s:
             return []
         if self._round_done_s is not None and self._round_done_s > became_due_s:
             became_due_s = self._round_done_s  # sent on its round's completion, after it was allowed
-        self.next_due_s = (became_due_s if now_s - became_due_s <= FLUSH_SLACK_S else now_s) + self.period_s
+        sent_s = became_due_s if now_s - became_due_s <= FLUSH_SLACK_S else now_s
+        self.next_due_s = max(self.next_due_s, sent_s) + self.period_s
         self._expect(now_s)
         out: list[dict[str, Any]] = []
         if self._states:
@@ -247,6 +283,7 @@ class Subscription:
         if self._states:  # rounds are worth waiting for when at least half of a frame is one instant
             self._rounds_on = 2 * len(self._round_ids) >= len(self._states)
         self._flushed_key = self._round_key
+        self._new_rounds = 0
         self._round_done_s = self._previous_done_s = None  # what completed before this flush is in its frame
 
 

@@ -51,11 +51,13 @@ PUBLIC = {
         "WebSocketLike",
     ],
     "server.hub.buffers": [
+        "CATCH_UP_PERIODS",
         "CONTROL_LANE_SIZE",
         "EXPECT_WINDOW_S",
         "FLUSH_SLACK_S",
         "HOLD_PERIODS",
         "MAX_AGE_PERIODS",
+        "PACE_ROUNDS",
         "OutQueue",
         "Subscription",
     ],

@@ -9,7 +9,9 @@ flushes when woken by a completed round or at :meth:`Subscription.wake_s`.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import itertools
+import math
 import random
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -17,8 +19,16 @@ from typing import Any
 import pytest
 
 from server.clock import ManualClock
+from server.hub import buffers
 from server.hub import fanout as hub_module
-from server.hub.buffers import EXPECT_WINDOW_S, FLUSH_SLACK_S, HOLD_PERIODS, MAX_AGE_PERIODS, Subscription
+from server.hub.buffers import (
+    CATCH_UP_PERIODS,
+    EXPECT_WINDOW_S,
+    FLUSH_SLACK_S,
+    HOLD_PERIODS,
+    MAX_AGE_PERIODS,
+    Subscription,
+)
 from server.hub.fanout import Hub
 from tests.unit.server.hub.test_hub import FakeSocket, _connect, _run, _until
 
@@ -45,17 +55,29 @@ def _fleet(uavs: list[str], rounds: int, delay_ms: Callable[[int, int], int | No
     return out
 
 
-def _simulate(sub: Subscription, arrivals: Arrivals, end_ms: int) -> list[tuple[float, list[dict[str, Any]]]]:
-    """Step a millisecond clock: offer what arrives, flush when woken by a completed round or when due."""
+def _simulate(
+    sub: Subscription,
+    arrivals: Arrivals,
+    end_ms: int,
+    *,
+    each_ms: Callable[[int], None] | None = None,
+    events: list[Any] | None = None,
+) -> list[tuple[float, list[dict[str, Any]]]]:
+    """Step a millisecond clock: offer what arrives, flush when woken by a completed round or when due.
+    ``each_ms(ms)`` runs first in every step (to offer events); flushed events go to ``events``."""
     frames: list[tuple[float, list[dict[str, Any]]]] = []
     for ms in range(end_ms):
         now = ms * STEP_S
+        if each_ms is not None:
+            each_ms(ms)
         batch = [(uav, _state(uav, k)) for uav, k in arrivals.get(ms, [])]
         woken = sub.offer_states(batch, now_s=now) if batch else False
         if woken or sub.due(now):
             for message in sub.flush(now):
                 if message["op"] == "state":
                     frames.append((now, message["samples"]))
+                elif message["op"] == "event" and events is not None:
+                    events.append(message["event"])
     return frames
 
 
@@ -63,6 +85,22 @@ def _waits_ms(frames: list[tuple[float, list[dict[str, Any]]]], arrivals: Arriva
     """For every sample delivered: frame time minus its arrival time (ms)."""
     arrived = {(uav, k): ms for ms, items in arrivals.items() for uav, k in items}
     return sorted((t / STEP_S - arrived[(s["uav_id"], s["seq"])]) for t, samples in frames for s in samples)
+
+
+def _assert_rate(times: list[float], period_s: float = PERIOD_S) -> None:
+    """The hub's rate (server.hub.buffers module docstring): n frames span at least (n - 1) periods less
+    CATCH_UP_PERIODS of one and the slack — so at most the rate on average, one more in any second,
+    none closer than a quarter period. Checked for every pair of frames (in one pass: frame j against the
+    latest schedule offset, ``t - index * period``, of the frames before it)."""
+    allowance_s = CATCH_UP_PERIODS * period_s + FLUSH_SLACK_S + 1e-9
+    ahead = -math.inf
+    for j, t in enumerate(times):
+        assert t - j * period_s >= ahead - allowance_s, f"frame {j} at {t:.3f} s: faster than the rate"
+        ahead = max(ahead, t - j * period_s)
+    for i, t in enumerate(times):  # the same, read as frames per second
+        assert bisect.bisect_left(times, t + 1.0) - i <= round(1.0 / period_s) + 1
+    gap_s = (1.0 - CATCH_UP_PERIODS) * period_s - FLUSH_SLACK_S - 1e-9
+    assert min((b - a for a, b in itertools.pairwise(times)), default=1.0) >= gap_s
 
 
 def _p(values: list[float], q: float) -> float:
@@ -83,15 +121,14 @@ def test_frames_leave_when_their_round_is_complete_never_faster_than_the_rate() 
     sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
     frames = _simulate(sub, arrivals, 5200)
 
-    times = [t for t, _ in frames]
-    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9  # never faster than 10/s
+    _assert_rate([t for t, _ in frames])  # never faster than 10/s
     assert len(frames) >= 40  # of 50 rounds: a skipped round (its frame would be late) is rare
     whole = [samples for _, samples in frames if len({s["seq"] for s in samples}) == 1 and len(samples) == 20]
     assert len(whole) >= 0.9 * len(frames)  # one instant of the whole formation per frame
     for t, samples in frames[1:]:
         k = samples[0]["seq"]
         last_ms = 3 + 100 * k + max(delays[(i, k)] for i in range(20))
-        assert t / STEP_S >= last_ms or len({s["seq"] for s in samples}) > 1
+        assert round(t / STEP_S) >= last_ms or len({s["seq"] for s in samples}) > 1
     waits = _waits_ms(frames[1:], arrivals)
     # a sample waits for the rest of its round (<= 40 ms here, ~20 on average), plus at most a quarter
     # period when the previous frame left late; a free-running 10 Hz timer: 0-100 ms, mean 50 (below)
@@ -149,7 +186,7 @@ def test_one_uav_far_ahead_in_time_sends_frames_on_the_period_until_it_stops() -
         if woken or sub.due(now):
             frames.extend((now, m["samples"]) for m in sub.flush(now) if m["op"] == "state")
     times = [t for t, _ in frames]
-    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9
+    _assert_rate(times)
     during = [b - a for a, b in itertools.pairwise(times) if 1.2 < a < 2.0]
     assert during and max(during) <= PERIOD_S + FLUSH_SLACK_S + STEP_S  # on the period, never held
     after = [(t, samples) for t, samples in frames if 1.905 + EXPECT_WINDOW_S + 2 * PERIOD_S < t < 3.9]
@@ -165,7 +202,7 @@ def test_a_silent_uav_holds_frames_back_half_a_period_then_is_no_longer_expected
     sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
     frames = _simulate(sub, arrivals, 4100)
     times = [t for t, _ in frames]
-    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9
+    _assert_rate(times)
     # after u-4 goes silent (its last sample at 1.018 s) frames wait for it at most half a period ...
     held = [b - a for a, b in itertools.pairwise(times) if 1.0 < a < 1.0 + EXPECT_WINDOW_S]
     assert held and max(held) <= PERIOD_S * (1 + HOLD_PERIODS) + 0.002
@@ -180,21 +217,131 @@ def test_a_silent_uav_holds_frames_back_half_a_period_then_is_no_longer_expected
         assert -1e-9 <= t - (samples[0]["seq"] * PERIOD_S + 0.016) <= MAX_AGE_PERIODS * PERIOD_S + STEP_S
 
 
-def test_a_late_round_does_not_make_every_later_frame_late() -> None:
-    """One round arrives 90 ms late; the next ones 10 ms: frames go back to 10 ms after each round."""
+@pytest.mark.parametrize("late_ms", [40, 60, 75])
+def test_a_late_round_costs_no_frame_when_the_next_can_catch_up(late_ms: int) -> None:
+    """Round 15 arrives late_ms late, the others 10 ms: every round gets its frame, each sent as it
+    completes. Round 16 completes less than a period after round 15's frame: with one period between
+    frames it would wait until round 15's frame + 100 ms, be 30-65 ms old, and be skipped (below).
+    (Rounds 0-1: the subscription's first flush, of nothing, set the schedule.)"""
     uavs = [f"u-{i}" for i in range(4)]
-    arrivals = _fleet(uavs, 30, lambda i, k: 90 if k == 5 else 10)
+    arrivals = _fleet(uavs, 40, lambda i, k: late_ms if k == 15 else 10)
     sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
-    frames = _simulate(sub, arrivals, 3100)
+    frames = _simulate(sub, arrivals, 4100)
+    _assert_rate([t for t, _ in frames])
     by_round = {samples[-1]["seq"]: t for t, samples in frames}
-    assert by_round[5] == pytest.approx(0.590)  # the late round, sent when it was complete
-    # round 6 (complete at 0.610) may not leave before 0.690; it is then 80 ms old, so the frame waits
-    # for round 7 (complete at 0.710) instead of sending it late, and every later frame follows its
-    # round again, sent as it completes (within the simulated clock's 1 ms step: that lateness is not
-    # carried into the next frame's schedule, so it does not add up)
-    assert 6 not in by_round and by_round[7] == pytest.approx(0.710)
-    for k in range(7, 30):
+    assert set(range(2, 40)) <= set(by_round)
+    assert by_round[15] == pytest.approx(1.5 + late_ms / 1000)
+    for k in range(16, 40):  # round 16 catches up on its schedule (1.5 s + late_ms + 100 ms) by 40-75 ms
         assert -1e-9 <= by_round[k] - (k * PERIOD_S + 0.010) <= STEP_S + 1e-9
+
+
+def test_with_one_period_between_frames_a_late_round_cost_the_next_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rule before catching up (CATCH_UP_PERIODS = 0): the same 60 ms late round skips round 16."""
+    monkeypatch.setattr(buffers, "CATCH_UP_PERIODS", 0.0)
+    uavs = [f"u-{i}" for i in range(4)]
+    frames = _simulate(
+        Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0),
+        _fleet(uavs, 40, lambda i, k: 60 if k == 15 else 10),
+        4100,
+    )
+    sent = {samples[-1]["seq"] for _, samples in frames}
+    assert 16 not in sent and set(range(2, 40)) - {16} <= sent
+
+
+def test_a_very_late_round_does_not_make_every_later_frame_late() -> None:
+    """Round 15 arrives 95 ms late, the next ones 5 ms: no round is lost, and later frames leave at
+    most a quarter period after their round (here 15 ms, and never more: the lag does not add up)."""
+    uavs = [f"u-{i}" for i in range(4)]
+    arrivals = _fleet(uavs, 40, lambda i, k: 95 if k == 15 else 5)
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames = _simulate(sub, arrivals, 4100)
+    _assert_rate([t for t, _ in frames])
+    by_round = {samples[-1]["seq"]: t for t, samples in frames}
+    assert by_round[15] == pytest.approx(1.595)  # the late round, sent when it was complete
+    # round 16 (complete at 1.605) may not leave before 1.620: its schedule (1.695) less three quarters
+    # of a period. It is then 15 ms old, fresh enough (a quarter period): sent. The schedule keeps the
+    # 90 ms that round 15 came later than the others, less the 75 ms of catching up: each later frame
+    # leaves 15 ms after its round (at 10 rounds a second, as fast as the rate, that is not made up
+    # without skipping a round — which the hub does only for a lag over a quarter period)
+    assert by_round[16] == pytest.approx(1.620)
+    for k in range(17, 40):
+        assert by_round[k] - (k * PERIOD_S + 0.005) == pytest.approx(0.015, abs=STEP_S + 1e-9)
+
+
+def _two_hosts(rounds: int, seed: int) -> tuple[dict[int, float], Arrivals]:
+    """Two agent hosts of 10 UAVs at 10 Hz, rougher than measured with 1000 UAVs (docs/capacity.md):
+    a host's samples of a round arrive 10-30 ms after its instant, spread over 10 ms, and one round in
+    eight of a host 30-80 ms later still (the host or the station busy). Under the rule before catching
+    up this loses ~25 % of the rounds, the real fleet lost 8 %. (Completion s of each round, arrivals.)"""
+    rng = random.Random(seed)
+    out: Arrivals = {}
+    done: dict[int, float] = {}
+    for k in range(rounds):
+        last = 0
+        for host in ("a", "b"):
+            base = rng.randint(10, 30) + (rng.randint(30, 80) if rng.random() < 1 / 8 else 0)
+            for i in range(10):
+                ms = 100 * k + base + rng.randint(0, 10)
+                out.setdefault(ms, []).append((f"{host}-{i}", k))
+                last = max(last, ms)
+        done[k] = last * STEP_S
+    return done, out
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_jittered_10hz_round_source_gets_a_frame_per_round(seed: int) -> None:
+    """60 s of 10 Hz rounds from two jittery hosts, with events: >= 95 % of the rounds reach a frame of
+    their own (whole, one instant), at most 10 frames a second on average and one more in any second,
+    each sent at most a quarter period after its round completed, and every event delivered in order."""
+    done, arrivals = _two_hosts(600, seed)
+    sub = Subscription("m-1", ["state", "events"], max_rate_hz=10.0, max_events=64, now_s=0.0)
+    flushed: list[dict[str, int]] = []
+    frames = _simulate(
+        sub, arrivals, 60_200, each_ms=lambda ms: None if ms % 37 else sub.offer_event({"n": ms}), events=flushed
+    )
+    events = [e["n"] for e in flushed]
+    times = [t for t, _ in frames]
+    _assert_rate(times)
+    whole = {ss[0]["seq"]: t for t, ss in frames if len(ss) == 20 and len({s["seq"] for s in ss}) == 1}
+    assert len(whole) >= 0.95 * 600, f"{600 - len(whole)} of 600 rounds without a frame of their own"
+    assert len(frames) / (times[-1] - times[0]) <= 10.0 + 1e-9
+    for k, t in whole.items():
+        if k >= 2:  # rounds 0-1: the subscription's first flush, of nothing, set the schedule
+            assert -1e-9 <= t - done[k] <= MAX_AGE_PERIODS * PERIOD_S + STEP_S + 1e-9
+    offered = list(range(0, 60_200, 37))
+    # each event in the next flush; the last ones are held for the flush after the simulated minute
+    assert events == offered[: len(events)] and offered[len(events) :] == [n for n in offered if n > times[-1] * 1000]
+    assert sub.unreported_drops == 0
+
+
+def test_the_jittered_source_lost_rounds_with_one_period_between_frames(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same source under the rule before catching up: fewer than 95 % of the rounds got a frame
+    (the 9.1 frames/s measured; docs/capacity.md) — so the test above can tell the rules apart."""
+    monkeypatch.setattr(buffers, "CATCH_UP_PERIODS", 0.0)
+    _, arrivals = _two_hosts(600, 1)
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    rounds = {samples[0]["seq"] for _, samples in _simulate(sub, arrivals, 60_200) if len(samples) == 20}
+    assert len(rounds) < 0.95 * 600
+
+
+@pytest.mark.parametrize("every_ms", [50, 67, 85])
+def test_rounds_faster_than_the_rate_go_on_the_period(every_ms: int) -> None:
+    """Rounds every 50-85 ms (a mission at time scale 1.2-2) to a 10 Hz subscription: no catching up
+    (the rounds come faster than the rate), so at least one period between frames, each the newest
+    round complete (and sent only when it is fresh, so frames come every 100-150 ms)."""
+    uavs = [f"u-{i}" for i in range(6)]
+    arrivals: Arrivals = {}
+    for k in range(400):
+        for i, uav in enumerate(uavs):
+            arrivals.setdefault(every_ms * k + 5 + 2 * i, []).append((uav, k))
+    sub = Subscription("m-1", ["state"], max_rate_hz=10.0, max_events=16, now_s=0.0)
+    frames = _simulate(sub, arrivals, every_ms * 400)
+    times = [t for t, _ in frames]
+    _assert_rate(times)
+    assert min(b - a for a, b in itertools.pairwise(times)) >= PERIOD_S - FLUSH_SLACK_S - 1e-9
+    assert 0.7 * (times[-1] - times[0]) / PERIOD_S <= len(frames) <= (times[-1] - times[0]) / PERIOD_S + 1
+    for _, samples in frames[1:]:
+        assert len(samples) == 6 and len({s["seq"] for s in samples}) == 1
 
 
 def test_slow_client_rate_is_kept_with_rounds() -> None:
