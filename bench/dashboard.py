@@ -115,6 +115,10 @@ class ReferenceClient(threading.Thread):
         self.error = ""
         self.stop = threading.Event()
 
+    def on_state(self, text: str) -> None:
+        """One state frame received (its JSON text, not parsed)."""
+        self.frames += 1
+
     def run(self) -> None:
         try:
             with connect(
@@ -132,7 +136,7 @@ class ReferenceClient(threading.Thread):
                     except TimeoutError:
                         continue
                     if isinstance(text, str) and '"op":"state"' in text[:64]:
-                        self.frames += 1
+                        self.on_state(text)
         except (OSError, WebSocketException) as e:  # the figure is then missing, with why; the bench goes on
             self.error = f"{type(e).__name__}: {e}"
 
@@ -149,6 +153,33 @@ def percentile(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, max(0, math.ceil(q * len(s)) - 1))] if s else math.nan
 
 
+def start_mission(sysm: System, spec_path: Path, ids: list[str]) -> tuple[str, int]:
+    """``skyring serve``, the UAVs of ``ids`` on 2 agent hosts (half each), and the ring mission of
+    ``spec_path`` started at time scale 1 once 99 % of them are active: (mission id, UAVs active then)."""
+    n = len(ids)
+    try:
+        sysm.serve()
+    except AssertionError:  # not ready in the 60 s the tests allow: on a loaded machine, wait longer
+        if not wait_until(lambda: httpx.get(sysm.base + "/readyz", timeout=10).status_code == 200, STARTUP_S):
+            raise
+    sysm.agents(spec_path, {"host-a": ids[: n // 2], "host-b": ids[n // 2 :]})
+    headers = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+    seen = {"active": 0}
+
+    def active() -> int:
+        uavs = httpx.get(sysm.base + "/api/v1/uavs", headers=headers, timeout=30).json()["uavs"]
+        seen["active"] = sum(1 for u in uavs if u["link"] == "active")
+        return seen["active"]
+
+    # Under load (averages above 20 on these 2 cores) a few of the 1000 flap stale / active for
+    # minutes: 99 % active at once is the start, and the output says how many were.
+    if not wait_until(lambda: active() >= math.ceil(0.99 * n), STARTUP_S):
+        raise RuntimeError(f"only {seen['active']} of {n} UAVs active: {sysm.all_logs()[-2000:]}")
+    mid: str = sysm.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()), timeout_s=120)["id"]
+    sysm.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1.0}, timeout_s=STARTUP_S)
+    return mid, seen["active"]
+
+
 def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="skyring-dashboard-"))
     spec = ring_spec(n)
@@ -158,27 +189,7 @@ def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
     sysm = System(work)
     others = set(chromium_pids(set()))
     try:
-        try:
-            sysm.serve()
-        except AssertionError:  # not ready in the 60 s the tests allow: on a loaded machine, wait longer
-            if not wait_until(lambda: httpx.get(sysm.base + "/readyz", timeout=10).status_code == 200, STARTUP_S):
-                raise
-        sysm.agents(spec_path, {"host-a": ids[: n // 2], "host-b": ids[n // 2 :]})
-        headers = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
-
-        seen = {"active": 0}
-
-        def active() -> int:
-            uavs = httpx.get(sysm.base + "/api/v1/uavs", headers=headers, timeout=30).json()["uavs"]
-            seen["active"] = sum(1 for u in uavs if u["link"] == "active")
-            return seen["active"]
-
-        # Under load (averages above 20 on these 2 cores) a few of the 1000 flap stale / active for
-        # minutes: 99 % active at once is the start, and the output says how many were.
-        if not wait_until(lambda: active() >= math.ceil(0.99 * n), STARTUP_S):
-            raise RuntimeError(f"only {seen['active']} of {n} UAVs active: {sysm.all_logs()[-2000:]}")
-        mid = sysm.api("POST", "/api/v1/missions", json.loads(spec_path.read_text()), timeout_s=120)["id"]
-        sysm.api("POST", f"/api/v1/missions/{mid}/start", {"time_scale": 1.0}, timeout_s=STARTUP_S)
+        mid, active_at_start = start_mission(sysm, spec_path, ids)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
             page = browser.new_context(viewport={"width": 1600, "height": 900}).new_page()
@@ -222,7 +233,7 @@ def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
         return {
             "benchmark": "operator console, live mission",
             "uavs": n,
-            "uavs_active_at_start": seen["active"],
+            "uavs_active_at_start": active_at_start,
             "agent_hosts": 2,
             "minutes": minutes,
             "frames_sampled": len(frames),
