@@ -227,7 +227,16 @@ def test_an_operator_starts_watches_holds_one_uav_and_aborts(watched: Watched, s
     assert slots == ["0", "1"], slots
     watched.shot("07d-host-killed")
     _resize(watched, 1280, 720)
+    # following the target keeps the formation on the smaller map (it zooms out if it must) ...
+    expect(page.locator("#follow")).to_be_checked()
+    expect(page.locator("#map")).to_have_attribute("data-uavs-off-map", "0", timeout=5_000)
     watched.shot("07e-host-killed-1280x720")
+    # ... and zooming in past the formation stops following rather than being undone
+    for _ in range(8):
+        page.get_by_role("button", name="Zoom in").click()
+    expect(page.locator("#follow")).not_to_be_checked()
+    page.locator("#follow").check()
+    expect(page.locator("#map")).to_have_attribute("data-uavs-off-map", "0", timeout=5_000)
     _resize(watched, 1920, 1080)
 
     # The events name UAVs (since no constraint alert is raised before t0 any more, the first

@@ -7,8 +7,11 @@
  * Rules: every selected, lost, stale or degraded UAV is labelled (its word must show) — at the
  * first of eight places around its glyph (right-above, right-below, left-above, left-below, then
  * the same a row further out) that overlaps no reserved box and no label placed before it, else at
- * the first that overlaps no reserved box, else right-above; an active UAV only where its label overlaps nothing. So zoomed
- * out, a cluster of lost UAVs never writes over the target's or r_d's words.
+ * the first that overlaps no reserved box, else at the first inside the canvas, else right-above;
+ * an active UAV only where its label overlaps nothing. The canvas edges count as reserved boxes
+ * (when its size is given, `bounds`): a label never runs off the canvas while another side of its
+ * glyph has room — at 1280x720 a lost UAV near the right edge had its word cut ("uav-4 · lo").
+ * So zoomed out, a cluster of lost UAVs never writes over the target's or r_d's words.
  */
 import type { Link } from "./api";
 
@@ -20,6 +23,8 @@ export type Placed = [number, number, string, Link, boolean, number, number];
 export type Box = [number, number, number, number];
 
 export const MAX_LABELS = 300;
+/** Beyond the canvas edges: boxes far larger than any canvas. */
+const FAR = 1e7;
 export const LABEL_H = 14;
 const CELL_W = 64;
 const CELL_H = 16;
@@ -52,9 +57,20 @@ class Occupancy {
   }
 }
 
+/** The four regions beyond a canvas of `width` x `height` px: a box overlaps one iff it is not wholly inside. */
+export function edgeBoxes(width: number, height: number): Box[] {
+  return [
+    [-FAR, -FAR, FAR, 2 * FAR + height], // left of x = 0
+    [width, -FAR, FAR, 2 * FAR + height], // right of x = width
+    [-FAR, -FAR, 2 * FAR + width, FAR], // above y = 0
+    [-FAR, height, 2 * FAR + width, FAR], // below y = height
+  ];
+}
+
 /**
  * Labels for the map (module docstring). `size` is the glyph's half-size (px), `widthOf` the
- * width of a label's words (px; default: 6.6 px a character, the 12 px system font).
+ * width of a label's words (px; default: 6.6 px a character, the 12 px system font), `bounds`
+ * the canvas's [width, height] (px; its edges are then reserved).
  */
 export function placeLabels(
   labels: Label[],
@@ -62,12 +78,15 @@ export function placeLabels(
   reserved: Box[] = [],
   size = 5,
   widthOf: (words: string) => number = (w) => w.length * 6.6,
+  bounds: [number, number] | null = null,
 ): Placed[] {
   const rank = (l: Label) => (selected.has(l[2]) ? 0 : l[3] === "lost" ? 1 : l[3] === "stale" ? 2 : l[4] ? 3 : 4);
   const ranked = labels.map((l) => [rank(l), l] as const).sort((a, b) => a[0] - b[0]);
   const taken = new Occupancy();
   const out: Placed[] = [];
-  const hitsReserved = (b: Box) => reserved.some((r) => overlaps(r, b));
+  const edges = bounds ? edgeBoxes(bounds[0], bounds[1]) : [];
+  const offCanvas = (b: Box) => edges.some((e) => overlaps(e, b));
+  const hitsReserved = (b: Box) => offCanvas(b) || reserved.some((r) => overlaps(r, b));
   for (const [r, l] of ranked) {
     const [px, py, id, link, deg] = l;
     const w = widthOf(labelWords(id, link, deg));
@@ -81,7 +100,8 @@ export function placeLabels(
     const boxes = spots.map(([x, y]): Box => [x, y - LABEL_H + 3, w, LABEL_H]);
     let k = boxes.findIndex((b) => !hitsReserved(b) && !taken.hits(b));
     if (k < 0 && r === 4) continue; // an active UAV's label only where it is free
-    if (k < 0) k = Math.max(0, boxes.findIndex((b) => !hitsReserved(b)));
+    if (k < 0) k = boxes.findIndex((b) => !hitsReserved(b));
+    if (k < 0) k = Math.max(0, boxes.findIndex((b) => !offCanvas(b)));
     taken.add(boxes[k]);
     out.push([px, py, id, link, deg, spots[k][0], spots[k][1]]);
     if (out.length >= MAX_LABELS) break;

@@ -376,8 +376,8 @@ $("tabs").addEventListener("keydown", (e) => {
 
 // ---- map toolbar, chart window ---------------------------------------------------------------
 $("fit").addEventListener("click", () => map.fit());
-$("zoom-in").addEventListener("click", () => map.camera.zoomAt(1.25));
-$("zoom-out").addEventListener("click", () => map.camera.zoomAt(0.8));
+$("zoom-in").addEventListener("click", () => map.zoom(1.25));
+$("zoom-out").addEventListener("click", () => map.zoom(0.8));
 const follow = $<HTMLInputElement>("follow");
 follow.addEventListener("change", () => (map.follow = follow.checked));
 $<HTMLSelectElement>("window").addEventListener("change", (e) => {

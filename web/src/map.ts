@@ -5,7 +5,10 @@
  * information-architecture edges (arrow j → i when UAV i listens to UAV j, from the mission's
  * graph), each UAV as a heading glyph with its id and a fading trail, coloured by link with the
  * word beside any UAV that is not active and a dashed ring when degraded; scale bar; cursor
- * readout. Pan (drag, arrow keys), zoom (wheel, + / -), fit (F), follow target (T).
+ * readout. Pan (drag, arrow keys), zoom (wheel, + / -), fit (F), follow target (T): the target
+ * centred and, zooming out when it must, the r_d circle and every UAV not lost inside the canvas
+ * (centring alone could leave the formation off a smaller map, e.g. from 1920x1080 to 1280x720).
+ * Panning, or zooming in past the formation, stops following (as the operator then wants that view).
  *
  * Trails are their own incremental layer (trails.ts). `draw()` is called by the render loop
  * every animation frame; it reads the store and redraws only when something changed.
@@ -87,7 +90,7 @@ export class MapView {
       (e) => {
         e.preventDefault();
         const r = c.getBoundingClientRect();
-        this.camera.zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
+        this.zoom(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
       },
       { passive: false },
     );
@@ -98,9 +101,9 @@ export class MapView {
         ArrowRight: () => this.pan(-step, 0),
         ArrowUp: () => this.pan(0, step),
         ArrowDown: () => this.pan(0, -step),
-        "+": () => this.camera.zoomAt(1.25),
-        "=": () => this.camera.zoomAt(1.25),
-        "-": () => this.camera.zoomAt(0.8),
+        "+": () => this.zoom(1.25),
+        "=": () => this.zoom(1.25),
+        "-": () => this.zoom(0.8),
         f: () => this.fit(),
         t: () => (this.follow = !this.follow),
       };
@@ -110,6 +113,16 @@ export class MapView {
         k();
       }
     });
+  }
+
+  /** Zoom by `factor` about canvas pixel (px, py); zooming in so far that the formation no longer fits
+   * the canvas stops following the target (following would zoom straight back out). */
+  zoom(factor: number, px?: number, py?: number): void {
+    this.camera.zoomAt(factor, px, py);
+    const t = this.store.target;
+    // judged as following draws it: centred on the target
+    if (factor > 1 && this.follow && t && this.camera.fitScale(this.formationPoints(t, performance.now()), 24, t.x, t.y) < this.camera.scale)
+      this.follow = false;
   }
 
   private pan(dx: number, dy: number): void {
@@ -156,6 +169,15 @@ export class MapView {
     if (x0 <= x1) this.camera.fit(x0 - mx, y0 - my, x1 + mx, y1 + my);
   }
 
+  /** The points "follow target" keeps on the canvas (m): the r_d circle's extremes, every UAV not lost. */
+  private formationPoints(t: { x: number; y: number }, nowMs: number): number[] {
+    const s = this.store;
+    const r = this.radius_m;
+    const xy = r > 0 ? [t.x - r, t.y, t.x + r, t.y, t.x, t.y - r, t.x, t.y + r] : [];
+    for (let i = 0; i < s.ids.length; i++) if (s.link(i, nowMs) !== "lost") xy.push(s.x[i], s.y[i]);
+    return xy;
+  }
+
   private resize(): boolean {
     const dpr = window.devicePixelRatio || 1;
     const w = Math.max(1, Math.round(this.canvas.clientWidth));
@@ -191,6 +213,7 @@ export class MapView {
       // Follow with a one-pixel dead band: the target estimate's jitter must not move the view.
       const c = this.camera;
       if (Math.abs(s.target.x - c.cx) * c.scale >= 1 || Math.abs(s.target.y - c.cy) * c.scale >= 1) c.centre(s.target.x, s.target.y);
+      c.include(this.formationPoints(s.target, nowMs));
     }
     const cam = this.camera;
     this.trails.update(nowMs, this.dpr);
@@ -204,8 +227,8 @@ export class MapView {
     if (target) this.drawTarget(target.x, target.y);
     this.drawMeasured();
     this.drawEdges();
+    this.drawScaleBar(); // before the UAVs: its words are reserved, no UAV label goes over them
     this.drawUavs(nowMs);
-    this.drawScaleBar();
     if (s.ids.length === 0) {
       ctx.fillStyle = "#b8c7d6";
       ctx.font = "14px system-ui, sans-serif";
@@ -339,12 +362,14 @@ export class MapView {
     const paths: Record<Link, Path2D> = { active: new Path2D(), stale: new Path2D(), lost: new Path2D() };
     const degraded = new Path2D();
     const labels: Label[] = [];
+    let off = 0; // UAVs not lost whose glyph is off the canvas
     for (let i = 0; i < n; i++) {
       if (!Number.isFinite(s.x[i])) continue;
       const px = cam.sx(s.x[i]);
       const py = cam.sy(s.y[i]);
-      if (px < -20 || py < -20 || px > cam.width + 20 || py > cam.height + 20) continue;
       const link = s.link(i, nowMs);
+      if (px < 0 || py < 0 || px > cam.width || py > cam.height) off += link === "lost" ? 0 : 1;
+      if (px < -20 || py < -20 || px > cam.width + 20 || py > cam.height + 20) continue;
       const h = -s.heading[i]; // screen y is down: a CCW world angle is CW on screen
       const c = Math.cos(h), sn = Math.sin(h);
       const p = paths[link];
@@ -366,13 +391,14 @@ export class MapView {
       ctx.fill(paths[l]);
     }
     ctx.globalAlpha = 1;
+    this.canvas.dataset.uavsOffMap = String(off); // for tests and tools, as data-measured-target
     ctx.strokeStyle = "#ffd54a";
     ctx.setLineDash([3, 3]);
     ctx.lineWidth = 1.5;
     ctx.stroke(degraded);
     ctx.setLineDash([]);
     ctx.font = "12px system-ui, sans-serif";
-    for (const [px, py, id, link, deg, tx, ty] of placeLabels(labels, this.selected, this.reserved, size)) {
+    for (const [px, py, id, link, deg, tx, ty] of placeLabels(labels, this.selected, this.reserved, size, undefined, [cam.width, cam.height])) {
       ctx.fillStyle = link === "active" ? "#d7e3f0" : LINK_COLOUR[link];
       ctx.fillText(labelWords(id, link, deg), tx, ty);
       if (this.selected.has(id)) {
@@ -399,7 +425,7 @@ export class MapView {
     ctx.stroke();
     ctx.fillStyle = "#e8eef5";
     ctx.font = "12px system-ui, sans-serif";
-    ctx.fillText(formatMetres(m), x0 + px + 6, y0);
-    ctx.fillText("N ↑  ENU, metres", cam.width - 118, 18);
+    this.word(formatMetres(m), x0 + px + 6, y0);
+    this.word("N ↑  ENU, metres", cam.width - 118, 18);
   }
 }

@@ -54,6 +54,36 @@ export class Camera {
     this.version += 1;
   }
 
+  /**
+   * The largest scale, at most the current one, at which every point of `xy` (flat [x, y, ...], m;
+   * non-finite ones skipped) is at least `marginPx` inside the canvas centred on (cx, cy) (m; default:
+   * the current centre).
+   */
+  fitScale(xy: ArrayLike<number>, marginPx = 24, cx = this.cx, cy = this.cy): number {
+    const hw = Math.max(this.width / 2 - marginPx, 1);
+    const hh = Math.max(this.height / 2 - marginPx, 1);
+    let scale = this.scale;
+    for (let k = 0; k + 1 < xy.length; k += 2) {
+      const dx = Math.abs(xy[k] - cx), dy = Math.abs(xy[k + 1] - cy);
+      if (!Number.isFinite(dx) || !Number.isFinite(dy)) continue;
+      if (dx * scale > hw) scale = hw / dx;
+      if (dy * scale > hh) scale = hh / dy;
+    }
+    return Math.max(0.001, scale);
+  }
+
+  /**
+   * Zoom out (never in), keeping the centre, to {@link fitScale}; true if the scale changed. What
+   * "follow target" uses so that centring on the target never leaves the formation off the canvas.
+   */
+  include(xy: ArrayLike<number>, marginPx = 24): boolean {
+    const scale = this.fitScale(xy, marginPx);
+    if (!(scale < this.scale)) return false;
+    this.scale = scale;
+    this.version += 1;
+    return true;
+  }
+
   /** Show the box [x0, x1] × [y0, y1] (m) with a margin of `marginPx` on every side. */
   fit(x0: number, y0: number, x1: number, y1: number, marginPx = 40): void {
     const w = Math.max(x1 - x0, 1);

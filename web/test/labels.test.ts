@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { type Box, type Label, labelWords, MAX_LABELS, placeLabels } from "../src/labels";
+import { type Box, edgeBoxes, type Label, labelWords, MAX_LABELS, placeLabels } from "../src/labels";
 
 const overlap = (a: Box, b: Box) => a[0] < b[0] + b[2] && b[0] < a[0] + a[2] && a[1] < b[1] + b[3] && b[1] < a[1] + a[3];
 const width = (w: string) => w.length * 6.6;
@@ -38,6 +38,50 @@ describe("map labels keep clear of the map's own words", () => {
     const placed = placeLabels(many, new Set());
     expect(placed.length).toBe(MAX_LABELS);
     expect(placed[0][2]).toBe("u999");
+  });
+
+  it("keeps a lost UAV's word inside the canvas at its right and bottom edges (1280x720)", () => {
+    // uav-4 lost 20 px from the right edge of a 1280 x 560 map, uav-3 at its bottom-right corner
+    const labels: Label[] = [
+      [1260, 300, "uav-4", "lost", false],
+      [1262, 552, "uav-3", "lost", true],
+      [640, 4, "uav-1", "stale", false],
+    ];
+    const placed = placeLabels(labels, new Set(), [], 5, width, [1280, 560]);
+    expect(placed.map((p) => p[2]).sort()).toEqual(["uav-1", "uav-3", "uav-4"]);
+    for (const p of placed) {
+      const [x, y, w, h] = boxOf(p);
+      expect(x >= 0 && y >= 0 && x + w <= 1280 && y + h <= 560, `${p[2]} at ${[x, y, w, h]}`).toBe(true);
+    }
+    const uav4 = placed.find((p) => p[2] === "uav-4")!;
+    expect(uav4[5]).toBeLessThan(1260); // left of its glyph: right-above would run off the edge
+    // without the bounds the same word runs off the canvas: the test can tell
+    const unbounded = placeLabels(labels, new Set(), [], 5, width).find((p) => p[2] === "uav-4")!;
+    expect(boxOf(unbounded)[0] + boxOf(unbounded)[2]).toBeGreaterThan(1280);
+  });
+
+  it("an active UAV's label at the edge is dropped, not cut", () => {
+    expect(placeLabels([[1275, 300, "d-9", "active", false]], new Set(), [], 5, width, [1280, 560])).toEqual([]);
+    expect(placeLabels([[600, 300, "d-9", "active", false]], new Set(), [], 5, width, [1280, 560]).length).toBe(1);
+  });
+
+  it("when every side is taken, a must-show word still stays on the canvas", () => {
+    // the map's own words fill every place round the glyph but one that runs off the top edge
+    const glyph: Label = [40, 6, "uav-2", "lost", false];
+    const cover: Box[] = [[0, 0, 1280, 60]]; // all eight places overlap it
+    const [p] = placeLabels([glyph], new Set(), cover, 5, width, [1280, 560]);
+    const [x, y, w, h] = boxOf(p);
+    expect(x >= 0 && y >= 0 && x + w <= 1280 && y + h <= 560).toBe(true);
+  });
+
+  it("edge boxes overlap exactly the boxes not wholly inside the canvas", () => {
+    const edges = edgeBoxes(100, 50);
+    const off = (b: Box) => edges.some((e) => overlap(e, b));
+    expect(off([0, 0, 100, 50])).toBe(false);
+    expect(off([-1, 10, 10, 10])).toBe(true);
+    expect(off([91, 10, 10, 10])).toBe(true);
+    expect(off([10, -0.5, 10, 10])).toBe(true);
+    expect(off([10, 41, 10, 10])).toBe(true);
   });
 
   it("words name the link unless active, and degraded", () => {

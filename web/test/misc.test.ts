@@ -86,6 +86,31 @@ describe("camera", () => {
     expect(c.sx(300)).toBeCloseTo(700, 9);
     expect(c.sy(300)).toBeCloseTo(0, 9);
   });
+  it("zooms out, never in, to keep points on the canvas around its centre (follow target)", () => {
+    const c = new Camera();
+    c.resize(1920, 900);
+    c.fit(-450, -450, 450, 450, 40); // the 300 m circle with a margin, at 1920 x 900: 0.911 px/m
+    const ring = [-300, 0, 300, 0, 0, -300, 0, 300];
+    const before = c.scale;
+    expect(c.include(ring)).toBe(false); // already inside: untouched
+    expect(c.scale).toBe(before);
+    c.resize(1280, 480); // the map at 1280 x 720: 300 m is 273 px, more than the 216 px half-height
+    const inside = () => [0, 2, 4, 6].every((k) => Math.abs(c.sx(ring[k]) - 640) <= 640 - 24 + 1e-9 && Math.abs(c.sy(ring[k + 1]) - 240) <= 240 - 24 + 1e-9);
+    expect(inside()).toBe(false); // centring on the target alone leaves the circle's top and bottom off
+    const v = c.version;
+    expect(c.include(ring)).toBe(true);
+    expect(inside()).toBe(true);
+    expect(c.scale).toBeCloseTo(216 / 300, 9); // just enough: the tightest side touches the margin
+    expect(c.version).toBe(v + 1);
+    expect([c.cx, c.cy]).toEqual([0, 0]); // the centre stays on the target
+    c.zoomAt(1.5); // the operator zooms in: at the target's centre the ring no longer fits (map.zoom stops following)
+    expect(c.fitScale(ring, 24, 0, 0)).toBeCloseTo(216 / 300, 9);
+    expect(c.fitScale(ring, 24, 0, 0)).toBeLessThan(c.scale);
+    expect(c.fitScale(ring, 24, 600, 0)).toBeCloseTo(616 / 900, 9); // judged about another centre
+    c.zoomAt(1 / 1.5);
+    expect(c.include([NaN, 5, 9, Infinity, 1e9, 0])).toBe(true); // non-finite points skipped; a far one zooms out to the floor
+    expect(c.scale).toBe(0.001);
+  });
   it("picks 1-2-5 scale-bar lengths", () => {
     expect(niceLength(1, 120)).toBe(100);
     expect(niceLength(0.5, 120)).toBe(200);
