@@ -17,13 +17,16 @@ the previous frame's, while the rounds come no faster than the rate (:data:`PACE
 So n flushes span at least ``(n - 1) P`` minus :data:`CATCH_UP_PERIODS` of a period (and
 :data:`FLUSH_SLACK_S`): at most ``max_rate_hz`` a second on average, in any one second at most
 one more (at a whole-number rate; a strict one-period spacing with its slack allowed as many),
-and never two closer than a quarter period. Why the early frame: the mission's
-rounds come at 10 Hz, as fast as a 10 Hz subscription may go, so with one period between
-frames every round completing later than the next one (the last of 1000 samples arriving
-40-80 ms late at times) pushed the schedule back, the next on-time round found the frame not
-yet allowed and was skipped — 46 of 595 rounds in a minute with 1000 UAVs on 2 hosts, 9.1
-frames/s (``bench/ws_rounds.py``, docs/capacity.md). Catching up on the virtual schedule sends
-those rounds too, while the average rate stays the subscription's.
+and never two closer than a quarter period. Why the early frame: the mission's rounds come at
+10 Hz, as fast as a 10 Hz subscription may go, so with one period between frames a round that
+completed late (its last sample of 1000 late: frames 28 ms p50 / 59 ms p95 behind the earliest)
+pushed the schedule back by its lateness; the next round, on time, then found its frame not yet
+allowed, was old by then (below) and skipped — 46 of 595 rounds in a minute with 1000 UAVs on 2
+hosts, 9.1 frames/s (``bench/ws_rounds.py``, 2026-12-17, docs/capacity.md). Catching up on the
+schedule sends that round too, while the average rate stays the subscription's. The schedule
+still keeps the largest lateness seen, less the catch-up: frames may then stay up to
+:data:`MAX_AGE_PERIODS` behind their rounds, beyond that one round is skipped and the schedule
+starts again from the next (a subscription at the rounds' own rate cannot make lateness up otherwise).
 
 *Rounds.* A mission's UAVs publish on one grid of mission time (every 0.1 s of ``t_s``, DESIGN
 §4), so the samples of one instant — a *round* — arrive together, spread over a few tens of
@@ -89,7 +92,7 @@ Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
 CATCH_UP_PERIODS = 0.75
 """How much earlier than its schedule (in periods) the frame of the round right after the previous frame's may leave."""
 PACE_ROUNDS = 10
-"""Frames catch up only while the last this many rounds began over at least this many periods less one."""
+"""Frames catch up only while the last this many gaps between round starts add up to this many periods less one."""
 CONTROL_LANE_SIZE = 32
 """Acks, errors and pongs held for one client; a client that floods us is closed long before."""
 EXPECT_WINDOW_S = 0.5
@@ -232,8 +235,8 @@ class Subscription:
 
     def _follows_flushed(self) -> bool:
         """Whether the newest round may catch up on the schedule: it is the one right after the previous
-        frame's, and the rounds come no faster than the rate (the last :data:`PACE_ROUNDS` began over at
-        least that many periods less one; faster ones would only send frames at uneven gaps)."""
+        frame's, and the rounds come no faster than the rate (the last :data:`PACE_ROUNDS` gaps between
+        round starts add up to that many periods less one; faster ones would only send frames at uneven gaps)."""
         if self._flushed_key is None or self._new_rounds != 1 or len(self._starts) <= PACE_ROUNDS:
             return False
         return self._starts[-1] - self._starts[0] >= (PACE_ROUNDS - 1) * self.period_s
