@@ -8,8 +8,10 @@ Chromium (/usr/bin/chromium, driven by Playwright) showing it for ``--minutes`` 
 - state frames handled per second (the page's store: ``window.skyringStats()``) and the
   ``dropped`` notices the server sent (frames dropped for this slow client);
 - the JS heap (CDP ``Runtime.getHeapUsage``) at 1, 3 and 5 minutes (those within the window) just
-  after a full garbage collection (``HeapProfiler.collectGarbage``), and its growth after the first
-  minute (the warm-up). Without the collection the figure is mostly garbage not yet collected
+  after a full garbage collection (``HeapProfiler.collectGarbage``): the median of
+  :data:`HEAP_SAMPLES` such samples 1 s apart (all kept in ``js_heap_samples_mb``, with the events the
+  page holds then in ``events_held``), and its growth after the first minute (the warm-up).
+  Without the collection the figure is mostly garbage not yet collected
   (2026-12-17: 32.8 / 22.2 / 38.3 MB, down 10 MB between 1 and 3 min): ``js_heap_raw_mb`` keeps it;
 - with ``--reference``, the state frames per second a reference client gets (a plain WebSocket
   subscriber in this process that only counts them, on the same mission): what the station sends,
@@ -141,11 +143,30 @@ class ReferenceClient(threading.Thread):
             self.error = f"{type(e).__name__}: {e}"
 
 
+HEAP_SAMPLES = 5
+"""GC'd heap samples read at each mark, 1 s apart; the mark's figure is their median. One sample moved
+by up to 1.3 MB of a 7 MB heap between marks with no trend (2026-12-18, 3 five-minute runs), more than
+the 10 % target's 0.7 MB: one sample per mark could not tell growth from that spread."""
+
+
 def heap_mb(cdp: Any) -> tuple[float, float]:
     """The JS heap in use (MB): as it is, and just after a full garbage collection."""
     raw = cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6
     cdp.send("HeapProfiler.collectGarbage")
     return raw, cdp.send("Runtime.getHeapUsage")["usedSize"] / 1e6
+
+
+def heap_mark(cdp: Any, page: Any) -> tuple[float, list[float], float, int]:
+    """At one mark: the median of :data:`HEAP_SAMPLES` GC'd samples, the samples, the first raw
+    figure, and the events the page holds then (its bounded history fills over the first minutes)."""
+    raws, gcd = [], []
+    for i in range(HEAP_SAMPLES):
+        if i:
+            time.sleep(1.0)
+        raw, after = heap_mb(cdp)
+        raws.append(raw)
+        gcd.append(after)
+    return statistics.median(gcd), gcd, raws[0], int(page.evaluate("window.skyringStats()").get("events", -1))
 
 
 def percentile(xs: list[float], q: float) -> float:
@@ -211,15 +232,22 @@ def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
             t0 = time.monotonic()
             heap: dict[str, float] = {}
             heap_raw: dict[str, float] = {}
+            heap_samples: dict[str, list[float]] = {}
+            events_held: dict[str, int] = {}
+
+            def mark(key: str) -> None:
+                heap[key], samples, heap_raw[key], events_held[key] = heap_mark(cdp, page)
+                heap_samples[key] = [round(x, 2) for x in samples]
+
             marks = [m for m in (1, 3, 5) if m <= minutes + 1e-9]
             while (elapsed := time.monotonic() - t0) < minutes * 60:
                 for m in marks:
                     if f"{m}min" not in heap and elapsed >= m * 60 - 1:
-                        heap_raw[f"{m}min"], heap[f"{m}min"] = heap_mb(cdp)
+                        mark(f"{m}min")
                 time.sleep(1.0)
             for m in marks:
                 if f"{m}min" not in heap:
-                    heap_raw[f"{m}min"], heap[f"{m}min"] = heap_mb(cdp)
+                    mark(f"{m}min")
             wall = time.monotonic() - t0
             s1 = page.evaluate("window.skyringStats()")
             ref_rate = (ref.frames - r0) / wall
@@ -244,6 +272,8 @@ def run(minutes: float, n: int, reference: bool = False) -> dict[str, Any]:
             "dropped": s1["framesDropped"] - s0["framesDropped"],
             "js_heap_mb": {k: round(v, 1) for k, v in heap.items()},
             "js_heap_raw_mb": {k: round(v, 1) for k, v in heap_raw.items()},
+            "js_heap_samples_mb": heap_samples,
+            "events_held": events_held,
             "heap_growth_after_warmup_pct": None if growth is None else round(growth, 1),
             "cpu_cores": {k: round((cpu1[k] - cpu0[k]) / wall, 2) for k in procs},
             "load_average_1min": round(os.getloadavg()[0], 1),

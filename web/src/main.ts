@@ -446,11 +446,13 @@ function frame(now: number): void {
 }
 requestAnimationFrame(frame);
 
-// Read-only counters for tools (bench/dashboard.py): state frames handled, frames the server dropped.
+// Read-only counters for tools (bench/dashboard.py): state frames handled, frames the server dropped,
+// UAVs and events held.
 (window as unknown as { skyringStats: () => Record<string, number> }).skyringStats = () => ({
   stateFrames: store.stateFrames,
   framesDropped: store.framesDropped,
   uavs: store.ids.length,
+  events: store.events.length,
 });
 
 applyRole();
