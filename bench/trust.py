@@ -60,9 +60,15 @@ def clean(row: dict[str, Any]) -> str | None:
     return None
 
 
-ARMS: dict[str, tuple[bool, bool]] = {"on": (True, True), "auth": (True, False), "gate": (False, True)}
+ARMS: dict[str, tuple[bool, bool]] = {
+    "on": (True, True),
+    "auth": (True, False),
+    "gate": (False, True),
+    "none": (False, False),
+}
 """The "on" arm's settings (bus_auth, gate) by ``--on``: both (the issue's comparison), or one of them
-alone, to tell their costs apart; the "off" arm always has neither."""
+alone, to tell their costs apart, or neither (an A/A run: two identical stations, so the ratio shows
+what the bench itself puts between its two arms); the "off" arm always has neither."""
 
 
 def run_arm(

@@ -124,3 +124,30 @@ def test_a_batch_judged_at_once_gets_the_verdicts_of_one_state_at_a_time(
             ]
             assert many.check_many(batch, f.received_s, by_mission, lim) == want
     assert one.quarantined == many.quarantined and one.restarts == many.restarts
+
+
+@settings(max_examples=1500, deadline=None)
+@given(pairs(), LIMITS, st.floats(-20.0, 20.0), st.integers(0, 3))
+def test_a_state_judged_in_a_batch_gets_the_verdict_and_leaves_the_track_of_one_judged_alone(
+    pair: tuple[Fix, Fix], lim: PlausibilityLimits, lead_shift_s: float, usual: int
+) -> None:
+    """The batch path judges the usual case inline: at the rules' boundaries (the pairs above) it must
+    agree with :meth:`check_state` on the verdict and on the track it leaves (baseline, lead). Most
+    cases (``usual`` > 0) are that case's shape: a newer state on the same clock."""
+    prev, new = pair
+    if usual:
+        new = new._replace(seq=prev.seq + usual, mission_id=prev.mission_id, mode=prev.mode)
+    # an earlier accepted state whose lead on the clock differs (a catch-up seen before, or not)
+    early = prev._replace(seq=prev.seq - 1, t_s=prev.t_s - 0.1 + lead_shift_s * 0.01, received_s=prev.received_s - 0.1)
+    states = [wire(f) for f in (early, prev, new)]
+    one, many = PlausibilityTracker(), PlausibilityTracker()
+    for t in (one, many):
+        t.check_state("uav-1", states[0], early.received_s, lim)
+        t.check_state("uav-1", states[1], prev.received_s, lim)
+    want = one.check_state("uav-1", states[2], new.received_s, lim)
+    got = many.check_many([states[2]], new.received_s, {}, lim)
+    assert got == ([] if want is None else [(0, want)])
+    a, b = one._tracks["uav-1"], many._tracks["uav-1"]
+    assert a.accepted is b.accepted and a.accepted_s == b.accepted_s and a.candidate is b.candidate
+    assert (a.lead_max, a.lead_scale, a.run) == (b.lead_max, b.lead_scale, b.run)
+    assert one.quarantined == many.quarantined and one.restarts == many.restarts
