@@ -121,6 +121,12 @@ class Settings(BaseSettings):
     command_attempts: int = Field(3, ge=1, le=10)
     separation_horizontal_m: float = Field(50.0, gt=0, le=10_000)
     separation_vertical_m: float = Field(30.0, gt=0, le=10_000)
+    live_uavs_per_tick: int = Field(
+        500,
+        ge=1,
+        le=1_000_000,
+        description="UAVs whose missions' live metrics one manager tick updates at most, in turn (docs/operations.md)",
+    )
     plausibility_gate: bool = Field(
         True,
         description="quarantine implausible UAV states (docs/plausibility.md); false believes every state "

@@ -223,6 +223,7 @@ class Station:
             separation_vertical_m=s.separation_vertical_m,
             publish_metrics=self.hub.publish_metrics,
             targets=self.targets,
+            live_uavs_per_tick=s.live_uavs_per_tick,
         )
         self.ops = self.services.jobs.ops
         self.supervisor = FleetSupervisor(self.manager, self.inbox, run_op=self.ops.run)  # never waits on the fleet

@@ -70,6 +70,7 @@ def build_services(
     separation_vertical_m: float,
     publish_metrics: Callable[[str, Mapping[str, Any]], None] | None = None,
     targets: TargetTracks | None = None,
+    live_uavs_per_tick: int = 500,
 ) -> Services:
     """The services over these parts. ``events`` is the manager's ``on_event`` sink already;
     ``submit`` runs a function on the manager thread; ``revoker`` revokes API tokens (the Authenticator)."""
@@ -83,6 +84,7 @@ def build_services(
         separation_vertical_m=separation_vertical_m,
         publish=publish_metrics,
         targets=targets,
+        uavs_per_tick=live_uavs_per_tick,
     )
     data = MissionData(engine, missions, events, live=live.of)
     return Services(events, jobs, fleet, missions, data, live, TokenService(engine, revoker))

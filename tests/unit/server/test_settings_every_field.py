@@ -26,6 +26,7 @@ MALFORMED: dict[str, str] = {
     "command_attempts": "1.5",
     "separation_horizontal_m": "0",
     "separation_vertical_m": "nan",
+    "live_uavs_per_tick": "0",
     "fleet_admit_tokenless": "sometimes",
     "plausibility_gate": "perhaps",
     "ingest_process": "perhaps",
