@@ -14,7 +14,23 @@ of ``--faults``, in turn:
 - ``agent_stop``: SIGSTOP the last agent host for 5 s, then SIGCONT;
 - ``server_kill``: kill -9 ``skyring serve`` (and its storage worker), respawned at once;
 - ``router_restart``: kill -9 ``skyring router``, restarted after 5 s;
-- ``pg_restart``: ``pg_ctl -m immediate stop``, started again after 5 s.
+- ``pg_restart``: ``pg_ctl -m immediate stop``, started again after 5 s;
+- ``partition``: every packet between the last agent host's network namespace and the router
+  dropped for 15 s, then healed;
+- ``loss``: 5 % of the TCP packets between the last agent host's namespace and the router
+  dropped, each way at random, for 30 s, then cleared.
+
+The two network faults need the agent hosts in network namespaces (tests/resilience/netns.py):
+when ``--faults`` names one of them, and only then, the bench makes one namespace per host,
+linked to the root namespace by a veth pair with a /30 of 10.213.0.0/16; the router listens on
+loopback and on the root side of each link, and each host runs in its namespace as a Zenoh
+*client* of the router (a Zenoh 1.10 router relays nothing between peers that cannot link to
+each other; tests/resilience/test_network_faults.py). The faults are the nft table of
+:class:`~tests.resilience.netns.NetHost` inside the victim's namespace (``partition()``,
+``lose(5)``, ``heal()``). It needs root, ``ip``, ``nft``, ``ss`` and ``/dev/net/tun``; without them
+such a run exits 2 with the reason. Every namespace (with its veth pair and nft table) is deleted
+when the bench ends, on an error, Ctrl-C or SIGTERM too (not on SIGKILL: ``ip netns list`` shows
+``sky-<pid>-h<n>`` left over, ``ip netns del`` removes them).
 
 For each fault it reports ``detect_s`` (fault to the first poll at which the station shows it:
 an affected UAV not ``active``, or ``/readyz`` not 200 / not answering), ``heal_s`` (when the
@@ -23,13 +39,22 @@ vehicle is ``active`` and as many missions run as before the fault), and ``lost_
 missing from the store by seq over the fault's minute (the sum of every UAV's seq gaps between
 consecutive stored samples; a restarted host starts its seqs again and opens no gap), and
 ``most_stale`` / ``most_lost``: the most UAVs the station showed stale / lost at one poll from the
-fault until resumed (a PostgreSQL restart should leave both 0: the fleet stays live). It also
-reports RSS (MiB) and open fds of every process (the storage worker and PostgreSQL's postmaster
-included) at start, max and end, the samples the hosts published (their final count; a missing
-count fails the run) against the rows stored, and the machine's calibration before and after.
+fault until resumed (a PostgreSQL restart should leave both 0: the fleet stays live), and
+``events``: the ``uav.stale``, ``uav.lost`` and ``uav.active`` events the station stored, stamped
+over the fault's minute, for the victim host's UAVs and the others apart, and the
+``mission.aborted`` ones. A network fault also reports ``nft``: the packets its rules saw and
+dropped (the self-check that the fault is what it says), and ``victim_window``: of the victim
+host's UAVs, the states stored with a receipt time from the fault to its heal against those
+expected by seq (first to last seq stored in the window) and by the publish rate
+(:data:`STATE_HZ`). It also reports RSS (MiB) and open fds of every process (the storage worker
+and PostgreSQL's postmaster included) at start, max and end, the samples the hosts published
+(their final count; a missing count fails the run) against the rows stored, the
+``mission.aborted`` events from the first fault to the last one's end, and the machine's
+calibration before and after.
 
-    python bench/soak.py                       # 10 min, 1000 UAVs, 2 hosts, every fault
+    python bench/soak.py                       # 10 min, 1000 UAVs, 2 hosts, every fault (as root)
     python bench/soak.py --minutes 3 --uavs 200 --faults agent_stop,router_restart
+    python bench/soak.py --minutes 2 --uavs 40 --fault-every-s 30 --faults partition,loss   # as root
 
 Needs root (PostgreSQL runs as ``postgres``) or a user that may run ``initdb``. Not a test: the
 figures move with the machine's load; docs/operations.md has dated runs.
@@ -57,9 +82,22 @@ sys.path.insert(0, str(ROOT))  # tests.resilience.conftest: the private PostgreS
 from calibrate import calibration  # noqa: E402  (bench/: this script's directory)
 from pipeline import TOKEN, Procs, _children, _final_published, fleet_specs, require_counts, rss_mb  # noqa: E402
 
-FAULTS = ("agent_kill", "agent_stop", "server_kill", "router_restart", "pg_restart")
+from tests.resilience.netns import NetHost, create_net_host, netns_unavailable, run  # noqa: E402
+
+NET_FAULTS = ("partition", "loss")
+"""The faults made on an agent host's network namespace: only these need namespaces."""
+FAULTS = ("agent_kill", "agent_stop", "server_kill", "router_restart", "pg_restart", *NET_FAULTS)
 DOWN_S = 5.0
 """How long a stopped host, router or database stays down (s)."""
+PARTITION_S = 15.0
+"""How long the victim's namespace is cut from the router (s; issue 13)."""
+LOSS_S = 30.0
+"""How long the victim's namespace loses packets (s; issue 13)."""
+LOSS_PERCENT = 5
+"""The share of TCP packets dropped each way during ``loss`` (%)."""
+STATE_HZ = 10.0
+"""States per UAV per wall second: ``skyring agent``'s default ``--publish-hz`` at time scale 1."""
+LINK_EVENTS = ("uav.stale", "uav.lost", "uav.active", "mission.aborted")
 POLL_S = 0.25
 RESUME_TIMEOUT_S = 50.0
 
@@ -79,7 +117,7 @@ def open_fds(pid: int) -> int:
 class Deployment:
     """The processes of the module docstring, and the station seen through its API."""
 
-    def __init__(self, workdir: Path, pg: Any, hosts: int) -> None:
+    def __init__(self, workdir: Path, pg: Any, hosts: int, *, netns: bool = False) -> None:
         import httpx
 
         from protocol.zenoh_config import free_loopback_port
@@ -90,6 +128,9 @@ class Deployment:
         self.http_port = free_loopback_port()
         self.zenoh_port = free_loopback_port()
         self.host_ids = [f"soak-host-{h + 1}" for h in range(hosts)]
+        self.netns = netns
+        self.net: dict[str, NetHost] = {}
+        """Each agent host's namespace (empty unless ``netns``), filled by :meth:`make_namespaces`."""
         self.client = httpx.Client(
             base_url=f"http://127.0.0.1:{self.http_port}", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
         )
@@ -101,12 +142,36 @@ class Deployment:
     def router(self) -> str:
         return f"tcp/127.0.0.1:{self.zenoh_port}"
 
+    # -- network namespaces ---------------------------------------------------------------
+    def make_namespaces(self) -> None:
+        """One namespace per agent host (``sky-<pid>-h<n>``), kept in :attr:`net` as each is made
+        so that :meth:`remove_namespaces` finds them all, also after a failure half-way."""
+        for h, host in enumerate(self.host_ids):
+            self.net[host] = create_net_host(f"h{h + 1}")
+            log(f"{host} in namespace {self.net[host].name} ({self.net[host].ns_ip} -> {self.net[host].root_ip})")
+
+    def remove_namespaces(self) -> None:
+        """Delete every namespace made (its processes, veth pair and nft table go with it) and
+        log any that is still listed afterwards."""
+        for ns in self.net.values():
+            with contextlib.suppress(Exception):
+                ns.delete()
+        if not self.net:
+            return
+        try:
+            listed = run(["ip", "netns", "list"]) + run(["ip", "-br", "link"])
+        except RuntimeError as e:
+            log(f"cannot list what is left of the namespaces: {e}")
+            return
+        left = [name for ns in self.net.values() for name in (ns.name, ns.root_if) if name in listed]
+        log(f"namespaces or links not removed: {', '.join(left)}" if left else f"{len(self.net)} namespaces removed")
+
     # -- processes ------------------------------------------------------------------------
     def start_router(self) -> None:
-        self.procs.spawn(
-            "router",
-            [sys.executable, "-m", "skyring.cli", "router", "--listen", self.router, "--insecure-bus"],
-        )
+        """``skyring router`` on loopback and, with namespaces, on the root side of each link."""
+        listen = [self.router, *(ns.endpoint(self.zenoh_port) for ns in self.net.values())]
+        argv = [sys.executable, "-m", "skyring.cli", "router", "--insecure-bus"]
+        self.procs.spawn("router", argv + [a for e in listen for a in ("--listen", e)])
 
     def start_server(self) -> None:
         env = {
@@ -119,8 +184,15 @@ class Deployment:
         self.procs.spawn("server", argv, env=env)
 
     def start_host(self, host: str) -> None:
-        argv = [sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(self.workdir / f"{host}.json"),
-                "--host-id", host, "--connect", self.router, "--insecure-bus"]  # fmt: skip
+        """``skyring agent`` with ``host``'s UAVs: a peer on loopback, or a client of the router
+        inside its namespace (module docstring)."""
+        ns = self.net.get(host)
+        wrap: list[str] = []
+        link = ["--connect", self.router]
+        if ns is not None:
+            wrap, link = ns.wrap, ["--connect", ns.endpoint(self.zenoh_port), "--mode", "client"]
+        argv = [*wrap, sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(self.workdir / f"{host}.json"),
+                "--host-id", host, *link, "--insecure-bus"]  # fmt: skip
         self.procs.spawn(host, argv)
 
     def kill(self, name: str) -> None:
@@ -219,6 +291,61 @@ def seq_gaps(engine: Any, since_ns: int, until_ns: int) -> int:
         return int(conn.execute(sql, params).scalar_one())
 
 
+def _rows(engine: Any, sql: str, params: dict[str, Any]) -> list[Any]:
+    """The rows ``sql`` returns with ``params``, a list parameter bound as the list of an ``IN``."""
+    from sqlalchemy import bindparam, text
+
+    lists: list[Any] = [bindparam(k, expanding=True) for k, v in params.items() if isinstance(v, list)]
+    with engine.connect() as conn:
+        return list(conn.execute(text(sql).bindparams(*lists), params).all())
+
+
+def link_events(engine: Any, since_ns: int, until_ns: int, victim_uavs: set[str]) -> dict[str, Any]:
+    """The events of :data:`LINK_EVENTS` the station stored stamped in ``[since_ns, until_ns)``:
+    the UAV events counted by type for the victim host's UAVs and for the others apart (a machine
+    that stalls every stream shows in ``others``), and ``mission.aborted``."""
+    rows = _rows(
+        engine,
+        "SELECT type, detail->>'uav_id', count(*) FROM events WHERE stamp_ns >= :a AND stamp_ns < :b"
+        " AND type IN :types GROUP BY 1, 2",
+        {"a": since_ns, "b": until_ns, "types": list(LINK_EVENTS)},
+    )
+    uav_types = [t for t in LINK_EVENTS if t.startswith("uav.")]
+    out: dict[str, Any] = {"victim": dict.fromkeys(uav_types, 0), "others": dict.fromkeys(uav_types, 0)}
+    out["mission.aborted"] = 0
+    for kind, uav_id, n in rows:
+        if kind == "mission.aborted":
+            out[kind] += int(n)
+        else:
+            out["victim" if uav_id in victim_uavs else "others"][kind] += int(n)
+    return out
+
+
+def victim_window(engine: Any, uav_ids: set[str], since_ns: int, until_ns: int) -> dict[str, Any]:
+    """The states of ``uav_ids`` stored with a receipt time in ``[since_ns, until_ns)`` against those
+    expected by seq (per UAV, its first to last seq stored in the window) and by the rate (every UAV
+    :data:`STATE_HZ` states a wall second); the ratios are None when nothing is expected."""
+    rows = _rows(
+        engine,
+        "SELECT count(*), max(seq) - min(seq) + 1 FROM telemetry"
+        " WHERE received_ns >= :a AND received_ns < :b AND uav_id IN :ids GROUP BY uav_id",
+        {"a": since_ns, "b": until_ns, "ids": sorted(uav_ids)},
+    )
+    received = sum(int(r[0]) for r in rows)
+    by_seq = sum(int(r[1]) for r in rows)
+    by_rate = round(STATE_HZ * (until_ns - since_ns) * 1e-9 * len(uav_ids))
+    return {
+        "window_s": round((until_ns - since_ns) * 1e-9, 2),
+        "uavs": len(uav_ids),
+        "uavs_heard": len(rows),
+        "received": received,
+        "expected_by_seq": by_seq,
+        "expected_by_rate": by_rate,
+        "ratio_by_seq": round(received / by_seq, 4) if by_seq else None,
+        "ratio_by_rate": round(received / by_rate, 4) if by_rate else None,
+    }
+
+
 def stored_rows(engine: Any) -> int:
     from sqlalchemy import text
 
@@ -238,9 +365,15 @@ class Fault:
     """One fault: inject it, undo it, and say which UAVs it silences."""
 
     def __init__(self, kind: str, dep: Deployment) -> None:
+        if kind not in FAULTS:
+            raise ValueError(f"unknown fault {kind!r}")
+        if kind in NET_FAULTS and dep.host_ids[-1] not in dep.net:
+            raise ValueError(f"fault {kind!r} needs the agent hosts in namespaces (Deployment(netns=True))")
         self.kind = kind
         self.dep = dep
         self.victim = dep.host_ids[-1]
+        self.counters: dict[str, int] | None = None
+        """A network fault's nft counters (packets seen / dropped) read just before its heal."""
 
     def inject(self) -> None:
         d = self.dep
@@ -254,8 +387,10 @@ class Fault:
             d.kill("router")
         elif self.kind == "pg_restart":
             d.pg.stop("immediate")
-        else:
-            raise ValueError(f"unknown fault {self.kind!r}")
+        elif self.kind == "partition":
+            d.net[self.victim].partition()
+        elif self.kind == "loss":
+            d.net[self.victim].lose(LOSS_PERCENT)
 
     def heal(self) -> None:
         d = self.dep
@@ -269,14 +404,23 @@ class Fault:
             d.start_router()
         elif self.kind == "pg_restart":
             d.pg.start()
+        elif self.kind in NET_FAULTS:
+            ns = d.net[self.victim]
+            with contextlib.suppress(RuntimeError, ValueError, KeyError):  # a figure: the heal matters more
+                self.counters = ns.fault_counters()
+            ns.heal()
 
     def heal_after_s(self) -> float:
-        """When to undo it: at once for a killed server, after DOWN_S for the others (a killed
-        host is respawned after the station saw its UAVs lost, at most 15 s)."""
-        return {"server_kill": 0.0, "agent_kill": 15.0}.get(self.kind, DOWN_S)
+        """When to undo it: at once for a killed server, after PARTITION_S / LOSS_S for the network
+        faults, after DOWN_S for the others (a killed host is respawned after the station saw its
+        UAVs lost, at most 15 s)."""
+        after = {"server_kill": 0.0, "agent_kill": 15.0, "partition": PARTITION_S, "loss": LOSS_S}
+        return after.get(self.kind, DOWN_S)
 
     def visible(self, ready: bool, links: dict[str, str], victim_uavs: set[str]) -> bool:
-        if self.kind in ("agent_kill", "agent_stop"):
+        """Whether the station shows the fault: an affected UAV not ``active`` (a fault of the
+        victim host or its link), or ``/readyz`` not 200 (the others)."""
+        if self.kind in ("agent_kill", "agent_stop", *NET_FAULTS):
             return any(links.get(u, "active") != "active" for u in victim_uavs)
         return not ready
 
@@ -289,6 +433,7 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
     fault.inject()
     detect_s: float | None = None
     healed_at: float | None = None
+    heal_ns: int | None = None
     resume_s: float | None = None
     worst: dict[str, int] = {"stale": 0, "lost": 0}  # the most UAVs in each state at one poll
     while time.monotonic() - t0 < fault.heal_after_s() + RESUME_TIMEOUT_S:
@@ -302,17 +447,18 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
             lost_seen = fault.kind == "agent_kill" and all(links.get(u) == "lost" for u in victim_uavs)
             if now >= fault.heal_after_s() or (lost_seen and now >= DOWN_S):
                 fault.heal()
-                healed_at = now
+                healed_at, heal_ns = now, time.time_ns()
         elif ready and links and all(v == "active" for v in links.values()) and running >= missions_before:
             resume_s = now - healed_at
             break
         dep.sample_resources()
         time.sleep(POLL_S)
     ready, links, running = dep.view()
-    return {
+    row: dict[str, Any] = {
         "fault": fault.kind,
         "at_utc": datetime.fromtimestamp(t0_ns / 1e9, UTC).isoformat(timespec="seconds"),
         "t0_ns": t0_ns,
+        "heal_ns": heal_ns,
         "detect_s": None if detect_s is None else round(detect_s, 2),
         "heal_s": None if healed_at is None else round(healed_at, 2),
         "resume_s": None if resume_s is None else round(resume_s, 2),
@@ -323,6 +469,9 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
         "most_stale": worst["stale"],
         "most_lost": worst["lost"],
     }
+    if fault.counters is not None:
+        row["nft"] = {**fault.counters, "ratio": round(fault.counters["dropped"] / max(1, fault.counters["seen"]), 4)}
+    return row
 
 
 def soak(args: argparse.Namespace) -> dict[str, Any]:
@@ -339,17 +488,19 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     specs = fleet_specs(args.uavs, args.per_mission)
     for s in specs:
         MissionSpec.model_validate(s)
-    faults = [f for f in args.faults.split(",") if f]
+    faults: list[str] = args.faults
     pg_root = Path(tempfile.mkdtemp(prefix="skyring-soak-pg-"))
     run_as = "postgres" if os.geteuid() == 0 else None
     pg = PgCluster(bindir, pg_root, free_loopback_port(), run_as=run_as)
     with tempfile.TemporaryDirectory(prefix="skyring-soak-") as tmp:
-        dep = Deployment(Path(tmp), pg, args.hosts)
+        dep = Deployment(Path(tmp), pg, args.hosts, netns=args.netns)
         try:
             if run_as is not None:
                 shutil.chown(pg_root, run_as)
             pg.init()
             pg.start()
+            if dep.netns:
+                dep.make_namespaces()
             dep.start_router()
             time.sleep(1.0)
             dep.start_server()
@@ -376,7 +527,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             engine = create_engine(pg.url, pool_pre_ping=True)
             dep.sample_resources()
             results = []
-            t_soak = time.monotonic()
+            t_soak, t_soak_ns = time.monotonic(), time.time_ns()
             k = 0
             while time.monotonic() - t_soak < args.minutes * 60.0 and faults:
                 slot_end = t_soak + (k + 1) * args.fault_every_s
@@ -390,9 +541,15 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
                 until_ns = time.time_ns()
                 with contextlib.suppress(Exception):  # the store may still be catching up: counted below
                     row["lost_by_seq"] = seq_gaps(engine, row["t0_ns"], until_ns)
+                with contextlib.suppress(Exception):
+                    row["events"] = link_events(engine, row["t0_ns"], until_ns, victim_uavs)
+                if fault.kind in NET_FAULTS:
+                    with contextlib.suppress(Exception):
+                        row["victim_window"] = victim_window(engine, victim_uavs, row["t0_ns"], row["heal_ns"])
                 log(json.dumps(row))
                 results.append(row)
                 k += 1
+            soak_end_ns = time.time_ns()  # before the hosts stop: their UAVs' losses then are not the soak's
             published: dict[str, int | None] = {}
             for host in dep.host_ids:
                 dep.procs.stop(host)
@@ -409,6 +566,8 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
                 "published_last_processes": sum(require_counts("published", published).values()),
                 "stored_rows": stored_rows(engine),
                 "lost_by_seq_total": seq_gaps(engine, 60_000_000_000, 2**63 - 1),
+                "missions_aborted": link_events(engine, t_soak_ns, soak_end_ns, victim_uavs)["mission.aborted"],
+                "netns": {h: {"name": n.name, "ns_ip": n.ns_ip, "router_ip": n.root_ip} for h, n in dep.net.items()},
                 "processes": {
                     n: {"start": dep.first[n], "max": dep.peak[n], "end": dep.last.get(n)} for n in sorted(dep.first)
                 },
@@ -417,20 +576,28 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             raise RuntimeError(f"{e}\n--- server log ---\n{dep.procs.log_tail('server', 4000)}") from e
         finally:
             dep.procs.stop_all()
+            dep.remove_namespaces()
             with contextlib.suppress(Exception):
                 if pg.data.is_dir() and pg.running():
                     pg.stop("immediate")
             shutil.rmtree(pg_root, ignore_errors=True)
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The flags, checked: ``faults`` becomes the list of fault names and ``netns`` whether the run
+    needs namespaces (a network fault among them). Exits 2 with one line on a bad flag, or when a
+    network fault is asked for and this machine cannot make namespaces (the reason)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="soak length (0.5-60 min)")
     ap.add_argument("--fault-every-s", type=float, default=60.0, help="seconds between faults (>= 30)")
     ap.add_argument("--uavs", type=int, default=1000, help="vehicles (>= hosts)")
     ap.add_argument("--hosts", type=int, default=2, help="agent host processes (2-8)")
     ap.add_argument("--per-mission", type=int, default=200, help="UAVs per mission at most")
-    ap.add_argument("--faults", default=",".join(FAULTS), help=f"comma-separated, in turn: {', '.join(FAULTS)}")
+    ap.add_argument(
+        "--faults",
+        default=",".join(FAULTS),
+        help=f"comma-separated, in turn: {', '.join(FAULTS)} ({', '.join(NET_FAULTS)}: root and ip netns)",
+    )
     args = ap.parse_args(argv)
     if not 0.5 <= args.minutes <= 60:
         ap.error("--minutes must be in [0.5, 60]")
@@ -438,9 +605,28 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--fault-every-s must be >= 30 (a fault needs time to be detected and undone)")
     if not 2 <= args.hosts <= 8 or args.uavs < args.hosts:
         ap.error("--hosts must be in [2, 8] and --uavs >= --hosts (a killed host leaves survivors)")
-    bad = [f for f in args.faults.split(",") if f and f not in FAULTS]
+    faults = [f.strip() for f in args.faults.split(",") if f.strip()]
+    bad = [f for f in faults if f not in FAULTS]
     if bad:
         ap.error(f"unknown fault(s) {', '.join(bad)}; choose from {', '.join(FAULTS)}")
+    if not faults:
+        ap.error(f"--faults names no fault; choose from {', '.join(FAULTS)}")
+    args.faults = faults
+    args.netns = any(f in NET_FAULTS for f in faults)
+    if args.netns and (why := netns_unavailable()) is not None:
+        net = ", ".join(f for f in NET_FAULTS if f in faults)
+        ap.exit(2, f"{ap.prog}: --faults {net} needs network namespaces, unavailable here: {why}\n")
+    return args
+
+
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM as an exit, so that the soak's cleanup (processes, PostgreSQL, namespaces) runs."""
+    raise SystemExit(128 + signum)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     before = calibration()
     out: dict[str, Any] = {"date": datetime.now(UTC).isoformat(timespec="seconds"), "cpus": os.cpu_count()}
     out.update(soak(args))

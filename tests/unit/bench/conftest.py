@@ -44,3 +44,8 @@ def calibrate() -> ModuleType:
 @pytest.fixture(scope="module")
 def control() -> ModuleType:
     return load_bench("control")
+
+
+@pytest.fixture(scope="module")
+def soak() -> ModuleType:
+    return load_bench("soak")
