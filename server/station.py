@@ -276,7 +276,6 @@ class Station:
             ("worker", lambda: self.worker.stop()),
             ("ops", lambda: self.ops.close()),  # operations in flight fail at once: no caller hangs
             ("manager", lambda: self.manager.close()),
-            ("events", lambda: self.events.close()),  # what the manager emitted last, stored
             ("inbox", lambda: self.inbox.close()),
             ("_live_reg", lambda: self._live_reg.cancel()),
             ("bus", lambda: self.bus.close()),
@@ -353,7 +352,7 @@ class Station:
         self.gate.follow((m.id, m.spec, m.time_scale) for m in self.manager.missions() if m.state in _GATED)
         self.supervisor.step()
         self.services.live.update(time.time_ns())
-        self.services.jobs.settle(wait=False)  # its events stored by the event log's writer
+        self.services.jobs.settle()
         self._ticks += 1
         if len(self.registry) <= 200 or self._ticks % 5 == 0:
             self.services.fleet.refresh()

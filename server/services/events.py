@@ -6,16 +6,8 @@ Every event of the ground station — the formation manager's (``mission.started
 sent to its mission's WebSocket subscribers (the hub's ``publish_events``) and, for lifecycle and
 fleet news (:func:`for_station`), to the station channel's. The manager's events
 are queued as they are emitted (:meth:`EventLog.queue`, the manager's ``on_event``) and stored
-together, ONE transaction per job or tick (a fleet of 2000 UAVs found at start is 2000 events); an
-audit is stored at once (:meth:`EventLog.record`).
-
-The manager's events are stored by a writer thread of the log's own, batch after batch in the order
-they were handed over, so the manager thread's tick does not wait on the store
-(:meth:`EventLog.flush_later`): with SQLite the insert waits for the storage worker's telemetry
-commit on the same file, which made the slowest ticks (issue 16). A job answering the API waits for
-its events instead (:meth:`EventLog.flush`), so a read made after the answer sees them. A batch the
-store refuses stays first in line (bounded) and is tried again at the next hand-over, never
-overtaken by a later one.
+together, ONE transaction per job or tick (:meth:`EventLog.flush`: a fleet of 2000 UAVs found at
+start is 2000 events); an audit is stored at once (:meth:`EventLog.record`).
 
 Two JSON shapes, each one pydantic model, used by every route and by the hub:
 
@@ -30,10 +22,7 @@ Two JSON shapes, each one pydantic model, used by every route and by the hub:
 from __future__ import annotations
 
 import logging
-import threading
-from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -145,9 +134,8 @@ class EventLog:
 
     ``engine``: the store. ``publish``: the hub's ``publish_events`` (None: stored only);
     ``publish_station``: the hub's ``publish_station_events`` (:func:`for_station` chooses).
-    :meth:`queue`, :meth:`flush` and :meth:`flush_later` are called from the manager thread;
-    :meth:`record` and the reads from any thread. The writer thread starts with the first hand-over;
-    :meth:`close` stores what is left and stops it.
+    :meth:`queue` and :meth:`flush` are called from the manager thread; :meth:`record` and the
+    reads from any thread.
     """
 
     def __init__(
@@ -165,151 +153,35 @@ class EventLog:
         self._publish_station = publish_station
         self._max_pending = max_pending
         self._pending: list[GcsEvent] = []
-        self._cond = threading.Condition()
-        self._handed: deque[tuple[list[GcsEvent], Future[list[EventOut]] | None]] = deque()
-        """Batches handed to the writer, oldest first, each with the future a :meth:`flush` waits on."""
-        self._in_flight = 0
-        """Events of the batch the writer is storing now."""
-        self._poked = False
-        self._closing = False
-        self._writer: threading.Thread | None = None
         self.dropped = 0
         """Manager events dropped because the store refused them for too long."""
 
     @property
     def pending(self) -> int:
-        """Manager events queued or handed to the writer, not stored yet."""
-        with self._cond:
-            return len(self._pending) + sum(len(b) for b, _ in self._handed) + self._in_flight
+        """Manager events queued, not stored yet."""
+        return len(self._pending)
 
     def queue(self, ev: GcsEvent) -> None:
-        """Queue a manager event; stored after the next :meth:`flush` or :meth:`flush_later` (bounded: the
-        oldest are dropped)."""
-        with self._cond:
-            self._pending.append(ev)
-            self._trim()
+        """Queue a manager event; stored by the next :meth:`flush` (bounded: the oldest are dropped)."""
+        if len(self._pending) >= self._max_pending:
+            self._pending.pop(0)
+            self.dropped += 1
+        self._pending.append(ev)
 
-    def flush(self, timeout_s: float = 30.0) -> list[EventOut]:
-        """Store the queued manager events in ONE transaction, after those handed over before, then fan
-        them out, and wait for it (at most ``timeout_s``); the stored events.
+    def flush(self) -> list[EventOut]:
+        """Store the queued manager events in ONE transaction, then fan them out; the stored events.
 
         If the store fails they stay queued (bounded) for the next flush, and this returns []."""
-        with self._cond:
-            future = self._hand(wait=True)
-            if future is None:
-                return []
-        try:
-            return future.result(timeout=timeout_s)
-        except TimeoutError:
-            log.warning("events not stored within %.0f s: the writer goes on", timeout_s)
+        if not self._pending:
             return []
-
-    def flush_later(self) -> None:
-        """:meth:`flush` without waiting: the writer stores them (the manager's tick)."""
-        with self._cond:
-            self._hand(wait=False)
-
-    def close(self, timeout_s: float = 10.0) -> None:
-        """Store what is queued (one last try, at most ``timeout_s``) and stop the writer (idempotent)."""
-        with self._cond:
-            self._hand(wait=False)
-            self._closing = True
-            self._cond.notify_all()
-            writer = self._writer
-        if writer is not None:
-            writer.join(timeout_s)
-        left = self.pending
-        if left:
-            log.warning("%d events not stored at shutdown", left)
-
-    def _hand(self, *, wait: bool) -> Future[list[EventOut]] | None:
-        """Move :attr:`_pending` to the writer as one batch and wake it (with ``_cond`` held); when
-        ``wait``, the future of that batch (with nothing new, of the batch left from a refusal, tried
-        again); None when there is nothing to store."""
-        future: Future[list[EventOut]] | None = Future() if wait else None
-        if self._pending:
-            self._handed.append((self._pending, future))
-            self._pending = []
-        elif self._handed:  # what the store refused last time: tried again now
-            batch, waiting = self._handed[-1]
-            if future is not None:
-                if waiting is None:
-                    self._handed[-1] = (batch, future)
-                else:
-                    future = waiting
-        else:
-            return None
-        if self._closing:  # the writer is gone (or going): store here, on the caller's thread
-            self._cond.release()
-            try:
-                self._write_pass()
-            finally:
-                self._cond.acquire()
-            return future
-        if self._writer is None:
-            self._writer = threading.Thread(target=self._run, name="skyring-events", daemon=True)
-            self._writer.start()
-        self._poked = True
-        self._cond.notify_all()
-        return future
-
-    def _trim(self) -> None:
-        """Drop the oldest events beyond ``max_pending`` (queued or handed, not in flight; ``_cond`` held)."""
-        over = len(self._pending) + sum(len(b) for b, _ in self._handed) - self._max_pending
-        while over > 0:
-            if self._handed:
-                batch, future = self._handed[0]
-                cut = min(over, len(batch))
-                del batch[:cut]
-                if not batch:
-                    self._handed.popleft()
-                    if future is not None and not future.done():
-                        future.set_result([])
-            else:
-                cut = min(over, len(self._pending))
-                del self._pending[:cut]
-            self.dropped += cut
-            over -= cut
-
-    def _run(self) -> None:
-        """The writer thread: a pass over the handed batches each time it is woken; a last one when
-        closed."""
-        while True:
-            with self._cond:
-                self._cond.wait_for(lambda: self._poked or self._closing)
-                closing, self._poked = self._closing, False
-            self._write_pass()
-            if closing:
-                return
-
-    def _write_pass(self) -> None:
-        """Store the handed batches in order until none is left or the store refuses one: that one and
-        every batch after it become one batch, first in line, tried again at the next hand-over, and
-        every :meth:`flush` waiting on them gets []."""
-        while True:
-            with self._cond:
-                if not self._handed:
-                    return
-                batch, future = self._handed.popleft()
-                self._in_flight = len(batch)
-            try:
-                stored = self._store([_row(ev) for ev in batch])
-            except Exception:
-                log.exception("%d events not stored yet (retried at the next tick)", len(batch))
-                with self._cond:
-                    self._in_flight = 0
-                    waiting = [future, *(f for _, f in self._handed)]
-                    merged = batch + [ev for b, _ in self._handed for ev in b]
-                    self._handed = deque([(merged, None)])
-                    self._trim()
-                for f in waiting:
-                    if f is not None and not f.done():
-                        f.set_result([])
-                return
-            with self._cond:
-                self._in_flight = 0
-            if future is not None and not future.done():
-                future.set_result(stored)
+        batch = self._pending
+        try:
+            stored = self._store([_row(ev) for ev in batch])
+        except Exception:
+            log.exception("%d events not stored yet (retried at the next tick)", len(batch))
+            return []
+        self._pending = []
+        return stored
 
     def record(
         self,

@@ -73,10 +73,8 @@ class ManagerJobs:
         done = await _as_service_error(asyncio.wrap_future(handed))
         return await _as_service_error(asyncio.wrap_future(done))
 
-    def settle(self, *, wait: bool = True) -> None:
-        """Persist the missions changed since the last call, then store the events queued (manager thread):
-        with ``wait`` (a job's, an operation's step: the API's answer must see them) before returning,
-        else by the event log's writer meanwhile (the tick's: it must not wait on the store).
+    def settle(self) -> None:
+        """Persist the missions changed since the last call, then store the events queued (manager thread).
 
         A mission whose operation is between two steps (:meth:`OpRunner.midway
         <server.formation.ops.OpRunner.midway>`: a start waiting for its ``start`` acks) is written
@@ -88,10 +86,7 @@ class ManagerJobs:
             self.persister.sync(m for m in self.manager.missions() if m.id not in held)
         except Exception:
             log.exception("persisting missions failed (retried at the next tick)")
-        if wait:
-            self.events.flush()
-        else:
-            self.events.flush_later()
+        self.events.flush()
 
 
 async def _as_service_error(awaitable: Awaitable[T]) -> T:
