@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -151,3 +152,19 @@ def test_a_state_judged_in_a_batch_gets_the_verdict_and_leaves_the_track_of_one_
     assert a.accepted is b.accepted and a.accepted_s == b.accepted_s and a.candidate is b.candidate
     assert (a.lead_max, a.lead_scale, a.run) == (b.lead_max, b.lead_scale, b.run)
     assert one.quarantined == many.quarantined and one.restarts == many.restarts
+
+
+@pytest.mark.parametrize("turn_rad", [0.5, 2.5, 3.1])
+def test_a_turn_bound_between_half_pi_and_pi_is_still_judged_in_a_batch(turn_rad: float) -> None:
+    """The allowed turn here is 1.5 x 3 rad/s x 0.4 s + 0.05 = 1.85 rad (in [pi/2, pi)): a heading that
+    turned by more is rejected on the batch path as alone; one that turned by less is accepted."""
+    lim = PlausibilityLimits(speed_max_mps=200.0, turn_rate_max_radps=3.0)
+    prev = Fix(10, 5.0, STAMP0 + 5_000_000_000, 0.0, 0.0, 0.2, "m1", "tracking", 100.0)
+    new = Fix(11, 5.4, STAMP0 + 5_400_000_000, 10.0, 0.0, 0.2 + turn_rad, "m1", "tracking", 100.4)
+    one, many = PlausibilityTracker(), PlausibilityTracker()
+    states = [wire(prev), wire(new)]
+    for t in (one, many):
+        t.check_state("uav-1", states[0], prev.received_s, lim)
+    want = one.check_state("uav-1", states[1], new.received_s, lim)
+    assert want == (None if turn_rad < 1.85 else "turn") == reference(prev, new, lim)
+    assert many.check_many([states[1]], new.received_s, {}, lim) == ([] if want is None else [(0, want)])
