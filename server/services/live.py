@@ -6,16 +6,18 @@ formation, emits the monitor's alerts as manager events (stored and fanned out l
 others), publishes the metrics to the mission's WebSocket subscribers and keeps them in
 :attr:`~LiveMetrics.latest` for ``GET /missions/{id}/metrics``.
 
+With ``targets`` (:class:`~server.live.targets.TargetTracks`) each mission's metrics also hold
+``target``: the newest *measured* state of the mission's target beside the spec's nominal track
+(None until the target is heard). A re-planned mission (new version or formation size) keeps its
+monitor, told the new plan and the links as they were.
+
 A tick updates the running missions' monitors in turn until it has covered ``uavs_per_tick`` UAVs
-(at least one mission; missions with no metrics yet or re-planned since their last update first, within the same budget,
-then round-robin): with a small fleet every mission every tick, as before; with 2000 UAVs in 10
-missions of 200 and the default 500, two missions a tick, each every 5th tick. The monitors were half of the manager
-thread's time at 2000 UAVs (py-spy, ``bench/control.py``, 2026-12-18), where a tick must stay short
-(issue 16). A mission not updated in a tick keeps its last metrics (their ``t_s`` says when). With ``targets``
-(:class:`~server.live.targets.TargetTracks`) each mission's metrics also hold ``target``: the
-newest *measured* state of the mission's target beside the spec's nominal track (None until the
-target is heard). A re-planned mission (new
-version or formation size) keeps its monitor, told the new plan and the links as they were.
+(at least one mission): missions with no metrics yet or re-planned since their last update first,
+within the same budget, then the others round-robin. With a small fleet that is every mission every
+tick, as before; with 2000 UAVs in 10 missions of 200 and the default 500, two missions a tick, each
+every 5th tick. The monitors were half of the manager thread's time at 2000 UAVs (py-spy,
+``bench/control.py``, 2026-12-18), where a tick must stay short (issue 16). A mission not updated in
+a tick keeps its last metrics (their ``t_s`` says when).
 """
 
 from __future__ import annotations
