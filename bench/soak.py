@@ -39,7 +39,10 @@ vehicle is ``active`` and as many missions run as before the fault), and ``lost_
 missing from the store by seq over the fault's minute (the sum of every UAV's seq gaps between
 consecutive stored samples; a restarted host starts its seqs again and opens no gap), and
 ``most_stale`` / ``most_lost``: the most UAVs the station showed stale / lost at one poll from the
-fault until resumed (a PostgreSQL restart should leave both 0: the fleet stays live), and
+fault until resumed (a PostgreSQL restart should leave both 0: the fleet stays live),
+``writer_dropped`` (the samples the station's writer dropped over the fault's minute, from
+``skyring_telemetry_dropped_total``; None across a server kill, whose counters start again) and
+``writer_queue_max`` (the deepest writer queue seen at a poll), and
 ``events``: the ``uav.stale``, ``uav.lost`` and ``uav.active`` events the station stored, stamped
 over the fault's minute, for the victim host's UAVs and the others apart, and the
 ``mission.aborted`` ones. A network fault also reports ``nft``: the packets its rules saw and
@@ -99,6 +102,8 @@ STATE_HZ = 10.0
 """States per UAV per wall second: ``skyring agent``'s default ``--publish-hz`` at time scale 1."""
 LINK_EVENTS = ("uav.stale", "uav.lost", "uav.active", "mission.aborted")
 POLL_S = 0.25
+WRITER_METRICS = ("dropped_total", "written_total", "queue_depth")
+"""What :meth:`Deployment.writer_counters` reads of the station's ``skyring_telemetry_*`` metrics."""
 RESUME_TIMEOUT_S = 50.0
 
 
@@ -264,6 +269,24 @@ class Deployment:
         running = sum(1 for m in missions.json()["missions"] if m.get("state") == "running")
         return ready, links, running
 
+    def writer_counters(self) -> dict[str, float]:
+        """The station's telemetry writer from ``/metrics``: ``dropped_total`` (samples it dropped: queue
+        full, a batch failed twice, shutting down), ``written_total`` and ``queue_depth``; empty if the
+        station does not answer."""
+        try:
+            r = self.client.get("/metrics", timeout=3.0)
+        except Exception:
+            return {}
+        if r.status_code != 200:
+            return {}
+        out: dict[str, float] = {}
+        for line in r.text.splitlines():
+            for name in WRITER_METRICS:
+                if line.startswith(f"skyring_telemetry_{name} "):
+                    with contextlib.suppress(ValueError):
+                        out[name] = float(line.rsplit(" ", 1)[1])
+        return out
+
     def wait_ready(self, timeout_s: float = 120.0) -> float:
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout_s:
@@ -289,6 +312,16 @@ def seq_gaps(engine: Any, since_ns: int, until_ns: int) -> int:
     params = {"lead": since_ns - 60_000_000_000, "a": since_ns, "b": until_ns}
     with engine.connect() as conn:
         return int(conn.execute(sql, params).scalar_one())
+
+
+def writer_dropped(before: dict[str, float], after: dict[str, float]) -> int | None:
+    """The samples the station's writer dropped over a fault's minute (``dropped_total`` after minus
+    before); None when a figure is missing or the station restarted meanwhile (its ``written_total``
+    went back: what its predecessor dropped after the first reading is not known)."""
+    keys = ("dropped_total", "written_total")
+    if any(k not in before or k not in after for k in keys) or after["written_total"] < before["written_total"]:
+        return None
+    return int(after["dropped_total"] - before["dropped_total"])
 
 
 def _rows(engine: Any, sql: str, params: dict[str, Any]) -> list[Any]:
@@ -428,6 +461,8 @@ class Fault:
 def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_before: int) -> dict[str, Any]:
     """Inject, watch, heal, watch; the figures of the module docstring (s since the fault)."""
     _, links_before, _ = dep.view()
+    writer_before = dep.writer_counters()
+    queue_max = writer_before.get("queue_depth")
     t0 = time.monotonic()
     t0_ns = time.time_ns()
     fault.inject()
@@ -441,6 +476,9 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
         ready, links, running = dep.view()
         for k in worst:
             worst[k] = max(worst[k], sum(1 for v in links.values() if v == k))
+        depth = dep.writer_counters().get("queue_depth")
+        if depth is not None and (queue_max is None or depth > queue_max):
+            queue_max = depth
         if detect_s is None and fault.visible(ready, links, victim_uavs):
             detect_s = now
         if healed_at is None:
@@ -468,6 +506,8 @@ def run_fault(dep: Deployment, fault: Fault, victim_uavs: set[str], missions_bef
         "links_after": {k: sum(1 for v in links.values() if v == k) for k in ("active", "stale", "lost")},
         "most_stale": worst["stale"],
         "most_lost": worst["lost"],
+        "writer_before": writer_before,
+        "writer_queue_max": queue_max,
     }
     if fault.counters is not None:
         row["nft"] = {**fault.counters, "ratio": round(fault.counters["dropped"] / max(1, fault.counters["seen"]), 4)}
@@ -543,6 +583,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
                     row["lost_by_seq"] = seq_gaps(engine, row["t0_ns"], until_ns)
                 with contextlib.suppress(Exception):
                     row["events"] = link_events(engine, row["t0_ns"], until_ns, victim_uavs)
+                row["writer_dropped"] = writer_dropped(row.pop("writer_before"), dep.writer_counters())
                 if fault.kind in NET_FAULTS:
                     with contextlib.suppress(Exception):
                         row["victim_window"] = victim_window(engine, victim_uavs, row["t0_ns"], row["heal_ns"])

@@ -70,3 +70,11 @@ def test_a_network_fault_needs_a_deployment_with_namespaces(soak: ModuleType) ->
     with pytest.raises(ValueError, match="unknown fault 'flood'"):
         soak.Fault("flood", plain)
     assert soak.Fault("agent_stop", plain).victim == "soak-host-2"
+
+
+def test_the_writer_drops_of_a_fault_are_a_difference_and_none_across_a_restart(soak: ModuleType) -> None:
+    before = {"dropped_total": 100.0, "written_total": 5000.0, "queue_depth": 0.0}
+    assert soak.writer_dropped(before, {"dropped_total": 350.0, "written_total": 9000.0}) == 250
+    assert soak.writer_dropped(before, {"dropped_total": 100.0, "written_total": 800.0}) is None  # restarted
+    assert soak.writer_dropped({}, {"dropped_total": 20.0, "written_total": 1.0}) is None
+    assert soak.writer_dropped(before, {}) is None  # the station did not answer
