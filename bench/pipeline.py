@@ -177,6 +177,18 @@ def _self_cpu() -> float:
 # --- the ground station ------------------------------------------------------------------------
 
 
+def parse_metrics(text: str) -> dict[str, float]:
+    """The ``skyring_*`` samples of a ``/metrics`` page by name (with its labels, if any), without the
+    ``skyring_`` prefix."""
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        if line.startswith("skyring_"):
+            name, _, value = line.rpartition(" ")
+            with contextlib.suppress(ValueError):
+                out[name.removeprefix("skyring_")] = float(value)
+    return out
+
+
 class Server:
     """One ``skyring serve`` process and an HTTP client of it."""
 
@@ -253,13 +265,7 @@ class Server:
         return r.json() if r.content else None
 
     def metrics(self) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for line in self.client.get("/metrics", timeout=10).text.splitlines():
-            if line.startswith("skyring_"):
-                name, _, value = line.rpartition(" ")
-                with contextlib.suppress(ValueError):
-                    out[name.removeprefix("skyring_")] = float(value)
-        return out
+        return parse_metrics(self.client.get("/metrics", timeout=10).text)
 
     def wait_written(self, expect_at_least: int, timeout_s: float = 120.0) -> dict[str, float]:
         """Poll /metrics until ``written`` stops growing (and the queue is empty)."""

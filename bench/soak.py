@@ -83,7 +83,16 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))  # tests.resilience.conftest: the private PostgreSQL cluster
 
 from calibrate import calibration  # noqa: E402  (bench/: this script's directory)
-from pipeline import TOKEN, Procs, _children, _final_published, fleet_specs, require_counts, rss_mb  # noqa: E402
+from pipeline import (  # noqa: E402
+    TOKEN,
+    Procs,
+    _children,
+    _final_published,
+    fleet_specs,
+    parse_metrics,
+    require_counts,
+    rss_mb,
+)
 
 from tests.resilience.netns import NetHost, create_net_host, netns_unavailable, run  # noqa: E402
 
@@ -279,13 +288,8 @@ class Deployment:
             return {}
         if r.status_code != 200:
             return {}
-        out: dict[str, float] = {}
-        for line in r.text.splitlines():
-            for name in WRITER_METRICS:
-                if line.startswith(f"skyring_telemetry_{name} "):
-                    with contextlib.suppress(ValueError):
-                        out[name] = float(line.rsplit(" ", 1)[1])
-        return out
+        m = parse_metrics(r.text)
+        return {k: m[f"telemetry_{k}"] for k in WRITER_METRICS if f"telemetry_{k}" in m}
 
     def wait_ready(self, timeout_s: float = 120.0) -> float:
         t0 = time.monotonic()

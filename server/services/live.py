@@ -93,9 +93,7 @@ class LiveMetrics:
         urgent: list[Mission] = []
         rest: list[Mission] = []
         for m in running:
-            entry = self._monitors.get(m.id)
-            stale = entry is None or entry[0] != m.version or entry[1] != len(m.slot_ids) or m.id not in self.latest
-            (urgent if stale else rest).append(m)
+            (rest if self._monitor_current(m) and m.id in self.latest else urgent).append(m)
         if rest:
             k = self._turn % len(rest)
             rest = rest[k:] + rest[:k]
@@ -109,10 +107,15 @@ class LiveMetrics:
         self._turn += len(due) - min(len(due), len(urgent))
         return due
 
+    def _monitor_current(self, m: Mission) -> bool:
+        """Whether ``m`` has a monitor told of its current plan (version and formation size)."""
+        entry = self._monitors.get(m.id)
+        return entry is not None and entry[0] == m.version and entry[1] == len(m.slot_ids)
+
     def _update_one(self, m: Mission, now_ns: int) -> dict[str, Any]:
         """One step of ``m``'s monitor (made, or told of a re-plan, first); its metrics, published."""
         entry = self._monitors.get(m.id)
-        if entry is None or entry[0] != m.version or entry[1] != len(m.slot_ids):
+        if entry is None or not self._monitor_current(m):
             if entry is None:
                 monitor = MissionMonitor(
                     m.spec,
