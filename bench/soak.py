@@ -5,7 +5,10 @@ The deployed topology as local processes (docs/operations.md): a private Postgre
 router``, ``skyring serve`` in client mode to it, and ``--hosts`` ``skyring agent`` hosts flying
 ``--uavs`` vehicles at 10 Hz in ring missions of at most ``--per-mission`` UAVs, each mission's UAVs
 spread over every host (so a lost host shrinks a mission, it does not end it). The bus is
-unauthenticated (``--insecure-bus``): the faults, not the credentials, are under test here.
+authenticated as a deployment's would be (``skyring bus-credentials``: an identity per process,
+each host's own UAVs; docs/operations.md, bus security), so its QoS is the deployed one too (states
+toward the agent hosts are not waited for, docs/wire.md §5); ``--insecure-bus`` runs it open, as
+the runs of 2026-12-18 03:11–04:36 UTC did.
 
 Every ``--fault-every-s`` (default 60 s) for ``--minutes`` (default 10) it injects the next fault
 of ``--faults``, in turn:
@@ -131,7 +134,7 @@ def open_fds(pid: int) -> int:
 class Deployment:
     """The processes of the module docstring, and the station seen through its API."""
 
-    def __init__(self, workdir: Path, pg: Any, hosts: int, *, netns: bool = False) -> None:
+    def __init__(self, workdir: Path, pg: Any, hosts: int, *, netns: bool = False, bus_auth: bool = True) -> None:
         import httpx
 
         from protocol.zenoh_config import free_loopback_port
@@ -143,6 +146,9 @@ class Deployment:
         self.zenoh_port = free_loopback_port()
         self.host_ids = [f"soak-host-{h + 1}" for h in range(hosts)]
         self.netns = netns
+        self.bus_auth = bus_auth
+        self.bus: dict[str, Path] = {}
+        """Each process's credentials file by user (empty on an open bus), from :meth:`issue_bus`."""
         self.net: dict[str, NetHost] = {}
         """Each agent host's namespace (empty unless ``netns``), filled by :meth:`make_namespaces`."""
         self.client = httpx.Client(
@@ -181,19 +187,43 @@ class Deployment:
         log(f"namespaces or links not removed: {', '.join(left)}" if left else f"{len(self.net)} namespaces removed")
 
     # -- processes ------------------------------------------------------------------------
+    def issue_bus(self) -> None:
+        """Credentials for the router, the station, its storage worker and each host (its UAVs: those
+        of its placement spec, :func:`place_specs`), unless the bus is open."""
+        if not self.bus_auth:
+            return
+        from protocol.bus_auth import Identity, issue
+
+        def uavs(host: str) -> tuple[str, ...]:
+            return tuple(u["id"] for u in json.loads((self.workdir / f"{host}.json").read_text())["uavs"])
+
+        hosts = [Identity(h, "agent", uav_ids=uavs(h), host_id=h) for h in self.host_ids]
+        fixed = [Identity("router", "router"), Identity("station", "station"), Identity("storage", "storage")]
+        self.bus = issue(self.workdir / "bus", [*fixed, *hosts])
+
+    def _bus_args(self, user: str) -> list[str]:
+        return ["--credentials", str(self.bus[user])] if self.bus else ["--insecure-bus"]
+
     def start_router(self) -> None:
         """``skyring router`` on loopback and, with namespaces, on the root side of each link."""
         listen = [self.router, *(ns.endpoint(self.zenoh_port) for ns in self.net.values())]
-        argv = [sys.executable, "-m", "skyring.cli", "router", "--insecure-bus"]
+        argv = [sys.executable, "-m", "skyring.cli", "router", *self._bus_args("router")]
         self.procs.spawn("router", argv + [a for e in listen for a in ("--listen", e)])
 
     def start_server(self) -> None:
         env = {
             "SKYRING_DATABASE_URL": self.pg.url,
             "SKYRING_ZENOH_CONNECT": json.dumps([self.router]),
-            "SKYRING_ZENOH_AUTH": "false",
             "SKYRING_ADMIN_TOKEN": TOKEN,
         }
+        if self.bus:
+            env |= {
+                "SKYRING_ZENOH_AUTH": "true",
+                "SKYRING_ZENOH_CREDENTIALS_FILE": str(self.bus["station"]),
+                "SKYRING_ZENOH_STORAGE_CREDENTIALS_FILE": str(self.bus["storage"]),
+            }
+        else:
+            env["SKYRING_ZENOH_AUTH"] = "false"
         argv = [sys.executable, "-m", "skyring.cli", "serve", "--port", str(self.http_port), "--log-level", "warning"]
         self.procs.spawn("server", argv, env=env)
 
@@ -206,7 +236,7 @@ class Deployment:
         if ns is not None:
             wrap, link = ns.wrap, ["--connect", ns.endpoint(self.zenoh_port), "--mode", "client"]
         argv = [*wrap, sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(self.workdir / f"{host}.json"),
-                "--host-id", host, *link, "--insecure-bus"]  # fmt: skip
+                "--host-id", host, *link, *self._bus_args(host)]  # fmt: skip
         self.procs.spawn(host, argv)
 
     def kill(self, name: str) -> None:
@@ -537,7 +567,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     run_as = "postgres" if os.geteuid() == 0 else None
     pg = PgCluster(bindir, pg_root, free_loopback_port(), run_as=run_as)
     with tempfile.TemporaryDirectory(prefix="skyring-soak-") as tmp:
-        dep = Deployment(Path(tmp), pg, args.hosts, netns=args.netns)
+        dep = Deployment(Path(tmp), pg, args.hosts, netns=args.netns, bus_auth=not args.insecure_bus)
         try:
             if run_as is not None:
                 shutil.chown(pg_root, run_as)
@@ -545,11 +575,12 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             pg.start()
             if dep.netns:
                 dep.make_namespaces()
+            place_specs(dep, specs)
+            dep.issue_bus()
             dep.start_router()
             time.sleep(1.0)
             dep.start_server()
             ready_s = dep.wait_ready()
-            place_specs(dep, specs)
             for host in dep.host_ids:
                 dep.start_host(host)
             want = {u["id"] for s in specs for u in s["uavs"]}
@@ -603,6 +634,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             return {
                 "uavs": args.uavs,
                 "hosts": args.hosts,
+                "bus_auth": dep.bus_auth,
                 "missions": len(specs),
                 "minutes": args.minutes,
                 "server_ready_s": round(ready_s, 2),
@@ -638,6 +670,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--uavs", type=int, default=1000, help="vehicles (>= hosts)")
     ap.add_argument("--hosts", type=int, default=2, help="agent host processes (2-8)")
     ap.add_argument("--per-mission", type=int, default=200, help="UAVs per mission at most")
+    ap.add_argument("--insecure-bus", action="store_true", help="an unauthenticated bus (module docstring)")
     ap.add_argument(
         "--faults",
         default=",".join(FAULTS),

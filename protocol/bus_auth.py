@@ -19,16 +19,26 @@ learned by gossip) without a user name, so every identity also gets a fixed Zeno
 subject by ``zids`` as well (a peer accepts a link only after usrpwd, so a forged ZID needs a
 valid password first).
 
+Every listener also sends the fleet's state streams (UAV and target states) toward the agent hosts
+and targets with congestion control DROP instead of the publishers' BLOCK (:func:`qos_for`, a
+``qos/network`` overwrite on egress, matched by those identities' ZIDs; docs/wire.md §5): a host
+that stops reading (frozen, partitioned, overloaded) then loses states meant for it, which it
+could not use anyway, instead of making the router wait on its full queue and stall every other
+sender's states behind it. The storage worker and the station keep BLOCK (nothing is lost on the
+way to the store). Replicas sharing one identity have no ZID, so states toward them stay BLOCK.
+
 Files (all written 0600 in a 0700 directory by :func:`issue`): ``dictionary.txt``
 (``user:password`` lines, what listeners check), ``acl.json`` (the ``access_control`` object),
-and one ``<user>.json`` credentials file per identity: ``{"user", "password", "zid",
-"dictionary_file", "acl_file"}`` (paths relative to the file's folder; the last two only for
-identities that listen). :func:`load_credentials` refuses a file readable by group or others.
+``qos.json`` (the ``qos`` object: its ``network`` overwrites), and one ``<user>.json`` credentials
+file per identity: ``{"user", "password", "zid", "dictionary_file", "acl_file", "qos_file"}`` (paths
+relative to the file's folder; the last three only for identities that listen).
+:func:`load_credentials` refuses a file readable by group or others.
 
 Zenoh 1.x config keys used: ``id``, ``transport/auth/usrpwd/{user,password,dictionary_file}``,
 ``scouting/gossip/autoconnect_strategy``,
 ``access_control/{enabled,default_permission,rules[id,messages,flows,permission,key_exprs],
-subjects[id,usernames,zids],policies[id,rules,subjects]}``.
+subjects[id,usernames,zids],policies[id,rules,subjects]}``,
+``qos/network[id,zids,messages,flows,key_exprs,overwrite/congestion_control]``.
 """
 
 from __future__ import annotations
@@ -57,6 +67,7 @@ __all__ = [
     "check_private_file",
     "issue",
     "load_credentials",
+    "qos_for",
 ]
 
 Role: TypeAlias = Literal["agent", "target", "station", "storage", "router"]
@@ -124,6 +135,8 @@ class BusCredentials:
     zid: str | None = None
     dictionary_file: Path | None = None
     acl: dict[str, Any] | None = field(default=None, repr=False)
+    qos_network: list[dict[str, Any]] | None = field(default=None, repr=False)
+    """The ``qos/network`` overwrites of a listener (:func:`qos_for`), from its ``qos_file``."""
 
 
 def _zid_for(user: str, salt: str) -> str:
@@ -205,6 +218,28 @@ def acl_for(identities: Sequence[Identity], *, keys: Keys, zids: dict[str, str] 
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
+STATES_TOWARD_FLEET: Final = "states-toward-fleet"
+"""The id of :func:`qos_for`'s overwrite (a config file's own item of that id is kept instead)."""
+
+
+def qos_for(identities: Sequence[Identity], *, keys: Keys, zids: Mapping[str, str]) -> dict[str, Any]:
+    """The ``qos`` object of a fleet's listeners (module docstring): UAV and target state puts sent
+    toward the agent and target identities of ``zids`` (user -> ZID) with congestion control DROP.
+    No such identity: no overwrite (``{"network": []}``)."""
+    fleet = sorted({zids[i.user] for i in identities if i.role in ("agent", "target") and i.user in zids})
+    if not fleet:
+        return {"network": []}
+    item = {
+        "id": STATES_TOWARD_FLEET,
+        "zids": fleet,
+        "messages": ["put"],
+        "flows": ["egress"],
+        "key_exprs": [keys.all_uav_states, keys.all_target_states],
+        "overwrite": {"congestion_control": "drop"},
+    }
+    return {"network": [item]}
+
+
 def _write_private(path: Path, text: str) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
@@ -238,6 +273,7 @@ def issue(
     passwords = {i.user: secrets.token_urlsafe(24) for i in identities}
     _write_private(folder / "dictionary.txt", "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
     _write_private(folder / "acl.json", json.dumps(acl, indent=1) + "\n")
+    _write_private(folder / "qos.json", json.dumps(qos_for(identities, keys=keys, zids=zids), indent=1) + "\n")
     out: dict[str, Path] = {}
     for ident in identities:
         body: dict[str, Any] = {"user": ident.user, "password": passwords[ident.user]}
@@ -245,6 +281,7 @@ def issue(
             body["zid"] = zids[ident.user]
         if ident.role in LISTENING_ROLES:
             body["dictionary_file"] = "dictionary.txt"
+            body["qos_file"] = "qos.json"
             if ident.user not in shared:
                 body["acl_file"] = "acl.json"
         out[ident.user] = folder / f"{ident.user}.json"
@@ -301,25 +338,39 @@ def load_credentials(path: str | Path, *, acl_file: str | Path | None = None) ->
         return check_private_file(p.parent / value, what=name.replace("_", " "))
 
     dictionary = ref("dictionary_file", body.get("dictionary_file"))
-    acl_path = ref("acl_file", acl_file if acl_file is not None else body.get("acl_file"))
-    acl = None
-    if acl_path is not None:
+
+    def read_json(path: Path | None, what: str) -> Any:
+        if path is None:
+            return None
         try:
-            acl = json.loads(acl_path.read_text())
+            return json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise ValueError(f"ACL file {str(acl_path)!r} is not JSON: {e}") from None
-        if not isinstance(acl, dict) or "enabled" not in acl:
-            raise ValueError(f"ACL file {str(acl_path)!r} must hold an access_control object")
-    return BusCredentials(path=p, user=user, password=password, zid=zid, dictionary_file=dictionary, acl=acl)
+            raise ValueError(f"{what} file {str(path)!r} is not JSON: {e}") from None
+
+    acl_path = ref("acl_file", acl_file if acl_file is not None else body.get("acl_file"))
+    acl = read_json(acl_path, "ACL")
+    if acl_path is not None and (not isinstance(acl, dict) or "enabled" not in acl):
+        raise ValueError(f"ACL file {str(acl_path)!r} must hold an access_control object")
+    qos_path = ref("qos_file", body.get("qos_file"))
+    qos = read_json(qos_path, "QoS")
+    qos_network = qos.get("network") if isinstance(qos, dict) else None
+    if qos_path is not None and (
+        not isinstance(qos_network, list) or not all(isinstance(x, dict) for x in qos_network)
+    ):
+        raise ValueError(f'QoS file {str(qos_path)!r} must hold {{"network": [overwrite, ...]}}')
+    return BusCredentials(
+        path=p, user=user, password=password, zid=zid, dictionary_file=dictionary, acl=acl, qos_network=qos_network
+    )
 
 
 def apply_credentials(
     config: zenoh.Config, creds: BusCredentials, *, listener: bool = True, own_zid: bool = True
 ) -> zenoh.Config:
     """Insert ``creds`` into ``config``: user and password; the ZID unless ``own_zid`` is False
-    (a second session on the same file); the dictionary and ACL when present and ``listener``
-    (a client accepts no links). Raises ValueError naming the file when Zenoh refuses a value
-    (never echoing the password).
+    (a second session on the same file); the dictionary, ACL and QoS overwrites when present and
+    ``listener`` (a client accepts no links; the overwrites are added after the config's own, except
+    one whose id the config already has). Raises ValueError naming the file when Zenoh refuses a
+    value (never echoing the password).
     """
     items: list[tuple[str, Any]] = [
         ("transport/auth/usrpwd/user", creds.user),
@@ -335,6 +386,10 @@ def apply_credentials(
         # acceptor checked (user name) and the one it opened (none) clash and one is refused,
         # which can leave a liveliness token unseen for a while.
         items.append(("scouting/gossip/autoconnect_strategy", GOSSIP_AUTOCONNECT))
+    if creds.qos_network and listener:
+        own = json.loads(config.get_json("qos/network")) or []
+        ids = {x.get("id") for x in own if isinstance(x, dict)}
+        items.append(("qos/network", own + [x for x in creds.qos_network if x.get("id") not in ids]))
     for key, value in items:
         try:
             config.insert_json5(key, json.dumps(value))

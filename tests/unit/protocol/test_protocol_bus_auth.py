@@ -160,3 +160,59 @@ def test_the_credentials_come_from_the_flag_the_environment_or_an_explicit_opt_o
     assert bus_credentials_from_args(_args(), who="target") is None
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and all("warning: the Zenoh bus is unauthenticated" in line for line in err)
+
+
+def test_listeners_send_state_streams_toward_the_fleet_without_blocking(tmp_path: Path) -> None:
+    """docs/wire.md §5: UAV and target states go toward agent hosts and targets with DROP (by their
+    ZIDs), toward the station and storage with the publishers' BLOCK; clients get no overwrite."""
+    files = issue(tmp_path / "bus", FLEET)
+    zids = {u: load_credentials(p).zid for u, p in files.items()}
+    assert _mode(tmp_path / "bus" / "qos.json") == 0o600
+    router = build_config(mode="router", credentials=files["router"])
+    (item,) = json.loads(router.get_json("qos/network"))
+    assert item["zids"] == sorted([zids["host-1"], zids["host-2"], zids["target"]])
+    assert not {zids["station"], zids["storage"], zids["router"]} & set(item["zids"])
+    assert item["flows"] == ["egress"] and item["messages"] == ["put"]
+    assert item["key_exprs"] == ["skyring/uav/*/state", "skyring/target/*/state"]
+    assert item["overwrite"]["congestion_control"] == "drop"
+    peer = build_config(mode="peer", credentials=files["host-1"])  # direct links to the other hosts too
+    assert json.loads(peer.get_json("qos/network")) == [item]
+    client = build_config(mode="client", connect=["tcp/127.0.0.1:7447"], credentials=files["host-1"])
+    assert json.loads(client.get_json("qos/network")) in (None, [])
+
+
+def test_a_config_files_own_overwrites_are_kept_and_its_own_item_of_that_id_wins(tmp_path: Path) -> None:
+    files = issue(tmp_path / "bus", FLEET)
+    own = [{"id": "mine", "messages": ["put"], "key_exprs": ["x/**"], "overwrite": {"priority": "data_low"}}]
+    path = tmp_path / "router.json5"
+    path.write_text(json.dumps({"mode": "router", "qos": {"network": own}}))
+    ids = [
+        x["id"] for x in json.loads(build_config(config_file=path, credentials=files["router"]).get_json("qos/network"))
+    ]
+    assert ids == ["mine", "states-toward-fleet"]
+    own[0]["id"] = "states-toward-fleet"
+    path.write_text(json.dumps({"mode": "router", "qos": {"network": own}}))
+    (kept,) = json.loads(build_config(config_file=path, credentials=files["router"]).get_json("qos/network"))
+    assert kept["key_exprs"] == ["x/**"]
+
+
+def test_a_fleet_of_shared_identities_gets_no_overwrite(tmp_path: Path) -> None:
+    files = issue(tmp_path / "bus", [Identity("router", "router"), Identity("agent", "agent", uav_ids=(ANY_UAV,))])
+    assert json.loads((tmp_path / "bus" / "qos.json").read_text()) == {"network": []}
+    assert json.loads(build_config(mode="router", credentials=files["router"]).get_json("qos/network")) in (None, [])
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        ("{not json", "is not JSON"),
+        ('{"network": {}}', 'must hold {"network": [overwrite, ...]}'),
+        ("[1]", "must hold"),
+    ],
+)
+def test_a_bad_qos_file_is_refused_in_one_line(tmp_path: Path, content: str, needle: str) -> None:
+    path = issue(tmp_path / "bus", FLEET)["router"]
+    (tmp_path / "bus" / "qos.json").write_text(content)
+    with pytest.raises(ValueError) as e:
+        build_config(mode="router", credentials=path)
+    assert needle in str(e.value) and "qos.json" in str(e.value) and "\n" not in str(e.value)

@@ -1,0 +1,233 @@
+"""A consumer that stops reading does not stall the others (docs/wire.md §5; protocol.bus_auth.qos_for).
+
+A real authenticated router from issued credentials, and real processes on it as clients: host-1
+publishes BLOCK states of uav-1 (1 kB, up to 10 000/s), the storage identity reads them, and host-2
+reads them too and holds uav-2's liveliness token. host-2 is SIGSTOPped until the storage reader has
+had ``FILL_BYTES`` more (more than loopback TCP's buffers toward host-2 can hold, so the router's
+queue toward host-2 is full whatever the machine's speed), then continued.
+
+- With the fleet's QoS (the default of issued credentials): states toward host-2 are sent DROP, so
+  the router never waits on its full queue: host-2's link and its token stay (no liveliness DELETE),
+  it misses states (fewer received than sent), and the storage reader, still BLOCK, gets every one.
+- The control, the same router with the overwrite taken out: the router waits on host-2's queue for
+  its ``wait_before_close`` and then closes host-2's link (its token is withdrawn: what the station
+  would have taken for its UAVs' loss), while the storage reader's states stall behind the wait.
+
+Figures (``RESILIENCE {json}``): per arm, sent / received by each reader, the storage reader's
+longest gap while host-2 was stopped, and the token's withdrawals. Not asserted on time: the gap is
+a figure; the assertions are the token, the counts and what each reader got.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from protocol import Keys, build_config, free_loopback_port
+from protocol.bus_auth import Identity, issue
+from tests.waiting import wait_until
+
+pytestmark = pytest.mark.timeout(240)
+
+ROOT = Path(__file__).resolve().parents[3]
+KEYS = Keys()
+PAYLOAD_BYTES = 1000
+RATE_PER_S = 10_000
+FILL_BYTES = 80_000_000
+"""What the storage reader must receive while host-2 is stopped: more than the ~36 MB loopback TCP
+can buffer toward host-2 here (tcp_rmem max 32 MiB + tcp_wmem max 4 MiB) and Zenoh's queue."""
+
+
+def _client(port: int, creds: str) -> zenoh.Session:
+    return zenoh.open(build_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"], credentials=creds))
+
+
+def _role_publisher(port: int, creds: str) -> None:
+    """Publish uav-1 states until stdin closes; then print how many were sent."""
+    session = _client(port, creds)
+    pub = session.declare_publisher(KEYS.uav_state("uav-1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    done = threading.Event()
+
+    def until_stdin_closes() -> None:
+        sys.stdin.read()
+        done.set()
+
+    threading.Thread(target=until_stdin_closes, daemon=True).start()
+    payload, sent, t0 = b"x" * PAYLOAD_BYTES, 0, time.monotonic()
+    while not done.is_set() and sent < 10_000_000:
+        ahead = t0 + sent / RATE_PER_S - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+        pub.put(payload)
+        sent += 1
+    print(json.dumps({"sent": sent}), flush=True)
+    session.close()  # type: ignore[no-untyped-call]
+
+
+def _role_reader(port: int, creds: str) -> None:
+    """Read every UAV state and hold uav-2's token until stdin closes; then print the count."""
+    session = _client(port, creds)
+    count = [0]
+
+    def on_sample(_: zenoh.Sample) -> None:
+        count[0] += 1
+
+    session.declare_subscriber(KEYS.all_uav_states, on_sample)
+    token = session.liveliness().declare_token(KEYS.alive_uav("uav-2"))
+    print("ready", flush=True)
+    sys.stdin.read()
+    print(json.dumps({"received": count[0]}), flush=True)
+    token.undeclare()  # type: ignore[no-untyped-call]
+    session.close()  # type: ignore[no-untyped-call]
+
+
+class Reader:
+    """The storage reader, in this process: counts and receipt gaps (thread-safe)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.count = 0
+        self.last = 0.0
+        self.max_gap_s = 0.0
+        self.watching = False
+
+    def __call__(self, _: zenoh.Sample) -> None:
+        now = time.monotonic()
+        with self.lock:
+            if self.watching and self.count:
+                self.max_gap_s = max(self.max_gap_s, now - self.last)
+            self.count += 1
+            self.last = now
+
+    def received(self) -> int:
+        with self.lock:
+            return self.count
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return issue(
+        tmp_path_factory.mktemp("bus") / "bus",
+        [
+            Identity("router", "router"),
+            Identity("storage", "storage"),
+            Identity("host-1", "agent", uav_ids=("uav-1",), host_id="host-1"),
+            Identity("host-2", "agent", uav_ids=("uav-2",), host_id="host-2"),
+        ],
+    )
+
+
+def _spawn(role: str, port: int, creds: Path) -> subprocess.Popen[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(
+        [sys.executable, __file__, role, str(port), str(creds)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+    )  # fmt: skip
+
+
+def _finish(proc: subprocess.Popen[str]) -> dict[str, Any]:
+    """Close its stdin and read its last line (its figures)."""
+    out, _ = proc.communicate(timeout=60)
+    return dict(json.loads(out.strip().splitlines()[-1]))
+
+
+@contextlib.contextmanager
+def _stopped(proc: subprocess.Popen[str]) -> Iterator[None]:
+    proc.send_signal(signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        proc.send_signal(signal.SIGCONT)
+
+
+def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
+    port = free_loopback_port()
+    config = build_config(
+        mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False, credentials=files["router"]
+    )
+    assert len(json.loads(config.get_json("qos/network"))) == 1  # issued credentials carry the overwrite
+    if not fleet_qos:
+        config.insert_json5("qos/network", "[]")
+    withdrawn: list[float] = []
+    declared: list[float] = []
+    procs: list[subprocess.Popen[str]] = []
+    with contextlib.ExitStack() as stack:
+        router = zenoh.open(config)
+        stack.callback(router.close)
+
+        def on_token(sample: zenoh.Sample) -> None:
+            (withdrawn if sample.kind == zenoh.SampleKind.DELETE else declared).append(time.monotonic())
+
+        router.liveliness().declare_subscriber(KEYS.alive_uav("uav-2"), on_token)
+        storage = _client(port, str(files["storage"]))
+        stack.callback(storage.close)
+        reader = Reader()
+        storage.declare_subscriber(KEYS.all_uav_states, reader)
+        stuck = _spawn("reader", port, files["host-2"])
+        procs.append(stuck)
+
+        def kill_left() -> None:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+
+        stack.callback(kill_left)
+        assert stuck.stdout is not None and stuck.stdout.readline().strip() == "ready"
+        assert wait_until(lambda: bool(declared), timeout_s=20), "host-2's token never reached the router"
+        publisher = _spawn("publisher", port, files["host-1"])
+        procs.append(publisher)
+        assert wait_until(lambda: reader.received() >= 2000, timeout_s=30), "no state reached the storage reader"
+        with _stopped(stuck):
+            before = reader.received()
+            with reader.lock:
+                reader.watching = True
+            stopped_at = time.monotonic()
+            filled = wait_until(lambda: (reader.received() - before) * PAYLOAD_BYTES >= FILL_BYTES, timeout_s=120)
+            stopped_s = time.monotonic() - stopped_at
+            with reader.lock:
+                reader.watching = False
+        assert filled, f"only {reader.received() - before} states in 120 s: the bus did not carry them"
+        time.sleep(1.0)
+        sent = _finish(publisher)["sent"]
+        assert wait_until(lambda: reader.received() >= sent, timeout_s=30)
+        withdrawn_while_flying = len(withdrawn)  # host-2 withdraws its token itself as it finishes
+        got = _finish(stuck)["received"]
+        return {
+            "fleet_qos": fleet_qos,
+            "sent": sent,
+            "storage_received": reader.received(),
+            "host2_received": got,
+            "host2_stopped_s": round(stopped_s, 2),
+            "storage_max_gap_while_stopped_s": round(reader.max_gap_s, 3),
+            "host2_token_withdrawn": withdrawn_while_flying,
+        }
+
+
+def test_a_stopped_host_loses_states_meant_for_it_and_stalls_no_one(files: dict[str, Path]) -> None:
+    on = _run(files, fleet_qos=True)
+    off = _run(files, fleet_qos=False)
+    print("RESILIENCE " + json.dumps({"test": "stopped_consumer_qos", "with_fleet_qos": on, "control": off}))
+    # the fleet's QoS: host-2 kept its link (and the station would keep its UAVs), missed states
+    # meant for it, and the store lost none
+    assert on["host2_token_withdrawn"] == 0, on
+    assert on["storage_received"] == on["sent"], on
+    assert on["host2_received"] < on["sent"], on
+    # the control: the router waited on host-2's full queue and then closed its link
+    assert off["host2_token_withdrawn"] >= 1, off
+    assert off["storage_received"] == off["sent"], off
+
+
+if __name__ == "__main__":
+    {"publisher": _role_publisher, "reader": _role_reader}[sys.argv[1]](int(sys.argv[2]), sys.argv[3])
