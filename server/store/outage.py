@@ -43,8 +43,12 @@ __all__ = [
 
 DEFAULT_RETRY_BACKOFF_S: Final = 0.1
 """First pause before retrying a failed batch (s)."""
-DEFAULT_RETRY_BACKOFF_MAX_S: Final = 2.0
-"""Longest pause between two attempts while the store is unreachable (s)."""
+DEFAULT_RETRY_BACKOFF_MAX_S: Final = 0.5
+"""Longest pause between two attempts while the store is unreachable (s). Short: every second the
+writer waits past the store's return is a second more of backlog in its bounded queue (10 000
+samples at 1000 UAVs × 10 Hz; with 2 s the 1000-UAV soak's 5 s PostgreSQL restart filled the
+100 000-sample queue, docs/operations.md "Soak"), and an attempt on a store that is down costs one
+refused connection."""
 
 PROBE_COLUMNS: Final = ("mission_id", "t_s", "uav_id", "seq", "stamp_ns", "received_ns")
 """The columns a batch's probe row is matched on: the telemetry index's three, then the sample's
