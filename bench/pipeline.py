@@ -706,7 +706,22 @@ def agent_stats(session: Any, host: str) -> dict[str, Any] | None:
     return None
 
 
-def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: int | None) -> dict[str, Any]:
+def full_bus_files(workdir: Path, places: dict[str, list[str]]) -> dict[str, Path]:
+    """Bus credentials for a full-mode run: the station's embedded router, its storage worker, the
+    bench's own observer (a ``station`` identity: it asks the hosts for their stats) and one agent
+    identity per host owning the UAVs of its placement (``places``: host -> UAV ids)."""
+    from protocol.bus_auth import Identity, issue
+
+    ids = [Identity("router", "router"), Identity("storage", "storage"), Identity("station", "station")]
+    ids += [Identity(h, "agent", uav_ids=tuple(u), host_id=h) for h, u in places.items()]
+    return issue(workdir / "bus", ids)
+
+
+def run_full(
+    n: int, hosts: int, seconds: float, per_mission: int, batch_size: int | None, bus_auth: bool = False
+) -> dict[str, Any]:
+    """One full-mode run (module docstring); ``bus_auth``: every process with credentials of its own
+    (as ``skyring demo`` runs them), else an open bus."""
     import zenoh
 
     from protocol.mission import MissionSpec
@@ -720,21 +735,26 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
         ws: WsClient | None = None
         session: Any = None
         try:
-            server = Server(procs, batch_size=batch_size)
             # One placement spec per host holding its missions' UAVs (the agent places them; the
             # missions' own specs come with the assignments).
             host_ids = [f"bench-host-{h + 1}" for h in range(hosts)]
-            for h, host in enumerate(host_ids):
-                mine = [s for k, s in enumerate(specs) if k % hosts == h]
-                if not mine:
-                    continue
+            places = {host: [s for k, s in enumerate(specs) if k % hosts == h] for h, host in enumerate(host_ids)}
+            places = {h: mine for h, mine in places.items() if mine}
+            bus = (
+                full_bus_files(Path(tmp), {h: [u["id"] for s in mine for u in s["uavs"]] for h, mine in places.items()})
+                if bus_auth
+                else None
+            )
+            server = Server(procs, batch_size=batch_size, bus=bus)
+            for host, mine in places.items():
                 place = dict(mine[0], name=f"place-{host}", uavs=[u for s in mine for u in s["uavs"]])
                 path = Path(tmp) / f"{host}.json"
                 path.write_text(json.dumps(place))
+                creds = ["--credentials", str(bus[host])] if bus is not None else ["--insecure-bus"]
                 procs.spawn(
                     host,
                     [sys.executable, "-m", "skyring.cli", "agent", "--from-spec", str(path), "--host-id", host,
-                     "--connect", server.router, "--insecure-bus"],
+                     "--connect", server.router, *creds],
                 )  # fmt: skip
             t = time.monotonic()
             want = {u["id"] for s in specs for u in s["uavs"]}
@@ -767,7 +787,11 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
             start_s = time.monotonic() - t
             ws = WsClient(server.ws_url, missions)
             ws.subscribed.wait(20)
-            session = zenoh.open(build_config(mode="client", connect=[server.router]))
+            session = zenoh.open(
+                build_config(
+                    mode="client", connect=[server.router], credentials=bus["station"] if bus is not None else None
+                )
+            )
             time.sleep(3.0)  # warm-up: neighbour links, first frames
             a = {h: agent_stats(session, h) for h in host_ids if h in procs.procs}
             m_a = server.metrics()
@@ -803,6 +827,7 @@ def run_full(n: int, hosts: int, seconds: float, per_mission: int, batch_size: i
                 "mode": "full",
                 "uavs": n,
                 "hosts": hosts,
+                "bus_auth": bus_auth,
                 "missions": len(missions),
                 "seconds": seconds,
                 "mission_start_s": round(start_s, 1),
@@ -891,7 +916,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=None, help="SKYRING_WRITER_BATCH_SIZE of the server")
     ap.add_argument("--profile", help="server mode: py-spy the server over the window into this file (collapsed)")
     ap.add_argument("--no-ws", action="store_true", help="server mode: no WebSocket client (the ingest path alone)")
-    ap.add_argument("--bus-auth", action="store_true", help="server mode: the authenticated bus (docs/operations.md)")
+    ap.add_argument("--bus-auth", action="store_true", help="the authenticated bus (docs/operations.md)")
     ap.add_argument(
         "--gate-off", action="store_true", help="server mode: SKYRING_PLAUSIBILITY_GATE=false (bench/trust.py)"
     )
@@ -927,7 +952,7 @@ def main(argv: list[str] | None = None) -> int:
         steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]
 
         def run(x: int) -> dict[str, Any]:
-            return run_full(x, args.hosts, args.seconds, args.per_mission, args.batch_size)
+            return run_full(x, args.hosts, args.seconds, args.per_mission, args.batch_size, args.bus_auth)
 
     rows = []
     failures = 0

@@ -1,8 +1,11 @@
 """bench/soak.py's flags: fault names are checked, and only a network fault (``partition``,
-``loss``) needs network namespaces, refused with the reason where they cannot be made."""
+``loss``) needs network namespaces, refused with the reason where they cannot be made; the bus
+credentials it issues."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
 import pytest
@@ -78,3 +81,35 @@ def test_the_writer_drops_of_a_fault_are_a_difference_and_none_across_a_restart(
     assert soak.writer_dropped(before, {"dropped_total": 100.0, "written_total": 800.0}) is None  # restarted
     assert soak.writer_dropped({}, {"dropped_total": 20.0, "written_total": 1.0}) is None
     assert soak.writer_dropped(before, {}) is None  # the station did not answer
+
+
+def test_the_soak_issues_each_host_its_own_uavs_and_the_listeners_the_fleet_qos(
+    soak: ModuleType, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The soak runs authenticated unless told otherwise: an identity per process, each host owning
+    the UAVs of its placement, so the router sends states toward the hosts with DROP (docs/wire.md §5)."""
+    from protocol.bus_auth import load_credentials
+
+    monkeypatch.setattr(soak, "netns_unavailable", lambda: None)
+    assert soak.parse_args([]).insecure_bus is False and soak.parse_args(["--insecure-bus"]).insecure_bus is True
+    dep = soak.Deployment(tmp_path, pg=None, hosts=2)
+    try:
+        specs = soak.fleet_specs(10, 5)
+        soak.place_specs(dep, specs)
+        dep.issue_bus()
+        acl = json.loads((tmp_path / "bus" / "acl.json").read_text())
+        owned: list[str] = []
+        for host in dep.host_ids:
+            mine = [u["id"] for u in json.loads((tmp_path / f"{host}.json").read_text())["uavs"]]
+            (rule,) = [r for r in acl["rules"] if r["id"] == f"{host}-state"]
+            assert rule["key_exprs"] == sorted(f"skyring/uav/{u}/state" for u in mine)
+            assert dep._bus_args(host) == ["--credentials", str(dep.bus[host])]
+            owned += mine
+        assert sorted(owned) == sorted(u["id"] for s in specs for u in s["uavs"])  # each UAV, one host
+        (item,) = load_credentials(dep.bus["router"]).qos_network or []
+        assert item["zids"] == sorted(load_credentials(dep.bus[h]).zid for h in dep.host_ids)
+        open_bus = soak.Deployment(tmp_path / "open", pg=None, hosts=2, bus_auth=False)
+        open_bus.issue_bus()
+        assert open_bus._bus_args("router") == ["--insecure-bus"] and not (tmp_path / "open" / "bus").exists()
+    finally:
+        dep.client.close()
