@@ -5,7 +5,8 @@ admin token) and one WebSocket client in this process, in one of two modes:
 
 - ``--mode full --uavs N --hosts H``: N vehicles flying the full control laws in H ``skyring
   agent`` processes, in missions of at most ``--per-mission`` UAVs (ring, radius 2000 m, a target
-  each, altitudes layered; each mission in one host) created and started through the REST API;
+  each, altitudes layered; each mission in one host, or with ``--spread`` over every host) created
+  and started through the REST API; ``--bus-auth`` gives every process credentials of its own;
 - ``--mode server --rate R``: the server alone, fed by ``--publishers`` synthetic publishers (this
   file with ``--role publisher``): R/10 UAVs at 10 Hz, pre-encoded valid ``UavState`` samples,
   one BLOCK publisher per UAV; each UAV is discovered and goes stale once before the window, so
@@ -717,11 +718,26 @@ def full_bus_files(workdir: Path, places: dict[str, list[str]]) -> dict[str, Pat
     return issue(workdir / "bus", ids)
 
 
+def placements(specs: list[dict[str, Any]], hosts: int, *, spread: bool = False) -> list[list[dict[str, Any]]]:
+    """The UAVs (spec entries) each of ``hosts`` hosts flies: whole missions, mission ``k`` on host
+    ``k % hosts``; or with ``spread`` the ``i``-th UAV of every mission on host ``i % hosts`` (each
+    ring's neighbours then on the other host: their states cross the bus, as in bench/soak.py)."""
+    if spread:
+        return [[u for s in specs for i, u in enumerate(s["uavs"]) if i % hosts == h] for h in range(hosts)]
+    return [[u for k, s in enumerate(specs) if k % hosts == h for u in s["uavs"]] for h in range(hosts)]
+
+
 def run_full(
-    n: int, hosts: int, seconds: float, per_mission: int, batch_size: int | None, bus_auth: bool = False
+    n: int,
+    hosts: int,
+    seconds: float,
+    per_mission: int,
+    batch_size: int | None,
+    bus_auth: bool = False,
+    spread: bool = False,
 ) -> dict[str, Any]:
     """One full-mode run (module docstring); ``bus_auth``: every process with credentials of its own
-    (as ``skyring demo`` runs them), else an open bus."""
+    (as ``skyring demo`` runs them), else an open bus; ``spread``: :func:`placements`."""
     import zenoh
 
     from protocol.mission import MissionSpec
@@ -735,19 +751,14 @@ def run_full(
         ws: WsClient | None = None
         session: Any = None
         try:
-            # One placement spec per host holding its missions' UAVs (the agent places them; the
-            # missions' own specs come with the assignments).
+            # One placement spec per host holding its UAVs (the agent places them; the missions' own
+            # specs come with the assignments).
             host_ids = [f"bench-host-{h + 1}" for h in range(hosts)]
-            places = {host: [s for k, s in enumerate(specs) if k % hosts == h] for h, host in enumerate(host_ids)}
-            places = {h: mine for h, mine in places.items() if mine}
-            bus = (
-                full_bus_files(Path(tmp), {h: [u["id"] for s in mine for u in s["uavs"]] for h, mine in places.items()})
-                if bus_auth
-                else None
-            )
+            places = {h: p for h, p in zip(host_ids, placements(specs, hosts, spread=spread), strict=True) if p}
+            bus = full_bus_files(Path(tmp), {h: [u["id"] for u in p] for h, p in places.items()}) if bus_auth else None
             server = Server(procs, batch_size=batch_size, bus=bus)
             for host, mine in places.items():
-                place = dict(mine[0], name=f"place-{host}", uavs=[u for s in mine for u in s["uavs"]])
+                place = dict(specs[0], name=f"place-{host}", uavs=mine)
                 path = Path(tmp) / f"{host}.json"
                 path.write_text(json.dumps(place))
                 creds = ["--credentials", str(bus[host])] if bus is not None else ["--insecure-bus"]
@@ -828,6 +839,7 @@ def run_full(
                 "uavs": n,
                 "hosts": hosts,
                 "bus_auth": bus_auth,
+                "spread": spread,
                 "missions": len(missions),
                 "seconds": seconds,
                 "mission_start_s": round(start_s, 1),
@@ -840,6 +852,7 @@ def run_full(
                 ),
                 "ticks_per_s": {h: round(v / window) for h, v in ticks.items()},
                 "missed_ticks": missed,
+                "neighbour_states": {h: neighbour_delivery(a[h], b[h], window) for h in a},
                 "cpu_share_of_one_core": cpu,
                 "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
                 "websocket": ws.summary(window),
@@ -882,6 +895,28 @@ def _final_published(text: str) -> int | None:
     return None
 
 
+def neighbour_delivery(a: dict[str, Any] | None, b: dict[str, Any] | None, window_s: float) -> dict[str, Any] | None:
+    """How many of their neighbours' states the vehicles of one host got in the window, from two of
+    its stats replies (``vehicles.*.received``: per key read): per vehicle and neighbour key, the
+    states received per second over the publishers' 10 Hz (1.0: every one), as median and worst
+    (lowest), and the vehicles ``degraded`` at the end. None without both replies."""
+    if a is None or b is None or window_s <= 0:
+        return None
+    ratios = []
+    for uid, now in b.get("vehicles", {}).items():
+        before = a.get("vehicles", {}).get(uid, {}).get("received", {})
+        for key, count in now.get("received", {}).items():
+            if key.startswith(f"{PREFIX}/uav/") and key in before:
+                ratios.append((count - before[key]) / window_s / 10.0)
+    ratios.sort()
+    return {
+        "links": len(ratios),
+        "median": round(ratios[len(ratios) // 2], 3) if ratios else None,
+        "worst": round(ratios[0], 3) if ratios else None,
+        "degraded_at_end": sum(1 for v in b.get("vehicles", {}).values() if v.get("degraded")),
+    }
+
+
 def _window_delta(a: dict[str, Any] | None, b: dict[str, Any] | None, key: str) -> int | None:
     if a is None or b is None or key not in a or key not in b:
         return None
@@ -910,6 +945,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--uavs", type=int, default=2000, help="full: vehicles")
     ap.add_argument("--hosts", type=int, default=2, help="full: agent host processes")
     ap.add_argument("--per-mission", type=int, default=200, help="full: UAVs per mission at most")
+    ap.add_argument("--spread", action="store_true", help="full: each mission's UAVs over every host (placements)")
     ap.add_argument("--rate", type=float, default=40_000, help="server: samples/s")
     ap.add_argument("--publishers", type=int, default=1, help="server: publisher processes")
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window, s (at most 600)")
@@ -952,7 +988,7 @@ def main(argv: list[str] | None = None) -> int:
         steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]
 
         def run(x: int) -> dict[str, Any]:
-            return run_full(x, args.hosts, args.seconds, args.per_mission, args.batch_size, args.bus_auth)
+            return run_full(x, args.hosts, args.seconds, args.per_mission, args.batch_size, args.bus_auth, args.spread)
 
     rows = []
     failures = 0
