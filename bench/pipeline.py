@@ -805,6 +805,7 @@ def run_full(
             )
             time.sleep(3.0)  # warm-up: neighbour links, first frames
             a = {h: agent_stats(session, h) for h in host_ids if h in procs.procs}
+            stats_a = time.monotonic()  # the neighbour counts' own window: between the two stats replies
             m_a = server.metrics()
             stored_a = server.stored_rows()
             procs.mark()
@@ -819,6 +820,7 @@ def run_full(
             cpu = procs.cpu_shares()
             m_b = server.metrics()
             b = {h: agent_stats(session, h) for h in a}
+            stats_s = time.monotonic() - stats_a
             ws.recording = False
             # Stop the hosts: their final JSON line on stderr has the total "published". A count
             # that is missing fails the run (issue 16 target 5): it must never count as 0.
@@ -852,7 +854,7 @@ def run_full(
                 ),
                 "ticks_per_s": {h: round(v / window) for h, v in ticks.items()},
                 "missed_ticks": missed,
-                "neighbour_states": {h: neighbour_delivery(a[h], b[h], window) for h in a},
+                "neighbour_states": {h: neighbour_delivery(a[h], b[h], stats_s) for h in a},
                 "cpu_share_of_one_core": cpu,
                 "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
                 "websocket": ws.summary(window),
