@@ -119,8 +119,8 @@ export class MapView {
    * the canvas stops following the target (following would zoom straight back out). */
   zoom(factor: number, px?: number, py?: number): void {
     this.camera.zoomAt(factor, px, py);
-    const t = this.store.target;
-    // judged as following draws it: centred on the target
+    const t = this.store.target ?? this.plannedTarget;
+    // judged as following draws it: centred on the target (the planned one until it is estimated)
     if (factor > 1 && this.follow && t && this.camera.fitScale(this.formationPoints(t, performance.now()), 24, t.x, t.y) < this.camera.scale)
       this.follow = false;
   }
@@ -201,7 +201,11 @@ export class MapView {
     if (!resized && key === this.drawnKey && nowMs - this.drawnMs < 250) return false;
     this.drawnKey = key;
     this.drawnMs = nowMs;
-    if (!this.fittedOnce && s.ids.length > 0 && s.target) {
+    // Before mission time 0 no UAV tracks yet, so there is no target estimate (range and bearing are
+    // null): fit and follow the planned target until there is one, or the UAVs loitering 400-700 m
+    // out stay off a map fitted to the planned circle (screenshot 04b, 2026-12-18).
+    const ref = s.target ?? this.plannedTarget;
+    if (!this.fittedOnce && s.ids.length > 0 && ref) {
       this.fit();
       this.fittedOnce = true;
     }
@@ -209,11 +213,11 @@ export class MapView {
       const p = this.plannedTarget;
       this.camera.fit(p.x - this.radius_m * 1.5, p.y - this.radius_m * 1.5, p.x + this.radius_m * 1.5, p.y + this.radius_m * 1.5);
     }
-    if (this.follow && s.target) {
+    if (this.follow && ref) {
       // Follow with a one-pixel dead band: the target estimate's jitter must not move the view.
       const c = this.camera;
-      if (Math.abs(s.target.x - c.cx) * c.scale >= 1 || Math.abs(s.target.y - c.cy) * c.scale >= 1) c.centre(s.target.x, s.target.y);
-      c.include(this.formationPoints(s.target, nowMs));
+      if (Math.abs(ref.x - c.cx) * c.scale >= 1 || Math.abs(ref.y - c.cy) * c.scale >= 1) c.centre(ref.x, ref.y);
+      c.include(this.formationPoints(ref, nowMs));
     }
     const cam = this.camera;
     this.trails.update(nowMs, this.dpr);
@@ -223,8 +227,7 @@ export class MapView {
     ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     this.reserved = [];
     this.drawGrid();
-    const target = s.target ?? this.plannedTarget;
-    if (target) this.drawTarget(target.x, target.y);
+    if (ref) this.drawTarget(ref.x, ref.y);
     this.drawMeasured();
     this.drawEdges();
     this.drawScaleBar(); // before the UAVs: its words are reserved, no UAV label goes over them
