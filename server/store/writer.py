@@ -89,7 +89,8 @@ class TelemetryWriter:
     ``batch_size`` the rows per transaction, ``max_delay_s`` how long a partial batch waits
     for more samples (s), ``retry_backoff_s`` the pause before retrying a failed batch (s; the
     first of the backoff while the store is unreachable), ``retry_backoff_max_s`` the longest
-    pause of that backoff (s), ``rng`` its jitter (default: an unseeded :class:`random.Random`).
+    pause of that backoff (s; default :data:`~server.store.outage.DEFAULT_RETRY_BACKOFF_MAX_S`, or
+    ``retry_backoff_s`` when that is longer), ``rng`` its jitter (default: an unseeded :class:`random.Random`).
     """
 
     def __init__(
@@ -100,10 +101,12 @@ class TelemetryWriter:
         batch_size: int = DEFAULT_BATCH_SIZE,
         max_delay_s: float = DEFAULT_MAX_DELAY_S,
         retry_backoff_s: float = DEFAULT_RETRY_BACKOFF_S,
-        retry_backoff_max_s: float = DEFAULT_RETRY_BACKOFF_MAX_S,
+        retry_backoff_max_s: float | None = None,
         rng: random.Random | None = None,
         name: str = "skyring-telemetry-writer",
     ) -> None:
+        if retry_backoff_max_s is None:  # the default cap, or the first pause if that is longer
+            retry_backoff_max_s = max(DEFAULT_RETRY_BACKOFF_MAX_S, retry_backoff_s)
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1 (the queue is bounded), got {maxsize}")
         if batch_size < 1:

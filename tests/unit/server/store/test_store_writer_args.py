@@ -62,3 +62,16 @@ def test_an_idle_writer_starts_and_stops(engine: Engine) -> None:
         "catch_up_s": 0.0,
         "commits_recovered": 0,
     }
+
+
+def test_the_backoffs_cap_defaults_to_half_a_second_or_the_first_pause_if_longer(tmp_path: Path) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path / 'w.db'}")
+    try:
+        for first, cap in ((0.1, 0.5), (1.0, 1.0)):
+            writer = TelemetryWriter(engine, retry_backoff_s=first)
+            try:
+                assert writer._retry_backoff_max_s == cap
+            finally:
+                writer.close(timeout=5.0)
+    finally:
+        engine.dispose()
