@@ -4,7 +4,8 @@ A real authenticated router from issued credentials, and real processes on it as
 publishes BLOCK states of uav-1 (1 kB, up to 10 000/s), the storage identity reads them, and host-2
 reads them too and holds uav-2's liveliness token. host-2 is SIGSTOPped until the storage reader has
 had ``FILL_BYTES`` more (more than loopback TCP's buffers toward host-2 can hold, so the router's
-queue toward host-2 is full whatever the machine's speed), then continued.
+queue toward host-2 is full whatever the machine's speed), then continued. Every session's lease is
+long (``LEASE_MS``), so no link ends by lease while host-2 is stopped.
 
 - With the fleet's QoS (the default of issued credentials): states toward host-2 are sent DROP, so
   the router never waits on its full queue: host-2's link and its token stay (no liveliness DELETE),
@@ -48,10 +49,20 @@ RATE_PER_S = 10_000
 FILL_BYTES = 80_000_000
 """What the storage reader must receive while host-2 is stopped: more than the ~36 MB loopback TCP
 can buffer toward host-2 here (tcp_rmem max 32 MiB + tcp_wmem max 4 MiB) and Zenoh's queue."""
+FILL_TIMEOUT_S = 45.0
+"""At most this long stopped (the bus carries >= 1.8 MB/s even on a slow machine)."""
+LEASE_MS = 60_000
+"""Every session's Zenoh lease here (Zenoh's default 10 s): a stop as long as FILL_TIMEOUT_S must
+never end host-2's link by lease, only by the router's wait, which is what the test tells apart."""
+
+
+def _lease(config: zenoh.Config) -> zenoh.Config:
+    config.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+    return config
 
 
 def _client(port: int, creds: str) -> zenoh.Session:
-    return zenoh.open(build_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"], credentials=creds))
+    return zenoh.open(_lease(build_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"], credentials=creds)))
 
 
 def _role_publisher(port: int, creds: str) -> None:
@@ -154,8 +165,10 @@ def _stopped(proc: subprocess.Popen[str]) -> Iterator[None]:
 
 def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
     port = free_loopback_port()
-    config = build_config(
-        mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False, credentials=files["router"]
+    config = _lease(
+        build_config(
+            mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False, credentials=files["router"]
+        )
     )
     assert len(json.loads(config.get_json("qos/network"))) == 1  # issued credentials carry the overwrite
     if not fleet_qos:
@@ -194,15 +207,18 @@ def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
             with reader.lock:
                 reader.watching = True
             stopped_at = time.monotonic()
-            filled = wait_until(lambda: (reader.received() - before) * PAYLOAD_BYTES >= FILL_BYTES, timeout_s=120)
+            filled = wait_until(
+                lambda: (reader.received() - before) * PAYLOAD_BYTES >= FILL_BYTES, timeout_s=FILL_TIMEOUT_S
+            )
             stopped_s = time.monotonic() - stopped_at
             with reader.lock:
                 reader.watching = False
-        assert filled, f"only {reader.received() - before} states in 120 s: the bus did not carry them"
+        assert filled, f"only {reader.received() - before} states in {FILL_TIMEOUT_S} s: the bus did not carry them"
         time.sleep(1.0)
         sent = _finish(publisher)["sent"]
         assert wait_until(lambda: reader.received() >= sent, timeout_s=30)
         withdrawn_while_flying = len(withdrawn)  # host-2 withdraws its token itself as it finishes
+        withdrawn_after_s = round(withdrawn[0] - stopped_at, 2) if withdrawn else None
         got = _finish(stuck)["received"]
         return {
             "fleet_qos": fleet_qos,
@@ -212,6 +228,7 @@ def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
             "host2_stopped_s": round(stopped_s, 2),
             "storage_max_gap_while_stopped_s": round(reader.max_gap_s, 3),
             "host2_token_withdrawn": withdrawn_while_flying,
+            "host2_token_withdrawn_after_stop_s": withdrawn_after_s,
         }
 
 
