@@ -11,8 +11,9 @@ long (``LEASE_MS``), so no link ends by lease while host-2 is stopped.
   the router never waits on its full queue: host-2's link and its token stay (no liveliness DELETE),
   it misses states (fewer received than sent), and the storage reader, still BLOCK, gets every one.
 - The control, the same router with the overwrite taken out: the router waits on host-2's queue for
-  its ``wait_before_close`` and then closes host-2's link (its token is withdrawn: what the station
-  would have taken for its UAVs' loss), while the storage reader's states stall behind the wait.
+  its ``wait_before_close`` and then closes host-2's link (its token is withdrawn, seen here as host-2
+  resumes: what the station would have taken for its UAVs' loss), while the storage reader's states
+  stall behind the wait.
 
 Figures (``RESILIENCE {json}``): per arm, sent / received by each reader, the storage reader's
 longest gap while host-2 was stopped, and the token's withdrawals. Not asserted on time: the gap is
