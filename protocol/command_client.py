@@ -40,6 +40,7 @@ import zenoh
 from protocol.codec import ENCODING, DecodeError, EncodeError, decode, encode
 from protocol.keys import Keys
 from protocol.messages import Command, CommandOp, CommandReply, UavMode
+from protocol.zenoh_config import COMMAND_PRIORITY
 
 __all__ = [
     "MALFORMED_REPLY",
@@ -194,7 +195,7 @@ def zenoh_attempt(
         return AttemptFailed(f"command not sent: {e.reason}", retry=False)
     start = time.monotonic()
     try:
-        for reply in session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s):
+        for reply in session.get(key, payload=payload, encoding=ENCODING, timeout=timeout_s, priority=COMMAND_PRIORITY):
             if reply.ok is not None:
                 return _checked_reply(reply.ok.payload.to_bytes(), uav_id, command.command_id)
             err = reply.err

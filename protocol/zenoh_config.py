@@ -44,6 +44,7 @@ import zenoh
 
 __all__ = [
     "AUTH_ENV",
+    "COMMAND_PRIORITY",
     "CREDENTIALS_ENV",
     "DEFAULT_ROUTER_ENDPOINT",
     "DEFAULT_ROUTER_PORT",
@@ -123,6 +124,13 @@ TARGET_STATE_PRIORITY: Final = zenoh.Priority.DATA_HIGH
 A router queues each priority toward a consumer apart, behind a lock of its own: a target state that
 waits for room toward a cut-off host no longer holds up the other hosts' UAV states to it, nor they
 it (:data:`ROUTER_WAIT_BEFORE_CLOSE_US`). Ahead of UAV states on a busy link: one 10 Hz stream."""
+COMMAND_PRIORITY: Final = zenoh.Priority.INTERACTIVE_HIGH
+"""The priority of the station's command queries (:func:`protocol.command_client.zenoh_attempt`): a
+queue of its own toward each agent host. Toward a host that stops reading, the state queues fill (its
+states go DROP, docs/wire.md §5) and a BLOCK query behind them would make the router wait and close
+the host's link after all; in a queue with nothing else, the query waits for the host. Measured
+2026-12-18 (a host SIGSTOPped 6 s, 20 queries sent meanwhile, twice each): at ``DATA`` its link was
+closed and its token withdrawn in both runs, at a priority of their own never."""
 
 
 def validate_endpoint(endpoint: str, *, listen: bool = False) -> str:

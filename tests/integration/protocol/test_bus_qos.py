@@ -15,6 +15,10 @@ long (``LEASE_MS``), so no link ends by lease while host-2 is stopped.
   resumes: what the station would have taken for its UAVs' loss), while the storage reader's states
   stall behind the wait.
 
+- The station's commands to the stopped host (10, through its own command path) go at a priority of
+  their own and cost host-2 nothing; a third run with them at the states' priority shows why: they
+  wait behind the full state queue, and the router closes host-2's link after all.
+
 Figures (``RESILIENCE {json}``): per arm, sent / received by each reader, the storage reader's
 longest gap while host-2 was stopped, and the token's withdrawals. Not asserted on time: the gap is
 a figure; the assertions are the token, the counts and what each reader got.
@@ -37,8 +41,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from protocol import Keys, build_config, free_loopback_port
+from protocol import Command, Keys, build_config, command_client, free_loopback_port
 from protocol.bus_auth import Identity, issue
+from protocol.command_client import AttemptFailed, zenoh_attempt
 from tests.waiting import wait_until
 
 pytestmark = pytest.mark.timeout(240)
@@ -97,11 +102,13 @@ def _role_reader(port: int, creds: str) -> None:
         count[0] += 1
 
     session.declare_subscriber(KEYS.all_uav_states, on_sample)
+    cmd_q = session.declare_queryable(KEYS.uav_cmd("uav-2"), lambda q: q.reply_err(b"not flying"))
     token = session.liveliness().declare_token(KEYS.alive_uav("uav-2"))
     print("ready", flush=True)
     sys.stdin.read()
     print(json.dumps({"received": count[0]}), flush=True)
     token.undeclare()  # type: ignore[no-untyped-call]
+    cmd_q.undeclare()  # type: ignore[no-untyped-call]
     session.close()  # type: ignore[no-untyped-call]
 
 
@@ -135,6 +142,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         [
             Identity("router", "router"),
             Identity("storage", "storage"),
+            Identity("station", "station"),
             Identity("host-1", "agent", uav_ids=("uav-1",), host_id="host-1"),
             Identity("host-2", "agent", uav_ids=("uav-2",), host_id="host-2"),
         ],
@@ -164,7 +172,17 @@ def _stopped(proc: subprocess.Popen[str]) -> Iterator[None]:
         proc.send_signal(signal.SIGCONT)
 
 
-def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
+def _commands(session: zenoh.Session, n: int) -> int:
+    """``n`` station commands to the stopped uav-2 through the station's own command path
+    (:func:`protocol.command_client.zenoh_attempt`); how many got any answer (none is expected)."""
+    answered = 0
+    for k in range(n):
+        cmd = Command(op="hold", command_id=f"c-{k}", stamp_ns=time.time_ns(), t_s=0.0)
+        answered += not isinstance(zenoh_attempt(session, KEYS, "uav-2", cmd, 0.3), AttemptFailed)
+    return answered
+
+
+def _run(files: dict[str, Path], *, fleet_qos: bool, commands: int = 0) -> dict[str, Any]:
     port = free_loopback_port()
     config = _lease(
         build_config(
@@ -187,6 +205,8 @@ def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
         router.liveliness().declare_subscriber(KEYS.alive_uav("uav-2"), on_token)
         storage = _client(port, str(files["storage"]))
         stack.callback(storage.close)
+        station = _client(port, str(files["station"]))
+        stack.callback(station.close)
         reader = Reader()
         storage.declare_subscriber(KEYS.all_uav_states, reader)
         stuck = _spawn("reader", port, files["host-2"])
@@ -211,6 +231,7 @@ def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
             filled = wait_until(
                 lambda: (reader.received() - before) * PAYLOAD_BYTES >= FILL_BYTES, timeout_s=FILL_TIMEOUT_S
             )
+            answered = _commands(station, commands) if filled else 0  # behind host-2's full state queues
             stopped_s = time.monotonic() - stopped_at
             with reader.lock:
                 reader.watching = False
@@ -223,6 +244,9 @@ def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
         got = _finish(stuck)["received"]
         return {
             "fleet_qos": fleet_qos,
+            "commands_while_stopped": commands,
+            "commands_answered": answered,
+            "command_priority": str(command_client.COMMAND_PRIORITY),
             "sent": sent,
             "storage_received": reader.received(),
             "host2_received": got,
@@ -233,10 +257,20 @@ def _run(files: dict[str, Path], *, fleet_qos: bool) -> dict[str, Any]:
         }
 
 
-def test_a_stopped_host_loses_states_meant_for_it_and_stalls_no_one(files: dict[str, Path]) -> None:
-    on = _run(files, fleet_qos=True)
+def test_a_stopped_host_loses_states_meant_for_it_and_stalls_no_one(
+    files: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    on = _run(files, fleet_qos=True, commands=10)
     off = _run(files, fleet_qos=False)
-    print("RESILIENCE " + json.dumps({"test": "stopped_consumer_qos", "with_fleet_qos": on, "control": off}))
+    # the station's commands at the UAV states' priority: they queue behind host-2's full state queue
+    monkeypatch.setattr(command_client, "COMMAND_PRIORITY", zenoh.Priority.DATA)
+    same_queue = _run(files, fleet_qos=True, commands=10)
+    print(
+        "RESILIENCE "
+        + json.dumps(
+            {"test": "stopped_consumer_qos", "with_fleet_qos": on, "control": off, "commands_at_data": same_queue}
+        )
+    )
     # the fleet's QoS: host-2 kept its link (and the station would keep its UAVs), missed states
     # meant for it, and the store lost none
     assert on["host2_token_withdrawn"] == 0, on
@@ -245,6 +279,10 @@ def test_a_stopped_host_loses_states_meant_for_it_and_stalls_no_one(files: dict[
     # the control: the router waited on host-2's full queue and then closed its link
     assert off["host2_token_withdrawn"] >= 1, off
     assert off["storage_received"] == off["sent"], off
+    # commands to the stopped host went unanswered and, at a priority of their own (COMMAND_PRIORITY),
+    # cost it nothing; at the states' priority they waited behind the full queue and its link was closed
+    assert on["commands_answered"] == 0 and same_queue["commands_answered"] == 0
+    assert same_queue["host2_token_withdrawn"] >= 1, same_queue
 
 
 if __name__ == "__main__":
