@@ -26,6 +26,7 @@ from typing import Any, Final, TypeVar
 import msgspec
 import zenoh
 
+from protocol.constraints import checker_for
 from protocol.messages import MESSAGE_TYPES, Message, kind_of, version_of
 
 __all__ = [
@@ -75,6 +76,8 @@ class _EnvelopeProbe(msgspec.Struct):
 _PROBE: Final = msgspec.json.Decoder(_EnvelopeProbe)
 _ENCODER: Final = msgspec.json.Encoder()
 _DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
+_CHECKERS: Final = {t: c for t in MESSAGE_TYPES if (c := checker_for(t)) is not None}
+"""The compiled field checks of the flat message types (:func:`encode`'s fast proof)."""
 _KIND_OF: Final[dict[type[Any], str]] = {t: kind_of(t) for t in MESSAGE_TYPES}
 _VERSION_OF: Final[dict[str, int]] = {kind_of(t): version_of(t) for t in MESSAGE_TYPES}
 _KINDS: Final = frozenset(_KIND_OF.values())
@@ -90,8 +93,10 @@ _TOO_DEEP: Final = "JSON nested too deeply"
 def encode(msg: Message) -> bytes:
     """The JSON bytes of ``msg``; raises :class:`EncodeError` if ``msg`` breaks the contract.
 
-    The output is checked by decoding it with the message's own decoder, so anything
-    ``encode`` returns is accepted by :func:`decode` (≈ 1 µs extra for a UavState).
+    Anything ``encode`` returns is accepted by :func:`decode`: a flat message's fields are checked
+    against their constraints directly (:mod:`protocol.constraints`, ≈ 1 µs for a UavState); any
+    other message, or one that check does not prove valid, is checked by decoding the output with
+    the message's own decoder, which decides and gives the reason.
     """
     decoder = _DECODERS.get(type(msg))
     if decoder is None:
@@ -100,6 +105,9 @@ def encode(msg: Message) -> bytes:
         data = _ENCODER.encode(msg)
     except (TypeError, ValueError, NotImplementedError) as e:
         raise EncodeError(f"cannot encode {_KIND_OF[type(msg)]}: {e}") from None
+    check = _CHECKERS.get(type(msg))
+    if check is not None and check(msg):
+        return data  # its fields proven valid one by one: decode accepts it (protocol.constraints)
     # msgspec writes NaN/inf as null, which an optional field would accept: look for them
     # whenever the output has a null (cheap substring test; states in flight usually have none).
     bad = _non_finite_field(msg) if b"null" in data else None
