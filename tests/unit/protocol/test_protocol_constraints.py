@@ -15,14 +15,10 @@ from protocol import codec
 from protocol.codec import EncodeError, decode, encode
 from protocol.constraints import checker_for
 from protocol.messages import MESSAGE_TYPES, Command, CommandReply, GcsEvent, TargetState, UavState
+from tests.unit.protocol.test_protocol_codec import state
 
-STAMP = 1_765_000_000_000_000_000
-GOOD: dict[str, Any] = dict(
-    uav_id="uav-1", seq=7, t_s=12.5, stamp_ns=STAMP, x_m=300.0, y_m=-1.25, z_m=120.0,
-    heading_rad=1.5707963267948966, airspeed_mps=20.0, turn_rate_radps=-0.0667, vx_mps=0.01,
-    vy_mps=19.99, mode="tracking", mission_id="m-1", slot=2, degraded=True,
-    estimate_x_mps=0.5, estimate_y_mps=-0.25, range_m=300.0, bearing_rad=0.0,
-)  # fmt: skip
+GOOD: dict[str, Any] = {k: v for k, v in msgspec.structs.asdict(state()).items() if k != "v"}
+"""A valid state's fields (test_protocol_codec's)."""
 CHECK = checker_for(UavState)
 assert CHECK is not None
 
