@@ -91,11 +91,13 @@ def _tick_tracking(vs: Sequence[Vehicle], t: float, mono_s: float, cfg: EngineCo
     p = LoopParams(**{**first.params.__dict__, "target_position_m": (px, py), "target_velocity_mps": (tvx, tvy)})
     k = len(vs)
     rows = state_rows(p)
-    y = np.empty((rows, k))
-    for i, v in enumerate(vs):
-        y[0, i], y[1, i], y[2, i] = v.x_m, v.y_m, v.heading_rad
-        if rows > 3:
-            y[3:, i] = v.estimator
+    # one conversion of a list of rows, not numpy item writes per vehicle
+    if rows > 3:
+        y = np.array([(v.x_m, v.y_m, v.heading_rad, *v.estimator) for v in vs], dtype=float).T
+    else:
+        y = np.array([(v.x_m, v.y_m, v.heading_rad) for v in vs], dtype=float).T
+    if y.shape != (rows, k):
+        raise ValueError(f"vehicle state rows {y.shape[0]} != the loop's {rows}")
     ref = np.array([v.theta_ref_rad for v in vs])
     new = np.isnan(ref)
     mode = LoopMode(
