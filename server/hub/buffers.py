@@ -292,8 +292,9 @@ class Subscription:
 
 def _round_key(sample: Sample) -> int | None:
     """The round of a sample: its ``t_s`` in whole milliseconds, or None without a finite ``t_s``."""
-    t_s = sample.get("t_s") if isinstance(sample, Mapping) else getattr(sample, "t_s", None)
-    if not isinstance(t_s, int | float) or not math.isfinite(t_s):
+    # a struct (the live path's UavState) is asked first: an ABC isinstance costs ~0.5 us a state
+    t_s = getattr(sample, "t_s", None) if isinstance(sample, msgspec.Struct) else sample.get("t_s")
+    if (type(t_s) is not float and not isinstance(t_s, int | float)) or not math.isfinite(t_s):
         return None
     return round(t_s * _ROUND_KEYS_PER_S)
 
