@@ -7,7 +7,11 @@ window it reads the host's counters (ticks, missed ticks: ticks that could not r
 their own 50 ms period) and its CPU time from /proc, plus the publish -> neighbour-receive
 latency. Not a test: numbers on this 2-core machine are noisy.
 
-    python bench/agents.py [--sizes 100,500,1000] [--window 10]
+``--missions K`` splits the N vehicles into K rings of consecutive ids whose clocks start 50/K ms
+apart, as missions started one after another are (the whole system's shape: a host's ticks then
+come in K phases a period); ``loop_passes_per_s`` is how often the host's loop ran.
+
+    python bench/agents.py [--sizes 100,500,1000] [--window 10] [--missions 1]
 """
 
 from __future__ import annotations
@@ -46,14 +50,33 @@ def stats(session: zenoh.Session, keys: Keys, host: str) -> dict[str, Any]:
     raise RuntimeError("no stats")
 
 
-def ring_spec(n: int) -> MissionSpec:
-    """n UAVs where `skyring agent --count n` puts them (x = 1000, y = 150 i), ring in CCW order."""
+def ring_spec(n: int, first: int = 0) -> MissionSpec:
+    """UAVs ``first`` .. ``first + n - 1`` where `skyring agent --count` puts them (x = 1000, y = 150 i),
+    ring in CCW order."""
     return MissionSpec.model_validate(
-        {"architecture": "ring", "uavs": [{"id": f"b-{i + 1}", "position_m": [1000.0, 150.0 * i]} for i in range(n)]}
+        {
+            "architecture": "ring",
+            "uavs": [{"id": f"b-{i + 1}", "position_m": [1000.0, 150.0 * i]} for i in range(first, first + n)],
+        }
     )
 
 
-def measure(n: int, window_s: float, max_parallel: int | None) -> dict[str, Any]:
+def mission_slices(n: int, missions: int) -> list[tuple[int, int]]:
+    """(first, count) of each of ``missions`` rings over ``n`` vehicles, sizes differing by at most one."""
+    if not 1 <= missions <= max(1, n // 2):
+        raise ValueError(
+            f"--missions must be in [1, {max(1, n // 2)}] for {n} vehicles (a ring needs 2), got {missions}"
+        )
+    base, extra = divmod(n, missions)
+    out, first = [], 0
+    for k in range(missions):
+        count = base + (1 if k < extra else 0)
+        out.append((first, count))
+        first += count
+    return out
+
+
+def measure(n: int, window_s: float, max_parallel: int | None, missions: int = 1) -> dict[str, Any]:
     port = free_loopback_port()
     router = open_router(port)
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -93,9 +116,19 @@ def measure(n: int, window_s: float, max_parallel: int | None) -> dict[str, Any]
                 raise RuntimeError(f"{n} vehicles not alive after 300 s")
         declared_s = time.monotonic() - t_start
         obs.close()  # the bench itself should not load the router with every state
-        spec = ring_spec(n)
         t0 = time.monotonic()
-        cmds = plan_assignments(spec, mission_id="bench", t0_ns=time.time_ns(), time_scale=1.0, target_id="t")
+        epoch_ns = time.time_ns()
+        cmds = [
+            cmd
+            for k, (first, count) in enumerate(mission_slices(n, missions))
+            for cmd in plan_assignments(
+                ring_spec(count, first),
+                mission_id="bench" if missions == 1 else f"bench-{k}",
+                t0_ns=epoch_ns + k * 50_000_000 // missions,  # each mission's ticks in a phase of its own
+                time_scale=1.0,
+                target_id="t",
+            )
+        ]
         starts = {
             uid: Command(op="start", command_id=f"start-{uid}", stamp_ns=time.time_ns(), t_s=0.0) for uid, _ in cmds
         }
@@ -126,6 +159,7 @@ def measure(n: int, window_s: float, max_parallel: int | None) -> dict[str, Any]
         degraded = sum(1 for v in b["vehicles"].values() if v["degraded"])
         return {
             "vehicles": n,
+            "missions": missions,
             "tracking": tracking,
             "degraded": degraded,
             "declare_s": round(declared_s, 2),
@@ -136,6 +170,7 @@ def measure(n: int, window_s: float, max_parallel: int | None) -> dict[str, Any]
             "expected_ticks_per_s": 20 * n,
             "missed_ticks": missed,
             "published_per_s": round((b["published"] - a["published"]) / (tb - ta)),
+            "loop_passes_per_s": round((b["loop_iterations"] - a["loop_iterations"]) / (tb - ta), 1),
             "cpu_share_of_one_core": round((cpu_b - cpu_a) / (tb - ta), 3),
             "latency_ms": b["latency_ms"],
             "sustained": missed == 0 and ticks >= 0.98 * 20 * n * (tb - ta),
@@ -158,11 +193,17 @@ def main() -> None:
         "--max-parallel", type=int, default=CommandPolicy().max_parallel,
         help="commands in flight at once while assigning, as the station sends them (0: one at a time)",
     )  # fmt: skip
+    ap.add_argument("--missions", type=int, default=1, help="rings per host, clocks 50/K ms apart (module docstring)")
     args = ap.parse_args()
     if args.max_parallel < 0:
         ap.error(f"--max-parallel must be >= 0, got {args.max_parallel}")
     sizes = [int(s) for s in args.sizes.split(",")]
-    rows = [measure(n, args.window, args.max_parallel or None) for n in sizes]
+    for n in sizes:
+        try:
+            mission_slices(n, args.missions)
+        except ValueError as e:
+            ap.error(str(e))
+    rows = [measure(n, args.window, args.max_parallel or None, args.missions) for n in sizes]
     best = max((r["vehicles"] for r in rows if r["sustained"]), default=0)
     at100 = next((r for r in rows if r["vehicles"] == 100), None)
     print(

@@ -27,6 +27,8 @@ __all__ = ["EngineConfig", "EngineStats", "advance"]
 
 MAX_CATCH_UP_TICKS = 400
 """A vehicle further behind than this skips ahead (counted as missed ticks) instead of spiralling."""
+_FAR_NS = 3600 * 10**9
+"""What :func:`advance` returns beyond ``now_ns`` when no vehicle has anything due."""
 
 
 @dataclass(frozen=True)
@@ -256,6 +258,21 @@ def _maybe_publish(v: Vehicle, cfg: EngineConfig, on_due: Callable[[Vehicle], No
         v.next_publish_t_s = (math.floor(v.t_s / cfg.publish_dt_s + 1e-9) + 1) * cfg.publish_dt_s
 
 
+QUIET_EARLY_NS = 1000
+"""A vehicle's quiet time ends this much before its next tick or publish is due (rounding never makes
+the engine skip a vehicle with something due; looking a little early only finds nothing to do)."""
+
+
+def _quiet_until_ns(v: Vehicle, cfg: EngineConfig) -> int:
+    """Wall time (UNIX ns) before which :func:`advance` has nothing to do for ``v`` as it is now: its
+    next tick, or for a parked vehicle its next publish instant (and mission time 0 if it tracks)."""
+    if v.parked:
+        t = min(v.next_publish_t_s, 0.0) if v.mode == "tracking" else v.next_publish_t_s
+    else:
+        t = v.t_s + cfg.control_dt_s
+    return v.t0_ns + int(t / v.time_scale * 1e9) - QUIET_EARLY_NS
+
+
 def advance(
     vehicles: Sequence[Vehicle],
     now_ns: int,
@@ -263,7 +280,7 @@ def advance(
     cfg: EngineConfig,
     stats: EngineStats,
     on_due: Callable[[Vehicle], None],
-) -> None:
+) -> int:
     """Step every vehicle up to its mission time at wall time now_ns.
 
     ``on_due(v)`` is called whenever a vehicle's state is due for publishing (every
@@ -276,10 +293,24 @@ def advance(
     ticks one after another (one pass over the vehicles, not one per catch-up tick). Each
     vehicle's numbers are computed elementwise, so the batching changes nothing but the order of
     the ``on_due`` calls.
+
+    A vehicle is looked at only from its :attr:`~uav_agent.vehicle.Vehicle.quiet_until_ns` on (set
+    here, reset by a command): missions on their own clocks tick in phases of their own, and a call
+    for one phase no longer walks every other vehicle of the host (measured with 1000 vehicles in 5
+    missions: 100 calls a second). Returns the earliest wall time (UNIX ns) at which any of
+    ``vehicles`` has something due (a far future when none has).
     """
     dt = cfg.control_dt_s
     batches: dict[tuple[str, str, int, int] | tuple[str, int], list[Vehicle]] = {}
+    woken: list[Vehicle] = []
+    next_due_ns = now_ns + _FAR_NS
     for v in vehicles:
+        quiet = v.quiet_until_ns
+        if now_ns < quiet:  # nothing due: no tick, no publish, nothing to update
+            if quiet < next_due_ns:
+                next_due_ns = quiet
+            continue
+        woken.append(v)
         # publish instants sit on the k * publish_dt_s grid of each vehicle's clock
         v.next_publish_t_s = math.ceil(v.next_publish_t_s / cfg.publish_dt_s - 1e-9) * cfg.publish_dt_s
         _maybe_publish(v, cfg, on_due)
@@ -321,6 +352,10 @@ def advance(
             for v in vs:
                 v.t_s = round((v.t_s + dt) / dt) * dt  # stay exactly on the tick grid
                 _maybe_publish(v, cfg, on_due)
-    for v in vehicles:
+    for v in woken:
         if v.parked:
             _maybe_publish(v, cfg, on_due)
+        quiet = v.quiet_until_ns = _quiet_until_ns(v, cfg)
+        if quiet < next_due_ns:
+            next_due_ns = quiet
+    return next_due_ns

@@ -47,7 +47,7 @@ from protocol import (
     encode,
 )
 from protocol.plausible import PlausibilityTracker
-from uav_agent.engine import EngineConfig, EngineStats, advance
+from uav_agent.engine import QUIET_EARLY_NS, EngineConfig, EngineStats, advance
 from uav_agent.vehicle import Sample, Vehicle, neighbour_limits
 
 __all__ = ["AgentHost", "HostStats"]
@@ -187,26 +187,14 @@ class AgentHost:
                 self._drain(start)
                 # each state goes out as soon as its mission's tick computed it (not after every
                 # mission's), and to this host's readers of its key at once
-                advance(vehicles, now, start, self.cfg, self.stats.engine, partial(self._publish_state_of, now, start))
+                due_ns = advance(
+                    vehicles, now, start, self.cfg, self.stats.engine, partial(self._publish_state_of, now, start)
+                )
             busy = time.monotonic() - start
             self.stats.loop_iterations += 1
             self.stats.max_loop_busy_s = max(self.stats.max_loop_busy_s, busy)
-            self._wake.wait(self._sleep_s(vehicles))
+            self._wake.wait(_sleep_s(due_ns, time.time_ns()))
             self._wake.clear()
-
-    def _sleep_s(self, vehicles: list[Vehicle]) -> float:
-        """Wall seconds until just after the earliest next controller tick (bounded to [0, 50 ms]).
-
-        The wait ends :data:`WAKE_MARGIN_S` after the tick is due: a timed wait may return a little
-        early, and a loop pass that finds no tick due still walks every vehicle (measured with 1000
-        vehicles: 1.8 passes per tick without the margin)."""
-        now = time.time_ns()
-        best = 0.05
-        dt = self.cfg.control_dt_s
-        for v in vehicles:
-            due_ns = v.t0_ns + (v.t_s + dt) / v.time_scale * 1e9
-            best = min(best, (due_ns - now) * 1e-9)
-        return min(0.05, best + WAKE_MARGIN_S) if best > 0.0 else 0.0
 
     # -- subscriptions follow the assignment -----------------------------------------------
     def _sync_subscriptions(self, v: Vehicle) -> None:
@@ -434,6 +422,17 @@ class AgentHost:
 
     def _on_stats_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.snapshot()).encode(), encoding=ENCODING)
+
+
+def _sleep_s(due_ns: int, now_ns: int) -> float:
+    """Wall seconds from ``now_ns`` until just after ``due_ns``, the earliest thing due (what
+    :func:`~uav_agent.engine.advance` returned), bounded to [0, 50 ms].
+
+    The wait ends :data:`WAKE_MARGIN_S` after it is due: a timed wait may return a little early, and a
+    pass that finds nothing due is wasted (measured with 1000 vehicles: 1.8 passes per tick without
+    the margin)."""
+    best = (due_ns + QUIET_EARLY_NS - now_ns) * 1e-9
+    return min(0.05, best + WAKE_MARGIN_S) if best > 0.0 else 0.0
 
 
 def _ground_velocity(v: Vehicle) -> tuple[float, float]:

@@ -152,6 +152,9 @@ class Vehicle:
     """Count of state samples received per key (the local-information check)."""
     spec_start: tuple[float, float, float] | None = None
     """Initial state (x, y, heading) from a spec: where a parked vehicle starts its first mission."""
+    quiet_until_ns: int = 0
+    """Wall time (UNIX ns) before which the engine has nothing to do for this vehicle (its next tick or
+    publish, :func:`uav_agent.engine.advance`); 0, "look now", after any command or clock change."""
 
     def __post_init__(self) -> None:
         self.home_m = (self.x_m, self.y_m)
@@ -167,6 +170,7 @@ class Vehicle:
     def set_clock(self, t0_ns: int, time_scale: float, now_ns: int, dt_s: float) -> None:
         """Switch to a mission clock; the plant time snaps to the tick grid (no state jump)."""
         self.t0_ns, self.time_scale = t0_ns, time_scale
+        self.quiet_until_ns = 0
         t = self.mission_time(now_ns)
         self.t_s = math.floor(t / dt_s) * dt_s
         self.next_publish_t_s = self.t_s
@@ -174,6 +178,7 @@ class Vehicle:
     # -- commands ---------------------------------------------------------------------------
     def handle(self, cmd: Command, now_ns: int, *, dt_s: float) -> tuple[bool, str]:
         """Apply a command; returns (ok, reason). A refusal leaves the vehicle unchanged."""
+        self.quiet_until_ns = 0  # whatever it changes, the engine looks at this vehicle again at once
         if cmd.op != "assign" and cmd.mission_id is not None:
             mine = self.mission.mission_id if self.mission else None
             if cmd.mission_id != mine:

@@ -280,3 +280,65 @@ def test_neighbours_are_judged_on_the_clock_the_start_set() -> None:
     assert v.handle(_cmd("start", time_scale=50.0), 0, dt_s=0.05) == (True, "")
     after = v.mission.plausibility
     assert after.time_scale == 50.0 and judge(prev, new, after) is None
+
+
+def _mixed_host(phase_ns: int) -> list[Vehicle]:
+    """Two paper rings on clocks ``phase_ns`` apart (their ticks in phases of their own), a parked idle
+    vehicle and a loitering one: what one host flies."""
+    spec = load_preset("paper-4uav-ring")
+    vs = []
+    for k, t0_ns in enumerate((int(0.3e9), int(0.3e9) + phase_ns)):
+        for uid, cmd in plan_assignments(spec, mission_id=f"m{k}", t0_ns=t0_ns, time_scale=2.0, target_id="t"):
+            u = next(u for u in spec.uavs if u.id == uid)
+            v = Vehicle(f"{uid}-{k}", u.position_m[0] + 50.0, u.position_m[1], 0.3)
+            cmd = Command(**{**{f: getattr(cmd, f) for f in cmd.__struct_fields__}, "neighbour_ids": tuple(
+                f"{n}-{k}" for n in cmd.neighbour_ids)})  # fmt: skip
+            assert v.handle(cmd, 0, dt_s=CFG.control_dt_s) == (True, "")
+            assert v.handle(_cmd("start", "s"), 0, dt_s=CFG.control_dt_s) == (True, "")
+            vs.append(v)
+    parked = Vehicle("parked", 0.0, 0.0, 0.0, parked=True)
+    loiter = Vehicle("loiter", 900.0, 0.0, 1.0)
+    loiter.t0_ns, loiter.time_scale = int(0.01e9), 1.0
+    return [*vs, parked, loiter]
+
+
+def test_vehicles_with_nothing_due_are_skipped_without_changing_anything() -> None:
+    """The quiet skip (advance's docstring) against the same host stepped with it defeated (every
+    vehicle looked at in every call): identical states, publishes and counters, on irregular calls."""
+    skipping, looking = _mixed_host(int(0.021e9)), _mixed_host(int(0.021e9))
+    pubs: dict[str, list[tuple[str, float, float, float, int]]] = {"skip": [], "look": []}
+    stats = {"skip": EngineStats(), "look": EngineStats()}
+    rng = np.random.default_rng(7)
+    now_ns, woken = 0, []
+    for _ in range(400):
+        now_ns += int(rng.integers(1, 40)) * 1_000_000  # calls 1-39 ms apart, off every grid
+        for v in looking:
+            v.quiet_until_ns = 0
+        for name, vs in (("skip", skipping), ("look", looking)):
+            before = [v.quiet_until_ns for v in vs]
+            due = advance(
+                vs, now_ns, now_ns * 1e-9, CFG, stats[name],
+                lambda v, n=name: pubs[n].append((v.uav_id, v.t_s, v.x_m, v.heading_rad, v.seq)),
+            )  # fmt: skip
+            assert due == min(v.quiet_until_ns for v in vs) and due > now_ns
+            if name == "skip":
+                woken.append(sum(now_ns >= q for q in before))
+    for a, b in zip(skipping, looking, strict=True):
+        assert (a.t_s, a.x_m, a.y_m, a.heading_rad, a.airspeed_mps, a.mode) == (
+            b.t_s, b.x_m, b.y_m, b.heading_rad, b.airspeed_mps, b.mode,
+        )  # fmt: skip
+    assert pubs["skip"] == pubs["look"] and len(pubs["skip"]) > 400
+    assert stats["skip"] == stats["look"]
+    assert min(woken) < len(skipping)  # some calls did skip vehicles (else this proves nothing)
+
+
+def test_a_command_ends_the_quiet_and_the_due_time_is_the_next_tick() -> None:
+    v = Vehicle("u", 0.0, 0.0, 0.0)
+    v.t0_ns, v.time_scale = 0, 2.0
+    stats = EngineStats()
+    due = advance([v], int(0.1e9), 0.1, CFG, stats, lambda _: None)
+    # mission time 0.2 s after 0.1 s of wall time at scale 2; the next tick at 0.25 s is wall 125 ms
+    assert v.t_s == pytest.approx(0.2) and due == v.quiet_until_ns == int(0.125e9) - 1000
+    assert advance([v], int(0.12e9), 0.12, CFG, stats, lambda _: None) == due and v.t_s == pytest.approx(0.2)
+    assert v.handle(_cmd("return", "r"), int(0.12e9), dt_s=CFG.control_dt_s) == (True, "")
+    assert v.quiet_until_ns == 0  # looked at again in the very next call
