@@ -49,3 +49,8 @@ def control() -> ModuleType:
 @pytest.fixture(scope="module")
 def soak() -> ModuleType:
     return load_bench("soak")
+
+
+@pytest.fixture(scope="module")
+def agents() -> ModuleType:
+    return load_bench("agents")
