@@ -342,3 +342,14 @@ def test_a_command_ends_the_quiet_and_the_due_time_is_the_next_tick() -> None:
     assert advance([v], int(0.12e9), 0.12, CFG, stats, lambda _: None) == due and v.t_s == pytest.approx(0.2)
     assert v.handle(_cmd("return", "r"), int(0.12e9), dt_s=CFG.control_dt_s) == (True, "")
     assert v.quiet_until_ns == 0  # looked at again in the very next call
+
+
+def test_the_host_sleeps_until_just_after_the_earliest_due_time() -> None:
+    from uav_agent.engine import QUIET_EARLY_NS
+    from uav_agent.host import WAKE_MARGIN_S, _sleep_s
+
+    now = 10**18
+    due = now + 20_000_000 - QUIET_EARLY_NS  # what advance returns for a tick due in 20 ms
+    assert _sleep_s(due, now) == pytest.approx(0.020 + WAKE_MARGIN_S)
+    assert _sleep_s(now - 10 * QUIET_EARLY_NS, now) == 0.0  # overdue: at once
+    assert _sleep_s(now + 3600 * 10**9, now) == 0.05  # nothing due: look again (commands) in 50 ms
