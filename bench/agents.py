@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 import zenoh
+from calibrate import calibration  # bench/calibrate.py (this script's directory is on sys.path)
 
 from protocol import Command, CommandReply, Keys
 from protocol.command_client import AttemptFailed, CommandPolicy, deliver_all, zenoh_attempt
@@ -203,13 +204,17 @@ def main() -> None:
             mission_slices(n, args.missions)
         except ValueError as e:
             ap.error(str(e))
+    before = calibration()
     rows = [measure(n, args.window, args.max_parallel or None, args.missions) for n in sizes]
+    after = calibration()
     best = max((r["vehicles"] for r in rows if r["sustained"]), default=0)
     at100 = next((r for r in rows if r["vehicles"] == 100), None)
     print(
         json.dumps(
             {
                 "machine": {"cpus": os.cpu_count()},
+                "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "calibration": {"before": before, "after": after},  # the machine's speed around the runs
                 "rows": rows,
                 "max_sustained_vehicles_measured": best,
                 "latency_at_100_ms": at100["latency_ms"] if at100 else None,
