@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
+import msgspec
 import zenoh
 
 from protocol import (
@@ -119,6 +120,8 @@ class AgentHost:
         self.malformed = MalformedCounter(logger=log)
         self._links = {uid: _Links(self.keys.uav_state(uid)) for uid in self.vehicles}
         self._subs: dict[str, _Subscription] = {}
+        self._templates: dict[str, tuple[tuple[str, str | None, int | None, float], UavState]] = {}
+        """Per vehicle, the fields of its state that change only with its mode or mission (:meth:`state_of`)."""
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
@@ -330,30 +333,43 @@ class AgentHost:
 
     # -- state out --------------------------------------------------------------------------
     def state_of(self, v: Vehicle, now_ns: int) -> UavState:
-        """The UavState message of a vehicle (DESIGN §4); takes the vehicle's next seq."""
+        """The UavState message of a vehicle (DESIGN §4); takes the vehicle's next seq.
+
+        Built from a template per vehicle holding what changes only with its mode or mission
+        (``msgspec.structs.replace`` of the rest: 0.45 µs against 1.7 µs for the keyword
+        constructor, 2026-12-18), equal to the message built field by field."""
         vx, vy = _ground_velocity(v)
         v.seq += 1
-        return UavState(
-            uav_id=v.uav_id,
+        m = v.mission
+        key = (v.mode, m.mission_id if m else None, m.slot if m else None, v.altitude_m)
+        held = self._templates.get(v.uav_id)
+        if held is None or held[0] != key:
+            base = UavState(
+                uav_id=v.uav_id, seq=0, t_s=0.0, stamp_ns=0, x_m=0.0, y_m=0.0, z_m=key[3], heading_rad=0.0,
+                airspeed_mps=0.0, turn_rate_radps=0.0, vx_mps=0.0, vy_mps=0.0,
+                mode=key[0], mission_id=key[1], slot=key[2],  # type: ignore[arg-type]
+            )  # fmt: skip
+            self._templates[v.uav_id] = (key, base)
+        else:
+            base = held[1]
+        tracking = key[0] == "tracking"
+        return msgspec.structs.replace(
+            base,
             seq=v.seq - 1,
             t_s=v.t_s,
             stamp_ns=now_ns,
             x_m=v.x_m,
             y_m=v.y_m,
-            z_m=v.altitude_m,
             heading_rad=v.heading_rad,
             airspeed_mps=0.0 if v.parked else v.airspeed_mps,
             turn_rate_radps=0.0 if v.parked else v.turn_rate_radps,
             vx_mps=vx,
             vy_mps=vy,
-            mode=v.mode,  # type: ignore[arg-type]
-            mission_id=v.mission.mission_id if v.mission else None,
-            slot=v.mission.slot if v.mission else None,
             degraded=v.degraded,
             estimate_x_mps=v.estimate_mps[0],
             estimate_y_mps=v.estimate_mps[1],
-            range_m=v.range_m if v.mode == "tracking" else None,
-            bearing_rad=v.bearing_rad if v.mode == "tracking" else None,
+            range_m=v.range_m if tracking else None,
+            bearing_rad=v.bearing_rad if tracking else None,
         )
 
     def _publish_state_of(self, now_ns: int, mono_s: float, v: Vehicle) -> None:
