@@ -120,8 +120,6 @@ class AgentHost:
         self.malformed = MalformedCounter(logger=log)
         self._links = {uid: _Links(self.keys.uav_state(uid)) for uid in self.vehicles}
         self._subs: dict[str, _Subscription] = {}
-        self._templates: dict[str, tuple[tuple[str, str | None, int | None, float], UavState]] = {}
-        """Per vehicle, the fields of its state that change only with its mode or mission (:meth:`state_of`)."""
         self._commands: deque[tuple[str, Any, Command]] = deque()
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by a command or stop(): the loop answers without waiting a tick
@@ -335,21 +333,22 @@ class AgentHost:
     def state_of(self, v: Vehicle, now_ns: int) -> UavState:
         """The UavState message of a vehicle (DESIGN §4); takes the vehicle's next seq.
 
-        Built from a template per vehicle holding what changes only with its mode or mission
-        (``msgspec.structs.replace`` of the rest: 0.45 µs against 1.7 µs for the keyword
-        constructor, 2026-12-18), equal to the message built field by field."""
+        Built from the vehicle's template holding what changes only with its mode or mission
+        (:attr:`~uav_agent.vehicle.Vehicle.state_template`; ``msgspec.structs.replace`` of the
+        rest: 0.45 µs against 1.7 µs for the keyword constructor, 2026-12-18), equal to the message
+        built field by field. Reads only the vehicle."""
         vx, vy = _ground_velocity(v)
         v.seq += 1
         m = v.mission
         key = (v.mode, m.mission_id if m else None, m.slot if m else None, v.altitude_m)
-        held = self._templates.get(v.uav_id)
+        held = v.state_template
         if held is None or held[0] != key:
             base = UavState(
                 uav_id=v.uav_id, seq=0, t_s=0.0, stamp_ns=0, x_m=0.0, y_m=0.0, z_m=key[3], heading_rad=0.0,
                 airspeed_mps=0.0, turn_rate_radps=0.0, vx_mps=0.0, vy_mps=0.0,
                 mode=key[0], mission_id=key[1], slot=key[2],  # type: ignore[arg-type]
             )  # fmt: skip
-            self._templates[v.uav_id] = (key, base)
+            v.state_template = (key, base)
         else:
             base = held[1]
         tracking = key[0] == "tracking"

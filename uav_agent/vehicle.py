@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 from protocol.control import ControlParams
-from protocol.messages import Command
+from protocol.messages import Command, UavState
 from protocol.mission import MissionSpec
 from protocol.plausible import FLEET_LIMITS, PlausibilityLimits, limits_for
 from sim_core.closed_loop import LoopParams, loop_params
@@ -152,6 +152,11 @@ class Vehicle:
     """Count of state samples received per key (the local-information check)."""
     spec_start: tuple[float, float, float] | None = None
     """Initial state (x, y, heading) from a spec: where a parked vehicle starts its first mission."""
+    state_template: tuple[tuple[str, str | None, int | None, float], UavState] | None = field(
+        default=None, repr=False, compare=False
+    )
+    """The host's state message of this vehicle for its (mode, mission id, slot, altitude), the key
+    first: :meth:`uav_agent.host.AgentHost.state_of` replaces the fields that change every publish."""
     quiet_until_ns: int = 0
     """Wall time (UNIX ns) before which the engine has nothing to do for this vehicle (its next tick or
     publish, :func:`uav_agent.engine.advance`); 0, "look now", after any command or clock change."""
