@@ -5,7 +5,7 @@
 #   docker run --rm skyring:0.1.0 --version
 #
 # Stages: `console` builds the operator console (web/, npm ci + vite build); `wheels` builds the wheel of this checkout and of every dependency (a full Python
-# image, with a compiler for any dependency without a binary wheel); `install` installs them into
+# image, with the compiler for protocol/_judge.c and any dependency without a binary wheel); `install` installs them into
 # a virtual environment from those wheels alone; `runtime` is a slim image with that environment,
 # no compiler and no wheels, run as an unprivileged user. tests/deploy/test_compose.py checks it.
 
@@ -23,7 +23,7 @@ RUN npm run build
 FROM python:3.11-bookworm AS wheels
 ARG ZENOH_VERSION
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY sim_core sim_core
 COPY protocol protocol
 COPY uav_agent uav_agent

@@ -4,9 +4,10 @@ follows, timed in the same run. Prints one JSON object.
 The station and its storage worker pass every received ``UavState`` through
 :class:`server.ingest.states.StateGate` (``admit``) after decoding it. This times both on the same
 stream: ``--uavs`` UAVs flying a 300 m circle at 20 m/s, 10 Hz, in relay-sized batches of one
-sample of every UAV, encoded once beforehand. Rounds alternate decode and gate (``--rounds``, each
-``--batches`` batches), so a change of the machine's speed hits both alike; it reports the median
-and worst round of each, in microseconds per state, the gate's cost as a share of the decode, and
+sample of every UAV, encoded once beforehand. Rounds alternate decode, the gate and the gate on its
+Python path (as where ``protocol/_judge.c`` was not built; a gate of its own on the same states)
+(``--rounds``, each ``--batches`` batches), so a change of the machine's speed hits all alike; it
+reports the median and worst round of each, in microseconds per state, the gate's cost as a share of the decode, and
 the share of the whole station's per-state CPU (``--station-us-per-state``: the station plus
 storage worker measured with bench/pipeline.py; 85 us at 10 k/s in issue 16's measurement) that
 the gate adds, against issue 15's budget of 5 %. Every state is plausible (none quarantined): the
@@ -26,7 +27,7 @@ from datetime import UTC, datetime
 
 from calibrate import calibration  # bench/calibrate.py (this script's directory is on sys.path)
 
-from protocol import UavState, decode, encode
+from protocol import UavState, decode, encode, plausible
 from server.ingest.states import StateGate
 
 T0_NS = 1_797_000_000_000_000_000
@@ -66,9 +67,13 @@ def main(argv: list[str] | None = None) -> int:
     # the gate's clock: receipt times 0.1 s apart, as the stream's own
     clock_s = [0.0]
     gate = StateGate(clock=lambda: clock_s[0])
+    gate_py = StateGate(clock=lambda: clock_s[0])  # the same judge on its Python path (no extension)
+    compiled = plausible._usual
     gate.admit(decoded[0])  # every UAV's first state: its baseline
+    gate_py.admit(decoded[0])
     decode_us: list[float] = []
     gate_us: list[float] = []
+    python_us: list[float] = []
     admitted = 0
     n = args.uavs * args.batches
     for r in range(args.rounds):
@@ -83,15 +88,30 @@ def main(argv: list[str] | None = None) -> int:
             clock_s[0] = 0.1 * k
             admitted += len(gate.admit(decoded[k]))
         gate_us.append((time.perf_counter() - t) / n * 1e6)
-    if admitted != total * args.uavs:
-        raise RuntimeError(f"the gate quarantined {total * args.uavs - admitted} plausible states: {gate.counts()}")
+        plausible._usual = None
+        try:
+            t = time.perf_counter()
+            for k in ks:
+                clock_s[0] = 0.1 * k
+                admitted += len(gate_py.admit(decoded[k]))
+            python_us.append((time.perf_counter() - t) / n * 1e6)
+        finally:
+            plausible._usual = compiled
+    if admitted != 2 * total * args.uavs:
+        lost = 2 * total * args.uavs - admitted
+        raise RuntimeError(f"the gates quarantined {lost} plausible states: {gate.counts()}, {gate_py.counts()}")
     med_gate, worst_gate = statistics.median(gate_us), max(gate_us)
     out = {
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "uavs": args.uavs,
         "states_timed": total * args.uavs,
         "decode_us_per_state": {"median": round(statistics.median(decode_us), 3), "worst": round(max(decode_us), 3)},
+        "judge_compiled": plausible.JUDGE_COMPILED,
         "gate_us_per_state": {"median": round(med_gate, 3), "worst": round(worst_gate, 3)},
+        "gate_python_path_us_per_state": {
+            "median": round(statistics.median(python_us), 3),
+            "worst": round(max(python_us), 3),
+        },
         "gate_over_decode": {
             "median": round(statistics.median(g / d for g, d in zip(gate_us, decode_us, strict=True)), 3),
             "worst": round(max(g / d for g, d in zip(gate_us, decode_us, strict=True)), 3),

@@ -50,6 +50,7 @@ from protocol.messages import UavState
 
 __all__ = [
     "FLEET_LIMITS",
+    "JUDGE_COMPILED",
     "KINDS",
     "Fix",
     "ImplausibleKind",
@@ -319,10 +320,23 @@ class PlausibilityTracker:
         """:meth:`check_state` of each of ``states`` received together at ``received_s``, with the limits
         of its mission (``default`` for a mission not in ``limits``): the index and kind of each rejected
         one, in order (empty when all are accepted). The usual case — a known UAV with no candidate
-        track, a newer state on its baseline's clock, plausibly following it — is judged here at once,
-        with no call (0.5 of 2.3 us per state saved, 2026-12-18); any other goes the whole way."""
+        track, a newer state on its baseline's clock, plausibly following it — is judged at once: compiled
+        (``protocol/_judge.c``, the same expressions; :data:`JUDGE_COMPILED`) when ``states`` is a list or
+        tuple and ``limits`` a dict, else inline below (docs/plausibility.md "Cost"); any other state goes
+        the whole way (:meth:`check_state`), in arrival order."""
         tracks = self._tracks
         rejected: list[tuple[int, ImplausibleKind]] = []
+        if _usual is not None and type(limits) is dict and type(states) in (list, tuple):
+            # the usual case compiled (protocol/_judge.c): it takes states in order up to the first one
+            # that is not, which goes the whole way here; then on from the next
+            size, i = len(states), 0
+            while (i := _usual(states, i, received_s, tracks, limits, default)) < size:
+                n = states[i]
+                kind = self.check_state(n.uav_id, n, received_s, limits.get(n.mission_id, default))
+                if kind is not None:
+                    rejected.append((i, kind))
+                i += 1
+            return rejected
         lim_get, tr_get, pi, tau = limits.get, tracks.get, math.pi, _TAU
         for i, n in enumerate(states):
             lim = lim_get(n.mission_id, default)
@@ -391,3 +405,31 @@ class PlausibilityTracker:
 
     def __len__(self) -> int:
         return len(self._tracks)
+
+
+def _compiled_usual() -> _Usual | None:
+    """The compiled usual case (``protocol/_judge.c``, built by setup.py), None where it was not built."""
+    try:
+        from protocol import _judge
+    except ImportError:
+        return None
+    _judge.setup(UavState, _Track)
+    return _judge.usual
+
+
+class _Usual(Protocol):
+    def __call__(
+        self,
+        states: Sequence[UavState],
+        start: int,
+        received_s: float,
+        tracks: dict[str, _Track],
+        limits: Mapping[str | None, PlausibilityLimits],
+        default: PlausibilityLimits,
+        /,
+    ) -> int: ...
+
+
+_usual: _Usual | None = _compiled_usual()
+JUDGE_COMPILED: Final[bool] = _usual is not None
+"""Whether :meth:`PlausibilityTracker.check_many` takes the usual case compiled (else in Python, ~3x the cost)."""

@@ -47,7 +47,7 @@ from protocol import (
     decode,
     encode,
 )
-from protocol.plausible import PlausibilityTracker
+from protocol.plausible import PlausibilityLimits, PlausibilityTracker
 from uav_agent.engine import QUIET_EARLY_NS, EngineConfig, EngineStats, advance
 from uav_agent.vehicle import Sample, Vehicle, neighbour_limits
 
@@ -60,6 +60,9 @@ WAKE_MARGIN_S = 0.0005
 """How long after a tick is due the loop wakes for it (wall s)."""
 REPLY_MEMORY = 64
 """Replies remembered per vehicle, so a retried command_id is answered without acting twice."""
+
+_BY_MISSION_NONE: dict[str | None, PlausibilityLimits] = {}
+"""Per-mission limits for a neighbour's state: none, the readers' own limits decide (``neighbour_limits``)."""
 
 
 @dataclass
@@ -252,7 +255,8 @@ class AgentHost:
             u = decode(data, UavState)
             if u.uav_id != who:
                 raise DecodeError(f"uav_id {u.uav_id!r} does not match its key")
-            if self.plausible.check_state(who, u, mono_s, neighbour_limits(readers)) is not None:
+            # one state as a batch: the judge's usual case runs compiled there (protocol.plausible)
+            if self.plausible.check_many((u,), mono_s, _BY_MISSION_NONE, neighbour_limits(readers)):
                 return None
             self.latency_ns.append(time.time_ns() - u.stamp_ns)
             return Sample(u.x_m, u.y_m, u.vx_mps, u.vy_mps, u.t_s, u.seq, mono_s)
