@@ -276,6 +276,7 @@ class Station:
             ("worker", lambda: self.worker.stop()),
             ("ops", lambda: self.ops.close()),  # operations in flight fail at once: no caller hangs
             ("manager", lambda: self.manager.close()),
+            ("services", lambda: self.services.jobs.close()),  # the store writes handed over, written
             ("inbox", lambda: self.inbox.close()),
             ("_live_reg", lambda: self._live_reg.cancel()),
             ("bus", lambda: self.bus.close()),

@@ -15,16 +15,18 @@ version (recovered missions continue from the store's version, which is monotone
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 from sqlalchemy import Engine
 
-from server.formation.mission import Mission
+from protocol.mission import MissionSpec
+from server.formation.mission import Mission, MissionState
 from server.store import MissionRecord, MissionUavRecord, VersionConflict, repo, writes
 from sim_core.formation import SlotPlan
 
-__all__ = ["MissionPersister", "mission_from_records"]
+__all__ = ["MissionPersister", "MissionSnapshot", "mission_from_records"]
 
 log = logging.getLogger("skyring.server.persist")
 
@@ -37,43 +39,113 @@ class _Written:
     active: frozenset[str]
 
 
+@dataclass(frozen=True)
+class MissionSnapshot:
+    """What is written of a mission, taken on the manager thread (the :class:`Mission` is that thread's):
+    its row's fields and its plans in slot order with ``active``."""
+
+    id: str
+    state: MissionState
+    spec: MissionSpec
+    target_id: str
+    time_scale: float
+    t0_ns: int | None
+    rows: tuple[MissionUavRecord, ...]
+    signature: _Written
+
+
 class MissionPersister:
-    """Writes changed missions to the store and loads them back (module docstring)."""
+    """Writes changed missions to the store and loads them back (module docstring).
+
+    Thread-safe: :meth:`changed` runs on the manager thread, :meth:`write` and the other writes on the
+    station's store writer (:class:`server.services.store_writer.StoreWriter`); :meth:`sync` is both."""
 
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
+        self._lock = threading.Lock()
         self._store_versions: dict[str, int] = {}
         self._written: dict[str, _Written] = {}
 
     def create(self, m: Mission) -> MissionRecord:
         """Store a new draft mission (its id, spec, target and time scale)."""
+        return self.create_snapshot(self.snapshot(m))
+
+    def create_snapshot(self, snap: MissionSnapshot) -> MissionRecord:
+        """:meth:`create` of a mission's :meth:`snapshot` (on any thread)."""
         with writes(self.engine).begin() as conn:
-            rec = repo.create_mission(conn, m.spec, mission_id=m.id, target_id=m.target_id, time_scale=m.time_scale)
-        self._store_versions[m.id] = rec.version
-        self._written[m.id] = self._signature(m)
+            rec = repo.create_mission(
+                conn, snap.spec, mission_id=snap.id, target_id=snap.target_id, time_scale=snap.time_scale
+            )
+        with self._lock:
+            self._store_versions[snap.id] = rec.version
+            self._written[snap.id] = snap.signature
         return rec
 
     def delete(self, mission_id: str) -> None:
         """Delete a mission row (its telemetry and events stay)."""
         with writes(self.engine).begin() as conn:
             repo.delete_mission(conn, mission_id)
-        self._store_versions.pop(mission_id, None)
-        self._written.pop(mission_id, None)
+        with self._lock:
+            self._store_versions.pop(mission_id, None)
+            self._written.pop(mission_id, None)
 
     def sync(self, missions: Iterable[Mission]) -> list[str]:
-        """Write every mission that changed since its last write; the ids written."""
+        """Write every mission that changed since its last write, here and now; the ids written (a
+        failed write raises, and that mission is written again by the next call)."""
+        snaps = self.changed(missions)
+        for snap in snaps:
+            try:
+                self._write(snap)
+            except Exception:
+                self.forget_written(snap.id)
+                raise
+        return [s.id for s in snaps]
+
+    def changed(self, missions: Iterable[Mission]) -> list[MissionSnapshot]:
+        """A snapshot of every mission that changed since it was last handed over (manager thread);
+        each is taken as written: hand them to :meth:`write`, which forgets one that fails."""
         out = []
-        for m in missions:
-            sig = self._signature(m)
-            if self._written.get(m.id) == sig:
-                continue
-            self._write(m)
-            self._written[m.id] = sig
-            out.append(m.id)
+        with self._lock:
+            written = self._written
+            for m in missions:
+                sig = self._signature(m)
+                if written.get(m.id) == sig:
+                    continue
+                out.append(self.snapshot(m, sig))
+                written[m.id] = sig
         return out
 
-    def _write(self, m: Mission) -> None:
-        rows = [
+    def write(self, snaps: Iterable[MissionSnapshot]) -> list[str]:
+        """Write these snapshots in order (the store writer's thread); the ids written. One that fails is
+        logged and taken as not written, so the next :meth:`changed` hands it over again."""
+        out = []
+        for snap in snaps:
+            try:
+                self._write(snap)
+            except Exception:
+                log.exception("mission %s not written (written again at the next settle)", snap.id)
+                self.forget_written(snap.id)
+                continue
+            out.append(snap.id)
+        return out
+
+    def hand_over(self, m: Mission) -> MissionSnapshot:
+        """A snapshot of new mission ``m`` for :meth:`create_snapshot` (manager thread), taken as written
+        from now on: no :meth:`changed` hands it over while it is being created."""
+        snap = self.snapshot(m)
+        with self._lock:
+            self._written[m.id] = snap.signature
+        return snap
+
+    def forget_written(self, mission_id: str) -> None:
+        """Take ``mission_id`` as never written: :meth:`changed` hands it over again."""
+        with self._lock:
+            self._written.pop(mission_id, None)
+
+    def snapshot(self, m: Mission, signature: _Written | None = None) -> MissionSnapshot:
+        """What :meth:`write` stores of ``m`` (manager thread)."""
+        active = m.active
+        rows = tuple(
             MissionUavRecord(
                 uav_id=p.uav_id,
                 slot=p.slot,
@@ -81,12 +153,17 @@ class MissionPersister:
                 spacing_rad=p.spacing_rad,
                 gap_prev_rad=p.gap_prev_rad,
                 gap_next_rad=p.gap_next_rad,
-                active=p.uav_id in m.active,
+                active=p.uav_id in active,
             )
             for p in m.plans
-        ]
+        )
+        sig = signature if signature is not None else self._signature(m)
+        return MissionSnapshot(m.id, m.state, m.spec, m.target_id, m.time_scale, m.t0_ns, rows, sig)
+
+    def _write(self, m: MissionSnapshot) -> None:
         for attempt in (1, 2):
-            expected = self._store_versions.get(m.id)
+            with self._lock:
+                expected = self._store_versions.get(m.id)
             try:
                 with writes(self.engine).begin() as conn:
                     if expected is None:
@@ -105,12 +182,14 @@ class MissionPersister:
                         time_scale=m.time_scale,
                         spec=m.spec,
                     )
-                    repo.replace_mission_uavs(conn, m.id, rows)
-                self._store_versions[m.id] = rec.version
+                    repo.replace_mission_uavs(conn, m.id, list(m.rows))
+                with self._lock:
+                    self._store_versions[m.id] = rec.version
                 return
             except VersionConflict as e:
                 log.warning("mission %s changed in the store behind the manager (%s); writing again", m.id, e)
-                self._store_versions.pop(m.id, None)
+                with self._lock:
+                    self._store_versions.pop(m.id, None)
                 if attempt == 2:
                     raise
 

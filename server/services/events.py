@@ -22,6 +22,7 @@ Two JSON shapes, each one pydantic model, used by every route and by the hub:
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -134,8 +135,8 @@ class EventLog:
 
     ``engine``: the store. ``publish``: the hub's ``publish_events`` (None: stored only);
     ``publish_station``: the hub's ``publish_station_events`` (:func:`for_station` chooses).
-    :meth:`queue` and :meth:`flush` are called from the manager thread; :meth:`record` and the
-    reads from any thread.
+    :meth:`queue` and :meth:`take` are called from the manager thread, :meth:`store_taken` from the
+    store writer (:mod:`server.services.store_writer`); :meth:`record` and the reads from any thread.
     """
 
     def __init__(
@@ -152,6 +153,7 @@ class EventLog:
         self._publish = publish
         self._publish_station = publish_station
         self._max_pending = max_pending
+        self._lock = threading.Lock()
         self._pending: list[GcsEvent] = []
         self.dropped = 0
         """Manager events dropped because the store refused them for too long."""
@@ -163,25 +165,42 @@ class EventLog:
 
     def queue(self, ev: GcsEvent) -> None:
         """Queue a manager event; stored by the next :meth:`flush` (bounded: the oldest are dropped)."""
-        if len(self._pending) >= self._max_pending:
-            self._pending.pop(0)
-            self.dropped += 1
-        self._pending.append(ev)
+        with self._lock:
+            if len(self._pending) >= self._max_pending:
+                self._pending.pop(0)
+                self.dropped += 1
+            self._pending.append(ev)
 
     def flush(self) -> list[EventOut]:
         """Store the queued manager events in ONE transaction, then fan them out; the stored events.
 
         If the store fails they stay queued (bounded) for the next flush, and this returns []."""
-        if not self._pending:
+        return self.store_taken(self.take())
+
+    def take(self) -> list[GcsEvent]:
+        """The queued manager events, no longer queued (hand them to :meth:`store_taken`)."""
+        with self._lock:
+            batch, self._pending = self._pending, []
+        return batch
+
+    def store_taken(self, batch: list[GcsEvent]) -> list[EventOut]:
+        """Store events :meth:`take` returned, in ONE transaction, then fan them out (any thread: the
+        station's store writer); the stored events. If the store fails they go back to the front of the
+        queue (bounded: the oldest are dropped), for the next flush, and this returns []."""
+        if not batch:
             return []
-        batch = self._pending
         try:
-            stored = self._store([_row(ev) for ev in batch])
+            return self._store([_row(ev) for ev in batch])
         except Exception:
             log.exception("%d events not stored yet (retried at the next tick)", len(batch))
+            with self._lock:
+                merged = batch + self._pending
+                over = len(merged) - self._max_pending
+                if over > 0:
+                    del merged[:over]
+                    self.dropped += over
+                self._pending = merged
             return []
-        self._pending = []
-        return stored
 
     def record(
         self,

@@ -5,9 +5,11 @@ The formation manager and the fleet registry belong to one thread
 them: :meth:`~ManagerJobs.run` submits a function to that thread and awaits it from the event
 loop; after the function (whether it returned or raised) the missions it changed are written to
 the store (:class:`~server.formation.persist.MissionPersister`) and the events it emitted are
-stored and fanned out (:class:`~server.services.events.EventLog`), so that a read made after
-the answer sees them. The manager thread's tick calls :meth:`~ManagerJobs.settle` for the same
-after its own changes. Exceptions come back as service errors (:func:`server.services.errors.translated`).
+stored and fanned out (:class:`~server.services.events.EventLog`) — on the store writer's thread
+(:mod:`server.services.store_writer`), which the answer waits for, so that a read made after the
+answer sees them. The manager thread's tick calls :meth:`~ManagerJobs.settle` for the same after
+its own changes and goes on without waiting for the store. Exceptions come back as service errors
+(:func:`server.services.errors.translated`).
 
 Operations that command the fleet go through :meth:`~ManagerJobs.operate` instead: the operation
 (:data:`server.formation.ops.Op`) is handed to :attr:`ManagerJobs.ops` (an
@@ -27,9 +29,10 @@ from typing import Any, TypeVar
 
 from server.formation.manager import FormationManager
 from server.formation.ops import Op, OpRunner
-from server.formation.persist import MissionPersister
+from server.formation.persist import MissionPersister, MissionSnapshot
 from server.services.errors import translated
 from server.services.events import EventLog
+from server.services.store_writer import StoreWriter
 
 __all__ = ["ManagerJobs", "Submit"]
 
@@ -51,11 +54,14 @@ class ManagerJobs:
         self.manager = manager
         self.persister = persister
         self.events = events
-        self.ops = OpRunner(manager.sender, submit, after_step=self.settle)
+        self.writer = StoreWriter()
+        """Performs the store writes :meth:`settle` hands over, in order (:mod:`server.services.store_writer`)."""
+        self.ops = OpRunner(manager.sender, submit, after_step=self._settle_step)
         """Runs the operations that command the fleet (:meth:`operate`; the fleet watch's re-plans)."""
 
     async def run(self, fn: Callable[[], T]) -> T:
-        """Run ``fn`` on the manager thread after the jobs before it, then :meth:`settle`; its result."""
+        """Run ``fn`` on the manager thread after the jobs before it, then :meth:`settle`; its result,
+        once what it changed is in the store."""
 
         def job() -> T:
             try:
@@ -64,29 +70,65 @@ class ManagerJobs:
                 self.settle()
 
         future: Future[T] = self._submit(job)
-        return await _as_service_error(asyncio.wrap_future(future))
+        try:
+            return await _as_service_error(asyncio.wrap_future(future))
+        finally:
+            await self.written()
 
     async def operate(self, key: str | None, make: Callable[[], Op[T]]) -> T:
         """Hand the operation ``make()`` (made on the manager thread) to :attr:`ops` under ``key`` (a
-        mission id; None: no order) and await its result; exceptions as service errors."""
+        mission id; None: no order) and await its result, once what it changed is in the store;
+        exceptions as service errors."""
         handed: Future[Future[T]] = self._submit(lambda: self.ops.run(key, make()))
         done = await _as_service_error(asyncio.wrap_future(handed))
-        return await _as_service_error(asyncio.wrap_future(done))
+        try:
+            return await _as_service_error(asyncio.wrap_future(done))
+        finally:
+            await self.written()
 
-    def settle(self) -> None:
-        """Persist the missions changed since the last call, then store the events queued (manager thread).
+    async def stored(self, write: Future[T]) -> T:
+        """The result of a write handed to :attr:`writer`, once done; its exception as a service error."""
+        return await _as_service_error(asyncio.wrap_future(write))
+
+    async def written(self) -> None:
+        """Wait until every store write handed over so far is done (a read after it sees them)."""
+        await asyncio.wrap_future(self.writer.barrier())
+
+    def close(self, timeout_s: float = 10.0) -> bool:
+        """Perform the store writes handed over, then stop the writer; False if still writing after ``timeout_s``."""
+        return self.writer.close(timeout_s)
+
+    def settle(self) -> Future[object] | None:
+        """Hand the store writer the missions changed since the last call, then the events queued (manager
+        thread; they are written on the writer's thread, in that order: the tick never waits for the
+        store); the write's future (None: nothing to write).
 
         A mission whose operation is between two steps (:meth:`OpRunner.midway
         <server.formation.ops.OpRunner.midway>`: a start waiting for its ``start`` acks) is written
         when the operation ends, as it was when an operation held the manager thread: each write of a
         large formation competes with the telemetry writes for the store. Failures are logged, not
-        raised: both are retried at the next call (the tick's)."""
+        raised: both are handed over again at the next call (the tick's)."""
+        snaps: list[MissionSnapshot] = []
         try:
             held = self.ops.midway()
-            self.persister.sync(m for m in self.manager.missions() if m.id not in held)
+            snaps = self.persister.changed(m for m in self.manager.missions() if m.id not in held)
         except Exception:
             log.exception("persisting missions failed (retried at the next tick)")
-        self.events.flush()
+        events = self.events.take()
+        if not snaps and not events:
+            return None
+        persister, log_ = self.persister, self.events
+
+        def write() -> None:
+            if snaps:
+                persister.write(snaps)
+            if events:
+                log_.store_taken(events)
+
+        return self.writer.submit(write)
+
+    def _settle_step(self) -> None:
+        self.settle()
 
 
 async def _as_service_error(awaitable: Awaitable[T]) -> T:

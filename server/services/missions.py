@@ -21,8 +21,10 @@ Use::
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
@@ -125,16 +127,19 @@ class MissionService:
         """A new draft mission for ``spec``, stored before it is managed (a store that refuses it leaves nothing)."""
         manager, persister = self.jobs.manager, self.jobs.persister
 
-        def job() -> str:
+        def job() -> tuple[str, Future[object]]:
             m = manager.create(spec, target_id=target_id)
-            try:
-                persister.create(m)
-            except Exception:
-                manager.forget(m.id)
-                raise
-            return m.id
+            # written by the store writer, after what was handed to it before; taken as written already,
+            # so that no settle hands over the mission while it is being created
+            return m.id, self.jobs.writer.submit(functools.partial(persister.create_snapshot, persister.hand_over(m)))
 
-        return self.get(await self.jobs.run(job))
+        mission_id, stored = await self.jobs.run(job)
+        try:
+            await self.jobs.stored(stored)
+        except BaseException:
+            await self.jobs.run(lambda: manager.forget(mission_id))
+            raise
+        return self.get(mission_id)
 
     async def start(self, mission_id: str, *, time_scale: float = 1.0, lead_s: float = 1.0) -> Operation:
         """Assign and start every UAV; t0 = now + ``lead_s``. :class:`StartFailed` (with the per-UAV
@@ -178,13 +183,14 @@ class MissionService:
         self.get(mission_id)
         manager, persister = self.jobs.manager, self.jobs.persister
 
-        def job() -> None:
+        def job() -> Future[object]:
             # stored but not managed (not loadable at recovery): the row goes all the same
             with contextlib.suppress(MissionNotFound):
                 manager.forget(mission_id)  # MissionStateError while running or assigned
-            persister.delete(mission_id)
+            return self.jobs.writer.submit(lambda: persister.delete(mission_id))  # after its writes handed over
 
-        await self.jobs.operate(mission_id, lambda: no_commands(job))  # after the mission's operations in flight
+        deleted = await self.jobs.operate(mission_id, lambda: no_commands(job))  # after its operations in flight
+        await self.jobs.stored(deleted)
 
     async def _operate(self, mission_id: str, op: Callable[[], Op[OperationResult]]) -> OperationResult:
         self.get(mission_id)  # MissionNotFound before queueing anything

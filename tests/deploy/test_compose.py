@@ -272,7 +272,9 @@ def test_the_image_gets_every_package_and_no_local_state() -> None:
     packages = {p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]}
     copied = set(re.findall(r"^COPY (?!--from)(\S+)", DOCKERFILE.read_text(), re.MULTILINE))
     copied |= {f for line in re.findall(r"^COPY (.+) \./$", DOCKERFILE.read_text(), re.MULTILINE) for f in line.split()}
-    build = {"pyproject.toml", project["project"]["readme"]} | ({"setup.py"} if (ROOT / "setup.py").is_file() else set())
+    build = {"pyproject.toml", project["project"]["readme"]}
+    if (ROOT / "setup.py").is_file():  # the compiled judge's build (protocol/_judge.c)
+        build.add("setup.py")
     assert packages | build <= copied, copied
     ignored = {line.strip() for line in (ROOT / ".dockerignore").read_text().splitlines()}
     assert {".env", ".git", ".venv"} <= ignored and not (copied & ignored)

@@ -254,19 +254,19 @@ def test_max_batches_must_be_positive(station: Station) -> None:
 
 
 class _Persister:
-    """Records the missions each sync was given (the logic under test is which ones)."""
+    """Records the missions each settle handed over (the logic under test is which ones)."""
 
     def __init__(self) -> None:
         self.synced: list[list[str]] = []
 
-    def sync(self, missions: Iterable[Mission]) -> list[str]:
+    def changed(self, missions: Iterable[Mission]) -> list[object]:
         self.synced.append([m.id for m in missions])
-        return self.synced[-1]
+        return []  # nothing for the store writer
 
 
 class _Events:
-    def flush(self) -> None:
-        pass
+    def take(self) -> list[object]:
+        return []
 
 
 def test_a_mission_between_two_steps_is_persisted_once_its_operation_ended(station: Station) -> None:
@@ -285,5 +285,6 @@ def test_a_mission_between_two_steps_is_persisted_once_its_operation_ended(stati
     assert persister.synced and all(ids == ["m2"] for ids in persister.synced)  # m1 held, m2 not
     s.bus.release()
     assert started.result(timeout=10).refusal is None
-    assert jobs.ops.midway() == set() and "m1" in persister.synced[-1]  # written before the answer
+    assert jobs.ops.midway() == set() and "m1" in persister.synced[-1]  # handed over before the answer
     jobs.ops.close()
+    jobs.close()

@@ -11,6 +11,8 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+import sqlite3
+import threading
 from collections.abc import Callable, Coroutine, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +29,7 @@ from server.fleet.commands import CommandPolicy
 from server.fleet.registry import FleetRegistry
 from server.formation.manager import FormationManager
 from server.formation.mission import Mission
-from server.formation.persist import MissionPersister
+from server.formation.persist import MissionPersister, MissionSnapshot
 from server.formation.worker import ManagerWorker
 from server.hub import messages as wm
 from server.services import Services, build_services
@@ -136,13 +138,17 @@ def test_create_stores_a_draft_that_reads_back(world: World) -> None:
 
 def test_a_create_the_store_refuses_leaves_no_managed_mission(world: World) -> None:
     class Refusing(MissionPersister):
-        def create(self, m: Mission) -> Any:
+        def create_snapshot(self, snap: MissionSnapshot) -> Any:  # on the store writer's thread
             raise RuntimeError("disk full")
 
     world.services.jobs.persister = Refusing(world.engine)
     with pytest.raises(RuntimeError, match="disk full"):
         run(world.services.missions.create(SPEC))
     assert world.manager.missions() == [] and world.services.missions.page() == []
+    # and no later settle writes it (it was taken as written while being created, then forgotten)
+    world.worker.submit(world.services.jobs.settle).result(5)
+    run(world.services.jobs.written())
+    assert world.services.missions.page() == []
 
 
 def test_a_bad_target_id_is_an_invalid_value(world: World) -> None:
@@ -367,3 +373,73 @@ def test_tokens_create_revoke_and_refuse(world: World) -> None:
         tokens.revoke("nope")
     with pytest.raises(se.LastAdminToken):
         tokens.revoke(admin.record.id)
+
+
+# -- the store writer: the manager thread never waits for the store (issue 16 target 2) -----
+
+
+class _BlockingLog(EventLog):
+    """Stores as EventLog does, once ``release`` is set (a store held by another writer)."""
+
+    def __init__(self, engine: Engine) -> None:
+        super().__init__(engine)
+        self.entered = threading.Event()
+        self.release = threading.Event()
+
+    def _store(self, events: Any) -> Any:
+        self.entered.set()
+        assert self.release.wait(30)
+        return super()._store(events)
+
+
+def test_a_settle_hands_the_write_over_and_the_manager_thread_goes_on(world: World) -> None:
+    blocking = _BlockingLog(world.engine)
+    jobs = world.services.jobs
+    jobs.events = blocking
+    m = world.manager.create(SPEC, "m-w")
+    world.manager.on_event = blocking.queue
+    world.worker.submit(lambda: world.manager.emit("mission.note", m, {"n": 1})).result(5)
+    write = world.worker.submit(jobs.settle).result(5)  # the tick's settle: returns with the write pending
+    assert write is not None and blocking.entered.wait(10) and not write.done()
+    assert world.worker.submit(lambda: "free").result(10) == "free"  # the manager thread is not held
+    answered = threading.Event()
+
+    def api_call() -> None:  # a job that changed something answers once its writes are in the store
+        run(jobs.run(lambda: world.manager.emit("mission.note", m, {"n": 2})))
+        answered.set()
+
+    caller = threading.Thread(target=api_call)
+    caller.start()
+    assert not answered.wait(0.5)  # its write is queued behind the held one
+    blocking.release.set()
+    caller.join(10)
+    assert answered.is_set() and write.done()
+    notes = [e.detail for e in world.services.events.of_mission("m-w", limit=10, offset=0)]
+    assert notes == [{"n": 1}, {"n": 2}]
+
+
+def test_a_store_locked_by_another_writer_holds_the_write_not_the_manager_thread(world: World, tmp_path: Path) -> None:
+    """A real SQLite file whose write lock another connection holds (as the storage worker's telemetry
+    commit does): the tick's settle returns, the manager thread answers another job, and the mission and
+    its events land once the lock is released."""
+    url = f"sqlite:///{tmp_path / 'services.db'}"
+    patient = make_engine(url, lock_timeout_s=60.0)
+    jobs = world.services.jobs
+    jobs.persister = MissionPersister(patient)
+    jobs.events.engine = patient
+    m = world.manager.create(SPEC, "m-locked")
+    world.worker.submit(lambda: world.manager.emit("mission.note", m, {})).result(5)
+    holder = sqlite3.connect(tmp_path / "services.db", timeout=1.0, isolation_level=None)
+    holder.execute("BEGIN IMMEDIATE")  # the write lock
+    try:
+        write = world.worker.submit(jobs.settle).result(10)
+        assert write is not None
+        assert world.worker.submit(lambda: "free").result(10) == "free"
+        assert not write.done() and world.services.missions.page() == []
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    write.result(30)
+    assert [v.record.id for v in world.services.missions.page()] == ["m-locked"]
+    assert _stored_types(world, "m-locked") == ["mission.note"]
+    patient.dispose()
