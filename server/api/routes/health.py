@@ -140,6 +140,25 @@ class StationCollector(Collector):
         for q, tick_s in st.worker.tick_quantiles().items():
             recent.add_metric([f"{q:g}"], tick_s)
         yield recent
+        writer = st.services.jobs.writer
+        yield GaugeMetricFamily(
+            "skyring_store_writes_pending",
+            "missions' and events' store writes handed over by the manager thread, not done yet",
+            value=float(writer.pending),
+        )
+        yield CounterMetricFamily(
+            "skyring_store_writes", "store writes done by the store writer", value=float(writer.writes)
+        )
+        yield CounterMetricFamily(
+            "skyring_store_write_errors",
+            "store writes that failed (retried at the next tick)",
+            value=float(writer.errors),
+        )
+        yield GaugeMetricFamily(
+            "skyring_store_write_max_seconds",
+            "longest store write (waiting for the store included)",
+            value=float(writer.max_write_s),
+        )
         yield GaugeMetricFamily(
             "skyring_operations_in_flight",
             "operations commanding the fleet not finished (waiting for answers or for their mission's turn)",

@@ -45,6 +45,9 @@ def test_the_collector_exposes_the_outage_counters_and_gauges() -> None:
         ingest=SimpleNamespace(health=lambda: IngestHealth("ok", True, None, None)),  # in-process storage
         worker=SimpleNamespace(ticks=0, max_tick_s=0.0, tick_quantiles=lambda: {0.5: 0.01, 0.99: 0.05, 1.0: 0.08}),
         ops=SimpleNamespace(busy=lambda: 2),
+        services=SimpleNamespace(
+            jobs=SimpleNamespace(writer=SimpleNamespace(pending=3, writes=40, errors=1, max_write_s=0.7))
+        ),
         gate=StateGate(),
         registry=SimpleNamespace(unknown_states=0),
         bus=SimpleNamespace(  # embedded router
@@ -58,6 +61,10 @@ def test_the_collector_exposes_the_outage_counters_and_gauges() -> None:
         "skyring_telemetry_outages_total 1.0",
         'skyring_manager_tick_recent_seconds{quantile="0.99"} 0.05',
         "skyring_operations_in_flight 2.0",
+        "skyring_store_writes_pending 3.0",
+        "skyring_store_writes_total 40.0",
+        "skyring_store_write_errors_total 1.0",
+        "skyring_store_write_max_seconds 0.7",
         "skyring_telemetry_commits_recovered_total 1.0",
         "skyring_telemetry_dropped_queue_full_total 3.0",
         "skyring_telemetry_dropped_write_failed_total 0.0",
