@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 from collections.abc import Awaitable, Callable
 from concurrent.futures import Future
 from typing import Any, TypeVar
 
+from protocol import GcsEvent
 from server.formation.manager import FormationManager
 from server.formation.ops import Op, OpRunner
 from server.formation.persist import MissionPersister, MissionSnapshot
@@ -56,6 +58,11 @@ class ManagerJobs:
         self.events = events
         self.writer = StoreWriter()
         """Performs the store writes :meth:`settle` hands over, in order (:mod:`server.services.store_writer`)."""
+        self._lock = threading.Lock()
+        self._pending_snaps: dict[str, MissionSnapshot] = {}
+        self._pending_events: list[GcsEvent] = []
+        self._queued: Future[object] | None = None
+        """The write of what is pending, submitted and not started (None: none)."""
         self.ops = OpRunner(manager.sender, submit, after_step=self._settle_step)
         """Runs the operations that command the fleet (:meth:`operate`; the fleet watch's re-plans)."""
 
@@ -101,7 +108,8 @@ class ManagerJobs:
     def settle(self) -> Future[object] | None:
         """Hand the store writer the missions changed since the last call, then the events queued (manager
         thread; they are written on the writer's thread, in that order: the tick never waits for the
-        store); the write's future (None: nothing to write).
+        store); the write's future (None: nothing to write). What several settles hand over while the
+        writer is busy is written together, the newest snapshot of each mission.
 
         A mission whose operation is between two steps (:meth:`OpRunner.midway
         <server.formation.ops.OpRunner.midway>`: a start waiting for its ``start`` acks) is written
@@ -117,15 +125,24 @@ class ManagerJobs:
         events = self.events.take()
         if not snaps and not events:
             return None
-        persister, log_ = self.persister, self.events
+        with self._lock:  # merged into the write queued and not started yet, if there is one
+            for snap in snaps:
+                self._pending_snaps[snap.id] = snap  # a newer snapshot of the same mission replaces it
+            self._pending_events.extend(events)
+            if self._queued is None:
+                self._queued = self.writer.submit(self._write_pending)
+            return self._queued
 
-        def write() -> None:
-            if snaps:
-                persister.write(snaps)
-            if events:
-                log_.store_taken(events)
-
-        return self.writer.submit(write)
+    def _write_pending(self) -> None:
+        """What the settles handed over since the last write, in one pass (the store writer's thread):
+        however slow the store, the writer's queue holds one such write, never one per tick."""
+        with self._lock:
+            snaps, events = list(self._pending_snaps.values()), self._pending_events
+            self._pending_snaps, self._pending_events, self._queued = {}, [], None
+        if snaps:
+            self.persister.write(snaps)
+        if events:
+            self.events.store_taken(events)
 
     def _settle_step(self) -> None:
         self.settle()

@@ -443,3 +443,28 @@ def test_a_store_locked_by_another_writer_holds_the_write_not_the_manager_thread
     assert [v.record.id for v in world.services.missions.page()] == ["m-locked"]
     assert _stored_types(world, "m-locked") == ["mission.note"]
     patient.dispose()
+
+
+def test_settles_while_the_store_is_held_are_written_together_in_order(world: World) -> None:
+    """However many ticks settle while a write waits for the store, the writer's queue holds one more
+    write, not one per tick (a slow store cannot grow a backlog), and every event lands in order."""
+    blocking = _BlockingLog(world.engine)
+    jobs = world.services.jobs
+    jobs.events = blocking
+    m = world.manager.create(SPEC, "m-c")
+    world.manager.on_event = blocking.queue
+
+    def tick(n: int) -> Any:
+        world.manager.emit("mission.note", m, {"n": n})
+        return jobs.settle()
+
+    first = world.worker.submit(lambda: tick(0)).result(5)
+    assert blocking.entered.wait(10)
+    writes_before = jobs.writer.writes
+    later = [world.worker.submit(lambda n=n: tick(n)).result(5) for n in range(1, 6)]
+    assert len({id(f) for f in later}) == 1 and later[0] is not first and jobs.writer.pending == 2
+    blocking.release.set()
+    later[0].result(10)
+    assert jobs.writer.writes - writes_before == 2  # the held write and ONE write of the five settles
+    notes = [e.detail["n"] for e in world.services.events.of_mission("m-c", limit=10, offset=0)]
+    assert notes == [0, 1, 2, 3, 4, 5]
