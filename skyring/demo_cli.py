@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from skyring.runtime import die_with_parent, fail, positive_float
+from skyring.runtime import die_with_parent, fail, on_shutdown, positive_float
 
 NOTABLE = ("mission.", "uav.lost", "uav.joined", "uav.removed", "alert.")
 """Event type prefixes the demo prints as they happen."""
@@ -319,11 +319,7 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="skyring-demo-") as tmp:
         demo = Demo(args, Path(tmp))
 
-        def stop(signum: int, frame: object) -> None:
-            demo.stop_requested.set()
-
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        on_shutdown(demo.stop_requested.set)  # never Event.set inside a handler (skyring.runtime)
         try:
             rc = demo.run()
         except RuntimeError as e:

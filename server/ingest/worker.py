@@ -45,12 +45,10 @@ import itertools
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 __all__ = ["main"]
@@ -107,6 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from server.ingest.relay import RelaySender
     from server.ingest.states import SeqCounter, StateGate, ingest_report, store, stored_seqs
     from server.store import TelemetryWriter, make_engine
+    from skyring.runtime import on_shutdown  # stdlib only: the signal plumbing of every long-running command
 
     try:
         if not (0.01 <= args.report_s <= 10):
@@ -180,11 +179,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    # not stop.set() in a handler: it deadlocked when the signal landed while the main thread held the
+    # event's lock inside stop.wait (seen: a worker orphaned for 47 min after its station's SIGTERM)
+    on_shutdown(stop.set)
 
     def watch_parent() -> None:  # stdin closes when the parent dies: do not outlive it
         # the missions' limits, a line each time they change. Read from the descriptor, not through

@@ -377,3 +377,35 @@ def test_the_worker_judges_with_the_missions_limits_it_is_told_and_relays_only_w
     finally:
         peer.close()  # type: ignore[no-untyped-call]
         storage.stop()
+
+
+@pytest.mark.parametrize("run", range(3))
+def test_a_worker_stopped_by_sigterm_and_stdin_together_ends_cleanly(
+    setup: tuple[str, str, zenoh.Session], run: int
+) -> None:
+    """A station's stop: stdin closes and SIGTERM comes at the same moment, while the main thread waits
+    between two reports (every 10 ms here): the worker ends by itself, status 0. Its handler used to call
+    ``Event.set`` itself, which deadlocks when the signal lands while the main thread holds the event's
+    lock inside ``stop.wait`` (a worker seen orphaned for 47 min after a bench's stop: main thread and
+    parent watch both waiting for that lock); it now only wakes a thread (``skyring.runtime.on_shutdown``).
+    The race is too narrow to hit on purpose: this guards the clean stop, the unit tests of
+    ``on_shutdown`` the mechanism."""
+    endpoint, url, _ = setup
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.ingest.worker", "--database-url", url, "--connect", endpoint,
+         "--report-s", "0.01"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stdin is not None
+    assert b'"ready": true' in proc.stdout.readline()
+    reader = subprocess.Popen(["cat"], stdin=proc.stdout, stdout=subprocess.DEVNULL)  # keep its reports flowing
+    try:
+        time.sleep(0.2 + 0.013 * run)
+        proc.stdin.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        reader.wait(timeout=10)
