@@ -22,6 +22,7 @@ run one after the other, in the order asked.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import threading
 from collections.abc import Awaitable, Callable
@@ -129,20 +130,29 @@ class ManagerJobs:
             for snap in snaps:
                 self._pending_snaps[snap.id] = snap  # a newer snapshot of the same mission replaces it
             self._pending_events.extend(events)
-            if self._queued is None:
-                self._queued = self.writer.submit(self._write_pending)
-            return self._queued
+            if self._queued is not None:
+                return self._queued
+            done: Future[object] = Future()
+            self._queued = done
+        # submitted outside the lock: a closed writer runs the write here and now, and it takes the lock
+        self.writer.submit(functools.partial(self._write_pending, done))
+        return done
 
-    def _write_pending(self) -> None:
-        """What the settles handed over since the last write, in one pass (the store writer's thread):
-        however slow the store, the writer's queue holds one such write, never one per tick."""
+    def _write_pending(self, done: Future[object]) -> None:
+        """What the settles handed over since the last write, in one pass (the store writer's thread),
+        then ``done``: however slow the store, the writer's queue holds one such write, never one per tick."""
         with self._lock:
             snaps, events = list(self._pending_snaps.values()), self._pending_events
             self._pending_snaps, self._pending_events, self._queued = {}, [], None
-        if snaps:
-            self.persister.write(snaps)
-        if events:
-            self.events.store_taken(events)
+        try:
+            if snaps:
+                self.persister.write(snaps)
+            if events:
+                self.events.store_taken(events)
+        except BaseException as e:
+            done.set_exception(e)
+            raise
+        done.set_result(None)
 
     def _settle_step(self) -> None:
         self.settle()

@@ -468,3 +468,17 @@ def test_settles_while_the_store_is_held_are_written_together_in_order(world: Wo
     assert jobs.writer.writes - writes_before == 2  # the held write and ONE write of the five settles
     notes = [e.detail["n"] for e in world.services.events.of_mission("m-c", limit=10, offset=0)]
     assert notes == [0, 1, 2, 3, 4, 5]
+
+
+def test_after_the_writer_closed_a_settle_writes_at_once(world: World) -> None:
+    """A stopping station's last settles: the writer is closed, so each write runs on the manager
+    thread there and then (no deadlock on the settle's own lock), and none is lost."""
+    jobs = world.services.jobs
+    m = world.manager.create(SPEC, "m-late")
+    assert jobs.close()
+    for n in range(3):
+        world.worker.submit(lambda n=n: world.manager.emit("mission.note", m, {"n": n})).result(5)
+        write = world.worker.submit(jobs.settle).result(10)
+        assert write is not None and write.done()
+    assert [e.detail["n"] for e in world.services.events.of_mission("m-late", limit=10, offset=0)] == [0, 1, 2]
+    assert [v.record.id for v in world.services.missions.page()] == ["m-late"]
