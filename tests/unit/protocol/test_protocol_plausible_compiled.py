@@ -5,6 +5,7 @@ the same tracks (baseline object, receipt time, lead, candidate), the counters e
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator
 
 import pytest
@@ -18,9 +19,16 @@ from protocol.plausible import FLEET_LIMITS, Fix, PlausibilityLimits, Plausibili
 STAMP0 = 1_700_000_000_000_000_000
 
 
+pytestmark = pytest.mark.skipif(
+    not plausible.JUDGE_COMPILED and os.environ.get("SKYRING_REQUIRE_COMPILED") != "1",
+    reason="protocol/_judge.c was not built (no C compiler?): `pip install -e .` builds it; "
+    "SKYRING_REQUIRE_COMPILED=1 (as in CI) makes these fail instead",
+)
+
+
 def test_the_compiled_judge_is_built() -> None:
     """setup.py builds it wherever a C compiler is (make install, the image's wheel stage): without it the
-    gate costs ~3x as much per state (docs/plausibility.md "Cost"). Rebuild: pip install -e ."""
+    gate costs 7-20x as much per state (docs/plausibility.md "Cost"). Rebuild: pip install -e ."""
     assert plausible.JUDGE_COMPILED, "protocol/_judge.c was not built: run `pip install -e .` with a C compiler"
 
 
