@@ -19,8 +19,8 @@
  * both paths take exactly the same states: tests/unit/protocol/test_protocol_plausible_compiled.py
  * checks that on random streams.
  *
- * setup(state_type, track_type) is called once by plausible.py; it finds the slot offsets of the
- * fields read and written (member descriptors of object type) and refuses types it cannot read.
+ * setup(state_type, track_type, limits_type) is called once by plausible.py; it finds the slot offsets
+ * of the fields read and written (member descriptors of object type) and refuses types it cannot read.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -29,6 +29,7 @@
 
 static PyTypeObject *state_type = NULL;
 static PyTypeObject *track_type = NULL;
+static PyTypeObject *limits_type = NULL;
 
 /* slot offsets, in bytes */
 static Py_ssize_t o_uav_id, o_mission_id, o_mode, o_seq, o_stamp_ns, o_t_s, o_x_m, o_y_m, o_heading_rad;
@@ -61,8 +62,11 @@ static int offset_of(PyTypeObject *type, const char *name, Py_ssize_t *out)
 
 static PyObject *setup(PyObject *self, PyObject *args)
 {
-    PyTypeObject *st, *tt;
-    if (!PyArg_ParseTuple(args, "O!O!", &PyType_Type, &st, &PyType_Type, &tt))
+    PyTypeObject *st, *tt, *lt;
+    if (!PyArg_ParseTuple(args, "O!O!O!", &PyType_Type, &st, &PyType_Type, &tt, &PyType_Type, &lt))
+        return NULL;
+    Py_ssize_t o_bounds;
+    if (offset_of(lt, "bounds", &o_bounds))
         return NULL;
     if (offset_of(st, "uav_id", &o_uav_id) || offset_of(st, "mission_id", &o_mission_id) ||
         offset_of(st, "mode", &o_mode) || offset_of(st, "seq", &o_seq) || offset_of(st, "stamp_ns", &o_stamp_ns) ||
@@ -73,6 +77,7 @@ static PyObject *setup(PyObject *self, PyObject *args)
         return NULL;
     Py_XSETREF(state_type, (PyTypeObject *)Py_NewRef(st));
     Py_XSETREF(track_type, (PyTypeObject *)Py_NewRef(tt));
+    Py_XSETREF(limits_type, (PyTypeObject *)Py_NewRef(lt));
     Py_RETURN_NONE;
 }
 
@@ -131,9 +136,12 @@ typedef struct {
     double stamp_jump_s, scale, time_jump_s, reach_mps, slack_m, turn_radps, turn_slack_rad;
 } Bounds;
 
-/* the bounds tuple of a limits object (plausible._Bounds); 0 when it cannot be read as doubles */
+/* the bounds tuple of a limits object (plausible._Bounds); 0 when it cannot be read as doubles, or the
+ * object is not exactly the limits type (its attribute lookup could run Python code) */
 static int read_bounds(PyObject *limits, Bounds *b)
 {
+    if (Py_TYPE(limits) != limits_type)
+        return 0;
     PyObject *t = PyObject_GetAttr(limits, s_bounds);
     if (t == NULL) {
         PyErr_Clear();
@@ -297,7 +305,7 @@ static PyObject *usual(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 }
 
 static PyMethodDef methods[] = {
-    {"setup", setup, METH_VARARGS, "setup(state_type, track_type): find the slots read and written."},
+    {"setup", setup, METH_VARARGS, "setup(state_type, track_type, limits_type): find the slots read and written."},
     {"usual", (PyCFunction)(void (*)(void))usual, METH_FASTCALL,
      "usual(states, start, received_s, tracks, limits, default) -> index of the first state not taken."},
     {NULL, NULL, 0, NULL},

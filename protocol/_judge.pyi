@@ -3,7 +3,7 @@
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-def setup(state_type: type, track_type: type, /) -> None: ...
+def setup(state_type: type, track_type: type, limits_type: type, /) -> None: ...
 def usual(
     states: Sequence[Any],
     start: int,

@@ -413,7 +413,7 @@ def _compiled_usual() -> _Usual | None:
         from protocol import _judge
     except ImportError:
         return None
-    _judge.setup(UavState, _Track)
+    _judge.setup(UavState, _Track, PlausibilityLimits)
     return _judge.usual
 
 

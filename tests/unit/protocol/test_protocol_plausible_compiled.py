@@ -180,7 +180,8 @@ def test_the_usual_case_is_taken_compiled_and_a_liar_is_still_refused() -> None:
 
 
 def test_a_fix_baseline_or_a_str_subclass_goes_the_whole_way() -> None:
-    """What the compiled path does not read (a Fix baseline, a str subclass as mission id) is handed over."""
+    """What the compiled path does not read (a Fix baseline, a str subclass as mission id, limits of
+    another type) is handed over."""
 
     class Sneaky(str):
         def __eq__(self, other: object) -> bool:  # Python code the compiled path must never run
@@ -196,6 +197,14 @@ def test_a_fix_baseline_or_a_str_subclass_goes_the_whole_way() -> None:
     assert t.check_many([s], 0.1, LIMITS, FLEET_LIMITS) == []  # accepted the whole way
     s2 = state("u1", 3, 0.2, STAMP0 + 200_000_000, 4.0, 0.0, 0.0, Sneaky("m1"))
     assert plausible._usual([s2], 0, 0.2, t._tracks, {}, FLEET_LIMITS) == 0
+
+    class OtherLimits(PlausibilityLimits):  # its attributes could be Python code: not read in C
+        pass
+
+    s3 = state("u1", 3, 0.2, STAMP0 + 200_000_000, 4.0, 0.0, 0.0, "m1")
+    other = OtherLimits(speed_max_mps=25.0, turn_rate_max_radps=0.5)
+    assert plausible._usual([s3], 0, 0.2, t._tracks, {"m1": other}, FLEET_LIMITS) == 0
+    assert plausible._usual([s3], 0, 0.2, t._tracks, {"m1": LIMITS["m1"]}, FLEET_LIMITS) == 1  # taken
 
 
 @pytest.mark.usefixtures("python_path")
