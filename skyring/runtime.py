@@ -5,44 +5,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import os
 import signal
 import sys
-import threading
-from collections.abc import Callable
-from types import FrameType
+
+from protocol.shutdown import on_shutdown  # re-exported: every command's signal plumbing
 
 __all__ = ["die_with_parent", "fail", "on_shutdown", "positive_float", "vec2"]
-
-
-def on_shutdown(stop: Callable[[], None]) -> None:
-    """Call ``stop`` on SIGINT or SIGTERM (clean shutdown, no traceback), on a thread of its own.
-
-    The handler itself only writes a byte to a pipe (no lock taken): Python runs a handler in the
-    main thread between two bytecodes, and a ``stop`` such as ``Event.set`` called there deadlocks
-    when the signal lands while the main thread holds that event's lock inside ``Event.wait``
-    (seen: a ``skyring router`` that never ended on SIGTERM). A daemon thread reads the pipe and
-    calls ``stop``, once per signal."""
-    read_fd, write_fd = os.pipe()
-    os.set_blocking(write_fd, False)
-
-    def waiter() -> None:
-        while True:
-            try:
-                if not os.read(read_fd, 1):
-                    return
-            except OSError:
-                return
-            stop()
-
-    threading.Thread(target=waiter, name="skyring-shutdown", daemon=True).start()
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        with contextlib.suppress(OSError):  # a full pipe: a stop is pending already
-            os.write(write_fd, b"\0")
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
 
 
 def vec2(text: str) -> tuple[float, float]:

@@ -99,13 +99,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     import zenoh
 
     from protocol import Keys, MalformedCounter
+    from protocol.shutdown import on_shutdown
     from protocol.zenoh_config import auth_opted_out, build_config
     from server.bus.zenoh_bus import decode_state_sample
     from server.ingest.gate_link import MAX_NOTES, parse_limits_line
     from server.ingest.relay import RelaySender
     from server.ingest.states import SeqCounter, StateGate, ingest_report, store, stored_seqs
     from server.store import TelemetryWriter, make_engine
-    from skyring.runtime import on_shutdown  # stdlib only: the signal plumbing of every long-running command
 
     try:
         if not (0.01 <= args.report_s <= 10):

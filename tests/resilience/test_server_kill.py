@@ -131,6 +131,10 @@ def _committed_now(db_path: Path) -> tuple[int, int]:
     return int(top), -1 if newest is None else int(newest[0])
 
 
+STILL_S = 0.05
+"""How long uncommitted WAL frames must stay put, the worker frozen, to be taken as its transaction."""
+
+
 def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: LoadProcess) -> Kill:
     """SIGSTOP the worker as the WAL changes until one stop finds a transaction being written while the
     writer keeps up (lag at most :data:`KEEP_UP_TICKS`), at most :data:`CATCH_S`; then SIGKILL it and
@@ -150,6 +154,11 @@ def _kill_mid_commit(server_pid: int, worker_pid: int, db_path: Path, load: Load
             os.kill(worker_pid, signal.SIGSTOP)
             stops += 1
             frames = tail.uncommitted()
+            if frames > 0:
+                # the station writes to the same file (missions, events) and is not stopped: frames still
+                # uncommitted a moment later are the frozen worker's (SQLite has one writer at a time)
+                time.sleep(STILL_S)
+                frames = tail.uncommitted() if tail.uncommitted() == frames else 0
             try:
                 top, committed_tick = _committed_now(db_path)
             except sqlite3.OperationalError:  # frozen while holding a lock a reader needs (a WAL restart)
