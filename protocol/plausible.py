@@ -432,4 +432,5 @@ class _Usual(Protocol):
 
 _usual: _Usual | None = _compiled_usual()
 JUDGE_COMPILED: Final[bool] = _usual is not None
-"""Whether :meth:`PlausibilityTracker.check_many` takes the usual case compiled (else in Python, ~3x the cost)."""
+"""Whether :meth:`PlausibilityTracker.check_many` takes the usual case compiled (else in Python: 7-24x the
+cost per state, docs/plausibility.md "Cost")."""

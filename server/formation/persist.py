@@ -93,11 +93,12 @@ class MissionPersister:
         """Write every mission that changed since its last write, here and now; the ids written (a
         failed write raises, and that mission is written again by the next call)."""
         snaps = self.changed(missions)
-        for snap in snaps:
+        for k, snap in enumerate(snaps):
             try:
                 self._write(snap)
             except Exception:
-                self.forget_written(snap.id)
+                for left in snaps[k:]:  # this one and those not tried: written by the next call
+                    self.forget_written(left.id)
                 raise
         return [s.id for s in snaps]
 

@@ -110,3 +110,31 @@ def test_draft_missions_and_deletes(engine: Engine) -> None:
     persister.delete("m-1")
     assert [m.id for m in MissionPersister(engine).load_all()] == ["m-0", "m-2"]
     assert all(m.state == "draft" and m.slot_ids == [] for m in MissionPersister(engine).load_all())
+
+
+def test_a_sync_that_fails_leaves_that_mission_and_the_rest_to_the_next_one(engine: Engine) -> None:
+    """The first mission's write fails: sync raises, and the next sync writes both (none was taken as
+    written without being written)."""
+    from server.formation.persist import MissionSnapshot
+
+    class FailsOnce(MissionPersister):
+        failed = False
+
+        def _write(self, m: MissionSnapshot) -> None:
+            if not self.failed:
+                self.failed = True
+                raise RuntimeError("database is locked")
+            super()._write(m)
+
+    manager, _, _ = _manager(ManualClock())
+    persister = FailsOnce(engine)
+    for mid in ("m-a", "m-b"):
+        manager.create(load_preset("single-uav-800"), mid)
+    try:
+        persister.sync(manager.missions())
+        raise AssertionError("the failed write was not raised")
+    except RuntimeError:
+        pass
+    assert sorted(persister.sync(manager.missions())) == ["m-a", "m-b"]
+    with engine.connect() as conn:
+        assert {r.id for r in repo.list_missions(conn, limit=10, offset=0)} == {"m-a", "m-b"}
