@@ -10,7 +10,12 @@ admin token) and one WebSocket client in this process, in one of two modes:
 - ``--mode server --rate R``: the server alone, fed by ``--publishers`` synthetic publishers (this
   file with ``--role publisher``): R/10 UAVs at 10 Hz, pre-encoded valid ``UavState`` samples,
   one BLOCK publisher per UAV; each UAV is discovered and goes stale once before the window, so
-  one judged stale in it counts against the target.
+  one judged stale in it counts against the target. ``--shape`` is how a publisher spaces its
+  states: ``even`` (the default) spreads them over the period, one every 1/R s (the worst case:
+  Zenoh then carries a few states per batch, and every hop pays its per-batch cost on each);
+  ``burst`` sends each UAV's state once per 100 ms period, back to back, as an agent host
+  publishes a mission's states after a control tick and as ``../shared/perf-baseline``'s
+  publisher does (what ``bench/baseline.py`` compares against).
 
 Over a ``--seconds`` window it reports samples sent (the publishers' own counts) and stored (rows
 once ``/metrics`` ``written`` stops growing), lost = sent - stored, the server's received /
@@ -438,6 +443,17 @@ def payload_parts(uav_id: str, mission_id: str, slot: int) -> tuple[bytes, bytes
     return a + b'"seq":', b + b'"t_s":', c + b'"stamp_ns":', d
 
 
+def due_count(elapsed_s: float, rate: float, n: int, total: int, shape: str) -> int:
+    """States a publisher of ``n`` UAVs at ``rate`` states/s should have sent ``elapsed_s`` into its
+    window (at most ``total``): ``even``, one every 1/rate s, the first at once; ``burst``, all ``n``
+    at the start of each period of n/rate s (module docstring)."""
+    if shape == "burst":
+        return min(total, (int(elapsed_s * rate / n) + 1) * n)
+    if shape == "even":
+        return min(total, int(elapsed_s * rate) + 1)
+    raise ValueError(f"unknown shape {shape!r} (even or burst)")
+
+
 def run_publisher(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -478,7 +494,7 @@ def run_publisher(args: argparse.Namespace) -> int:
         now = time.monotonic()
         if now > end:
             break
-        due = min(total, int((now - t0) * rate) + 1)
+        due = due_count(now - t0, rate, n, total, args.shape)
         if due <= sent:
             time.sleep(min(0.002, (sent - due + 1) / rate))
             continue
@@ -556,6 +572,7 @@ def run_server(
     bus_auth: bool = False,
     gate: bool = True,
     before_window: Callable[[], None] | None = None,
+    shape: str = "even",
 ) -> dict[str, Any]:
     """One server-mode run (module docstring). ``before_window``: called once the fleet is warm, just
     before the window opens (bench/trust.py lines up two runs with it)."""
@@ -576,7 +593,7 @@ def run_server(
                     f"publisher-{k}",
                     [sys.executable, str(Path(__file__).resolve()), "--role", "publisher", "--connect", server.router,
                      "--uavs", str(per[k]), "--rate", str(rate * per[k] / uavs_total), "--seconds", str(seconds),
-                     "--mission-id", mission, "--id-prefix", f"s{k}",
+                     "--mission-id", mission, "--id-prefix", f"s{k}", "--shape", shape,
                      *(["--credentials", str(bus[f"pub-{k}"])] if bus else [])],
                     stdout=subprocess.PIPE, stdin=subprocess.PIPE,
                 )  # fmt: skip
@@ -631,6 +648,7 @@ def run_server(
                 "rate_target_per_s": rate,
                 "uavs": uavs_total,
                 "publishers": publishers,
+                "shape": shape,
                 "seconds": seconds,
                 "bus_auth": bus_auth,
                 "plausibility_gate": gate,
@@ -953,6 +971,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window, s (at most 600)")
     ap.add_argument("--batch-size", type=int, default=None, help="SKYRING_WRITER_BATCH_SIZE of the server")
     ap.add_argument("--profile", help="server mode: py-spy the server over the window into this file (collapsed)")
+    ap.add_argument(
+        "--shape", choices=("even", "burst"), default="even", help="server: publishers' spacing (module docstring)"
+    )
     ap.add_argument("--no-ws", action="store_true", help="server mode: no WebSocket client (the ingest path alone)")
     ap.add_argument("--bus-auth", action="store_true", help="the authenticated bus (docs/operations.md)")
     ap.add_argument(
@@ -984,7 +1005,7 @@ def main(argv: list[str] | None = None) -> int:
         def run(x: int) -> dict[str, Any]:
             return run_server(
                 x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws, args.bus_auth,
-                not args.gate_off,
+                not args.gate_off, shape=args.shape,
             )  # fmt: skip
     else:
         steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]

@@ -79,7 +79,7 @@ def run_arm(
         row = run_server(
             args.rate, args.seconds, args.publishers, None, None, True,
             bus_auth=trusting and ARMS[args.on][0], gate=trusting and ARMS[args.on][1],
-            before_window=before_window,
+            before_window=before_window, shape=args.shape,
         )  # fmt: skip
     except Exception as e:  # a failed run is reported, not hidden
         row = {"error": f"{type(e).__name__}: {e}"}
@@ -115,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=3, help="runs of each arm (3-20)")
     ap.add_argument("--publishers", type=int, default=1, help="publisher processes (1-8)")
     ap.add_argument("--concurrent", action="store_true", help="each pair's two runs at once (module docstring)")
+    ap.add_argument("--shape", choices=("even", "burst"), default="even", help="publishers' spacing (pipeline.py)")
     ap.add_argument("--on", choices=sorted(ARMS), default="on", help="what the 'on' arm turns on (ARMS)")
     args = ap.parse_args(argv)
     if not (1000 <= args.rate <= 60_000 and 5 <= args.seconds <= 300 and 3 <= args.pairs <= 20):
@@ -146,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         "rate_per_s": args.rate,
         "seconds": args.seconds,
         "concurrent": args.concurrent,
+        "shape": args.shape,
         "on_arm": {"bus_auth": ARMS[args.on][0], "plausibility_gate": ARMS[args.on][1]},
         "pairs_valid": len(ratios),
         "station_us_per_state_on": _mw([p["us_on"] for p in pairs if "us_on" in p]),

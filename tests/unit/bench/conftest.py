@@ -54,3 +54,8 @@ def soak() -> ModuleType:
 @pytest.fixture(scope="module")
 def agents() -> ModuleType:
     return load_bench("agents")
+
+
+@pytest.fixture(scope="module")
+def baseline() -> ModuleType:
+    return load_bench("baseline")
