@@ -13,20 +13,22 @@ ExpectedType)`` returns the typed message or raises one exception type, :class:`
 * nesting too deep for the parser.
 
 Publish with encoding :data:`ENCODING` (``application/json``). The success path is one
-pass over a small envelope struct plus one typed msgspec decode (≈ 2–3 µs for a 440 B
-UavState, see ``bench/codec.py``); the diagnosis work happens only on failure.
+pass over a small envelope struct plus one typed msgspec decode, then the ids' deferred patterns
+against the ids already proven (:mod:`protocol.constraints`; ≈ 1.7 µs for a UavState, see
+``bench/codec.py``); the diagnosis work happens only on failure.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from typing import Any, Final, TypeVar
 
 import msgspec
 import zenoh
 
-from protocol.constraints import checker_for
+from protocol.constraints import checker_for, deferred_check_for
 from protocol.messages import MESSAGE_TYPES, Message, kind_of, version_of
 
 __all__ = [
@@ -78,6 +80,11 @@ _ENCODER: Final = msgspec.json.Encoder()
 _DECODERS: Final[dict[type[Any], msgspec.json.Decoder[Any]]] = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
 _CHECKERS: Final = {t: c for t in MESSAGE_TYPES if (c := checker_for(t)) is not None}
 """The compiled field checks of the flat message types (:func:`encode`'s fast proof)."""
+_DEFERRED: Final[dict[type[Any], Callable[[Any], str | None]]] = {
+    t: d for t in MESSAGE_TYPES if (d := deferred_check_for(t)) is not None
+}
+"""The deferred-pattern checks of the types that have some (protocol.constraints): run on every
+message :func:`decode` returns, and on what :func:`encode` proves by decoding."""
 _KIND_OF: Final[dict[type[Any], str]] = {t: kind_of(t) for t in MESSAGE_TYPES}
 _VERSION_OF: Final[dict[str, int]] = {kind_of(t): version_of(t) for t in MESSAGE_TYPES}
 _KINDS: Final = frozenset(_KIND_OF.values())
@@ -116,6 +123,9 @@ def encode(msg: Message) -> bytes:
             decoder.decode(data)
         except (msgspec.ValidationError, msgspec.DecodeError) as e:
             bad = _non_finite_field(msg) or _short(str(e))
+        else:
+            deferred = _DEFERRED.get(type(msg))
+            bad = deferred(msg) if deferred is not None else None
     if bad is not None:
         raise EncodeError(f"invalid {_KIND_OF[type(msg)]}: {bad}")
     return data
@@ -146,7 +156,10 @@ def decode(
         except (msgspec.ValidationError, msgspec.DecodeError, RecursionError):
             pass  # parsed again below, to say why
         else:
-            return msg
+            deferred = _DEFERRED.get(expected_type)
+            if deferred is None or deferred(msg) is None:
+                return msg
+            return _deferred_checked(msg, expected_type)  # raises, saying why
     try:
         probe = _PROBE.decode(data)
     except msgspec.ValidationError as e:
@@ -163,6 +176,14 @@ def decode(
         raise DecodeError(f"invalid {expected_kind}: {_field_reason(str(e))}") from None
     except RecursionError:
         raise DecodeError(f"invalid {expected_kind}: {_TOO_DEEP}") from None
+    return _deferred_checked(msg, expected_type)
+
+
+def _deferred_checked(msg: M, expected_type: type[M]) -> M:
+    """``msg`` once its deferred patterns hold (protocol.constraints), else :class:`DecodeError`."""
+    deferred = _DEFERRED.get(expected_type)
+    if deferred is not None and (bad := deferred(msg)) is not None:
+        raise DecodeError(f"invalid {_KIND_OF[expected_type]}: {bad}")
     return msg
 
 

@@ -14,6 +14,14 @@ The check is *conservative*: ``True`` only for what decode accepts; ``False`` sa
 and the caller falls back to the decoding check, which decides and explains (so the error messages
 stay decode's). A type with any other kind of field gets no checker (``None``).
 ``tests/unit/protocol/test_protocol_constraints.py`` holds it to decode on generated messages.
+
+**Deferred patterns.** A field annotated with :func:`deferred_pattern` carries its pattern in
+``Meta.extra`` (and in its JSON schema) instead of ``Meta.pattern``: msgspec's decoder checks only
+its length, and :func:`deferred_check_for` checks the pattern after decoding against a bounded set
+of strings already proven to match. msgspec runs a pattern's ``re.search`` for every string it
+decodes (≈ 0.55 µs an id, more than half of a UavState's decode, 2026-12-18), while a fleet sends
+the same few ids all day: :func:`protocol.codec.decode` (and the station's relay reader) apply
+the deferred check to every message they return, so no path that decodes a message skips it.
 """
 
 from __future__ import annotations
@@ -25,13 +33,30 @@ from typing import Any, Final
 import msgspec
 from msgspec import inspect as mi
 
-__all__ = ["checker_for"]
+__all__ = ["DEFERRED_PATTERN", "checker_for", "deferred_check_for", "deferred_pattern"]
+
+DEFERRED_PATTERN: Final = "deferred_pattern"
+"""The ``Meta.extra`` key of a field's pattern checked after decoding (module docstring)."""
+
+
+def deferred_pattern(pattern: str, *, min_length: int, max_length: int) -> msgspec.Meta:
+    """The ``Meta`` of a str field whose ``pattern`` is checked after decoding (module docstring);
+    its length bounds stay with msgspec, and its JSON schema shows the pattern."""
+    return msgspec.Meta(
+        min_length=min_length,
+        max_length=max_length,
+        extra_json_schema={"pattern": pattern},
+        extra={DEFERRED_PATTERN: pattern},
+    )
+
 
 _INT_MIN: Final = -(2**63)
 _INT_MAX: Final = 2**64 - 1
 """Unbounded ints are proven only within what every JSON decoder here reads as an integer."""
 _PROVEN_MAX: Final = 4096
 """Strings remembered per pattern as proven to match it (then forgotten all at once)."""
+_DEFERRED_PROVEN_MAX: Final = 65_536
+"""The same for a deferred pattern, per field of a type (a fleet of tens of thousands of UAVs)."""
 
 
 def _bounds(t: mi.FloatType | mi.IntType, x: str) -> list[str]:
@@ -45,7 +70,7 @@ def _bounds(t: mi.FloatType | mi.IntType, x: str) -> list[str]:
     return [f"{lo}{x}{hi}"] if lo or hi else []
 
 
-def _matcher(pattern: str) -> tuple[set[str], Callable[[str], bool]]:
+def _matcher(pattern: str, limit: int = _PROVEN_MAX) -> tuple[set[str], Callable[[str], bool]]:
     """The strings proven to match ``pattern`` (bounded) and the test that adds to them: a host
     sends the same few ids all the time, and a set lookup is ten times cheaper than the search."""
     search = re.compile(pattern).search  # msgspec's pattern semantics: search
@@ -54,7 +79,7 @@ def _matcher(pattern: str) -> tuple[set[str], Callable[[str], bool]]:
     def matches(x: str) -> bool:
         if search(x) is None:
             return False
-        if len(proven) >= _PROVEN_MAX:
+        if len(proven) >= limit:
             proven.clear()
         proven.add(x)
         return True
@@ -64,6 +89,16 @@ def _matcher(pattern: str) -> tuple[set[str], Callable[[str], bool]]:
 
 def _test(t: mi.Type, x: str, consts: dict[str, Any]) -> str | None:
     """A Python expression true only if the value named ``x`` is valid for ``t``; None: unsupported."""
+    if isinstance(t, mi.Metadata):
+        extra = t.extra or {}
+        if set(extra) - {DEFERRED_PATTERN} or not isinstance(t.type, mi.StrType):
+            return None
+        test = _test(t.type, x, consts)
+        if test is None or DEFERRED_PATTERN not in extra:
+            return test
+        n = len(consts)
+        consts[f"_s{n}"], consts[f"_m{n}"] = _matcher(extra[DEFERRED_PATTERN])
+        return f"{test} and ({x} in _s{n} or _m{n}({x}))"
     if isinstance(t, mi.BoolType):
         return f"type({x}) is bool"
     if isinstance(t, mi.IntType):
@@ -133,4 +168,43 @@ def checker_for(message_type: type[msgspec.Struct]) -> Callable[[Any], bool] | N
     )  # the source is built here from the type's own annotations
     check: Callable[[Any], bool] = namespace["check"]
     check.__doc__ = f"Whether a {message_type.__name__} surely satisfies its field constraints (protocol.constraints)."
+    return check
+
+
+def _deferred_fields(t: mi.Type) -> str | None:
+    """The deferred pattern of a field type (itself or its one non-None union member), or None."""
+    if isinstance(t, mi.UnionType):
+        others = [u for u in t.types if not isinstance(u, mi.NoneType)]
+        t = others[0] if len(others) == 1 else t
+    if isinstance(t, mi.Metadata) and t.extra and DEFERRED_PATTERN in t.extra:
+        return str(t.extra[DEFERRED_PATTERN])
+    return None
+
+
+def deferred_check_for(message_type: type[msgspec.Struct]) -> Callable[[Any], str | None] | None:
+    """The check of ``message_type``'s deferred patterns (module docstring): a function that takes a
+    decoded message and returns None, or the reason its first failing field fails, in msgspec's
+    words (``Expected `str` matching regex '...' - at `$.uav_id```). None: the type has none."""
+    info = mi.type_info(message_type)
+    if not isinstance(info, mi.StructType):
+        return None
+    consts: dict[str, Any] = {}
+    lines = ["def check(m):"]
+    for f in info.fields:
+        pattern = _deferred_fields(f.type)
+        if pattern is None:
+            continue
+        n = len(consts)
+        consts[f"_s{n}"], consts[f"_m{n}"] = _matcher(pattern, _DEFERRED_PROVEN_MAX)
+        consts[f"_r{n}"] = f"Expected `str` matching regex {pattern!r} - at `$.{f.name}`"
+        # msgspec has checked the field's type and length: a str, or None where it is optional
+        lines += [f"    x = m.{f.name}", f"    if x is not None and x not in _s{n} and not _m{n}(x):",
+                  f"        return _r{n}"]  # fmt: skip
+    if len(lines) == 1:
+        return None
+    lines.append("    return None")
+    namespace: dict[str, Any] = dict(consts)
+    exec(compile("\n".join(lines), f"<deferred check of {message_type.__name__}>", "exec"), namespace)
+    check: Callable[[Any], str | None] = namespace["check"]
+    check.__doc__ = f"The reason the first deferred-pattern field of a {message_type.__name__} fails, or None."
     return check

@@ -12,6 +12,7 @@ from typing import Annotated, Final
 from msgspec import Meta
 
 from protocol.clock import TIME_SCALE_MAX
+from protocol.constraints import deferred_pattern
 from protocol.keys import ID_REGEX
 
 __all__ = [
@@ -19,6 +20,7 @@ __all__ = [
     "AngleRad",
     "CommandId",
     "EventType",
+    "FleetId",
     "Id",
     "MissionTimeS",
     "PositionM",
@@ -40,6 +42,9 @@ TWO_PI: Final = 2.0 * math.pi
 # use "\Z" so "uav-1\n" is rejected.
 Id = Annotated[str, Meta(pattern=ID_REGEX.removesuffix("$") + r"\Z")]
 """An id usable as one Zenoh key chunk (protocol.keys.ID_REGEX)."""
+FleetId = Annotated[str, deferred_pattern(ID_REGEX.removesuffix("$") + r"\Z", min_length=1, max_length=63)]
+"""An :data:`Id` of the fleet's hot path (UavState): the same rule, its pattern checked after decoding
+against the ids already proven (protocol.constraints "Deferred patterns")."""
 CommandId = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,127}\Z")]
 """Opaque id chosen by the commander, echoed in the reply (e.g. a UUID or a ULID)."""
 EventType = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_.-]{0,63}\Z")]

@@ -33,6 +33,7 @@ from protocol.fields import (
     AngleRad,
     CommandId,
     EventType,
+    FleetId,
     Id,
     MissionTimeS,
     PositionM,
@@ -100,7 +101,7 @@ class UavState(_Envelope, tag="uav_state", frozen=True, kw_only=True, gc=False):
     ``degraded``: the agent runs without some input it needs (e.g. a neighbour's state).
     """
 
-    uav_id: Id
+    uav_id: FleetId
     seq: Seq
     t_s: MissionTimeS
     stamp_ns: StampNs
@@ -113,7 +114,7 @@ class UavState(_Envelope, tag="uav_state", frozen=True, kw_only=True, gc=False):
     vx_mps: VelocityMps
     vy_mps: VelocityMps
     mode: UavMode
-    mission_id: Id | None = None
+    mission_id: FleetId | None = None
     slot: Slot | None = None
     degraded: bool = False
     estimate_x_mps: VelocityMps = 0.0

@@ -16,9 +16,10 @@ cost of the station at 20-40 k samples/s) it reads them from the worker:
   a callback.
 
 Frame: a 4-byte little-endian length, then a MessagePack array of ``uav_state`` maps
-(msgspec's encoding of :class:`protocol.UavState`, validated again when decoded: the pipe is a
-boundary too). A frame longer than :data:`MAX_FRAME_BYTES`, or one that does not decode, ends
-the reading (:class:`RelayError`): the framing can no longer be trusted.
+(msgspec's encoding of :class:`protocol.UavState`, validated again when decoded, the deferred
+patterns of its ids included, :mod:`protocol.constraints`: the pipe is a boundary too). A frame
+longer than :data:`MAX_FRAME_BYTES`, or one that does not decode, ends the reading
+(:class:`RelayError`): the framing can no longer be trusted.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from typing import BinaryIO, Final
 import msgspec
 
 from protocol import UavState
+from protocol.constraints import deferred_check_for
 
 __all__ = ["MAX_FRAME_BYTES", "RelayError", "RelaySender", "read_frames", "widen_pipe"]
 
@@ -45,6 +47,7 @@ _PIPE_BYTES: Final = 2**20
 
 _ENCODER: Final = msgspec.msgpack.Encoder()
 _DECODER: Final = msgspec.msgpack.Decoder(list[UavState])
+_DEFERRED: Final = deferred_check_for(UavState)
 
 
 class RelayError(Exception):
@@ -158,5 +161,9 @@ def read_frames(stream: BinaryIO, on_states: Callable[[list[UavState]], None]) -
             states = _DECODER.decode(body)
         except (msgspec.ValidationError, msgspec.DecodeError) as e:
             raise RelayError(f"undecodable relay frame: {e}") from None
+        if _DEFERRED is not None:
+            for state in states:
+                if (bad := _DEFERRED(state)) is not None:
+                    raise RelayError(f"undecodable relay frame: {bad}")
         frames += 1
         on_states(states)
