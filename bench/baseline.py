@@ -4,8 +4,9 @@
 decodes each state once, batches it into SQLite and sends the raw JSON on to 10 WebSocket clients,
 fed by one publisher that puts every UAV's state once per 100 ms period, back to back (it runs each
 level twice, 8 s each). Against it, ``bench/pipeline.py``'s server mode at the same rate with the
-same offered shape (``--shape burst``): ``skyring serve`` (its router inside), its storage worker,
-one WebSocket client watching every UAV.
+same offered shape (``--shape burst``) and as many WebSocket clients (``--ws-clients``, 10: the
+bench's measuring client and ``--ws-clients - 1`` that only count frames, as the baseline's do):
+``skyring serve`` (its router inside) and its storage worker.
 
 ``--pairs`` times, alternating which goes first (the machine's speed drifts 2-3x within minutes):
 the baseline's CPU per state (server + router, the mean of run.sh's two runs) and the station's
@@ -64,14 +65,17 @@ def baseline_run(directory: Path, uavs: int) -> dict[str, Any]:
     }
 
 
-def station_run(rate: int, seconds: float, shape: str) -> dict[str, Any]:
+def station_run(rate: int, seconds: float, shape: str, ws_clients: int = 10) -> dict[str, Any]:
     """One ``bench/pipeline.py --mode server`` run: the station's CPU per state sent."""
-    row = run_server(rate, seconds, 1, None, shape=shape)
+    row = run_server(rate, seconds, 1, None, shape=shape, extra_ws=ws_clients - 1)
     problem = None
+    extra = row.get("extra_websockets") or {}
     if row["lost"] != 0 or row["dropped"] != 0:
         problem = f"lost {row['lost']}, dropped {row['dropped']}"
     elif row["sent_per_s"] < 0.97 * rate:
         problem = f"sent {row['sent_per_s']}/s of {rate}/s"
+    elif ws_clients > 1 and (extra.get("errors") or not extra.get("min_client_frames")):
+        problem = f"the counting WebSocket clients: {extra.get('errors') or 'a client got no frame'}"
     shares = row["cpu_share_of_one_core"]
     core = sum(v for k, v in shares.items() if k == "server" or k.startswith("server/"))
     return {
@@ -81,6 +85,8 @@ def station_run(rate: int, seconds: float, shape: str) -> dict[str, Any]:
         "sent_per_s": row["sent_per_s"],
         "ingest_max_lag_s": row["ingest_max_lag_s"],
         "ws_p99_ms": (row.get("websocket") or {}).get("latency_ms_p99"),
+        "ws_clients": ws_clients,
+        "extra_websockets": extra or None,
         "invalid": problem,
     }
 
@@ -91,13 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="the station's window, s (5-300)")
     ap.add_argument("--pairs", type=int, default=3, help="baseline/station pairs (3-20)")
     ap.add_argument("--shape", choices=("burst", "even"), default="burst", help="the station's publishers' spacing")
+    ap.add_argument("--ws-clients", type=int, default=10, help="the station's WebSocket clients (1-20; baseline: 10)")
     default_dir = Path(os.environ.get("SKYRING_PERF_BASELINE", DEFAULT_BASELINE))
     ap.add_argument("--baseline-dir", type=Path, default=default_dir, help="the minimal pipeline's folder")
     args = ap.parse_args(argv)
     if not (1000 <= args.rate <= 60_000 and args.rate % 10 == 0):
         ap.error("--rate must be a multiple of 10 in [1000, 60000] (rate/10 UAVs at 10 Hz)")
-    if not (5 <= args.seconds <= 300 and 3 <= args.pairs <= 20):
-        ap.error("--seconds in [5, 300], --pairs in [3, 20]")
+    if not (5 <= args.seconds <= 300 and 3 <= args.pairs <= 20 and 1 <= args.ws_clients <= 20):
+        ap.error("--seconds in [5, 300], --pairs in [3, 20], --ws-clients in [1, 20]")
     if not (args.baseline_dir / "run.sh").is_file():
         ap.error(f"no run.sh in --baseline-dir {str(args.baseline_dir)!r} (see ../shared/perf-baseline)")
     pairs: list[dict[str, Any]] = []
@@ -109,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                 pair[who] = (
                     baseline_run(args.baseline_dir, args.rate // 10)
                     if who == "baseline"
-                    else station_run(args.rate, args.seconds, args.shape)
+                    else station_run(args.rate, args.seconds, args.shape, args.ws_clients)
                 )
         except Exception as e:  # a failed run is reported, not hidden
             pair["error"] = f"{type(e).__name__}: {e}"[-2000:]
@@ -126,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         "date": _now(),
         "rate_per_s": args.rate,
         "shape": args.shape,
+        "ws_clients": args.ws_clients,
         "station_seconds": args.seconds,
         "pairs_valid": len(ratios),
         "ratio_station_over_baseline": {

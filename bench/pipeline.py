@@ -422,6 +422,52 @@ def _pct(sorted_values: list[float], q: float) -> float | None:
     return round(sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))], 1)
 
 
+def run_ws_counter(args: argparse.Namespace) -> int:
+    """``--role ws-counter``: ``--clients`` WebSocket clients in this process, each subscribed to the
+    ``state`` channel of ``--mission-id`` at 10 Hz, counting the frames and bytes they get without
+    parsing them (as ``../shared/perf-baseline``'s clients do) until a line on stdin; then prints
+    ``{"clients", "frames", "bytes", "min_client_frames", "errors"}``."""
+    import websockets
+
+    async def main() -> dict[str, Any]:
+        frames, sizes, errors = [0] * args.clients, [0] * args.clients, []
+        ready = [asyncio.Event() for _ in range(args.clients)]
+        counting = asyncio.Event()
+
+        async def one(i: int) -> None:
+            try:
+                async with websockets.connect(args.connect, max_size=64 * 2**20, open_timeout=20) as ws:
+                    sub = {"op": "subscribe", "mission_id": args.mission_id, "channels": ["state"], "max_rate_hz": 10}
+                    await ws.send(json.dumps(sub))
+                    ready[i].set()
+                    async for raw in ws:
+                        if counting.is_set():
+                            frames[i] += 1
+                            sizes[i] += len(raw)
+            except Exception as e:  # reported, never fatal
+                errors.append(f"{type(e).__name__}: {e}"[:200])
+                ready[i].set()
+
+        tasks = [asyncio.create_task(one(i)) for i in range(args.clients)]
+        await asyncio.gather(*(r.wait() for r in ready))
+        print(json.dumps({"ready": args.clients}), flush=True)
+        loop = asyncio.get_running_loop()
+        go = await loop.run_in_executor(None, sys.stdin.readline)
+        if go.strip() == "go":
+            counting.set()
+            await loop.run_in_executor(None, sys.stdin.readline)
+        counting.clear()
+        for t in tasks:
+            t.cancel()
+        return {
+            "clients": args.clients, "frames": sum(frames), "bytes": sum(sizes),
+            "min_client_frames": min(frames), "errors": errors[:5],
+        }  # fmt: skip
+
+    print(json.dumps(asyncio.run(main())), flush=True)
+    return 0
+
+
 # --- synthetic publisher (a child process: --role publisher) -----------------------------------
 
 _SEQ, _STAMP, _T = 987654321, 1234567890123456789, 1234.5
@@ -573,9 +619,11 @@ def run_server(
     gate: bool = True,
     before_window: Callable[[], None] | None = None,
     shape: str = "even",
+    extra_ws: int = 0,
 ) -> dict[str, Any]:
     """One server-mode run (module docstring). ``before_window``: called once the fleet is warm, just
-    before the window opens (bench/trust.py lines up two runs with it)."""
+    before the window opens (bench/trust.py lines up two runs with it). ``extra_ws``: that many more
+    WebSocket clients on the mission's states, in a process of their own that only counts frames."""
     uavs_total = max(publishers, round(rate / 10))
     per = [uavs_total // publishers + (1 if k < uavs_total % publishers else 0) for k in range(publishers)]
     with tempfile.TemporaryDirectory(prefix="skyring-pipeline-") as tmp:
@@ -588,6 +636,17 @@ def run_server(
             if with_ws:
                 ws = WsClient(server.ws_url, [mission])
                 ws.subscribed.wait(20)
+            counter = None
+            if extra_ws:
+                counter = procs.spawn(
+                    "ws-counter",
+                    [sys.executable, str(Path(__file__).resolve()), "--role", "ws-counter", "--connect", server.ws_url,
+                     "--mission-id", mission, "--clients", str(extra_ws)],
+                    stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                )  # fmt: skip
+                assert counter.stdout is not None
+                if not counter.stdout.readline():
+                    raise RuntimeError(f"the WebSocket counter failed: {procs.log_tail('ws-counter')}")
             for k in range(publishers):
                 procs.spawn(
                     f"publisher-{k}",
@@ -620,6 +679,10 @@ def run_server(
                 assert stdin is not None
                 stdin.write(b"go\n")
                 stdin.flush()
+            if counter is not None:
+                assert counter.stdin is not None
+                counter.stdin.write(b"go\n")
+                counter.stdin.flush()
             peak_rss = 0.0
             outs = []
             for k in range(publishers):
@@ -640,6 +703,11 @@ def run_server(
                 cpu[f"publisher-{k}"] = o["cpu_share_of_one_core"]
             if ws is not None:
                 ws.recording = False
+            extra: dict[str, Any] | None = None
+            if counter is not None:
+                out, _ = counter.communicate(b"stop\n", timeout=60)
+                lines = out.decode().strip().splitlines()
+                extra = json.loads(lines[-1]) if lines else {"errors": [procs.log_tail("ws-counter")]}
             sent = sum(o["sent"] for o in outs)
             m = server.wait_written(sent)
             stored = server.stored_rows().get(mission, 0)
@@ -660,6 +728,7 @@ def run_server(
                 "cpu_share_of_one_core": cpu,
                 "server_rss_mb_peak": round(max(peak_rss, rss_mb(server.proc.pid)), 1),
                 "websocket": ws.summary(window) if ws is not None else None,
+                "extra_websockets": extra,
                 "events_stored": server.event_counts(),
                 "events_in_window": server.event_counts(window_ns, window_end_ns),
                 "stale_in_window_s": server.stale_span_s(window_ns, window_end_ns),
@@ -974,6 +1043,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--shape", choices=("even", "burst"), default="even", help="server: publishers' spacing (module docstring)"
     )
+    ap.add_argument("--extra-ws", type=int, default=0, help="server: more WebSocket clients that only count frames")
     ap.add_argument("--no-ws", action="store_true", help="server mode: no WebSocket client (the ingest path alone)")
     ap.add_argument("--bus-auth", action="store_true", help="the authenticated bus (docs/operations.md)")
     ap.add_argument(
@@ -984,7 +1054,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="500,1000,2000", help="full sweep sizes")
     ap.add_argument("--stop-after-failures", type=int, default=1, help="sweep: stop after this many failed steps")
     # child role
-    ap.add_argument("--role", choices=("bench", "publisher"), default="bench", help=argparse.SUPPRESS)
+    ap.add_argument("--role", choices=("bench", "publisher", "ws-counter"), default="bench", help=argparse.SUPPRESS)
+    ap.add_argument("--clients", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--connect", help=argparse.SUPPRESS)
     ap.add_argument("--mission-id", help=argparse.SUPPRESS)
     ap.add_argument("--id-prefix", default="s0", help=argparse.SUPPRESS)
@@ -992,6 +1063,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.role == "publisher":
         return run_publisher(args)
+    if args.role == "ws-counter":
+        return run_ws_counter(args)
     if not 0 < args.seconds <= 600:
         ap.error("--seconds must be in (0, 600]")
 
@@ -1005,7 +1078,7 @@ def main(argv: list[str] | None = None) -> int:
         def run(x: int) -> dict[str, Any]:
             return run_server(
                 x, args.seconds, args.publishers, args.batch_size, args.profile, not args.no_ws, args.bus_auth,
-                not args.gate_off, shape=args.shape,
+                not args.gate_off, shape=args.shape, extra_ws=args.extra_ws,
             )  # fmt: skip
     else:
         steps = [int(s) for s in args.sizes.split(",")] if args.sweep else [args.uavs]

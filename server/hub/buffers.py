@@ -84,6 +84,7 @@ __all__ = [
     "PACE_ROUNDS",
     "OutQueue",
     "Subscription",
+    "round_key",
 ]
 
 Sample: TypeAlias = Mapping[str, Any] | msgspec.Struct
@@ -159,13 +160,17 @@ class Subscription:
     def offer_states(self, samples: Iterable[tuple[str, Sample]], *, now_s: float) -> bool:
         """``(uav_id, sample)`` pairs offered at monotonic ``now_s``; a later sample of a UAV replaces the
         pending one. True when this offer completed the newest round (module docstring)."""
+        return self.offer_keyed([(uav_id, sample, round_key(sample)) for uav_id, sample in samples], now_s=now_s)
+
+    def offer_keyed(self, samples: Iterable[tuple[str, Sample, int | None]], *, now_s: float) -> bool:
+        """:meth:`offer_states` with each sample's :func:`round_key` worked out once by the caller (the
+        hub offers one batch to every subscription of its mission)."""
         if "state" not in self.channels:
             return False
         completed = False
-        for uav_id, sample in samples:
+        for uav_id, sample, key in samples:
             self._states[uav_id] = sample
             self._seen_s[uav_id] = now_s
-            key = _round_key(sample)
             if key is None:
                 continue
             newest = self._round_key
@@ -290,7 +295,7 @@ class Subscription:
         self._round_done_s = self._previous_done_s = None  # what completed before this flush is in its frame
 
 
-def _round_key(sample: Sample) -> int | None:
+def round_key(sample: Sample) -> int | None:
     """The round of a sample: its ``t_s`` in whole milliseconds, or None without a finite ``t_s``."""
     # a struct (the live path's UavState) is asked first: an ABC isinstance costs ~0.5 us a state
     t_s = getattr(sample, "t_s", None) if isinstance(sample, msgspec.Struct) else sample.get("t_s")

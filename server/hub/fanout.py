@@ -46,7 +46,7 @@ import msgspec
 
 from server.clock import Clock, SystemClock
 from server.hub import messages as wm
-from server.hub.buffers import OutQueue, Subscription
+from server.hub.buffers import OutQueue, Subscription, round_key
 from server.hub.client import (
     _GONE,
     CLOSE_GOING_AWAY,
@@ -144,16 +144,17 @@ class Hub:
             ids.append(uav_id)
         if mission_id not in self._by_mission:  # unlocked peek: cheap when nobody watches
             return
-        # dicts are copied (the caller may reuse them); wire structs are immutable and kept as they are
+        # dicts are copied (the caller may reuse them); wire structs are immutable and kept as they are;
+        # each sample's round is worked out once for every subscription
         items = [
-            (uav_id, dict(sample) if isinstance(sample, Mapping) else sample)
+            (uav_id, s := dict(sample) if isinstance(sample, Mapping) else sample, round_key(s))
             for uav_id, sample in zip(ids, samples, strict=True)
         ]
         now_s = self._clock.monotonic_s()
         completed: list[Client] = []
         with self._lock:
             for client_id, sub in self._by_mission.get(mission_id, {}).items():
-                if sub.offer_states(items, now_s=now_s):
+                if sub.offer_keyed(items, now_s=now_s):
                     completed.append(self._clients[client_id])  # indexed only while registered
         for client in completed:
             self._wake_ticker(client)

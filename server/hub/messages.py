@@ -34,7 +34,8 @@ from typing import Any
 
 import msgspec
 
-from protocol import validate_id
+from protocol import UavState, validate_id
+from server.hub.sample_text import FrameText, SampleText
 
 __all__ = [
     "CHANNELS",
@@ -190,7 +191,17 @@ def encode(message: Mapping[str, Any]) -> str:
 
     msgspec (about 7x faster than the standard library on state frames); wire messages
     (msgspec Structs such as :class:`protocol.UavState`) are encoded as they are on the wire,
-    ``kind`` and ``v`` included."""
+    ``kind`` and ``v`` included. A ``state`` frame's UavState samples (frozen) are encoded once for
+    all the clients that send them, and a frame of the very same samples is joined once
+    (:mod:`server.hub.sample_text`); the text is the same."""
+    if message.get("op") == "state" and len(message) == 3 and type(samples := message.get("samples")) is list:
+        mission_id = message.get("mission_id")
+        try:
+            if type(mission_id) is str and set(map(type, samples)) <= _IMMUTABLE_SAMPLES:
+                return _FRAMES.text(mission_id, samples, lambda: _state_frame_text(mission_id, samples))
+            return _state_frame_text(mission_id, samples)
+        except (TypeError, msgspec.EncodeError):
+            pass  # said the usual way below
     try:
         return _ENCODER.encode(message).decode()
     except (TypeError, msgspec.EncodeError):
@@ -210,6 +221,24 @@ def _fallback(value: Any) -> Any:
 
 
 _ENCODER = msgspec.json.Encoder(enc_hook=_enc_hook)
+
+
+def _encode_text(value: Any) -> str:
+    return _ENCODER.encode(value).decode()
+
+
+def _state_frame_text(mission_id: Any, samples: list[Any]) -> str:
+    """A ``state`` frame's text from its samples' texts (the same as encoding it whole)."""
+    head = _ENCODER.encode({"op": "state", "mission_id": mission_id, "samples": []})
+    return head[:-2].decode() + ",".join(_SAMPLES.texts(samples, UavState, _encode_text)) + "]}"
+
+
+_SAMPLES = SampleText(_encode_text)
+"""The text of recent Struct samples of state frames (:mod:`server.hub.sample_text`)."""
+_FRAMES = FrameText()
+"""The text of the last few state frames (:mod:`server.hub.sample_text`)."""
+_IMMUTABLE_SAMPLES: frozenset[type] = frozenset({UavState})
+"""Sample types whose text is remembered by identity: frozen, so an object's text never changes."""
 
 
 def _finite_or_none(value: Any) -> Any:

@@ -52,12 +52,32 @@ def test_the_station_costs_its_server_and_worker_and_a_lossy_run_is_invalid(
         "lost": 0, "dropped": 0, "sent_per_s": 20_000, "ingest_max_lag_s": 0.4, "websocket": {"latency_ms_p99": 50.0},
         "cpu_share_of_one_core": {"server": 0.25, "server/child-0": 0.29, "publisher-0": 0.14, "bench": 0.06},
     }  # fmt: skip
-    monkeypatch.setattr(baseline, "run_server", lambda *a, **k: row)
-    got = baseline.station_run(20_000, 15.0, "burst")
+    asked: list[dict[str, object]] = []
+    monkeypatch.setattr(baseline, "run_server", lambda *a, **k: asked.append(k) or row)
+    got = baseline.station_run(20_000, 15.0, "burst", ws_clients=1)
     assert got["us_per_state"] == pytest.approx(27.0)  # 0.54 core / 20 000 states/s
     assert got["invalid"] is None
+    assert asked[-1] == {"shape": "burst", "extra_ws": 0}
     monkeypatch.setattr(baseline, "run_server", lambda *a, **k: row | {"lost": 2})
-    assert baseline.station_run(20_000, 15.0, "burst")["invalid"] == "lost 2, dropped 0"
+    assert baseline.station_run(20_000, 15.0, "burst", ws_clients=1)["invalid"] == "lost 2, dropped 0"
+
+
+def test_ten_clients_as_the_baseline_has_and_one_that_got_nothing_is_invalid(
+    baseline: ModuleType, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    row = {
+        "lost": 0, "dropped": 0, "sent_per_s": 20_000, "ingest_max_lag_s": 0.4, "websocket": {"latency_ms_p99": 50.0},
+        "cpu_share_of_one_core": {"server": 0.3, "server/child-0": 0.3, "ws-counter": 0.05},
+        "extra_websockets": {"clients": 9, "frames": 1300, "bytes": 10**9, "min_client_frames": 140, "errors": []},
+    }  # fmt: skip
+    asked: list[dict[str, object]] = []
+    monkeypatch.setattr(baseline, "run_server", lambda *a, **k: asked.append(k) or row)
+    got = baseline.station_run(20_000, 15.0, "burst")
+    assert asked[-1]["extra_ws"] == 9 and got["invalid"] is None
+    assert got["us_per_state"] == pytest.approx(30.0)  # the counting clients' process is not the station
+    starved = row | {"extra_websockets": {**row["extra_websockets"], "min_client_frames": 0}}  # type: ignore[dict-item]
+    monkeypatch.setattr(baseline, "run_server", lambda *a, **k: starved)
+    assert "got no frame" in str(baseline.station_run(20_000, 15.0, "burst")["invalid"])
 
 
 def test_a_burst_publisher_sends_every_uav_at_each_period_start(pipeline: ModuleType) -> None:

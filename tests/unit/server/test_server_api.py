@@ -60,7 +60,9 @@ PUBLIC = {
         "PACE_ROUNDS",
         "OutQueue",
         "Subscription",
+        "round_key",
     ],
+    "server.hub.sample_text": ["FrameText", "SampleText"],
     "server.fleet.inbox": ["BusInbox", "DrainStats"],
     "server.bus.memory_bus": ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"],
     "server.formation.mission": [
