@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, TypeAlias
 
 import msgspec
@@ -161,6 +161,37 @@ class Subscription:
         """``(uav_id, sample)`` pairs offered at monotonic ``now_s``; a later sample of a UAV replaces the
         pending one. True when this offer completed the newest round (module docstring)."""
         return self.offer_keyed([(uav_id, sample, round_key(sample)) for uav_id, sample in samples], now_s=now_s)
+
+    def offer_round(self, uav_ids: Sequence[str], samples: Sequence[Sample], key: int, *, now_s: float) -> bool:
+        """:meth:`offer_keyed` of samples that are all of round ``key`` (``uav_ids[i]`` is the UAV of
+        ``samples[i]``): the same outcome, the bookkeeping done once for the batch instead of once per
+        sample (a burst of one round is the usual offer; the hub makes it to every subscription)."""
+        if "state" not in self.channels:
+            return False
+        self._states.update(zip(uav_ids, samples, strict=True))
+        self._seen_s.update(dict.fromkeys(uav_ids, now_s))
+        if not uav_ids:
+            return False
+        newest = self._round_key
+        if newest is not None and key < newest:
+            if now_s - self._round_seen_s <= EXPECT_WINDOW_S:
+                return False  # late samples of an older round
+            newest = self._flushed_key = self._round_every_s = None
+            self._starts.clear()
+        if key != newest:
+            if newest is not None:
+                self._round_every_s = (key - newest) / _ROUND_KEYS_PER_S
+            self._round_key = key
+            self._new_rounds += 1
+            self._starts.append(now_s)
+            self._round_ids = set()
+            self._previous_done_s, self._round_done_s = self._round_done_s, None
+        self._round_seen_s = now_s
+        self._round_ids.update(uav_ids)
+        if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
+            self._round_done_s = now_s
+            return self._rounds_on
+        return False
 
     def offer_keyed(self, samples: Iterable[tuple[str, Sample, int | None]], *, now_s: float) -> bool:
         """:meth:`offer_states` with each sample's :func:`round_key` worked out once by the caller (the

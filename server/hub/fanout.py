@@ -145,16 +145,22 @@ class Hub:
         if mission_id not in self._by_mission:  # unlocked peek: cheap when nobody watches
             return
         # dicts are copied (the caller may reuse them); wire structs are immutable and kept as they are;
-        # each sample's round is worked out once for every subscription
-        items = [
-            (uav_id, s := dict(sample) if isinstance(sample, Mapping) else sample, round_key(s))
-            for uav_id, sample in zip(ids, samples, strict=True)
-        ]
+        # each sample's round is worked out once for every subscription, and a batch of one round (the
+        # usual case) is offered to each as a whole
+        objs = [dict(sample) if isinstance(sample, Mapping) else sample for sample in samples]
+        keys = [round_key(sample) for sample in objs]
+        key = keys[0] if keys else None
+        one_round = key is not None and keys.count(key) == len(keys)
+        items = [] if one_round else list(zip(ids, objs, keys, strict=True))
         now_s = self._clock.monotonic_s()
         completed: list[Client] = []
         with self._lock:
             for client_id, sub in self._by_mission.get(mission_id, {}).items():
-                if sub.offer_keyed(items, now_s=now_s):
+                if key is not None and one_round:
+                    woke = sub.offer_round(ids, objs, key, now_s=now_s)
+                else:
+                    woke = sub.offer_keyed(items, now_s=now_s)
+                if woke:
                     completed.append(self._clients[client_id])  # indexed only while registered
         for client in completed:
             self._wake_ticker(client)
