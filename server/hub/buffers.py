@@ -170,12 +170,36 @@ class Subscription:
             return False
         self._states.update(zip(uav_ids, samples, strict=True))
         self._seen_s.update(dict.fromkeys(uav_ids, now_s))
-        if not uav_ids:
+        if not uav_ids or not self._enter_round(key, now_s):
             return False
+        self._round_ids.update(uav_ids)
+        return self._complete_round(key, now_s)
+
+    def offer_keyed(self, samples: Iterable[tuple[str, Sample, int | None]], *, now_s: float) -> bool:
+        """:meth:`offer_states` with each sample's :func:`round_key` worked out once by the caller (the
+        hub offers one batch to every subscription of its mission)."""
+        if "state" not in self.channels:
+            return False
+        completed = False
+        states, seen = self._states, self._seen_s
+        for uav_id, sample, key in samples:
+            states[uav_id] = sample
+            seen[uav_id] = now_s
+            if key is None or not self._enter_round(key, now_s):
+                continue
+            self._round_ids.add(uav_id)
+            completed = self._complete_round(key, now_s) or completed
+        return completed
+
+    def _enter_round(self, key: int, now_s: float) -> bool:
+        """Move the rounds to a sample of round ``key`` offered at ``now_s``; False if it is a late
+        sample of an older round (it counts in none)."""
         newest = self._round_key
         if newest is not None and key < newest:
             if now_s - self._round_seen_s <= EXPECT_WINDOW_S:
-                return False  # late samples of an older round
+                return False  # a late sample of an older round
+            # the newest round has gone silent (its one UAV far ahead stopped, or the clock went
+            # back): the rounds start again from this sample's
             newest = self._flushed_key = self._round_every_s = None
             self._starts.clear()
         if key != newest:
@@ -187,45 +211,14 @@ class Subscription:
             self._round_ids = set()
             self._previous_done_s, self._round_done_s = self._round_done_s, None
         self._round_seen_s = now_s
-        self._round_ids.update(uav_ids)
+        return True
+
+    def _complete_round(self, key: int, now_s: float) -> bool:
+        """Whether the round just offered to completed now and wakes the client (module docstring)."""
         if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
             self._round_done_s = now_s
             return self._rounds_on
         return False
-
-    def offer_keyed(self, samples: Iterable[tuple[str, Sample, int | None]], *, now_s: float) -> bool:
-        """:meth:`offer_states` with each sample's :func:`round_key` worked out once by the caller (the
-        hub offers one batch to every subscription of its mission)."""
-        if "state" not in self.channels:
-            return False
-        completed = False
-        for uav_id, sample, key in samples:
-            self._states[uav_id] = sample
-            self._seen_s[uav_id] = now_s
-            if key is None:
-                continue
-            newest = self._round_key
-            if newest is not None and key < newest:
-                if now_s - self._round_seen_s <= EXPECT_WINDOW_S:
-                    continue  # a late sample of an older round
-                # the newest round has gone silent (its one UAV far ahead stopped, or the clock went
-                # back): the rounds start again from this sample's
-                newest = self._flushed_key = self._round_every_s = None
-                self._starts.clear()
-            if key != newest:
-                if newest is not None:
-                    self._round_every_s = (key - newest) / _ROUND_KEYS_PER_S
-                self._round_key = key
-                self._new_rounds += 1
-                self._starts.append(now_s)
-                self._round_ids = set()
-                self._previous_done_s, self._round_done_s = self._round_done_s, None
-            self._round_seen_s = now_s
-            self._round_ids.add(uav_id)
-            if self._round_done_s is None and key != self._flushed_key and len(self._round_ids) >= self._expected > 0:
-                self._round_done_s = now_s
-                completed = self._rounds_on
-        return completed
 
     def offer_event(self, event: Mapping[str, Any]) -> int:
         """Hold ``event`` for the next flush; returns how many older events were dropped to make room (0 or 1)."""
