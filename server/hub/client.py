@@ -139,9 +139,12 @@ class Client:
         held_drops: Iterable[tuple[str, int]],
         station: Iterable[Mapping[str, Any]],
         station_drops: int,
+        shared: frozenset[str] = frozenset(),
     ) -> tuple[int, int]:
         """Queue one tick's flushed frames (``(mission_id, messages)``), the station events, and the
-        counts of events dropped before the queue; returns ``(data frames, event frames)`` dropped now."""
+        counts of events dropped before the queue; returns ``(data frames, event frames)`` dropped now.
+        ``shared``: the missions other clients watch too (their state frames' texts are remembered for
+        them, :func:`server.hub.messages.encode`)."""
         queue = self.queue
         for mission_id, n in held_drops:
             queue.add_drops(n, op="event", mission_id=mission_id)
@@ -153,7 +156,7 @@ class Client:
                 if op == "event":
                     event_drops += queue.put_event(mission_id, wm.encode(message))
                 else:
-                    data_drops += queue.put_data(op, mission_id, wm.encode(message))
+                    data_drops += queue.put_data(op, mission_id, wm.encode(message, shared=mission_id in shared))
         for event in station:
             event_drops += queue.put_event(None, wm.encode(wm.station_event_frame(event)), op="station_event")
         return data_drops, event_drops

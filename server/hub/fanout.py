@@ -441,10 +441,11 @@ class Hub:
             now_s = self._clock.monotonic_s()
             with self._lock:
                 batches = [(sub.mission_id, sub.flush(now_s)) for sub in client.subs.values() if sub.due(now_s)]
+                shared = frozenset(m for m, _ in batches if len(self._by_mission.get(m, ())) > 1)
                 held_drops = [(sub.mission_id, sub.take_unreported_drops()) for sub in client.subs.values()]
                 next_due_s = min((sub.wake_s() for sub in client.subs.values()), default=now_s + _IDLE_TICK_S)
                 station, station_drops = client.take_station()
-            queue_drops, event_drops = client.enqueue(batches, held_drops, station, station_drops)
+            queue_drops, event_drops = client.enqueue(batches, held_drops, station, station_drops, shared)
             if queue_drops or event_drops:
                 with self._lock:
                     self._counts["dropped"] += queue_drops + event_drops

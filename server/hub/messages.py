@@ -186,15 +186,17 @@ def _rate(raw: Mapping[str, Any]) -> float | None:
     return rate
 
 
-def encode(message: Mapping[str, Any]) -> str:
+def encode(message: Mapping[str, Any], *, shared: bool = False) -> str:
     """``message`` as compact standard JSON; NaN and ±inf (not JSON) become ``null``.
 
     msgspec (about 7x faster than the standard library on state frames); wire messages
     (msgspec Structs such as :class:`protocol.UavState`) are encoded as they are on the wire,
-    ``kind`` and ``v`` included. A ``state`` frame's UavState samples (frozen) are encoded once for
-    all the clients that send them, and a frame of the very same samples is joined once
-    (:mod:`server.hub.sample_text`); the text is the same."""
-    if message.get("op") == "state" and len(message) == 3 and type(samples := message.get("samples")) is list:
+    ``kind`` and ``v`` included. ``shared``: a ``state`` frame that other clients send too: its
+    UavState samples (frozen) are encoded once for all of them, and a frame of the very same samples
+    is joined once (:mod:`server.hub.sample_text`; for one client alone that bookkeeping costs more
+    than it saves). The text is the same either way."""
+    samples = message.get("samples") if shared and message.get("op") == "state" and len(message) == 3 else None
+    if type(samples) is list:
         mission_id = message.get("mission_id")
         try:
             if type(mission_id) is str and set(map(type, samples)) <= _IMMUTABLE_SAMPLES:

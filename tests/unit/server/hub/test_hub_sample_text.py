@@ -4,6 +4,7 @@ is never taken for another that had its id."""
 
 from __future__ import annotations
 
+import asyncio
 import gc
 import math
 from collections.abc import Callable
@@ -15,8 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from server.hub import messages as wm
+from server.hub.fanout import Hub
 from server.hub.sample_text import FrameText, SampleText
 from tests.unit.protocol.test_protocol_codec import state
+from tests.unit.server.hub.test_hub import FakeSocket, _until
 
 
 def _whole(message: dict[str, Any]) -> str:
@@ -35,8 +38,9 @@ def test_a_state_frame_reads_as_the_whole_frame_encoded(xs: list[float], mission
     if with_dict:
         samples.append({"uav_id": "uav-x", "t_s": math.nan, "x_m": 1.5})
     frame = wm.state_frame(mission, samples)
-    assert wm.encode(frame) == _whole(frame)
-    assert wm.encode(frame) == _whole(frame)  # and again, from what was remembered
+    assert wm.encode(frame) == _whole(frame)  # one client: encoded whole
+    assert wm.encode(frame, shared=True) == _whole(frame)
+    assert wm.encode(frame, shared=True) == _whole(frame)  # and again, from what was remembered
 
 
 def test_other_frames_and_odd_samples_take_the_usual_path() -> None:
@@ -50,7 +54,7 @@ def test_other_frames_and_odd_samples_take_the_usual_path() -> None:
     with pytest.raises(TypeError, match="cannot encode Odd"):
         _whole(odd)
     with pytest.raises(TypeError, match="cannot encode Odd"):  # refused as before, by the usual path
-        wm.encode(odd)
+        wm.encode(odd, shared=True)
 
 
 def test_each_sample_is_encoded_once_for_every_frame_that_carries_it() -> None:
@@ -136,8 +140,39 @@ def test_a_frame_of_the_same_samples_is_joined_once_and_any_change_is_seen() -> 
 def test_state_frames_of_mutable_samples_are_never_remembered() -> None:
     sample = {"uav_id": "uav-1", "x_m": 1.0}
     frame = wm.state_frame("m-1", [sample])
-    assert '"x_m":1.0' in wm.encode(frame)
+    assert '"x_m":1.0' in wm.encode(frame, shared=True)
     sample["x_m"] = 2.0  # a caller's dict changed under the same identity
-    assert '"x_m":2.0' in wm.encode(frame)
+    assert '"x_m":2.0' in wm.encode(frame, shared=True)
     frozen = wm.state_frame("m-1", [state(uav_id="uav-7"), state(uav_id="uav-8")])
-    assert wm.encode(frozen) == _whole(frozen) == wm.encode(wm.state_frame("m-1", list(frozen["samples"])))
+    again = wm.state_frame("m-1", list(frozen["samples"]))
+    assert wm.encode(frozen, shared=True) == _whole(frozen) == wm.encode(again, shared=True)
+    n = wm._FRAMES.built
+    assert wm.encode(again, shared=True) == _whole(frozen) and wm._FRAMES.built == n  # joined once
+    assert wm.encode(again) == _whole(frozen) and wm._FRAMES.built == n  # one client: not remembered
+
+
+def test_the_hub_remembers_state_texts_only_for_a_mission_two_clients_watch() -> None:
+    async def main() -> None:
+        hub = Hub(version="t", mission_exists=lambda m: m in ("m-1", "m-2"))
+        socks = [FakeSocket() for _ in range(3)]
+        tasks = [asyncio.create_task(hub.serve(s, "tester")) for s in socks]
+        await _until(lambda: hub.stats()["clients"] == 3)
+        for sock, mission in zip(socks, ["m-1", "m-1", "m-2"], strict=True):
+            sock.send({"op": "subscribe", "mission_id": mission, "channels": ["state"], "max_rate_hz": 10})
+        await _until(lambda: all("subscribed" in s.ops() for s in socks))
+        encoded = wm._SAMPLES.encoded
+        shared = [state(uav_id=f"uav-{i}", seq=50) for i in range(3)]
+        alone = [state(uav_id=f"uav-{i}", seq=60) for i in range(3)]
+        hub.publish_states("m-1", shared)
+        hub.publish_states("m-2", alone)
+        await _until(lambda: all("state" in s.ops() for s in socks))
+        frames = [next(m for m in s.sent if m["op"] == "state") for s in socks]
+        assert frames[0] == frames[1] and [x["seq"] for x in frames[0]["samples"]] == [50, 50, 50]
+        assert [x["seq"] for x in frames[2]["samples"]] == [60, 60, 60]
+        # the two clients' samples were encoded once for both; the lone client's not remembered at all
+        assert wm._SAMPLES.encoded - encoded == 3
+        for sock in socks:
+            sock.incoming.put_nowait({"type": "websocket.disconnect", "code": 1000})
+        await asyncio.wait_for(asyncio.gather(*tasks), 3.0)
+
+    asyncio.run(asyncio.wait_for(main(), 20.0))
