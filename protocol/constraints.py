@@ -90,14 +90,14 @@ def _matcher(pattern: str, limit: int = _PROVEN_MAX) -> tuple[set[str], Callable
 def _test(t: mi.Type, x: str, consts: dict[str, Any]) -> str | None:
     """A Python expression true only if the value named ``x`` is valid for ``t``; None: unsupported."""
     if isinstance(t, mi.Metadata):
-        extra = t.extra or {}
-        if set(extra) - {DEFERRED_PATTERN} or not isinstance(t.type, mi.StrType):
+        if set(t.extra or {}) - {DEFERRED_PATTERN} or not isinstance(t.type, mi.StrType):
             return None
         test = _test(t.type, x, consts)
-        if test is None or DEFERRED_PATTERN not in extra:
+        pattern = _deferred_pattern_of(t)
+        if test is None or pattern is None:
             return test
         n = len(consts)
-        consts[f"_s{n}"], consts[f"_m{n}"] = _matcher(extra[DEFERRED_PATTERN])
+        consts[f"_s{n}"], consts[f"_m{n}"] = _matcher(pattern)
         return f"{test} and ({x} in _s{n} or _m{n}({x}))"
     if isinstance(t, mi.BoolType):
         return f"type({x}) is bool"
@@ -171,7 +171,7 @@ def checker_for(message_type: type[msgspec.Struct]) -> Callable[[Any], bool] | N
     return check
 
 
-def _deferred_fields(t: mi.Type) -> str | None:
+def _deferred_pattern_of(t: mi.Type) -> str | None:
     """The deferred pattern of a field type (itself or its one non-None union member), or None."""
     if isinstance(t, mi.UnionType):
         others = [u for u in t.types if not isinstance(u, mi.NoneType)]
@@ -191,7 +191,7 @@ def deferred_check_for(message_type: type[msgspec.Struct]) -> Callable[[Any], st
     consts: dict[str, Any] = {}
     lines = ["def check(m):"]
     for f in info.fields:
-        pattern = _deferred_fields(f.type)
+        pattern = _deferred_pattern_of(f.type)
         if pattern is None:
             continue
         n = len(consts)

@@ -42,18 +42,7 @@ class SampleText:
 
     def text(self, sample: Any) -> str:
         """The JSON text of ``sample`` (exceptions of ``encode`` propagate, nothing is remembered)."""
-        key = id(sample)
-        hit = self._new.get(key)
-        if hit is not None and hit[0] is sample:
-            return hit[1]
-        hit = self._old.get(key)
-        if hit is None or hit[0] is not sample:
-            hit = (sample, self._encode(sample))
-            self.encoded += 1
-        if len(self._new) >= self._limit:
-            self._old, self._new = self._new, {}
-        self._new[key] = hit
-        return hit[1]
+        return self.texts((sample,), object, self._encode)[0]
 
     def texts(self, samples: Iterable[Any], struct: type | tuple[type, ...], other: Callable[[Any], str]) -> list[str]:
         """The texts of ``samples``: :meth:`text` of each instance of ``struct``, ``other(x)`` of the rest
