@@ -83,6 +83,7 @@ __all__ = [
     "MAX_AGE_PERIODS",
     "PACE_ROUNDS",
     "OutQueue",
+    "RoundOffer",
     "Subscription",
     "round_key",
 ]
@@ -106,6 +107,22 @@ FLUSH_SLACK_S = 0.002
 """A flush that leaves at most this long after it became due keeps the schedule (see :meth:`Subscription.flush`)."""
 _ROUND_KEYS_PER_S = 1000.0  # t_s values are grouped into rounds by the millisecond
 _Item: TypeAlias = tuple[int, str, str | None, str]  # (arrival seq, op, mission_id, text)
+
+
+class RoundOffer:
+    """A batch of samples all of round ``key`` offered at monotonic ``now_s``, as
+    :meth:`Subscription.offer_round` takes it: ``states`` maps each UAV to its newest sample of the
+    batch (a later sample of a UAV replaces an earlier one, as offered one by one) and ``seen_s`` each
+    UAV to ``now_s``. Built once and offered to every subscription; not to be changed after."""
+
+    __slots__ = ("key", "now_s", "seen_s", "states")
+
+    def __init__(self, uav_ids: Sequence[str], samples: Sequence[Sample], key: int, *, now_s: float) -> None:
+        """``uav_ids[i]`` is the UAV of ``samples[i]``."""
+        self.states: dict[str, Sample] = dict(zip(uav_ids, samples, strict=True))
+        self.seen_s: dict[str, float] = dict.fromkeys(self.states, now_s)
+        self.key = key
+        self.now_s = now_s
 
 
 class Subscription:
@@ -162,18 +179,20 @@ class Subscription:
         pending one. True when this offer completed the newest round (module docstring)."""
         return self.offer_keyed([(uav_id, sample, round_key(sample)) for uav_id, sample in samples], now_s=now_s)
 
-    def offer_round(self, uav_ids: Sequence[str], samples: Sequence[Sample], key: int, *, now_s: float) -> bool:
-        """:meth:`offer_keyed` of samples that are all of round ``key`` (``uav_ids[i]`` is the UAV of
-        ``samples[i]``): the same outcome, the bookkeeping done once for the batch instead of once per
-        sample (a burst of one round is the usual offer; the hub makes it to every subscription)."""
+    def offer_round(self, offer: RoundOffer) -> bool:
+        """:meth:`offer_keyed` of samples that are all of one round (:class:`RoundOffer`): the same
+        outcome, the bookkeeping done once for the batch instead of once per sample, with the batch's
+        mappings built once for every subscription (a burst of one round is the usual offer; the hub
+        makes it to every subscription of the mission)."""
         if "state" not in self.channels:
             return False
-        self._states.update(zip(uav_ids, samples, strict=True))
-        self._seen_s.update(dict.fromkeys(uav_ids, now_s))
-        if not uav_ids or not self._enter_round(key, now_s):
+        self._states.update(offer.states)
+        self._seen_s.update(offer.seen_s)
+        now_s = offer.now_s
+        if not offer.states or not self._enter_round(offer.key, now_s):
             return False
-        self._round_ids.update(uav_ids)
-        return self._complete_round(key, now_s)
+        self._round_ids.update(offer.states)
+        return self._complete_round(offer.key, now_s)
 
     def offer_keyed(self, samples: Iterable[tuple[str, Sample, int | None]], *, now_s: float) -> bool:
         """:meth:`offer_states` with each sample's :func:`round_key` worked out once by the caller (the
@@ -291,7 +310,8 @@ class Subscription:
         self._expect(now_s)
         out: list[dict[str, Any]] = []
         if self._states:
-            out.append(wm.state_frame(self.mission_id, [self._states[k] for k in sorted(self._states)]))
+            states = self._states
+            out.append(wm.state_frame(self.mission_id, list(map(states.__getitem__, sorted(states)))))
             self._states = {}
         while self._events:
             out.append(wm.event_frame(self.mission_id, self._events.popleft()))
@@ -309,8 +329,9 @@ class Subscription:
         """At a flush: count the UAVs expected in the next round, forget those silent too long."""
         since_s = now_s - EXPECT_WINDOW_S
         seen = self._seen_s
-        for uav_id in [u for u, t in seen.items() if t < since_s]:
-            del seen[uav_id]
+        if seen and min(seen.values()) < since_s:  # one C pass when, as usual, nobody went silent
+            for uav_id in [u for u, t in seen.items() if t < since_s]:
+                del seen[uav_id]
         self._expected = len(seen)
         if self._states:  # rounds are worth waiting for when at least half of a frame is one instant
             self._rounds_on = 2 * len(self._round_ids) >= len(self._states)

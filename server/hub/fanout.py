@@ -46,7 +46,7 @@ import msgspec
 
 from server.clock import Clock, SystemClock
 from server.hub import messages as wm
-from server.hub.buffers import OutQueue, Subscription, round_key
+from server.hub.buffers import OutQueue, RoundOffer, Subscription, round_key
 from server.hub.client import (
     _GONE,
     CLOSE_GOING_AWAY,
@@ -151,15 +151,13 @@ class Hub:
         keys = [round_key(sample) for sample in objs]
         key = keys[0] if keys else None
         one_round = key is not None and keys.count(key) == len(keys)
-        items = [] if one_round else list(zip(ids, objs, keys, strict=True))
         now_s = self._clock.monotonic_s()
+        offer = RoundOffer(ids, objs, key, now_s=now_s) if key is not None and one_round else None
+        items = [] if offer is not None else list(zip(ids, objs, keys, strict=True))
         completed: list[Client] = []
         with self._lock:
             for client_id, sub in self._by_mission.get(mission_id, {}).items():
-                if key is not None and one_round:
-                    woke = sub.offer_round(ids, objs, key, now_s=now_s)
-                else:
-                    woke = sub.offer_keyed(items, now_s=now_s)
+                woke = sub.offer_round(offer) if offer is not None else sub.offer_keyed(items, now_s=now_s)
                 if woke:
                     completed.append(self._clients[client_id])  # indexed only while registered
         for client in completed:

@@ -35,7 +35,7 @@ from typing import Any
 import msgspec
 
 from protocol import UavState, validate_id
-from server.hub.sample_text import FrameText, SampleText
+from server.hub.frame_text import FrameText
 
 __all__ = [
     "CHANNELS",
@@ -191,17 +191,16 @@ def encode(message: Mapping[str, Any], *, shared: bool = False) -> str:
 
     msgspec (about 7x faster than the standard library on state frames); wire messages
     (msgspec Structs such as :class:`protocol.UavState`) are encoded as they are on the wire,
-    ``kind`` and ``v`` included. ``shared``: a ``state`` frame that other clients send too: its
-    UavState samples (frozen) are encoded once for all of them, and a frame of the very same samples
-    is joined once (:mod:`server.hub.sample_text`; for one client alone that bookkeeping costs more
-    than it saves). The text is the same either way."""
+    ``kind`` and ``v`` included. ``shared``: a ``state`` frame that other clients send too: a frame
+    of the very same (frozen UavState) samples is encoded once for all of them
+    (:class:`server.hub.frame_text.FrameText`; for one client alone that bookkeeping costs more than
+    it saves). The text is the same either way."""
     samples = message.get("samples") if shared and message.get("op") == "state" and len(message) == 3 else None
     if type(samples) is list:
         mission_id = message.get("mission_id")
         try:
-            if type(mission_id) is str and set(map(type, samples)) <= _IMMUTABLE_SAMPLES:
-                return _FRAMES.text(mission_id, samples, lambda: _state_frame_text(mission_id, samples))
-            return _state_frame_text(mission_id, samples)
+            if type(mission_id) is str:
+                return _FRAMES.text(mission_id, samples, lambda: _ENCODER.encode(message).decode())
         except (TypeError, msgspec.EncodeError):
             pass  # said the usual way below
     try:
@@ -225,22 +224,16 @@ def _fallback(value: Any) -> Any:
 _ENCODER = msgspec.json.Encoder(enc_hook=_enc_hook)
 
 
-def _encode_text(value: Any) -> str:
-    return _ENCODER.encode(value).decode()
-
-
-def _state_frame_text(mission_id: Any, samples: list[Any]) -> str:
-    """A ``state`` frame's text from its samples' texts (the same as encoding it whole)."""
-    head = _ENCODER.encode({"op": "state", "mission_id": mission_id, "samples": []})
-    return head[:-2].decode() + ",".join(_SAMPLES.texts(samples, UavState, _encode_text)) + "]}"
-
-
-_SAMPLES = SampleText(_encode_text)
-"""The text of recent Struct samples of state frames (:mod:`server.hub.sample_text`)."""
-_FRAMES = FrameText()
-"""The text of the last few state frames (:mod:`server.hub.sample_text`)."""
 _IMMUTABLE_SAMPLES: frozenset[type] = frozenset({UavState})
 """Sample types whose text is remembered by identity: frozen, so an object's text never changes."""
+
+
+def _immutable(samples: Sequence[Any]) -> bool:
+    return set(map(type, samples)) <= _IMMUTABLE_SAMPLES
+
+
+_FRAMES = FrameText(remember=_immutable)
+"""The text of the last few state frames of frozen samples (:mod:`server.hub.frame_text`)."""
 
 
 def _finite_or_none(value: Any) -> Any:

@@ -59,10 +59,11 @@ PUBLIC = {
         "MAX_AGE_PERIODS",
         "PACE_ROUNDS",
         "OutQueue",
+        "RoundOffer",
         "Subscription",
         "round_key",
     ],
-    "server.hub.sample_text": ["FrameText", "SampleText"],
+    "server.hub.frame_text": ["FrameText"],
     "server.fleet.inbox": ["BusInbox", "DrainStats"],
     "server.bus.memory_bus": ["ACK_MODE", "Ack", "InMemoryBus", "LostReply", "Refuse", "SentCommand", "Silent", "Step"],
     "server.formation.mission": [

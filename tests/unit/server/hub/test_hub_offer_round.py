@@ -9,7 +9,7 @@ from typing import Any
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.hub.buffers import Subscription, round_key
+from server.hub.buffers import RoundOffer, Subscription, round_key
 
 UAVS = ["u-1", "u-2", "u-3", "u-4"]
 
@@ -44,7 +44,7 @@ def test_a_round_offered_whole_equals_its_samples_one_by_one(steps: list[tuple[t
             keys = [round_key(s) for s in samples]
             a = one_by_one.offer_keyed(list(zip(ids, samples, keys, strict=True)), now_s=now)
             if keys and keys.count(keys[0]) == len(keys) and keys[0] is not None:
-                b = whole.offer_round(ids, samples, keys[0], now_s=now)
+                b = whole.offer_round(RoundOffer(ids, samples, keys[0], now_s=now))
             else:
                 b = whole.offer_keyed(list(zip(ids, samples, keys, strict=True)), now_s=now)
             assert a == b
@@ -53,5 +53,5 @@ def test_a_round_offered_whole_equals_its_samples_one_by_one(steps: list[tuple[t
 
 def test_a_subscription_without_states_takes_nothing_whole() -> None:
     sub = Subscription("m-1", ["events"], max_rate_hz=10.0, max_events=16, now_s=0.0)
-    assert sub.offer_round(["u-1"], [{"uav_id": "u-1", "t_s": 0.0}], 0, now_s=0.0) is False
+    assert sub.offer_round(RoundOffer(["u-1"], [{"uav_id": "u-1", "t_s": 0.0}], 0, now_s=0.0)) is False
     assert sub.flush(1.0) == []

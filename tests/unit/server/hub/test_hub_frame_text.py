@@ -1,6 +1,6 @@
-"""A state sample's JSON text is encoded once for every client (server.hub.sample_text): the frames'
-text is what encoding the whole frame gives, memory stays within two generations, and an object
-is never taken for another that had its id."""
+"""A state frame's JSON text is encoded once for every client that sends it (server.hub.frame_text):
+the text is what encoding the whole frame gives, memory stays within a few frames, a frame is
+remembered only when its samples are frozen, and an object is never taken for another that had its id."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from server.hub import messages as wm
 from server.hub.fanout import Hub
-from server.hub.sample_text import FrameText, SampleText
+from server.hub.frame_text import FrameText
 from tests.unit.protocol.test_protocol_codec import state
 from tests.unit.server.hub.test_hub import FakeSocket, _until
 
@@ -57,67 +57,6 @@ def test_other_frames_and_odd_samples_take_the_usual_path() -> None:
         wm.encode(odd, shared=True)
 
 
-def test_each_sample_is_encoded_once_for_every_frame_that_carries_it() -> None:
-    calls: list[Any] = []
-    cache = SampleText(lambda s: calls.append(s) or f"<{s.uav_id}>", per_generation=100)
-    a, b = state(uav_id="uav-1"), state(uav_id="uav-2")
-    for _ in range(10):  # ten clients' frames
-        assert [cache.text(a), cache.text(b)] == ["<uav-1>", "<uav-2>"]
-    assert calls == [a, b] and cache.encoded == 2
-
-
-def test_memory_stays_within_two_generations_and_recent_samples_are_kept() -> None:
-    cache = SampleText(lambda s: str(s.seq), per_generation=50)
-    keep = state(seq=0)
-    samples = [state(seq=i) for i in range(1, 400)]
-    for s in samples:
-        cache.text(s)
-        cache.text(keep)  # used all the time: moved up, never forgotten
-        assert len(cache) <= 100
-    n = cache.encoded
-    assert cache.text(keep) == "0" and cache.text(samples[-1]) == "399" and cache.encoded == n
-    assert cache.text(samples[0]) == "1" and cache.encoded == n + 1  # long forgotten: encoded again
-
-
-def test_an_id_reused_by_another_object_is_never_taken_for_the_first() -> None:
-    cache = SampleText(lambda s: f"seq {s.seq}", per_generation=10)
-    first = state(seq=1)
-    key = id(first)
-    cache.text(first)
-    # an entry whose object is not the one asked about is a miss (as after the first was freed
-    # and its address reused): simulate by planting a stranger under the new object's id
-    second = state(seq=2)
-    cache._new[id(second)] = (first, "seq 1")
-    assert cache.text(second) == "seq 2"
-    del first
-    gc.collect()
-    assert key in cache._new  # the first is held by the cache itself while remembered
-
-
-def test_a_sample_that_does_not_encode_is_not_remembered() -> None:
-    def boom(s: Any) -> str:
-        raise TypeError("no")
-
-    cache = SampleText(boom)
-    with pytest.raises(TypeError):
-        cache.text(state())
-    assert len(cache) == 0
-    with pytest.raises(ValueError, match="per_generation"):
-        SampleText(str, per_generation=0)
-
-
-def test_a_frame_at_once_gives_what_sample_by_sample_gives_across_generations() -> None:
-    one = SampleText(lambda s: f"s{s.seq}", per_generation=7)
-    many = SampleText(lambda s: f"s{s.seq}", per_generation=7)
-    pool = [state(seq=i) for i in range(20)]
-    frames = [[pool[(3 * f + k) % 20] for k in range(9)] + [{"d": f}] for f in range(30)]
-    for frame in frames:  # the dict goes to ``other``; every generation turns over several times
-        got = many.texts(frame, msgspec.Struct, lambda d: f"d{d['d']}")
-        assert got == [one.text(x) for x in frame[:-1]] + [f"d{frame[-1]['d']}"]
-        assert len(many) <= 14
-    assert many.encoded == one.encoded
-
-
 def test_a_frame_of_the_same_samples_is_joined_once_and_any_change_is_seen() -> None:
     frames = FrameText(size=2)
     a, b, c = state(seq=1), state(seq=2), state(seq=3)
@@ -151,7 +90,7 @@ def test_state_frames_of_mutable_samples_are_never_remembered() -> None:
     assert wm.encode(again) == _whole(frozen) and wm._FRAMES.built == n  # one client: not remembered
 
 
-def test_the_hub_remembers_state_texts_only_for_a_mission_two_clients_watch() -> None:
+def test_the_hub_remembers_state_frames_only_for_a_mission_two_clients_watch() -> None:
     async def main() -> None:
         hub = Hub(version="t", mission_exists=lambda m: m in ("m-1", "m-2"))
         socks = [FakeSocket() for _ in range(3)]
@@ -160,7 +99,7 @@ def test_the_hub_remembers_state_texts_only_for_a_mission_two_clients_watch() ->
         for sock, mission in zip(socks, ["m-1", "m-1", "m-2"], strict=True):
             sock.send({"op": "subscribe", "mission_id": mission, "channels": ["state"], "max_rate_hz": 10})
         await _until(lambda: all("subscribed" in s.ops() for s in socks))
-        encoded = wm._SAMPLES.encoded
+        built = wm._FRAMES.built
         shared = [state(uav_id=f"uav-{i}", seq=50) for i in range(3)]
         alone = [state(uav_id=f"uav-{i}", seq=60) for i in range(3)]
         hub.publish_states("m-1", shared)
@@ -169,10 +108,49 @@ def test_the_hub_remembers_state_texts_only_for_a_mission_two_clients_watch() ->
         frames = [next(m for m in s.sent if m["op"] == "state") for s in socks]
         assert frames[0] == frames[1] and [x["seq"] for x in frames[0]["samples"]] == [50, 50, 50]
         assert [x["seq"] for x in frames[2]["samples"]] == [60, 60, 60]
-        # the two clients' samples were encoded once for both; the lone client's not remembered at all
-        assert wm._SAMPLES.encoded - encoded == 3
+        # the two clients' frame was encoded once for both, the lone client's without FrameText
+        assert wm._FRAMES.built - built == 1
         for sock in socks:
             sock.incoming.put_nowait({"type": "websocket.disconnect", "code": 1000})
         await asyncio.wait_for(asyncio.gather(*tasks), 3.0)
 
     asyncio.run(asyncio.wait_for(main(), 20.0))
+
+
+def test_equal_samples_that_are_other_objects_are_encoded_again() -> None:
+    frames = FrameText(size=4)
+    a = state(uav_id="uav-1", x_m=0.0)
+    twin = state(uav_id="uav-1", x_m=-0.0)  # equal as numbers, not as text
+    assert a == twin and a is not twin
+    assert frames.text("m-1", [a], lambda: "plus") == "plus"
+    assert frames.text("m-1", [twin], lambda: "minus") == "minus"
+    assert frames.text("m-1", [a, twin], lambda: "both") == "both"  # a longer frame with the same start
+    assert frames.built == 3
+
+
+def test_only_frames_remember_accepts_are_kept_and_they_hold_their_samples() -> None:
+    frames = FrameText(size=3, remember=lambda samples: all(s.seq > 0 for s in samples))
+    kept, skipped = [state(seq=1)], [state(seq=0)]
+    assert frames.text("m-1", skipped, lambda: "zero") == "zero"
+    assert frames.text("m-1", skipped, lambda: "zero again") == "zero again"  # not remembered
+    assert frames.text("m-1", kept, lambda: "one") == "one"
+    key = id(kept[0])
+    del kept
+    gc.collect()
+    # the remembered frame holds its sample: its id cannot be reused by another object meanwhile
+    assert any(id(s) == key for _, held, _ in frames._frames for s in held)
+    for i in range(2, 10):
+        frames.text("m-1", [state(seq=i)], lambda: "n")
+    assert len(frames._frames) == 3  # bounded
+
+
+def test_a_frame_that_does_not_build_is_not_remembered() -> None:
+    frames = FrameText()
+    sample = state()
+
+    def boom() -> str:
+        raise TypeError("no")
+
+    with pytest.raises(TypeError):
+        frames.text("m-1", [sample], boom)
+    assert frames.text("m-1", [sample], lambda: "ok") == "ok" and frames.built == 1
