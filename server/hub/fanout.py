@@ -137,8 +137,14 @@ class Hub:
         """UAV states of ``mission_id``: JSON-ready dicts with ``uav_id``, ``seq``, ``t_s``, ``x_m``, ..., or
         :class:`protocol.UavState` structs (sent as on the wire)."""
         ids: list[str] = []
+        structs = True
         for sample in samples:
-            uav_id = sample.get("uav_id") if isinstance(sample, Mapping) else getattr(sample, "uav_id", None)
+            # a struct is asked first: an ABC's isinstance (Mapping) costs ~0.3 us a state
+            if isinstance(sample, msgspec.Struct):
+                uav_id = getattr(sample, "uav_id", None)
+            else:
+                structs = False
+                uav_id = sample.get("uav_id") if isinstance(sample, Mapping) else getattr(sample, "uav_id", None)
             if not isinstance(uav_id, str):
                 raise ValueError(f"a state sample needs a 'uav_id' string, got {sample!r:.80}")
             ids.append(uav_id)
@@ -147,7 +153,7 @@ class Hub:
         # dicts are copied (the caller may reuse them); wire structs are immutable and kept as they are;
         # each sample's round is worked out once for every subscription, and a batch of one round (the
         # usual case) is offered to each as a whole
-        objs = [dict(sample) if isinstance(sample, Mapping) else sample for sample in samples]
+        objs = list(samples) if structs else [dict(s) if isinstance(s, Mapping) else s for s in samples]
         keys = [round_key(sample) for sample in objs]
         key = keys[0] if keys else None
         one_round = key is not None and keys.count(key) == len(keys)
