@@ -25,22 +25,10 @@ from typing import Any
 from calibrate import calibration  # bench/calibrate.py (this script's directory is on sys.path)
 
 from protocol import UavState
+from server.clock import ManualClock
 from server.hub.fanout import Hub
 
 MISSION = "bench-hub"
-
-
-class BenchClock:
-    """The hub's clock: monotonic seconds the bench moves, the wall clock as it is."""
-
-    def __init__(self) -> None:
-        self.now_s = 1000.0
-
-    def monotonic_s(self) -> float:
-        return self.now_s
-
-    def wall_ns(self) -> int:
-        return time.time_ns()
 
 
 class CountingSocket:
@@ -91,7 +79,7 @@ async def _until(predicate: Any, what: str) -> None:
 
 async def measure(clients: int, uavs: int, rounds: int, repeats: int, batch: int) -> dict[str, Any]:
     """CPU ms per round with ``clients`` subscribers (module docstring)."""
-    clock = BenchClock()
+    clock = ManualClock()
     hub = Hub(version="bench", queue_size=256, clock=clock)
     socks = [CountingSocket() for _ in range(clients)]
     tasks = [asyncio.create_task(hub.serve(s, "bench")) for s in socks]
@@ -105,7 +93,7 @@ async def measure(clients: int, uavs: int, rounds: int, repeats: int, batch: int
     for group in range(repeats + 1):  # the first group warms up
         t0 = time.process_time()
         for _ in range(rounds):
-            clock.now_s += 0.1
+            clock.advance(0.1)
             states = data[k]
             for j in range(0, uavs, batch):
                 hub.publish_states(MISSION, states[j : j + batch])

@@ -46,7 +46,8 @@ import msgspec
 
 from server.clock import Clock, SystemClock
 from server.hub import messages as wm
-from server.hub.buffers import OutQueue, RoundOffer, Subscription, round_key
+from server.hub.batch import batch_round, state_ids
+from server.hub.buffers import OutQueue, RoundOffer, Subscription
 from server.hub.client import (
     _GONE,
     CLOSE_GOING_AWAY,
@@ -136,29 +137,16 @@ class Hub:
     def publish_states(self, mission_id: str, samples: Sequence[Mapping[str, Any] | msgspec.Struct]) -> None:
         """UAV states of ``mission_id``: JSON-ready dicts with ``uav_id``, ``seq``, ``t_s``, ``x_m``, ..., or
         :class:`protocol.UavState` structs (sent as on the wire)."""
-        ids: list[str] = []
-        structs = True
-        for sample in samples:
-            # a struct is asked first: an ABC's isinstance (Mapping) costs ~0.3 us a state
-            if isinstance(sample, msgspec.Struct):
-                uav_id = getattr(sample, "uav_id", None)
-            else:
-                structs = False
-                uav_id = sample.get("uav_id") if isinstance(sample, Mapping) else getattr(sample, "uav_id", None)
-            if not isinstance(uav_id, str):
-                raise ValueError(f"a state sample needs a 'uav_id' string, got {sample!r:.80}")
-            ids.append(uav_id)
+        ids, structs = state_ids(samples)  # raises for a sample without a uav_id string
         if mission_id not in self._by_mission:  # unlocked peek: cheap when nobody watches
             return
         # dicts are copied (the caller may reuse them); wire structs are immutable and kept as they are;
         # each sample's round is worked out once for every subscription, and a batch of one round (the
         # usual case) is offered to each as a whole
         objs = list(samples) if structs else [dict(s) if isinstance(s, Mapping) else s for s in samples]
-        keys = [round_key(sample) for sample in objs]
-        key = keys[0] if keys else None
-        one_round = key is not None and keys.count(key) == len(keys)
+        key, keys = batch_round(objs, structs=structs)
         now_s = self._clock.monotonic_s()
-        offer = RoundOffer(ids, objs, key, now_s=now_s) if key is not None and one_round else None
+        offer = RoundOffer(ids, objs, key, now_s=now_s) if key is not None else None
         items = [] if offer is not None else list(zip(ids, objs, keys, strict=True))
         completed: list[Client] = []
         with self._lock:

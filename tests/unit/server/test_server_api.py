@@ -50,6 +50,7 @@ PUBLIC = {
         "Hub",
         "WebSocketLike",
     ],
+    "server.hub.batch": ["batch_round", "state_ids"],
     "server.hub.buffers": [
         "CATCH_UP_PERIODS",
         "CONTROL_LANE_SIZE",
