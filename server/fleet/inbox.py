@@ -5,9 +5,10 @@ stamp the receipt times and store. The owner calls :meth:`BusInbox.drain_into` f
 thread to apply everything to a :class:`~server.fleet.registry.FleetRegistry` in one batch.
 
 Bounded by construction: states are coalesced to the newest per UAV (the registry needs only
-the latest sample and its receipt time; :attr:`BusInbox.coalesced` counts the older ones
-replaced), and liveliness changes are kept in arrival order in a bounded deque (the oldest
-are dropped and counted in :attr:`BusInbox.dropped` if the owner stops draining). Each item
+the latest sample and its receipt time, one stamp shared by the batch it came in;
+:attr:`BusInbox.coalesced` counts the older ones replaced), and liveliness changes are kept in
+arrival order in a bounded deque (the oldest are dropped and counted in :attr:`BusInbox.dropped`
+if the owner stops draining). Each item
 keeps its receipt time, so the order in which a batch is applied does not change the link
 states: the registry keeps the newest receipt time, and a deleted token stays lost until the
 token appears again, whatever samples of that UAV are still queued.
@@ -19,11 +20,12 @@ of a UAV the registry does not admit (no token, not expected) is dropped there a
 
 from __future__ import annotations
 
+import itertools
+import operator
 import threading
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 from protocol import UavState
 from server.bus.base import Bus, Registration
@@ -34,10 +36,7 @@ from server.ingest.states import Gate
 __all__ = ["BusInbox", "DrainStats"]
 
 
-class _Stamped(NamedTuple):  # a tuple: built once per received sample, ~4x cheaper than a frozen dataclass
-    state: UavState
-    mono_s: float
-    wall_ns: int
+_UAV_ID = operator.attrgetter("uav_id")
 
 
 @dataclass(frozen=True)
@@ -69,7 +68,7 @@ class BusInbox:
         self.clock: Clock = clock if clock is not None else SystemClock()
         self.gate = gate
         self._lock = threading.Lock()
-        self._states: dict[str, _Stamped] = {}
+        self._states: dict[str, tuple[UavState, tuple[float, int]]] = {}  # uav_id -> (state, its batch's stamp)
         self._alive: deque[_Alive] = deque()
         self._max_alive = max_liveliness
         self.coalesced = 0
@@ -81,12 +80,12 @@ class BusInbox:
     def on_states(self, states: Sequence[UavState]) -> None:
         """States received together (one lock, one receipt time): the bus's batch callback."""
         clock = self.clock
-        mono_s, wall_ns = clock.monotonic_s(), clock.wall_ns()
+        stamp = (clock.monotonic_s(), clock.wall_ns())  # one receipt time, shared by the batch
         with self._lock:
             pending = self._states  # read under the lock: drain_into swaps it
             before = len(pending)
-            for state in states:
-                pending[state.uav_id] = _Stamped(state, mono_s, wall_ns)
+            stamped = zip(states, itertools.repeat(stamp, len(states)), strict=True)
+            pending.update(zip(map(_UAV_ID, states), stamped, strict=True))  # C passes, no per-state call
             self.coalesced += len(states) - (len(pending) - before)
 
     def _on_alive(self, uav_id: str, alive: bool) -> None:
@@ -105,9 +104,7 @@ class BusInbox:
         for change in alive:  # first: a token heard in this drain admits its UAV's states
             if change.alive:
                 registry.observe_liveliness(change.uav_id, True, mono_s=change.mono_s, wall_ns=change.wall_ns)
-        for item in states.values():
-            if registry.admits(item.state.uav_id):
-                registry.observe_state(item.state, mono_s=item.mono_s, wall_ns=item.wall_ns)
+        registry.observe_admitted(states.values())
         for change in alive:
             registry.observe_liveliness(change.uav_id, change.alive, mono_s=change.mono_s, wall_ns=change.wall_ns)
         if self.gate is not None:

@@ -36,6 +36,7 @@ Not thread-safe: one owner feeds it (:class:`server.fleet.inbox.BusInbox` hands 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Final, Literal, TypeAlias
 
@@ -144,6 +145,24 @@ class FleetRegistry:
         rec.samples += 1
         self._seen(rec, mono_s, wall_ns)
         return rec
+
+    def observe_admitted(self, items: Iterable[tuple[UavState, tuple[float, int]]]) -> None:
+        """:meth:`observe_state` of each ``(state, (mono_s, wall_ns))`` that :meth:`admits` (the others
+        counted in :attr:`unknown_states`), in one loop: a drain of the inbox applies thousands a second,
+        and four method calls per state were most of its cost."""
+        records, tokenless = self._records, self.admit_tokenless
+        for state, (mono_s, wall_ns) in items:
+            rec = records.get(state.uav_id)
+            if rec is None:
+                if not tokenless:
+                    self.unknown_states += 1
+                    continue
+                rec = self._record(state.uav_id, mono_s, wall_ns)
+            rec.last_state = state
+            rec.samples += 1
+            if mono_s >= rec.last_seen_mono_s:  # as _seen: never back
+                rec.last_seen_mono_s = mono_s
+                rec.last_seen_ns = wall_ns
 
     def admits(self, uav_id: str) -> bool:
         """Whether a state of ``uav_id`` may be observed (module docstring, admission); counts a refusal."""
