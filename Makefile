@@ -56,6 +56,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/startup.py
 	$(BIN)/python bench/codec.py
 	$(BIN)/python bench/hub.py
+	$(BIN)/python bench/inbox.py
 	$(BIN)/python bench/agents.py
 	$(BIN)/python bench/live.py
 	$(BIN)/python bench/pipeline.py --mode server --seconds 15
